@@ -1,0 +1,124 @@
+//! The CPU volume backend: plain Rust over rayon, the reference for other backends and the
+//! fallback where no GPU exists.
+
+use crate::GridError;
+use crate::extract::{self, ExtractParams, PoseEstimate};
+use crate::filter::VolumeBackend;
+use crate::geometry::GridGeometry;
+use crate::motion;
+use crate::odometry::MotionStep;
+use rayon::prelude::*;
+
+/// The belief volume in host memory. Normalisation is deferred: the stored values times
+/// `scale` are the belief, and the next pass that touches every cell folds `scale` in, so
+/// normalising never costs a pass of its own.
+pub struct CpuBackend {
+    geom: GridGeometry,
+    vol: Vec<f32>,
+    tmp: Vec<f32>,
+    marg: Vec<f32>,
+    scale: f32,
+}
+
+impl CpuBackend {
+    /// Allocates the volume (and one scratch volume) once; nothing is reallocated per cycle.
+    pub fn new(geom: GridGeometry) -> Result<Self, GridError> {
+        geom.validate()?;
+        let n = geom.len();
+        let v = 1.0 / n as f32;
+        Ok(Self {
+            geom,
+            vol: vec![v; n],
+            tmp: vec![0.0; n],
+            marg: vec![0.0; geom.plane_len()],
+            scale: 1.0,
+        })
+    }
+}
+
+impl VolumeBackend for CpuBackend {
+    fn name(&self) -> &'static str {
+        "cpu"
+    }
+
+    fn geometry(&self) -> &GridGeometry {
+        &self.geom
+    }
+
+    fn load(&mut self, values: &[f32]) -> Result<(), GridError> {
+        if values.len() != self.vol.len() {
+            return Err(GridError::BeliefSize {
+                got: values.len(),
+                want: self.vol.len(),
+            });
+        }
+        let sum: f64 = values.par_iter().map(|&v| v as f64).sum();
+        if !(sum.is_finite() && sum > 0.0) {
+            return Err(GridError::InitialPose(format!("belief sums to {sum}")));
+        }
+        self.vol.copy_from_slice(values);
+        self.scale = (1.0 / sum) as f32;
+        Ok(())
+    }
+
+    fn motion(&mut self, step: &MotionStep) -> Result<(), GridError> {
+        motion::apply_separable(&self.geom, step, &mut self.vol, &mut self.tmp, self.scale);
+        self.scale = 1.0;
+        Ok(())
+    }
+
+    fn correct(&mut self, likelihood_xy: &[f32]) -> Result<f64, GridError> {
+        let p = self.geom.plane_len();
+        if likelihood_xy.len() != p {
+            return Err(GridError::Plane(format!(
+                "resampled plane has {} cells, the grid has {p}",
+                likelihood_xy.len()
+            )));
+        }
+        let scale = self.scale;
+        let mass: f64 = self
+            .vol
+            .par_chunks_mut(p)
+            .map(|plane| {
+                let mut total = 0.0f64;
+                for (row, lik) in plane.chunks_mut(1024).zip(likelihood_xy.chunks(1024)) {
+                    let mut acc = 0.0f32;
+                    for (v, &l) in row.iter_mut().zip(lik) {
+                        *v *= l * scale;
+                        acc += *v;
+                    }
+                    total += acc as f64;
+                }
+                total
+            })
+            .sum();
+        if mass.is_finite() && mass > 0.0 {
+            self.scale = (1.0 / mass) as f32;
+        }
+        Ok(mass)
+    }
+
+    fn extract(&mut self, params: &ExtractParams) -> Result<PoseEstimate, GridError> {
+        let (total, vlnv) =
+            extract::marginal_and_entropy_terms(&self.geom, &self.vol, &mut self.marg);
+        Ok(extract::extract_from(
+            &self.geom, params, &self.vol, &self.marg, total, vlnv,
+        ))
+    }
+
+    fn read(&mut self) -> Result<Vec<f32>, GridError> {
+        let sum: f64 = self.vol.par_iter().map(|&v| v as f64).sum();
+        let s = if sum > 0.0 { (1.0 / sum) as f32 } else { 0.0 };
+        Ok(self.vol.par_iter().map(|&v| v * s).collect())
+    }
+
+    fn xy_marginal(&mut self) -> Result<Vec<f32>, GridError> {
+        let (total, _) = extract::marginal_and_entropy_terms(&self.geom, &self.vol, &mut self.marg);
+        let s = if total > 0.0 {
+            (1.0 / total) as f32
+        } else {
+            0.0
+        };
+        Ok(self.marg.iter().map(|&v| v * s).collect())
+    }
+}

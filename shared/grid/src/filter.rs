@@ -1,0 +1,314 @@
+//! The Markov filter: odometry accumulation, when to move the volume, the sensor update and
+//! the pose, over any [`VolumeBackend`].
+
+use crate::GridError;
+use crate::extract::{ExtractParams, PoseEstimate};
+use crate::geometry::{GridGeometry, Pose2, wrap_angle};
+use crate::odometry::{KernelLimits, MotionAccumulator, MotionNoise, MotionStep, OdometryDelta};
+use crate::sensor::{self, PlaneView, ResampleStats};
+
+/// Where the belief volume lives and how its passes run. All values are the belief up to a
+/// positive factor; backends normalise when they see fit.
+pub trait VolumeBackend: Send {
+    fn name(&self) -> &'static str;
+    fn geometry(&self) -> &GridGeometry;
+    /// Replaces the belief with `values` (`[Θ × Y × X]`, any positive total).
+    fn load(&mut self, values: &[f32]) -> Result<(), GridError>;
+    /// Applies one motion step (shift + blur, circular in θ).
+    fn motion(&mut self, step: &MotionStep) -> Result<(), GridError>;
+    /// Multiplies every θ plane by the floored `X × Y` likelihood and renormalises; returns
+    /// the mass the product had, relative to the belief before it.
+    fn correct(&mut self, likelihood_xy: &[f32]) -> Result<f64, GridError>;
+    fn extract(&mut self, params: &ExtractParams) -> Result<PoseEstimate, GridError>;
+    /// The normalised volume (copied off the backend: for tests, viewers and checkpoints).
+    fn read(&mut self) -> Result<Vec<f32>, GridError>;
+    /// The normalised xy marginal, `X × Y`.
+    fn xy_marginal(&mut self) -> Result<Vec<f32>, GridError>;
+}
+
+/// Everything the filter needs besides its backend.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FilterParams {
+    pub geometry: GridGeometry,
+    pub noise: MotionNoise,
+    pub kernel: KernelLimits,
+    /// Lower bound of the likelihood: keeps one heatmap failure from zeroing the true pose,
+    /// and lets a kidnapped vehicle recover.
+    pub sensor_floor: f32,
+    pub extract: ExtractParams,
+}
+
+impl FilterParams {
+    pub fn validate(&self) -> Result<(), GridError> {
+        self.geometry.validate()?;
+        self.noise.validate()?;
+        self.kernel.validate(&self.geometry)?;
+        if !(self.sensor_floor > 0.0 && self.sensor_floor <= 1.0) {
+            return Err(GridError::Floor(self.sensor_floor));
+        }
+        let e = &self.extract;
+        if !(e.fit_radius_m > 0.0 && e.mode_separation_m > 0.0 && e.top_k >= 1) {
+            return Err(GridError::Extract(
+                "fit_radius_m and mode_separation_m must be > 0 and top_k ≥ 1".into(),
+            ));
+        }
+        if !(0.0..=1.0).contains(&e.lost_mass) || !(0.0..=1.0).contains(&e.ambiguous_ratio) {
+            return Err(GridError::Extract(
+                "lost_mass and ambiguous_ratio must be in [0, 1]".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// What one sensor update did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CorrectReport {
+    pub resample: ResampleStats,
+    /// Σ belief · likelihood: how well the plane agreed with the prediction.
+    pub agreement: f64,
+    /// The product vanished (all mass underflowed): the belief was reset to uniform.
+    pub reset_to_uniform: bool,
+}
+
+/// Grid-based Markov localisation over a backend.
+///
+/// Odometry is accumulated as a relative pose and applied to the volume only when the
+/// belief is needed (before a correction, or on [`MarkovFilter::apply_motion`]), so a
+/// 50 Hz odometry stream costs one volume pass per camera frame, and the noise of the
+/// whole interval is computed from the whole motion (as nav2 does between updates).
+pub struct MarkovFilter {
+    params: FilterParams,
+    backend: Box<dyn VolumeBackend>,
+    acc: MotionAccumulator,
+    pending: Pose2,
+    has_pending: bool,
+    lik: Vec<f32>,
+    resets: u64,
+}
+
+impl MarkovFilter {
+    /// A filter with a uniform belief.
+    pub fn new(params: FilterParams, backend: Box<dyn VolumeBackend>) -> Result<Self, GridError> {
+        params.validate()?;
+        if *backend.geometry() != params.geometry {
+            return Err(GridError::Geometry(
+                "backend geometry differs from the filter's".into(),
+            ));
+        }
+        let mut f = Self {
+            acc: MotionAccumulator::new(params.geometry.ntheta),
+            lik: vec![0.0; params.geometry.plane_len()],
+            params,
+            backend,
+            pending: Pose2::default(),
+            has_pending: false,
+            resets: 0,
+        };
+        f.init_uniform()?;
+        Ok(f)
+    }
+
+    pub fn params(&self) -> &FilterParams {
+        &self.params
+    }
+
+    pub fn backend_name(&self) -> &'static str {
+        self.backend.name()
+    }
+
+    /// How often the belief collapsed and was reset to uniform.
+    pub fn resets(&self) -> u64 {
+        self.resets
+    }
+
+    /// Global (re-)localisation: every pose equally likely.
+    pub fn init_uniform(&mut self) -> Result<(), GridError> {
+        let n = self.params.geometry.len();
+        self.clear_motion();
+        self.backend.load(&vec![1.0; n])
+    }
+
+    /// A Gaussian around `pose_in_map` with covariance over (x, y, yaw) in m², rad²
+    /// (row-major, symmetric positive definite). Heading distance is circular.
+    pub fn init_gaussian(
+        &mut self,
+        pose_in_map: Pose2,
+        covariance: [[f64; 3]; 3],
+    ) -> Result<(), GridError> {
+        let values = gaussian_volume(&self.params.geometry, pose_in_map, covariance)?;
+        self.clear_motion();
+        self.backend.load(&values)
+    }
+
+    fn clear_motion(&mut self) {
+        self.acc.reset();
+        self.pending = Pose2::default();
+        self.has_pending = false;
+    }
+
+    /// Adds one odometry increment; nothing touches the volume yet.
+    pub fn predict(&mut self, delta: &OdometryDelta) -> Result<(), GridError> {
+        if !delta.is_finite() {
+            return Err(GridError::NonFiniteOdometry);
+        }
+        self.pending = self.pending.compose(&delta.to_relative());
+        self.has_pending = true;
+        Ok(())
+    }
+
+    /// Adds the motion between two odometry readings.
+    pub fn predict_between(&mut self, from_odom: &Pose2, to_odom: &Pose2) -> Result<(), GridError> {
+        let d = OdometryDelta::between(from_odom, to_odom)?;
+        self.predict(&d)
+    }
+
+    /// Applies the accumulated odometry to the volume now. Returns the step applied (None
+    /// when there was nothing to apply).
+    pub fn apply_motion(&mut self) -> Result<Option<MotionStep>, GridError> {
+        if !self.has_pending {
+            return Ok(None);
+        }
+        let delta = OdometryDelta::from_relative(&self.pending);
+        self.pending = Pose2::default();
+        self.has_pending = false;
+        let p = &self.params;
+        let step = self.acc.step(&p.geometry, &p.noise, &p.kernel, &delta);
+        if !step.is_identity() {
+            self.backend.motion(&step)?;
+        }
+        Ok(Some(step))
+    }
+
+    /// The sensor update: applies pending motion, then multiplies by the floored plane.
+    pub fn correct(&mut self, plane: &PlaneView<'_>) -> Result<CorrectReport, GridError> {
+        let resample = sensor::resample(
+            plane,
+            &self.params.geometry,
+            self.params.sensor_floor,
+            &mut self.lik,
+        )?;
+        self.apply_motion()?;
+        let agreement = self.backend.correct(&self.lik)?;
+        let reset = !(agreement.is_finite() && agreement > 0.0);
+        if reset {
+            self.resets += 1;
+            self.init_uniform()?;
+        }
+        Ok(CorrectReport {
+            resample,
+            agreement,
+            reset_to_uniform: reset,
+        })
+    }
+
+    /// The current estimate (pending odometry is applied first).
+    pub fn extract(&mut self) -> Result<PoseEstimate, GridError> {
+        self.apply_motion()?;
+        self.backend.extract(&self.params.extract)
+    }
+
+    /// The normalised volume (a copy, `[Θ × Y × X]`).
+    pub fn belief(&mut self) -> Result<Vec<f32>, GridError> {
+        self.apply_motion()?;
+        self.backend.read()
+    }
+
+    /// The normalised xy marginal (`X × Y`).
+    pub fn xy_marginal(&mut self) -> Result<Vec<f32>, GridError> {
+        self.apply_motion()?;
+        self.backend.xy_marginal()
+    }
+}
+
+/// A `[Θ × Y × X]` Gaussian (unnormalised), circular in θ.
+pub fn gaussian_volume(
+    geom: &GridGeometry,
+    mean: Pose2,
+    cov: [[f64; 3]; 3],
+) -> Result<Vec<f32>, GridError> {
+    if !mean.is_finite() || cov.iter().flatten().any(|v| !v.is_finite()) {
+        return Err(GridError::InitialPose(
+            "mean and covariance must be finite".into(),
+        ));
+    }
+    let inv = invert_spd3(&cov).ok_or_else(|| {
+        GridError::InitialPose("covariance is not symmetric positive definite".into())
+    })?;
+    let p = geom.plane_len();
+    let mut out = vec![0.0f32; geom.len()];
+    for (c, plane) in out.chunks_mut(p).enumerate() {
+        let dt = wrap_angle(geom.theta_rad(c) - mean.yaw_rad);
+        for iy in 0..geom.ny {
+            let dy = geom.cell_centre_y_m(iy as f64) - mean.y_m;
+            for ix in 0..geom.nx {
+                let dx = geom.cell_centre_x_m(ix as f64) - mean.x_m;
+                let d = [dx, dy, dt];
+                let mut q = 0.0;
+                for i in 0..3 {
+                    for j in 0..3 {
+                        q += d[i] * inv[i][j] * d[j];
+                    }
+                }
+                plane[iy * geom.nx + ix] = (-0.5 * q).exp() as f32;
+            }
+        }
+    }
+    if out.iter().all(|&v| v == 0.0) {
+        // Narrower than a cell or off the map: put all mass in the nearest cell.
+        let (u, v) = geom.to_cell(mean.x_m, mean.y_m);
+        let ix = u.round().clamp(0.0, (geom.nx - 1) as f64) as usize;
+        let iy = v.round().clamp(0.0, (geom.ny - 1) as f64) as usize;
+        let c = geom.to_channel(mean.yaw_rad).round() as usize % geom.ntheta;
+        out[geom.index(c, iy, ix)] = 1.0;
+    }
+    Ok(out)
+}
+
+/// Inverse of a symmetric positive definite 3 × 3 matrix (None otherwise).
+fn invert_spd3(m: &[[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
+    for i in 0..3 {
+        for j in 0..3 {
+            if (m[i][j] - m[j][i]).abs() > 1e-9 * (m[i][i].abs() + m[j][j].abs()) {
+                return None;
+            }
+        }
+    }
+    // Sylvester's criterion.
+    let d1 = m[0][0];
+    let d2 = m[0][0] * m[1][1] - m[0][1] * m[1][0];
+    let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
+    if !(d1 > 0.0 && d2 > 0.0 && det > 0.0) {
+        return None;
+    }
+    let mut inv = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            let (a, b) = ((j + 1) % 3, (j + 2) % 3);
+            let (c, d) = ((i + 1) % 3, (i + 2) % 3);
+            inv[i][j] = (m[a][c] * m[b][d] - m[a][d] * m[b][c]) / det;
+        }
+    }
+    Some(inv)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn invert_spd3_inverts() {
+        let m = [[2.0, 0.3, 0.1], [0.3, 1.5, -0.2], [0.1, -0.2, 0.7]];
+        let inv = invert_spd3(&m).unwrap();
+        for i in 0..3 {
+            for j in 0..3 {
+                let v: f64 = (0..3).map(|k| m[i][k] * inv[k][j]).sum();
+                assert!((v - if i == j { 1.0 } else { 0.0 }).abs() < 1e-12);
+            }
+        }
+        assert!(invert_spd3(&[[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]).is_none());
+        assert!(invert_spd3(&[[1.0, 0.5, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]).is_none());
+    }
+}

@@ -1,0 +1,210 @@
+//! Grid geometry: how the `[Θ × Y × X]` volume maps onto the `map` frame.
+
+use crate::GridError;
+use std::f64::consts::{PI, TAU};
+
+/// A planar pose (REP-105 conventions: x forward/east, y left/north, yaw counter-clockwise).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Pose2 {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub yaw_rad: f64,
+}
+
+impl Pose2 {
+    pub const fn new(x_m: f64, y_m: f64, yaw_rad: f64) -> Self {
+        Self { x_m, y_m, yaw_rad }
+    }
+
+    /// `self ∘ other`: `other` expressed in this pose's frame, taken to the parent frame.
+    pub fn compose(&self, other: &Pose2) -> Pose2 {
+        let (s, c) = self.yaw_rad.sin_cos();
+        Pose2 {
+            x_m: self.x_m + c * other.x_m - s * other.y_m,
+            y_m: self.y_m + s * other.x_m + c * other.y_m,
+            yaw_rad: wrap_angle(self.yaw_rad + other.yaw_rad),
+        }
+    }
+
+    /// The pose `p` such that `self ∘ p == other` (the motion from `self` to `other`).
+    pub fn between(&self, other: &Pose2) -> Pose2 {
+        let (s, c) = self.yaw_rad.sin_cos();
+        let dx = other.x_m - self.x_m;
+        let dy = other.y_m - self.y_m;
+        Pose2 {
+            x_m: c * dx + s * dy,
+            y_m: -s * dx + c * dy,
+            yaw_rad: wrap_angle(other.yaw_rad - self.yaw_rad),
+        }
+    }
+
+    pub fn is_finite(&self) -> bool {
+        self.x_m.is_finite() && self.y_m.is_finite() && self.yaw_rad.is_finite()
+    }
+}
+
+/// Wraps an angle to `[-π, π)`.
+pub fn wrap_angle(a_rad: f64) -> f64 {
+    let w = (a_rad + PI).rem_euclid(TAU) - PI;
+    // rem_euclid can return TAU for tiny negative inputs through rounding.
+    if w >= PI { w - TAU } else { w }
+}
+
+/// Where the belief volume sits in the map frame.
+///
+/// Cell `(ix, iy)` covers `[origin + i·cell_m, origin + (i+1)·cell_m)`; its centre is at
+/// `origin + (i + ½)·cell_m`. Channel `c` is the heading `c · 2π/Θ` (bin centre), so
+/// channel 0 looks along +x.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GridGeometry {
+    pub origin_x_m: f64,
+    pub origin_y_m: f64,
+    pub cell_m: f64,
+    pub nx: usize,
+    pub ny: usize,
+    pub ntheta: usize,
+}
+
+impl GridGeometry {
+    pub fn new(
+        origin_x_m: f64,
+        origin_y_m: f64,
+        cell_m: f64,
+        nx: usize,
+        ny: usize,
+        ntheta: usize,
+    ) -> Result<Self, GridError> {
+        let g = Self {
+            origin_x_m,
+            origin_y_m,
+            cell_m,
+            nx,
+            ny,
+            ntheta,
+        };
+        g.validate()?;
+        Ok(g)
+    }
+
+    pub fn validate(&self) -> Result<(), GridError> {
+        if !(self.cell_m.is_finite() && self.cell_m > 0.0) {
+            return Err(GridError::Geometry(format!(
+                "cell_m must be > 0, got {}",
+                self.cell_m
+            )));
+        }
+        if !(self.origin_x_m.is_finite() && self.origin_y_m.is_finite()) {
+            return Err(GridError::Geometry("origin must be finite".into()));
+        }
+        if self.nx < 1 || self.ny < 1 {
+            return Err(GridError::Geometry(format!(
+                "nx and ny must be ≥ 1, got {} × {}",
+                self.nx, self.ny
+            )));
+        }
+        if self.ntheta < 4 {
+            return Err(GridError::Geometry(format!(
+                "ntheta must be ≥ 4, got {}",
+                self.ntheta
+            )));
+        }
+        Ok(())
+    }
+
+    /// Cells in one θ plane.
+    pub fn plane_len(&self) -> usize {
+        self.nx * self.ny
+    }
+
+    /// Cells in the whole volume.
+    pub fn len(&self) -> usize {
+        self.plane_len() * self.ntheta
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Angular resolution r_θ.
+    pub fn theta_step_rad(&self) -> f64 {
+        TAU / self.ntheta as f64
+    }
+
+    /// Heading of channel `c` (its bin centre).
+    pub fn theta_rad(&self, c: usize) -> f64 {
+        c as f64 * self.theta_step_rad()
+    }
+
+    /// Linear index of `(c, iy, ix)` in the `[Θ × Y × X]` layout.
+    pub fn index(&self, c: usize, iy: usize, ix: usize) -> usize {
+        (c * self.ny + iy) * self.nx + ix
+    }
+
+    pub fn cell_centre_x_m(&self, ix: f64) -> f64 {
+        self.origin_x_m + (ix + 0.5) * self.cell_m
+    }
+
+    pub fn cell_centre_y_m(&self, iy: f64) -> f64 {
+        self.origin_y_m + (iy + 0.5) * self.cell_m
+    }
+
+    /// Continuous cell coordinates of a map position: cell centres sit on integers.
+    pub fn to_cell(&self, x_m: f64, y_m: f64) -> (f64, f64) {
+        (
+            (x_m - self.origin_x_m) / self.cell_m - 0.5,
+            (y_m - self.origin_y_m) / self.cell_m - 0.5,
+        )
+    }
+
+    /// Continuous channel coordinate of a heading, in `[0, Θ)`.
+    pub fn to_channel(&self, yaw_rad: f64) -> f64 {
+        (yaw_rad / self.theta_step_rad()).rem_euclid(self.ntheta as f64)
+    }
+
+    /// Width and height of the map in metres.
+    pub fn extent_m(&self) -> (f64, f64) {
+        (self.nx as f64 * self.cell_m, self.ny as f64 * self.cell_m)
+    }
+
+    /// Bytes taken by one f32 volume.
+    pub fn volume_bytes(&self) -> usize {
+        self.len() * std::mem::size_of::<f32>()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wrap_angle_range() {
+        for k in -20..20 {
+            let a = k as f64 * 0.7;
+            let w = wrap_angle(a);
+            assert!((-PI..PI).contains(&w), "{a} → {w}");
+            assert!(((a - w) / TAU - ((a - w) / TAU).round()).abs() < 1e-9);
+        }
+        assert_eq!(wrap_angle(PI), -PI);
+    }
+
+    #[test]
+    fn compose_between_inverse() {
+        let a = Pose2::new(1.0, -2.0, 0.4);
+        let b = Pose2::new(-3.0, 5.0, -2.9);
+        let d = a.between(&b);
+        let b2 = a.compose(&d);
+        assert!((b2.x_m - b.x_m).abs() < 1e-12);
+        assert!((b2.y_m - b.y_m).abs() < 1e-12);
+        assert!(wrap_angle(b2.yaw_rad - b.yaw_rad).abs() < 1e-12);
+    }
+
+    #[test]
+    fn geometry_rejects_bad_values() {
+        assert!(GridGeometry::new(0.0, 0.0, 0.0, 4, 4, 8).is_err());
+        assert!(GridGeometry::new(0.0, 0.0, 1.0, 4, 4, 3).is_err());
+        assert!(GridGeometry::new(0.0, 0.0, 1.0, 0, 4, 8).is_err());
+        let g = GridGeometry::new(-10.0, 5.0, 0.5, 40, 20, 8).unwrap();
+        let (u, v) = g.to_cell(g.cell_centre_x_m(3.0), g.cell_centre_y_m(7.0));
+        assert!((u - 3.0).abs() < 1e-12 && (v - 7.0).abs() < 1e-12);
+    }
+}

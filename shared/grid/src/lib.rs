@@ -1,0 +1,56 @@
+//! Grid-based Markov localisation with convolutional odometry (Mendez et al., ICRA 2021).
+//!
+//! The belief is a `[Θ × Y × X]` f32 volume over (heading, y, x) in the `map` frame. Each
+//! cycle moves it with odometry ([`MarkovFilter::predict`], applied lazily as whole-cell
+//! shifts plus a Gaussian blur), multiplies it by a likelihood plane from the sensor model
+//! ([`MarkovFilter::correct`]) and reads a pose off it ([`MarkovFilter::extract`]).
+//!
+//! The filter logic lives in [`MarkovFilter`]; the volume itself lives in a
+//! [`VolumeBackend`]: [`CpuBackend`] here (rayon), a GPU backend elsewhere. The dense
+//! stacked-kernel convolution of the paper ([`motion::apply_dense`]) is the reference the
+//! fast separable form is tested against.
+
+pub mod cpu;
+pub mod extract;
+pub mod filter;
+pub mod geometry;
+pub mod motion;
+pub mod odometry;
+pub mod sensor;
+
+pub use cpu::CpuBackend;
+pub use extract::{ExtractParams, Mode, PoseEstimate, PoseStatus};
+pub use filter::{CorrectReport, FilterParams, MarkovFilter, VolumeBackend};
+pub use geometry::{GridGeometry, Pose2, wrap_angle};
+pub use odometry::{
+    Kernel1d, KernelLimits, MotionAccumulator, MotionNoise, MotionStep, OdometryDelta,
+};
+pub use sensor::{PlaneView, ResampleStats};
+
+/// Everything that can go wrong in the grid library.
+#[derive(Debug, thiserror::Error)]
+pub enum GridError {
+    #[error("grid geometry: {0}")]
+    Geometry(String),
+    #[error("odometry noise: {0}")]
+    Noise(String),
+    #[error("motion kernel: {0}")]
+    Kernel(String),
+    #[error("likelihood plane: {0}")]
+    Plane(String),
+    #[error("sensor floor must be in (0, 1], got {0}")]
+    Floor(f32),
+    #[error("initial pose: {0}")]
+    InitialPose(String),
+    #[error("odometry is not finite (NaN or infinite)")]
+    NonFiniteOdometry,
+    #[error("belief has {got} cells, the grid needs {want}")]
+    BeliefSize { got: usize, want: usize },
+    #[error("extraction: {0}")]
+    Extract(String),
+    #[error("backend {backend}: {message}")]
+    Backend {
+        backend: &'static str,
+        message: String,
+    },
+}

@@ -1,0 +1,222 @@
+//! The motion update on the CPU, in the paper's dense stacked-kernel form (the reference)
+//! and as shift + separable blur (the fast path). Both scatter the same kernels, so they
+//! agree up to float rounding. x and y are bounded (mass leaving the map is lost); θ is
+//! circular.
+
+use crate::geometry::GridGeometry;
+use crate::odometry::{Kernel1d, MotionStep};
+use rayon::prelude::*;
+
+/// `dst[x] += w · src[x − offset]` for every `x` where both indices are in range.
+#[inline]
+fn axpy_shifted(dst: &mut [f32], src: &[f32], w: f32, offset: isize) {
+    let n = dst.len() as isize;
+    let lo = offset.max(0);
+    let hi = (n + offset).min(n);
+    if lo >= hi {
+        return;
+    }
+    let (lo, hi) = (lo as usize, hi as usize);
+    let s0 = (lo as isize - offset) as usize;
+    let src = &src[s0..s0 + (hi - lo)];
+    for (d, s) in dst[lo..hi].iter_mut().zip(src) {
+        *d += w * s;
+    }
+}
+
+/// Applies one shift + 1-D blur along a row: `dst = Σ_i taps[i] · src[· − shift − (i − r)]`.
+#[inline]
+fn shift_blur_row(dst: &mut [f32], src: &[f32], shift: i32, kernel: &Kernel1d, scale: f32) {
+    dst.fill(0.0);
+    let r = kernel.radius() as isize;
+    for (i, &w) in kernel.taps.iter().enumerate() {
+        axpy_shifted(dst, src, w * scale, shift as isize + i as isize - r);
+    }
+}
+
+/// x then y shift + blur of one θ plane, `plane` and `out` of `nx · ny` cells.
+fn shift_blur_plane(
+    geom: &GridGeometry,
+    src: &[f32],
+    scratch: &mut [f32],
+    out: &mut [f32],
+    c: usize,
+    step: &MotionStep,
+    scale: f32,
+) {
+    let nx = geom.nx;
+    let (sx, kx) = (step.shift_x[c], &step.kernel_x[c]);
+    for (d, s) in scratch.chunks_exact_mut(nx).zip(src.chunks_exact(nx)) {
+        shift_blur_row(d, s, sx, kx, scale);
+    }
+    let (sy, ky) = (step.shift_y[c], &step.kernel_y[c]);
+    out.fill(0.0);
+    let ny = geom.ny as isize;
+    let r = ky.radius() as isize;
+    for (i, &w) in ky.taps.iter().enumerate() {
+        let offset = sy as isize + i as isize - r;
+        // Row y of `out` gains w · row (y − offset) of `scratch`.
+        let lo = offset.max(0);
+        let hi = (ny + offset).min(ny);
+        for y in lo..hi {
+            let ys = (y - offset) as usize;
+            let y = y as usize;
+            let dst_row = &mut out[y * nx..(y + 1) * nx];
+            let src_row = &scratch[ys * nx..(ys + 1) * nx];
+            for (d, s) in dst_row.iter_mut().zip(src_row) {
+                *d += w * s;
+            }
+        }
+    }
+}
+
+/// Fast path: per channel shift + blur in x and y (`vol` → `tmp`), then shift + circular
+/// blur across channels (`tmp` → `vol`). `scale` multiplies every value on the way (a
+/// pending normalisation folded in for free). Work: (k_x + k_y + k_θ) multiply-adds per cell,
+/// against k_θ · K_y · K_x for the dense form.
+pub fn apply_separable(
+    geom: &GridGeometry,
+    step: &MotionStep,
+    vol: &mut [f32],
+    tmp: &mut [f32],
+    scale: f32,
+) {
+    let p = geom.plane_len();
+    assert_eq!(vol.len(), geom.len());
+    assert_eq!(tmp.len(), geom.len());
+    assert_eq!(step.ntheta(), geom.ntheta);
+    tmp.par_chunks_mut(p)
+        .zip(vol.par_chunks(p))
+        .enumerate()
+        .for_each_init(
+            || vec![0.0f32; p],
+            |scratch, (c, (out, src))| shift_blur_plane(geom, src, scratch, out, c, step, scale),
+        );
+    let n = geom.ntheta as isize;
+    let kt = &step.kernel_theta;
+    let r = kt.radius() as isize;
+    let tmp: &[f32] = tmp;
+    vol.par_chunks_mut(p).enumerate().for_each(|(c_out, out)| {
+        out.fill(0.0);
+        for (i, &w) in kt.taps.iter().enumerate() {
+            let c_src =
+                (c_out as isize - step.shift_theta as isize - (i as isize - r)).rem_euclid(n);
+            let src = &tmp[c_src as usize * p..(c_src as usize + 1) * p];
+            for (d, s) in out.iter_mut().zip(src) {
+                *d += w * s;
+            }
+        }
+    });
+}
+
+/// The stacked kernel of the paper: for every source channel c, a 3-D kernel
+/// `K_c[a][b][d]` of size `(2R_θ+1) × (2R_y+1) × (2R_x+1)` that holds the Gaussian
+/// around that channel's shift; all Θ kernels together form the single convolution.
+#[derive(Debug, Clone)]
+pub struct StackedKernel {
+    pub radius_theta: usize,
+    pub radius_y: usize,
+    pub radius_x: usize,
+    /// `[Θ][K_θ][K_y][K_x]`, f64.
+    pub weights: Vec<f64>,
+}
+
+impl StackedKernel {
+    pub fn build(step: &MotionStep) -> Self {
+        let (rt, ry, rx) = step.reach();
+        let (kt, ky, kx) = (2 * rt + 1, 2 * ry + 1, 2 * rx + 1);
+        let n = step.ntheta();
+        let mut weights = vec![0.0f64; n * kt * ky * kx];
+        let tap = |k: &Kernel1d, offset: isize| -> f64 {
+            let i = offset + k.radius() as isize;
+            if i < 0 || i >= k.taps.len() as isize {
+                0.0
+            } else {
+                k.taps[i as usize] as f64
+            }
+        };
+        for c in 0..n {
+            for a in 0..kt {
+                let wt = tap(
+                    &step.kernel_theta,
+                    a as isize - rt as isize - step.shift_theta as isize,
+                );
+                if wt == 0.0 {
+                    continue;
+                }
+                for b in 0..ky {
+                    let wy = tap(
+                        &step.kernel_y[c],
+                        b as isize - ry as isize - step.shift_y[c] as isize,
+                    );
+                    for d in 0..kx {
+                        let wx = tap(
+                            &step.kernel_x[c],
+                            d as isize - rx as isize - step.shift_x[c] as isize,
+                        );
+                        weights[((c * kt + a) * ky + b) * kx + d] = wt * wy * wx;
+                    }
+                }
+            }
+        }
+        Self {
+            radius_theta: rt,
+            radius_y: ry,
+            radius_x: rx,
+            weights,
+        }
+    }
+
+    /// Multiply-adds of one application at this geometry.
+    pub fn ops(&self, geom: &GridGeometry) -> usize {
+        geom.len() * (2 * self.radius_theta + 1) * (2 * self.radius_y + 1) * (2 * self.radius_x + 1)
+    }
+}
+
+/// Reference: the whole motion update as one dense convolution with the stacked kernel,
+/// accumulated in f64. Cost is Θ·X·Y·K_θ·K_y·K_x: use it at small sizes.
+pub fn apply_dense(geom: &GridGeometry, step: &MotionStep, src: &[f32], scale: f32) -> Vec<f32> {
+    assert_eq!(src.len(), geom.len());
+    let k = StackedKernel::build(step);
+    let (rt, ry, rx) = (
+        k.radius_theta as isize,
+        k.radius_y as isize,
+        k.radius_x as isize,
+    );
+    let (kt, ky, kx) = (2 * rt + 1, 2 * ry + 1, 2 * rx + 1);
+    let (n, nx, ny) = (geom.ntheta as isize, geom.nx as isize, geom.ny as isize);
+    let p = geom.plane_len();
+    // Gather form: each output channel sums over every source channel and kernel cell.
+    let out: Vec<f64> = (0..geom.ntheta)
+        .into_par_iter()
+        .flat_map_iter(|c_out| {
+            let mut plane = vec![0.0f64; p];
+            for c_src in 0..n {
+                for a in 0..kt {
+                    if (c_src + a - rt).rem_euclid(n) != c_out as isize {
+                        continue;
+                    }
+                    let kbase = ((c_src * kt + a) * ky * kx) as usize;
+                    for b in 0..ky {
+                        for d in 0..kx {
+                            let w = k.weights[kbase + (b * kx + d) as usize];
+                            if w == 0.0 {
+                                continue;
+                            }
+                            let (oy, ox) = (b - ry, d - rx);
+                            for y in 0.max(oy)..ny.min(ny + oy) {
+                                for x in 0.max(ox)..nx.min(nx + ox) {
+                                    let s = src[(c_src as usize * p)
+                                        + ((y - oy) * nx + (x - ox)) as usize];
+                                    plane[(y * nx + x) as usize] += w * s as f64;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            plane
+        })
+        .collect();
+    out.into_iter().map(|v| (v * scale as f64) as f32).collect()
+}

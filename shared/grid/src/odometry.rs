@@ -1,0 +1,522 @@
+//! Odometry → grid motion: Thrun's decomposition, the variance-form noise model, the
+//! per-channel accumulation of the paper (T_t), and the 1-D kernels both motion forms use.
+
+use crate::GridError;
+use crate::geometry::{GridGeometry, Pose2, wrap_angle};
+use std::f64::consts::{FRAC_PI_2, PI};
+
+/// Below this translation the heading of travel is undefined; δrot1 is taken as 0.
+const STANDSTILL_M: f64 = 1e-9;
+
+/// Odometry between two readings as rotate → translate → rotate (Thrun, *Probabilistic
+/// Robotics*, §5.4). `trans_m` is signed: a reversing vehicle has `trans_m < 0` and a small
+/// `rot1_rad`, instead of a half-turn, a drive and another half-turn.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct OdometryDelta {
+    pub rot1_rad: f64,
+    pub trans_m: f64,
+    pub rot2_rad: f64,
+}
+
+impl OdometryDelta {
+    /// Decomposes the motion from odometry pose `a` to odometry pose `b`.
+    pub fn between(a: &Pose2, b: &Pose2) -> Result<Self, GridError> {
+        if !a.is_finite() || !b.is_finite() {
+            return Err(GridError::NonFiniteOdometry);
+        }
+        Ok(Self::from_relative(&a.between(b)))
+    }
+
+    /// Decomposes a motion given in the frame of the starting pose.
+    pub fn from_relative(rel: &Pose2) -> Self {
+        let dist = rel.x_m.hypot(rel.y_m);
+        if dist < STANDSTILL_M {
+            return Self {
+                rot1_rad: 0.0,
+                trans_m: 0.0,
+                rot2_rad: wrap_angle(rel.yaw_rad),
+            };
+        }
+        let mut rot1 = rel.y_m.atan2(rel.x_m);
+        let mut trans = dist;
+        if rot1.abs() > FRAC_PI_2 {
+            // Driving backwards: face the other way and translate negatively.
+            rot1 = wrap_angle(rot1 + PI);
+            trans = -dist;
+        }
+        Self {
+            rot1_rad: rot1,
+            trans_m: trans,
+            rot2_rad: wrap_angle(rel.yaw_rad - rot1),
+        }
+    }
+
+    /// The motion in the starting pose's frame.
+    pub fn to_relative(&self) -> Pose2 {
+        Pose2 {
+            x_m: self.trans_m * self.rot1_rad.cos(),
+            y_m: self.trans_m * self.rot1_rad.sin(),
+            yaw_rad: wrap_angle(self.rot1_rad + self.rot2_rad),
+        }
+    }
+
+    pub fn is_finite(&self) -> bool {
+        self.rot1_rad.is_finite() && self.trans_m.is_finite() && self.rot2_rad.is_finite()
+    }
+}
+
+/// Odometry noise, variance form (Thrun Table 5.6; nav2's `alpha1..alpha4`).
+///
+/// var(δrot1) = α1·δrot1² + α2·δtrans², var(δtrans) = α3·δtrans² + α4·(δrot1² + δrot2²),
+/// var(δrot2) = α1·δrot2² + α2·δtrans².
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotionNoise {
+    pub alpha1: f64,
+    pub alpha2: f64,
+    pub alpha3: f64,
+    pub alpha4: f64,
+}
+
+impl Default for MotionNoise {
+    fn default() -> Self {
+        Self {
+            alpha1: 0.2,
+            alpha2: 0.2,
+            alpha3: 0.2,
+            alpha4: 0.2,
+        }
+    }
+}
+
+impl MotionNoise {
+    pub fn validate(&self) -> Result<(), GridError> {
+        for (name, a) in [
+            ("alpha1", self.alpha1),
+            ("alpha2", self.alpha2),
+            ("alpha3", self.alpha3),
+            ("alpha4", self.alpha4),
+        ] {
+            if !(a.is_finite() && a >= 0.0) {
+                return Err(GridError::Noise(format!(
+                    "{name} must be finite and ≥ 0, got {a}"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// (var δrot1 [rad²], var δtrans [m²], var δrot2 [rad²]).
+    pub fn variances(&self, d: &OdometryDelta) -> (f64, f64, f64) {
+        let r1 = d.rot1_rad * d.rot1_rad;
+        let t = d.trans_m * d.trans_m;
+        let r2 = d.rot2_rad * d.rot2_rad;
+        (
+            self.alpha1 * r1 + self.alpha2 * t,
+            self.alpha3 * t + self.alpha4 * (r1 + r2),
+            self.alpha1 * r2 + self.alpha2 * t,
+        )
+    }
+}
+
+/// Largest kernel sizes (odd, in cells/channels) the motion update may use, as the paper's
+/// `K_θ × K_y × K_x`. A Gaussian wider than this is truncated and renormalised.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KernelLimits {
+    pub theta: usize,
+    pub y: usize,
+    pub x: usize,
+}
+
+impl Default for KernelLimits {
+    fn default() -> Self {
+        Self {
+            theta: 15,
+            y: 21,
+            x: 21,
+        }
+    }
+}
+
+impl KernelLimits {
+    pub fn validate(&self, geom: &GridGeometry) -> Result<(), GridError> {
+        for (name, k) in [("theta", self.theta), ("y", self.y), ("x", self.x)] {
+            if k % 2 == 0 || k == 0 {
+                return Err(GridError::Kernel(format!(
+                    "kernel size {name} must be odd, got {k}"
+                )));
+            }
+        }
+        if self.theta > geom.ntheta {
+            return Err(GridError::Kernel(format!(
+                "kernel size theta ({}) exceeds the number of channels ({})",
+                self.theta, geom.ntheta
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// A normalised, centred, odd-length 1-D kernel: `taps[r + k]` is the weight of offset `k`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Kernel1d {
+    pub taps: Vec<f32>,
+}
+
+impl Kernel1d {
+    pub fn identity() -> Self {
+        Self { taps: vec![1.0] }
+    }
+
+    pub fn radius(&self) -> usize {
+        self.taps.len() / 2
+    }
+
+    /// A discrete Gaussian of standard deviation `sigma` (in cells) whose variance is
+    /// `sigma²`, truncated to `max_radius`.
+    ///
+    /// Sampling the density at integers underestimates the variance for σ < 0.8 (σ = 0.5
+    /// gives 0.21 instead of 0.25), which would make small motions too confident; there
+    /// the three-tap kernel `[σ²/2, 1 − σ², σ²/2]` has exactly the right variance.
+    pub fn gaussian(sigma: f64, max_radius: usize) -> Self {
+        if !(sigma.is_finite() && sigma > 1e-6) || max_radius == 0 {
+            return Self::identity();
+        }
+        if sigma < 0.8 {
+            let w = sigma * sigma / 2.0;
+            return Self {
+                taps: vec![w as f32, (1.0 - 2.0 * w) as f32, w as f32],
+            };
+        }
+        let radius = ((4.0 * sigma).ceil() as usize).clamp(1, max_radius);
+        let inv = -0.5 / (sigma * sigma);
+        let raw: Vec<f64> = (0..=2 * radius)
+            .map(|i| ((i as f64 - radius as f64).powi(2) * inv).exp())
+            .collect();
+        let sum: f64 = raw.iter().sum();
+        Self {
+            taps: raw.iter().map(|w| (w / sum) as f32).collect(),
+        }
+    }
+
+    /// Variance of the kernel in cells².
+    pub fn variance(&self) -> f64 {
+        let r = self.radius() as f64;
+        self.taps
+            .iter()
+            .enumerate()
+            .map(|(i, &w)| w as f64 * (i as f64 - r).powi(2))
+            .sum()
+    }
+
+    /// Scales every tap (used to fold a pending normalisation into a pass).
+    pub fn scaled(&self, s: f32) -> Self {
+        Self {
+            taps: self.taps.iter().map(|w| w * s).collect(),
+        }
+    }
+}
+
+/// One application of motion to the volume: whole-cell shifts and blur kernels.
+///
+/// Mass in source channel `c` at cell `(ix, iy)` moves to `(ix + shift_x[c], iy +
+/// shift_y[c])`, blurred by `kernel_x[c] ⊗ kernel_y[c]`, then to channel `c + shift_theta`
+/// (circular), blurred by `kernel_theta`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MotionStep {
+    pub shift_x: Vec<i32>,
+    pub shift_y: Vec<i32>,
+    pub shift_theta: i32,
+    pub kernel_x: Vec<Kernel1d>,
+    pub kernel_y: Vec<Kernel1d>,
+    pub kernel_theta: Kernel1d,
+}
+
+impl MotionStep {
+    /// No motion, no diffusion.
+    pub fn identity(ntheta: usize) -> Self {
+        Self {
+            shift_x: vec![0; ntheta],
+            shift_y: vec![0; ntheta],
+            shift_theta: 0,
+            kernel_x: vec![Kernel1d::identity(); ntheta],
+            kernel_y: vec![Kernel1d::identity(); ntheta],
+            kernel_theta: Kernel1d::identity(),
+        }
+    }
+
+    pub fn ntheta(&self) -> usize {
+        self.shift_x.len()
+    }
+
+    /// True when applying this step would leave the volume unchanged.
+    pub fn is_identity(&self) -> bool {
+        self.shift_theta == 0
+            && self.kernel_theta.taps.len() == 1
+            && self.shift_x.iter().all(|&s| s == 0)
+            && self.shift_y.iter().all(|&s| s == 0)
+            && self.kernel_x.iter().all(|k| k.taps.len() == 1)
+            && self.kernel_y.iter().all(|k| k.taps.len() == 1)
+    }
+
+    /// Largest per-axis extent `|shift| + radius` over the channels: (θ, y, x).
+    pub fn reach(&self) -> (usize, usize, usize) {
+        let ry = (0..self.ntheta())
+            .map(|c| self.shift_y[c].unsigned_abs() as usize + self.kernel_y[c].radius())
+            .max()
+            .unwrap_or(0);
+        let rx = (0..self.ntheta())
+            .map(|c| self.shift_x[c].unsigned_abs() as usize + self.kernel_x[c].radius())
+            .max()
+            .unwrap_or(0);
+        (
+            self.shift_theta.unsigned_abs() as usize + self.kernel_theta.radius(),
+            ry,
+            rx,
+        )
+    }
+}
+
+/// The paper's accumulator T: per channel, the rotated motion in cells (and the common
+/// rotation in channels) summed over time; only whole cells are applied and the remainder
+/// carries over, so motions shorter than a cell are not lost.
+///
+/// The whole part is taken by rounding to the nearest integer, leaving a remainder in
+/// [-½, ½). The paper's floor leaves [0, 1), which biases the belief by half a cell
+/// towards −x/−y whatever the direction of travel; rounding has no bias.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MotionAccumulator {
+    rem_x: Vec<f64>,
+    rem_y: Vec<f64>,
+    rem_theta: f64,
+}
+
+impl MotionAccumulator {
+    pub fn new(ntheta: usize) -> Self {
+        Self {
+            rem_x: vec![0.0; ntheta],
+            rem_y: vec![0.0; ntheta],
+            rem_theta: 0.0,
+        }
+    }
+
+    pub fn reset(&mut self) {
+        self.rem_x.iter_mut().for_each(|r| *r = 0.0);
+        self.rem_y.iter_mut().for_each(|r| *r = 0.0);
+        self.rem_theta = 0.0;
+    }
+
+    /// The carried-over remainders `(x[c], y[c], θ)` in cells and channels.
+    pub fn remainders(&self) -> (&[f64], &[f64], f64) {
+        (&self.rem_x, &self.rem_y, self.rem_theta)
+    }
+
+    /// Adds `delta` and returns the whole-cell step to apply now, with its diffusion.
+    ///
+    /// Per channel c with heading θ_c, the vehicle rotates by δrot1 and translates by
+    /// δtrans along φ = θ_c + δrot1 (the paper's `R_c S_t`). The noise of the
+    /// decomposition becomes an along-track variance var(δtrans) and a cross-track one
+    /// δtrans²·var(δrot1), rotated by φ; the kernel is axis-aligned (the paper's product
+    /// of 1-D Gaussians), so it keeps the diagonal of that covariance.
+    pub fn step(
+        &mut self,
+        geom: &GridGeometry,
+        noise: &MotionNoise,
+        limits: &KernelLimits,
+        delta: &OdometryDelta,
+    ) -> MotionStep {
+        let n = geom.ntheta;
+        debug_assert_eq!(self.rem_x.len(), n);
+        let (var_rot1, var_trans, var_rot2) = noise.variances(delta);
+        let var_along = var_trans;
+        let var_cross = delta.trans_m * delta.trans_m * var_rot1;
+        let inv_cell2 = 1.0 / (geom.cell_m * geom.cell_m);
+        let mut step = MotionStep::identity(n);
+        for c in 0..n {
+            let phi = geom.theta_rad(c) + delta.rot1_rad;
+            let (s, co) = phi.sin_cos();
+            let tx = self.rem_x[c] + delta.trans_m * co / geom.cell_m;
+            let ty = self.rem_y[c] + delta.trans_m * s / geom.cell_m;
+            let wx = tx.round();
+            let wy = ty.round();
+            self.rem_x[c] = tx - wx;
+            self.rem_y[c] = ty - wy;
+            step.shift_x[c] = wx as i32;
+            step.shift_y[c] = wy as i32;
+            let vx = (var_along * co * co + var_cross * s * s) * inv_cell2;
+            let vy = (var_along * s * s + var_cross * co * co) * inv_cell2;
+            step.kernel_x[c] = Kernel1d::gaussian(vx.sqrt(), limits.x / 2);
+            step.kernel_y[c] = Kernel1d::gaussian(vy.sqrt(), limits.y / 2);
+        }
+        let r_theta = geom.theta_step_rad();
+        let t = self.rem_theta + (delta.rot1_rad + delta.rot2_rad) / r_theta;
+        let w = t.round();
+        self.rem_theta = t - w;
+        step.shift_theta = w as i32;
+        step.kernel_theta =
+            Kernel1d::gaussian((var_rot1 + var_rot2).sqrt() / r_theta, limits.theta / 2);
+        step
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn geom() -> GridGeometry {
+        GridGeometry::new(0.0, 0.0, 0.5, 32, 32, 8).unwrap()
+    }
+
+    #[test]
+    fn standing_still_is_zero() {
+        let p = Pose2::new(3.0, 4.0, 1.0);
+        let d = OdometryDelta::between(&p, &p).unwrap();
+        assert_eq!(d, OdometryDelta::default());
+    }
+
+    #[test]
+    fn pure_rotation_goes_to_rot2() {
+        let d =
+            OdometryDelta::between(&Pose2::new(1.0, 1.0, 0.2), &Pose2::new(1.0, 1.0, 1.2)).unwrap();
+        assert_eq!(d.trans_m, 0.0);
+        assert_eq!(d.rot1_rad, 0.0);
+        assert!((d.rot2_rad - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn reversing_is_negative_translation() {
+        // Heading +x, moving to −x: a reverse, not a U-turn.
+        let d = OdometryDelta::between(&Pose2::new(0.0, 0.0, 0.0), &Pose2::new(-2.0, 0.0, 0.0))
+            .unwrap();
+        assert!((d.trans_m + 2.0).abs() < 1e-12);
+        assert!(d.rot1_rad.abs() < 1e-12 && d.rot2_rad.abs() < 1e-12);
+        // Reversing while turning.
+        let a = Pose2::new(1.0, 2.0, 0.5);
+        let rel = Pose2::new(-1.0, -0.2, 0.3);
+        let d = OdometryDelta::from_relative(&rel);
+        assert!(d.trans_m < 0.0 && d.rot1_rad.abs() < FRAC_PI_2);
+        let b = a.compose(&d.to_relative());
+        let b_true = a.compose(&rel);
+        assert!((b.x_m - b_true.x_m).abs() < 1e-12 && (b.y_m - b_true.y_m).abs() < 1e-12);
+        assert!(wrap_angle(b.yaw_rad - b_true.yaw_rad).abs() < 1e-12);
+    }
+
+    #[test]
+    fn nan_odometry_is_an_error() {
+        let r = OdometryDelta::between(&Pose2::new(f64::NAN, 0.0, 0.0), &Pose2::default());
+        assert!(matches!(r, Err(GridError::NonFiniteOdometry)));
+    }
+
+    #[test]
+    fn gaussian_kernel_has_requested_variance() {
+        for sigma in [0.05, 0.3, 0.5, 0.79, 0.8, 1.0, 2.0, 3.3] {
+            let k = Kernel1d::gaussian(sigma, 20);
+            let sum: f64 = k.taps.iter().map(|&w| w as f64).sum();
+            assert!((sum - 1.0).abs() < 1e-6);
+            let v = k.variance();
+            assert!(
+                (v - sigma * sigma).abs() < 0.01 * sigma * sigma + 1e-6,
+                "σ={sigma}: {v}"
+            );
+        }
+        assert_eq!(Kernel1d::gaussian(5.0, 2).taps.len(), 5);
+        assert_eq!(Kernel1d::gaussian(0.0, 5), Kernel1d::identity());
+    }
+
+    #[test]
+    fn sub_cell_motion_accumulates() {
+        let g = geom();
+        let noise = MotionNoise {
+            alpha1: 0.0,
+            alpha2: 0.0,
+            alpha3: 0.0,
+            alpha4: 0.0,
+        };
+        let mut acc = MotionAccumulator::new(g.ntheta);
+        let d = OdometryDelta {
+            rot1_rad: 0.0,
+            trans_m: 0.1,
+            rot2_rad: 0.0,
+        }; // 0.2 cells
+        let mut total = 0;
+        for _ in 0..50 {
+            total += acc.step(&g, &noise, &KernelLimits::default(), &d).shift_x[0];
+        }
+        // 50 × 0.2 cells = 10 cells in channel 0 (heading +x), none lost.
+        assert_eq!(total, 10);
+        assert!(acc.remainders().0[0].abs() < 1e-9);
+    }
+
+    #[test]
+    fn channels_move_along_their_heading() {
+        let g = geom();
+        let noise = MotionNoise {
+            alpha1: 0.0,
+            alpha2: 0.0,
+            alpha3: 0.0,
+            alpha4: 0.0,
+        };
+        let mut acc = MotionAccumulator::new(g.ntheta);
+        let d = OdometryDelta {
+            rot1_rad: 0.0,
+            trans_m: 2.0,
+            rot2_rad: 0.0,
+        }; // 4 cells
+        let s = acc.step(&g, &noise, &KernelLimits::default(), &d);
+        assert_eq!((s.shift_x[0], s.shift_y[0]), (4, 0));
+        assert_eq!((s.shift_x[2], s.shift_y[2]), (0, 4));
+        assert_eq!((s.shift_x[4], s.shift_y[4]), (-4, 0));
+        assert_eq!((s.shift_x[6], s.shift_y[6]), (0, -4));
+        assert_eq!((s.shift_x[1], s.shift_y[1]), (3, 3));
+        assert_eq!(s.shift_theta, 0);
+        assert!(s.is_identity() == false);
+    }
+
+    #[test]
+    fn rotation_shifts_channels_with_remainder() {
+        let g = geom(); // r_θ = 45°
+        let noise = MotionNoise {
+            alpha1: 0.0,
+            alpha2: 0.0,
+            alpha3: 0.0,
+            alpha4: 0.0,
+        };
+        let mut acc = MotionAccumulator::new(g.ntheta);
+        let d = OdometryDelta {
+            rot1_rad: 0.0,
+            trans_m: 0.0,
+            rot2_rad: 30f64.to_radians(),
+        };
+        let shifts: Vec<i32> = (0..3)
+            .map(|_| {
+                acc.step(&g, &noise, &KernelLimits::default(), &d)
+                    .shift_theta
+            })
+            .collect();
+        // 30°, 60°, 90° accumulated → 0.67, 1.33, 2 channels → applied 1, 0, 1.
+        assert_eq!(shifts, vec![1, 0, 1]);
+        assert!(acc.remainders().2.abs() < 1e-9);
+    }
+
+    #[test]
+    fn noise_follows_direction_of_travel() {
+        let g = geom();
+        let noise = MotionNoise {
+            alpha1: 0.0,
+            alpha2: 0.0,
+            alpha3: 0.5,
+            alpha4: 0.0,
+        };
+        let mut acc = MotionAccumulator::new(g.ntheta);
+        let d = OdometryDelta {
+            rot1_rad: 0.0,
+            trans_m: 2.0,
+            rot2_rad: 0.0,
+        };
+        let s = acc.step(&g, &noise, &KernelLimits::default(), &d);
+        // Along-track variance only: channel 0 blurs in x, channel 2 in y.
+        let expect = 0.5 * 4.0 / (0.5 * 0.5);
+        assert!((s.kernel_x[0].variance() - expect).abs() < 0.02 * expect);
+        assert_eq!(s.kernel_y[0], Kernel1d::identity());
+        assert!((s.kernel_y[2].variance() - expect).abs() < 0.02 * expect);
+    }
+}

@@ -1,0 +1,187 @@
+//! The sensor update's input: a likelihood plane P(z | x, y) over some region of the map,
+//! resampled onto the grid's X × Y cells.
+
+use crate::GridError;
+use crate::geometry::GridGeometry;
+
+/// A borrowed M × M (or any W × H) likelihood plane, row-major, row 0 at `origin_y_m`.
+#[derive(Debug, Clone, Copy)]
+pub struct PlaneView<'a> {
+    pub width: usize,
+    pub height: usize,
+    pub origin_x_m: f64,
+    pub origin_y_m: f64,
+    pub cell_m: f64,
+    pub data: &'a [f32],
+}
+
+impl<'a> PlaneView<'a> {
+    /// A plane that covers exactly the map extent of `geom`, whatever its resolution.
+    pub fn covering(geom: &GridGeometry, width: usize, height: usize, data: &'a [f32]) -> Self {
+        let (w_m, _) = geom.extent_m();
+        Self {
+            width,
+            height,
+            origin_x_m: geom.origin_x_m,
+            origin_y_m: geom.origin_y_m,
+            cell_m: w_m / width.max(1) as f64,
+            data,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), GridError> {
+        if self.width == 0 || self.height == 0 {
+            return Err(GridError::Plane(format!(
+                "empty plane {} × {}",
+                self.width, self.height
+            )));
+        }
+        if self.data.len() != self.width * self.height {
+            return Err(GridError::Plane(format!(
+                "plane header says {} × {} = {} values, payload has {}",
+                self.width,
+                self.height,
+                self.width * self.height,
+                self.data.len()
+            )));
+        }
+        if !(self.cell_m.is_finite() && self.cell_m > 0.0) {
+            return Err(GridError::Plane(format!(
+                "plane cell_m must be > 0, got {}",
+                self.cell_m
+            )));
+        }
+        if !(self.origin_x_m.is_finite() && self.origin_y_m.is_finite()) {
+            return Err(GridError::Plane("plane origin must be finite".into()));
+        }
+        Ok(())
+    }
+}
+
+/// What resampling found in a plane.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ResampleStats {
+    /// Plane values that were NaN, infinite or negative (treated as the floor).
+    pub invalid_values: usize,
+    /// Grid cells outside the plane (given the floor: nothing was seen there).
+    pub cells_outside: usize,
+}
+
+/// Resamples `plane` bilinearly at every grid cell centre, then floors it:
+/// `out[iy·X + ix] = max(P(centre), floor)`. Cells whose centre lies outside the plane get
+/// `floor`. Invalid plane values count as `floor` so one bad pixel cannot zero the belief.
+pub fn resample(
+    plane: &PlaneView<'_>,
+    geom: &GridGeometry,
+    floor: f32,
+    out: &mut [f32],
+) -> Result<ResampleStats, GridError> {
+    plane.validate()?;
+    assert_eq!(out.len(), geom.plane_len());
+    let mut stats = ResampleStats {
+        invalid_values: plane
+            .data
+            .iter()
+            .filter(|v| !(v.is_finite() && **v >= 0.0))
+            .count(),
+        cells_outside: 0,
+    };
+    let at = |ix: usize, iy: usize| -> f32 {
+        let v = plane.data[iy * plane.width + ix];
+        if v.is_finite() && v >= 0.0 { v } else { floor }
+    };
+    let (w, h) = (plane.width as f64, plane.height as f64);
+    // Plane coordinate of each grid column / row, with cell centres on integers.
+    let us: Vec<f64> = (0..geom.nx)
+        .map(|ix| (geom.cell_centre_x_m(ix as f64) - plane.origin_x_m) / plane.cell_m - 0.5)
+        .collect();
+    for iy in 0..geom.ny {
+        let v = (geom.cell_centre_y_m(iy as f64) - plane.origin_y_m) / plane.cell_m - 0.5;
+        let row = &mut out[iy * geom.nx..(iy + 1) * geom.nx];
+        if v < -0.5 || v > h - 0.5 {
+            row.fill(floor);
+            stats.cells_outside += geom.nx;
+            continue;
+        }
+        let v = v.clamp(0.0, h - 1.0);
+        let y0 = v.floor() as usize;
+        let y1 = (y0 + 1).min(plane.height - 1);
+        let fy = (v - y0 as f64) as f32;
+        for (ix, o) in row.iter_mut().enumerate() {
+            let u = us[ix];
+            if u < -0.5 || u > w - 0.5 {
+                *o = floor;
+                stats.cells_outside += 1;
+                continue;
+            }
+            let u = u.clamp(0.0, w - 1.0);
+            let x0 = u.floor() as usize;
+            let x1 = (x0 + 1).min(plane.width - 1);
+            let fx = (u - x0 as f64) as f32;
+            let top = at(x0, y0) * (1.0 - fx) + at(x1, y0) * fx;
+            let bottom = at(x0, y1) * (1.0 - fx) + at(x1, y1) * fx;
+            *o = (top * (1.0 - fy) + bottom * fy).max(floor);
+        }
+    }
+    Ok(stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn same_resolution_is_identity_above_floor() {
+        let g = GridGeometry::new(-2.0, 3.0, 0.5, 6, 4, 8).unwrap();
+        let data: Vec<f32> = (0..24).map(|i| i as f32 / 24.0).collect();
+        let plane = PlaneView::covering(&g, 6, 4, &data);
+        let mut out = vec![0.0; 24];
+        let s = resample(&plane, &g, 0.1, &mut out).unwrap();
+        assert_eq!(s, ResampleStats::default());
+        for (o, d) in out.iter().zip(&data) {
+            assert!((o - d.max(0.1)).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn coarse_plane_is_interpolated_map_aligned() {
+        // 2 × 2 plane over a 4 × 4 grid: a linear ramp in x stays linear between centres.
+        let g = GridGeometry::new(0.0, 0.0, 1.0, 4, 4, 8).unwrap();
+        let data = [0.0, 1.0, 0.0, 1.0];
+        let plane = PlaneView::covering(&g, 2, 2, &data);
+        let mut out = vec![0.0; 16];
+        resample(&plane, &g, 0.0, &mut out).unwrap();
+        // Plane centres at x = 1 and 3 m; grid centres at 0.5, 1.5, 2.5, 3.5 m.
+        let row: Vec<f32> = out[..4].to_vec();
+        assert_eq!(row, vec![0.0, 0.25, 0.75, 1.0]);
+    }
+
+    #[test]
+    fn outside_and_invalid_get_floor() {
+        let g = GridGeometry::new(0.0, 0.0, 1.0, 4, 1, 8).unwrap();
+        let data = [f32::NAN, 0.5];
+        let plane = PlaneView {
+            width: 2,
+            height: 1,
+            origin_x_m: 0.0,
+            origin_y_m: 0.0,
+            cell_m: 1.0,
+            data: &data,
+        };
+        let mut out = vec![0.0; 4];
+        let s = resample(&plane, &g, 0.2, &mut out).unwrap();
+        assert_eq!(s.invalid_values, 1);
+        assert_eq!(s.cells_outside, 2);
+        assert_eq!(out, vec![0.2, 0.5, 0.2, 0.2]);
+    }
+
+    #[test]
+    fn wrong_payload_size_is_an_error() {
+        let g = GridGeometry::new(0.0, 0.0, 1.0, 4, 4, 8).unwrap();
+        let data = [0.0; 3];
+        let plane = PlaneView::covering(&g, 2, 2, &data);
+        let mut out = vec![0.0; 16];
+        let e = resample(&plane, &g, 0.0, &mut out).unwrap_err();
+        assert!(e.to_string().contains("payload has 3"), "{e}");
+    }
+}

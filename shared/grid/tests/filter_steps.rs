@@ -1,0 +1,341 @@
+//! Each step of the filter on its own, on the CPU backend.
+
+use dmloc_grid::motion::{apply_dense, apply_separable};
+use dmloc_grid::*;
+
+fn geom(nx: usize, ny: usize, nt: usize, cell_m: f64) -> GridGeometry {
+    GridGeometry::new(-5.0, 2.0, cell_m, nx, ny, nt).unwrap()
+}
+
+fn no_noise() -> MotionNoise {
+    MotionNoise {
+        alpha1: 0.0,
+        alpha2: 0.0,
+        alpha3: 0.0,
+        alpha4: 0.0,
+    }
+}
+
+fn params(g: GridGeometry) -> FilterParams {
+    FilterParams {
+        geometry: g,
+        noise: MotionNoise::default(),
+        kernel: KernelLimits {
+            theta: 7,
+            y: 15,
+            x: 15,
+        },
+        sensor_floor: 0.05,
+        extract: ExtractParams::default(),
+    }
+}
+
+fn delta_volume(g: &GridGeometry, c: usize, iy: usize, ix: usize) -> Vec<f32> {
+    let mut v = vec![0.0; g.len()];
+    v[g.index(c, iy, ix)] = 1.0;
+    v
+}
+
+#[test]
+fn pure_shift_moves_a_delta_exactly() {
+    let g = geom(32, 32, 8, 0.5);
+    let mut acc = MotionAccumulator::new(g.ntheta);
+    // 2.0 m forward: 4 cells along each channel's heading.
+    let step = acc.step(
+        &g,
+        &no_noise(),
+        &KernelLimits::default(),
+        &OdometryDelta {
+            rot1_rad: 0.0,
+            trans_m: 2.0,
+            rot2_rad: 0.0,
+        },
+    );
+    for (c, (dx, dy)) in [
+        (0usize, (4i32, 0i32)),
+        (2, (0, 4)),
+        (4, (-4, 0)),
+        (6, (0, -4)),
+        (1, (3, 3)),
+    ] {
+        let mut vol = delta_volume(&g, c, 16, 16);
+        let mut tmp = vec![0.0; g.len()];
+        apply_separable(&g, &step, &mut vol, &mut tmp, 1.0);
+        let want = g.index(c, (16 + dy) as usize, (16 + dx) as usize);
+        assert_eq!(vol[want], 1.0, "channel {c}");
+        assert_eq!(vol.iter().filter(|&&v| v != 0.0).count(), 1);
+    }
+}
+
+#[test]
+fn theta_wraps_around() {
+    let g = geom(8, 8, 8, 0.5);
+    let mut acc = MotionAccumulator::new(g.ntheta);
+    // +90° = +2 channels: channel 7 lands in channel 1.
+    let step = acc.step(
+        &g,
+        &no_noise(),
+        &KernelLimits::default(),
+        &OdometryDelta {
+            rot1_rad: 0.0,
+            trans_m: 0.0,
+            rot2_rad: std::f64::consts::FRAC_PI_2,
+        },
+    );
+    assert_eq!(step.shift_theta, 2);
+    let mut vol = delta_volume(&g, 7, 3, 4);
+    let mut tmp = vec![0.0; g.len()];
+    apply_separable(&g, &step, &mut vol, &mut tmp, 1.0);
+    assert_eq!(vol[g.index(1, 3, 4)], 1.0);
+    // And backwards: −135° from channel 1 → channel 6.
+    let step = acc.step(
+        &g,
+        &no_noise(),
+        &KernelLimits::default(),
+        &OdometryDelta {
+            rot1_rad: 0.0,
+            trans_m: 0.0,
+            rot2_rad: -3.0 * std::f64::consts::FRAC_PI_4,
+        },
+    );
+    apply_separable(&g, &step, &mut vol, &mut tmp, 1.0);
+    assert_eq!(vol[g.index(6, 3, 4)], 1.0);
+    // The dense form wraps the same way.
+    let dense = apply_dense(&g, &step, &delta_volume(&g, 1, 3, 4), 1.0);
+    assert_eq!(dense[g.index(6, 3, 4)], 1.0);
+}
+
+#[test]
+fn mass_is_conserved_away_from_borders() {
+    let g = geom(64, 64, 16, 0.25);
+    let mut f = MarkovFilter::new(params(g), Box::new(CpuBackend::new(g).unwrap())).unwrap();
+    let centre = Pose2::new(g.cell_centre_x_m(32.0), g.cell_centre_y_m(32.0), 0.3);
+    f.init_gaussian(centre, [[0.2, 0.0, 0.0], [0.0, 0.2, 0.0], [0.0, 0.0, 0.1]])
+        .unwrap();
+    let before: f64 = f.belief().unwrap().iter().map(|&v| v as f64).sum();
+    for k in 0..10 {
+        f.predict(&OdometryDelta {
+            rot1_rad: 0.05,
+            trans_m: 0.3 * (k % 3) as f64 - 0.2,
+            rot2_rad: -0.1,
+        })
+        .unwrap();
+        f.apply_motion().unwrap();
+    }
+    // `belief()` normalises, so check the raw backend mass through an unnormalised motion.
+    let vol = f.belief().unwrap();
+    let after: f64 = vol.iter().map(|&v| v as f64).sum();
+    assert!((before - 1.0).abs() < 1e-5 && (after - 1.0).abs() < 1e-5);
+    // Mass conservation of the motion itself (no renormalisation): a pass over the volume.
+    let mut acc = MotionAccumulator::new(g.ntheta);
+    let step = acc.step(
+        &g,
+        &MotionNoise::default(),
+        &KernelLimits::default(),
+        &OdometryDelta {
+            rot1_rad: 0.2,
+            trans_m: 1.5,
+            rot2_rad: 0.4,
+        },
+    );
+    let mut v = vol.clone();
+    let mut tmp = vec![0.0; g.len()];
+    apply_separable(&g, &step, &mut v, &mut tmp, 1.0);
+    let moved: f64 = v.iter().map(|&x| x as f64).sum();
+    assert!((moved - 1.0).abs() < 1e-5, "mass after motion {moved}");
+}
+
+#[test]
+fn mass_leaves_through_the_border() {
+    let g = geom(16, 16, 8, 0.5);
+    let mut acc = MotionAccumulator::new(g.ntheta);
+    let step = acc.step(
+        &g,
+        &no_noise(),
+        &KernelLimits::default(),
+        &OdometryDelta {
+            rot1_rad: 0.0,
+            trans_m: 1.0,
+            rot2_rad: 0.0,
+        },
+    );
+    let mut vol = delta_volume(&g, 0, 5, 15);
+    let mut tmp = vec![0.0; g.len()];
+    apply_separable(&g, &step, &mut vol, &mut tmp, 1.0);
+    assert!(vol.iter().all(|&v| v == 0.0));
+}
+
+#[test]
+fn a_blobs_pose_is_its_centre() {
+    let g = geom(80, 60, 36, 0.25);
+    let mut f = MarkovFilter::new(params(g), Box::new(CpuBackend::new(g).unwrap())).unwrap();
+    for (x, y, yaw) in [
+        (1.13, 7.31, 0.4),
+        (4.0, 9.9, -2.9),
+        (-1.7, 12.2, 3.1),
+        (9.0, 4.0, 1.0),
+    ] {
+        f.init_gaussian(
+            Pose2::new(x, y, yaw),
+            [[0.3, 0.05, 0.0], [0.05, 0.2, 0.0], [0.0, 0.0, 0.05]],
+        )
+        .unwrap();
+        let e = f.extract().unwrap();
+        assert!(
+            (e.pose_in_map.x_m - x).abs() < 0.5 * g.cell_m,
+            "x {} vs {x}",
+            e.pose_in_map.x_m
+        );
+        assert!(
+            (e.pose_in_map.y_m - y).abs() < 0.5 * g.cell_m,
+            "y {} vs {y}",
+            e.pose_in_map.y_m
+        );
+        let half_bin = 0.5 * g.theta_step_rad();
+        assert!(
+            wrap_angle(e.pose_in_map.yaw_rad - yaw).abs() < half_bin,
+            "yaw {}",
+            e.pose_in_map.yaw_rad
+        );
+        assert_eq!(e.status, PoseStatus::Ok);
+    }
+}
+
+#[test]
+fn covariance_of_a_known_gaussian_within_ten_percent() {
+    let g = geom(120, 120, 72, 0.1);
+    let mut p = params(g);
+    p.extract.fit_radius_m = 5.0;
+    let mut f = MarkovFilter::new(p, Box::new(CpuBackend::new(g).unwrap())).unwrap();
+    let cov = [[0.64, 0.2, 0.05], [0.2, 0.36, -0.03], [0.05, -0.03, 0.09]];
+    f.init_gaussian(Pose2::new(1.0, 8.0, 2.0), cov).unwrap();
+    let e = f.extract().unwrap();
+    for i in 0..3 {
+        let rel = (e.covariance[i][i] - cov[i][i]).abs() / cov[i][i];
+        assert!(
+            rel < 0.10,
+            "var[{i}] {} vs {}",
+            e.covariance[i][i],
+            cov[i][i]
+        );
+    }
+    // Off-diagonals: within 10 % of the geometric mean of the variances they couple.
+    for (i, j) in [(0, 1), (0, 2), (1, 2)] {
+        let scale = (cov[i][i] * cov[j][j]).sqrt();
+        assert!(
+            (e.covariance[i][j] - cov[i][j]).abs() < 0.1 * scale,
+            "cov[{i}][{j}] {}",
+            e.covariance[i][j]
+        );
+    }
+}
+
+#[test]
+fn status_tells_sure_ambiguous_and_lost() {
+    let g = geom(80, 80, 16, 0.25);
+    let mut f = MarkovFilter::new(params(g), Box::new(CpuBackend::new(g).unwrap())).unwrap();
+    let e = f.extract().unwrap();
+    assert_eq!(e.status, PoseStatus::Lost);
+    assert!(
+        (e.entropy_nats - (g.len() as f64).ln()).abs() < 1e-3,
+        "uniform entropy {}",
+        e.entropy_nats
+    );
+
+    // Two equal blobs 10 m apart: ambiguous, both reported as modes.
+    let sharp = [[0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1]];
+    let a = dmloc_grid::filter::gaussian_volume(&g, Pose2::new(-1.0, 7.0, 0.0), sharp).unwrap();
+    let b = dmloc_grid::filter::gaussian_volume(&g, Pose2::new(9.0, 17.0, 1.5), sharp).unwrap();
+    let both: Vec<f32> = a.iter().zip(&b).map(|(x, y)| x + y).collect();
+    let mut backend = CpuBackend::new(g).unwrap();
+    backend.load(&both).unwrap();
+    let e = backend.extract(&ExtractParams::default()).unwrap();
+    assert_eq!(e.status, PoseStatus::Ambiguous);
+    assert!(e.modes.len() >= 2);
+    assert!((e.modes[0].mass - 0.5).abs() < 0.05 && (e.modes[1].mass - 0.5).abs() < 0.05);
+
+    // One blob: ok, and the entropy is far below uniform.
+    backend.load(&a).unwrap();
+    let e = backend.extract(&ExtractParams::default()).unwrap();
+    assert_eq!(e.status, PoseStatus::Ok);
+    assert!(e.modes[0].mass > 0.95);
+}
+
+#[test]
+fn correction_pulls_the_belief_and_the_floor_keeps_the_truth() {
+    let g = geom(64, 64, 8, 0.5);
+    let mut f = MarkovFilter::new(params(g), Box::new(CpuBackend::new(g).unwrap())).unwrap();
+    // A plane at a quarter of the grid resolution with a peak near (10 m, 20 m).
+    let (m, cell) = (16usize, 2.0);
+    let mut data = vec![0.0f32; m * m];
+    let (px, py) = ((10.0 - g.origin_x_m) / cell, (20.0 - g.origin_y_m) / cell);
+    for j in 0..m {
+        for i in 0..m {
+            let d2 = (i as f64 + 0.5 - px).powi(2) + (j as f64 + 0.5 - py).powi(2);
+            data[j * m + i] = (-0.5 * d2).exp() as f32;
+        }
+    }
+    let plane = PlaneView {
+        width: m,
+        height: m,
+        origin_x_m: g.origin_x_m,
+        origin_y_m: g.origin_y_m,
+        cell_m: cell,
+        data: &data,
+    };
+    for _ in 0..5 {
+        f.correct(&plane).unwrap();
+    }
+    let e = f.extract().unwrap();
+    assert!(
+        (e.pose_in_map.x_m - 10.0).abs() < 1.0 && (e.pose_in_map.y_m - 20.0).abs() < 1.0,
+        "{e:?}"
+    );
+    // A plane of zeros (a failed heatmap) cannot zero the belief: the floor holds.
+    let zeros = vec![0.0f32; m * m];
+    let r = f
+        .correct(&PlaneView {
+            data: &zeros,
+            ..plane
+        })
+        .unwrap();
+    assert!(!r.reset_to_uniform);
+    let e2 = f.extract().unwrap();
+    assert!((e2.pose_in_map.x_m - e.pose_in_map.x_m).abs() < 1e-6);
+}
+
+#[test]
+fn nan_odometry_is_refused_and_changes_nothing() {
+    let g = geom(16, 16, 8, 0.5);
+    let mut f = MarkovFilter::new(params(g), Box::new(CpuBackend::new(g).unwrap())).unwrap();
+    f.init_gaussian(
+        Pose2::new(0.0, 6.0, 0.0),
+        [[0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1]],
+    )
+    .unwrap();
+    let before = f.belief().unwrap();
+    let e = f
+        .predict(&OdometryDelta {
+            rot1_rad: f64::NAN,
+            trans_m: 1.0,
+            rot2_rad: 0.0,
+        })
+        .unwrap_err();
+    assert!(matches!(e, GridError::NonFiniteOdometry));
+    assert!(
+        f.predict_between(&Pose2::new(0.0, f64::INFINITY, 0.0), &Pose2::default())
+            .is_err()
+    );
+    assert_eq!(f.belief().unwrap(), before);
+}
+
+#[test]
+fn gaussian_init_rejects_bad_covariance() {
+    let g = geom(16, 16, 8, 0.5);
+    let mut f = MarkovFilter::new(params(g), Box::new(CpuBackend::new(g).unwrap())).unwrap();
+    let e = f.init_gaussian(
+        Pose2::default(),
+        [[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]],
+    );
+    assert!(e.unwrap_err().to_string().contains("positive definite"));
+}

@@ -1,1 +1,525 @@
+//! The one TOML file that describes a whole dmloc graph: map geometry, motion noise, sensor
+//! floor, backends, the sensor source, the model and the supervisor's restart policies.
+//!
+//! Every table has defaults and refuses unknown keys; [`Config::validate`] names the key
+//! and the bad value of the first problem it finds.
 
+use dmloc_grid::{ExtractParams, FilterParams, GridGeometry, KernelLimits, MotionNoise};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The embedded demo configuration (`config/default.toml`).
+pub const DEFAULT_TOML: &str = include_str!("../../../config/default.toml");
+
+/// Environment variable that overrides `topics.prefix`.
+pub const PREFIX_ENV: &str = "DMLOC_PREFIX";
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config file {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("config file {path}: {message}")]
+    Parse { path: String, message: String },
+    #[error("config {origin}: `{key}` = {value}: {reason}")]
+    Invalid { origin: String, key: String, value: String, reason: String },
+}
+
+fn invalid(key: &str, value: impl std::fmt::Display, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid { origin: String::new(), key: key.into(), value: value.to_string(), reason: reason.into() }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub topics: Topics,
+    pub map: Map,
+    pub motion: Motion,
+    pub sensor: Sensor,
+    pub extract: Extract,
+    pub grid: Grid,
+    pub source: Source,
+    pub model: Model,
+    pub supervisor: Supervisor,
+}
+
+/// Names of the shared-memory topics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Topics {
+    /// All services live under `{prefix}/…`; `DMLOC_PREFIX` overrides it.
+    pub prefix: String,
+}
+
+impl Default for Topics {
+    fn default() -> Self {
+        Self { prefix: "dmloc".into() }
+    }
+}
+
+/// The belief grid's place in the `map` frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Map {
+    /// Map-frame position of the outer corner of cell (0, 0), metres.
+    pub origin_m: [f64; 2],
+    pub cell_m: f64,
+    /// Cells along x and y.
+    pub size_cells: [usize; 2],
+    /// Heading channels Θ over 360°.
+    pub theta_bins: usize,
+}
+
+impl Default for Map {
+    fn default() -> Self {
+        Self { origin_m: [0.0, 0.0], cell_m: 0.5, size_cells: [160, 160], theta_bins: 36 }
+    }
+}
+
+/// Odometry noise and the motion kernel.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Motion {
+    /// α1..α4 of Thrun's odometry model, variance form (nav2's alpha1..alpha4).
+    pub alpha: [f64; 4],
+    /// Largest kernel `[θ, y, x]`, odd sizes (the paper: 15 × 21 × 21).
+    pub kernel: [usize; 3],
+}
+
+impl Default for Motion {
+    fn default() -> Self {
+        Self { alpha: [0.2; 4], kernel: [15, 21, 21] }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Sensor {
+    /// Lower bound of the likelihood plane, in (0, 1].
+    pub floor: f32,
+}
+
+impl Default for Sensor {
+    fn default() -> Self {
+        Self { floor: 0.2 }
+    }
+}
+
+/// Pose extraction: see `dmloc_grid::ExtractParams`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Extract {
+    pub fit_radius_m: f64,
+    pub mode_separation_m: f64,
+    pub top_k: usize,
+    pub lost_mass: f64,
+    pub ambiguous_ratio: f64,
+}
+
+impl Default for Extract {
+    fn default() -> Self {
+        let d = ExtractParams::default();
+        Self {
+            fit_radius_m: d.fit_radius_m,
+            mode_separation_m: d.mode_separation_m,
+            top_k: d.top_k,
+            lost_mass: d.lost_mass,
+            ambiguous_ratio: d.ambiguous_ratio,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    /// wgpu on a real GPU adapter, else the CPU.
+    Auto,
+    Wgpu,
+    Cpu,
+}
+
+impl Backend {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Backend::Auto => "auto",
+            Backend::Wgpu => "wgpu",
+            Backend::Cpu => "cpu",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Grid {
+    pub backend: Backend,
+    /// Upper bound for the belief volume and its scratch copy, MiB.
+    pub memory_budget_mib: usize,
+}
+
+impl Default for Grid {
+    fn default() -> Self {
+        Self { backend: Backend::Auto, memory_budget_mib: 512 }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SourceKind {
+    /// Renders the synthetic car park live along a trajectory.
+    Sim,
+    /// Replays a dataset directory.
+    Replay,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Source {
+    pub kind: SourceKind,
+    /// Dataset directory for `replay`.
+    pub dataset: Option<PathBuf>,
+    /// Which trajectory to drive or replay (1 trains, 2 and 3 test).
+    pub trajectory: u32,
+    /// 1.0 = sensor rate, 0 = as fast as consumers allow.
+    pub real_time_factor: f64,
+    /// Camera image `[width, height]`, pixels.
+    pub frame_size: [u32; 2],
+    pub frame_rate_hz: f64,
+    pub odometry_rate_hz: f64,
+    pub seed: u64,
+}
+
+impl Default for Source {
+    fn default() -> Self {
+        Self {
+            kind: SourceKind::Sim,
+            dataset: None,
+            trajectory: 2,
+            real_time_factor: 1.0,
+            frame_size: [128, 96],
+            frame_rate_hz: 10.0,
+            odometry_rate_hz: 50.0,
+            seed: 1,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Model {
+    /// Weights of the heatmap network; the model card sits beside it.
+    pub path: PathBuf,
+    /// Likelihood bands summed into the plane (the top n of N).
+    pub top_bands: usize,
+}
+
+impl Default for Model {
+    fn default() -> Self {
+        Self { path: PathBuf::from("models/heatmap.safetensors"), top_bands: 2 }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    Never,
+    OnFailure,
+    Always,
+}
+
+/// How the supervisor keeps one service alive.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServicePolicy {
+    pub restart: RestartPolicy,
+    /// At most this many restarts within `window_s`, then the service is failed.
+    pub max_restarts: u32,
+    pub window_s: f64,
+    /// First restart delay; doubles per restart up to `max_delay_ms`.
+    pub delay_ms: u64,
+    pub max_delay_ms: u64,
+    /// A running service that publishes nothing for this long is restarted.
+    pub progress_deadline_s: f64,
+}
+
+impl Default for ServicePolicy {
+    fn default() -> Self {
+        Self {
+            restart: RestartPolicy::OnFailure,
+            max_restarts: 5,
+            window_s: 60.0,
+            delay_ms: 200,
+            max_delay_ms: 5000,
+            progress_deadline_s: 10.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Supervisor {
+    /// Time a child gets after SIGTERM before SIGKILL.
+    pub grace_s: f64,
+    /// Time allowed for the pose stream to come up.
+    pub ready_timeout_s: f64,
+    pub ingest: ServicePolicy,
+    pub inference: ServicePolicy,
+    pub grid: ServicePolicy,
+}
+
+impl Default for Supervisor {
+    fn default() -> Self {
+        Self {
+            grace_s: 3.0,
+            ready_timeout_s: 60.0,
+            ingest: ServicePolicy::default(),
+            inference: ServicePolicy::default(),
+            grid: ServicePolicy::default(),
+        }
+    }
+}
+
+impl Config {
+    /// The embedded demo configuration.
+    pub fn embedded_default() -> Result<Self, ConfigError> {
+        Self::from_toml_str(DEFAULT_TOML, "<embedded default>")
+    }
+
+    /// Parses and validates; `origin` names the text's source in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: Config =
+            toml::from_str(text).map_err(|e| ConfigError::Parse { path: origin.into(), message: e.to_string() })?;
+        cfg.validate().map_err(|e| match e {
+            ConfigError::Invalid { key, value, reason, .. } => {
+                ConfigError::Invalid { origin: origin.into(), key, value, reason }
+            }
+            other => other,
+        })?;
+        Ok(cfg)
+    }
+
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.into(), source })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// The topic prefix after the `DMLOC_PREFIX` override.
+    pub fn effective_prefix(&self) -> String {
+        std::env::var(PREFIX_ENV).ok().filter(|p| !p.is_empty()).unwrap_or_else(|| self.topics.prefix.clone())
+    }
+
+    pub fn geometry(&self) -> GridGeometry {
+        let m = &self.map;
+        GridGeometry {
+            origin_x_m: m.origin_m[0],
+            origin_y_m: m.origin_m[1],
+            cell_m: m.cell_m,
+            nx: m.size_cells[0],
+            ny: m.size_cells[1],
+            ntheta: m.theta_bins,
+        }
+    }
+
+    pub fn filter_params(&self) -> FilterParams {
+        let a = self.motion.alpha;
+        let [kt, ky, kx] = self.motion.kernel;
+        let e = &self.extract;
+        FilterParams {
+            geometry: self.geometry(),
+            noise: MotionNoise { alpha1: a[0], alpha2: a[1], alpha3: a[2], alpha4: a[3] },
+            kernel: KernelLimits { theta: kt, y: ky, x: kx },
+            sensor_floor: self.sensor.floor,
+            extract: ExtractParams {
+                fit_radius_m: e.fit_radius_m,
+                mode_separation_m: e.mode_separation_m,
+                top_k: e.top_k,
+                lost_mass: e.lost_mass,
+                ambiguous_ratio: e.ambiguous_ratio,
+            },
+        }
+    }
+
+    /// Checks every value a parse cannot; the error names the key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let p = &self.topics.prefix;
+        if p.is_empty() || !p.is_ascii() || p.starts_with('/') || p.ends_with('/') || p.len() > 200 {
+            return Err(invalid(
+                "topics.prefix",
+                format!("{p:?}"),
+                "must be non-empty ASCII, ≤ 200 bytes, without a leading or trailing '/'",
+            ));
+        }
+        let m = &self.map;
+        if !(m.cell_m.is_finite() && m.cell_m > 0.0) {
+            return Err(invalid("map.cell_m", m.cell_m, "must be > 0"));
+        }
+        if m.origin_m.iter().any(|v| !v.is_finite()) {
+            return Err(invalid("map.origin_m", format!("{:?}", m.origin_m), "must be finite"));
+        }
+        if m.size_cells.contains(&0) {
+            return Err(invalid("map.size_cells", format!("{:?}", m.size_cells), "both sizes must be ≥ 1"));
+        }
+        if m.theta_bins < 4 {
+            return Err(invalid("map.theta_bins", m.theta_bins, "must be ≥ 4"));
+        }
+        for (i, a) in self.motion.alpha.iter().enumerate() {
+            if !(a.is_finite() && *a >= 0.0) {
+                return Err(invalid(&format!("motion.alpha[{i}]"), a, "must be finite and ≥ 0"));
+            }
+        }
+        for (k, name) in self.motion.kernel.iter().zip(["theta", "y", "x"]) {
+            if k % 2 == 0 {
+                return Err(invalid("motion.kernel", format!("{:?}", self.motion.kernel), format!("the {name} size must be odd")));
+            }
+        }
+        if self.motion.kernel[0] > m.theta_bins {
+            return Err(invalid(
+                "motion.kernel",
+                format!("{:?}", self.motion.kernel),
+                format!("the theta size must not exceed map.theta_bins ({})", m.theta_bins),
+            ));
+        }
+        let f = self.sensor.floor;
+        if !(f > 0.0 && f <= 1.0) {
+            return Err(invalid("sensor.floor", f, "must be in (0, 1]"));
+        }
+        let e = &self.extract;
+        for (key, v) in [("extract.fit_radius_m", e.fit_radius_m), ("extract.mode_separation_m", e.mode_separation_m)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(invalid(key, v, "must be > 0"));
+            }
+        }
+        if e.top_k == 0 {
+            return Err(invalid("extract.top_k", 0, "must be ≥ 1"));
+        }
+        for (key, v) in [("extract.lost_mass", e.lost_mass), ("extract.ambiguous_ratio", e.ambiguous_ratio)] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(invalid(key, v, "must be in [0, 1]"));
+            }
+        }
+        let geom = self.geometry();
+        let need_mib = (2 * geom.volume_bytes()).div_ceil(1 << 20);
+        if need_mib > self.grid.memory_budget_mib {
+            return Err(invalid(
+                "map.size_cells",
+                format!("{:?} × {} bins", m.size_cells, m.theta_bins),
+                format!(
+                    "the belief and its scratch copy need {need_mib} MiB, over grid.memory_budget_mib = {}",
+                    self.grid.memory_budget_mib
+                ),
+            ));
+        }
+        let s = &self.source;
+        if s.kind == SourceKind::Replay && s.dataset.is_none() {
+            return Err(invalid("source.dataset", "(missing)", "required when source.kind = \"replay\""));
+        }
+        if !(s.real_time_factor.is_finite() && s.real_time_factor >= 0.0) {
+            return Err(invalid("source.real_time_factor", s.real_time_factor, "must be ≥ 0 (0 = as fast as possible)"));
+        }
+        if s.frame_size.contains(&0) {
+            return Err(invalid("source.frame_size", format!("{:?}", s.frame_size), "both sizes must be ≥ 1"));
+        }
+        for (key, v) in [("source.frame_rate_hz", s.frame_rate_hz), ("source.odometry_rate_hz", s.odometry_rate_hz)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(invalid(key, v, "must be > 0"));
+            }
+        }
+        if self.model.top_bands == 0 {
+            return Err(invalid("model.top_bands", 0, "must be ≥ 1"));
+        }
+        let sup = &self.supervisor;
+        for (key, v) in [("supervisor.grace_s", sup.grace_s), ("supervisor.ready_timeout_s", sup.ready_timeout_s)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(invalid(key, v, "must be > 0"));
+            }
+        }
+        for (name, pol) in [("ingest", &sup.ingest), ("inference", &sup.inference), ("grid", &sup.grid)] {
+            if !(pol.window_s.is_finite() && pol.window_s > 0.0) {
+                return Err(invalid(&format!("supervisor.{name}.window_s"), pol.window_s, "must be > 0"));
+            }
+            if !(pol.progress_deadline_s.is_finite() && pol.progress_deadline_s > 0.0) {
+                return Err(invalid(&format!("supervisor.{name}.progress_deadline_s"), pol.progress_deadline_s, "must be > 0"));
+            }
+            if pol.max_delay_ms < pol.delay_ms {
+                return Err(invalid(
+                    &format!("supervisor.{name}.max_delay_ms"),
+                    pol.max_delay_ms,
+                    format!("must be ≥ delay_ms ({})", pol.delay_ms),
+                ));
+            }
+        }
+        // Whatever the grid library itself refuses, with the config's key names.
+        self.filter_params().validate().map_err(|e| invalid("map/motion/sensor/extract", "", e.to_string()))?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn err_of(text: &str) -> String {
+        Config::from_toml_str(text, "test.toml").unwrap_err().to_string()
+    }
+
+    #[test]
+    fn embedded_default_is_valid() {
+        let c = Config::embedded_default().unwrap();
+        assert!(c.geometry().validate().is_ok());
+    }
+
+    #[test]
+    fn shipped_configs_are_valid() {
+        for f in ["default.toml", "paper.toml"] {
+            let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config").join(f);
+            Config::load(&p).unwrap_or_else(|e| panic!("{f}: {e}"));
+        }
+        let paper = Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/paper.toml")).unwrap();
+        let g = paper.geometry();
+        assert_eq!((g.ntheta, g.ny, g.nx), (72, 256, 256));
+        assert_eq!(paper.motion.kernel, [15, 21, 21]);
+    }
+
+    #[test]
+    fn empty_file_gives_defaults() {
+        assert_eq!(Config::from_toml_str("", "x").unwrap(), Config::default());
+    }
+
+    #[test]
+    fn errors_name_key_and_value() {
+        let e = err_of("[map]\ntheta_bins = 3\n");
+        assert!(e.contains("map.theta_bins") && e.contains("= 3") && e.contains("test.toml"), "{e}");
+        let e = err_of("[map]\ncell_m = 0.0\n");
+        assert!(e.contains("map.cell_m") && e.contains("must be > 0"), "{e}");
+        let e = err_of("[motion]\nkernel = [15, 20, 21]\n");
+        assert!(e.contains("motion.kernel") && e.contains("odd"), "{e}");
+        let e = err_of("[sensor]\nfloor = 0.0\n");
+        assert!(e.contains("sensor.floor"), "{e}");
+        let e = err_of("[map]\nsize_cells = [4096, 4096]\ntheta_bins = 72\n");
+        assert!(e.contains("memory_budget_mib") && e.contains("MiB"), "{e}");
+        let e = err_of("[source]\nkind = \"replay\"\n");
+        assert!(e.contains("source.dataset"), "{e}");
+        let e = err_of("[motion]\nalpha = [0.1, -0.2, 0.1, 0.1]\n");
+        assert!(e.contains("motion.alpha[1]"), "{e}");
+        let e = err_of("[supervisor.grid]\ndelay_ms = 900\nmax_delay_ms = 100\n");
+        assert!(e.contains("supervisor.grid.max_delay_ms"), "{e}");
+        let e = err_of("[topics]\nprefix = \"/bad\"\n");
+        assert!(e.contains("topics.prefix"), "{e}");
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_types_are_refused() {
+        let e = err_of("[map]\ncel_m = 0.5\n");
+        assert!(e.contains("cel_m") && e.contains("test.toml"), "{e}");
+        let e = err_of("[grid]\nbackend = \"cuda\"\n");
+        assert!(e.contains("backend") || e.contains("cuda"), "{e}");
+        let e = err_of("[supervisor.ingest]\nrestart = \"sometimes\"\n");
+        assert!(e.contains("sometimes"), "{e}");
+        let e = err_of("[map\n");
+        assert!(e.contains("test.toml"), "{e}");
+    }
+
+    #[test]
+    fn missing_file_names_the_path() {
+        let e = Config::load(Path::new("no/such/dmloc.toml")).unwrap_err().to_string();
+        assert!(e.contains("no/such/dmloc.toml"), "{e}");
+    }
+}

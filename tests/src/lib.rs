@@ -1,1 +1,72 @@
-//! Integration tests live in tests/.
+//! Helpers for the integration tests: find (and if needed build) the real `dmloc` binary.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+/// The workspace root.
+pub fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_default()
+}
+
+/// Path of a binary of this workspace, built with the same profile as the running test.
+///
+/// Cargo only builds the binaries of the package under test, and the binaries live in
+/// other packages, so the first call runs `cargo build` for them (a no-op when fresh).
+pub fn bin(name: &str) -> PathBuf {
+    static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    let dir = BUILT
+        .get_or_init(build_bins)
+        .as_ref()
+        .unwrap_or_else(|e| panic!("{e}"));
+    dir.join(name)
+}
+
+fn build_bins() -> Result<PathBuf, String> {
+    let exe = std::env::current_exe().map_err(|e| format!("current_exe: {e}"))?;
+    // target/<profile>/deps/<test> → target/<profile>
+    let profile_dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .ok_or_else(|| format!("unexpected test binary location {}", exe.display()))?
+        .to_path_buf();
+    let release = profile_dir.file_name().is_some_and(|n| n == "release");
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.current_dir(workspace_root()).args([
+        "build",
+        "--quiet",
+        "-p",
+        "dmloc-supervisor",
+        "--bins",
+    ]);
+    if release {
+        cmd.arg("--release");
+    }
+    let status = cmd
+        .status()
+        .map_err(|e| format!("running cargo build: {e}"))?;
+    if !status.success() {
+        return Err(format!(
+            "cargo build of the dmloc binaries failed: {status}"
+        ));
+    }
+    Ok(profile_dir)
+}
+
+/// Runs `dmloc` with `args` from the workspace root; returns (success, stdout, stderr).
+pub fn dmloc(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(bin("dmloc"))
+        .current_dir(workspace_root())
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("running dmloc {args:?}: {e}"));
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}

@@ -1,1 +1,117 @@
-fn main() {}
+//! `dmloc`: the localisation daemon's one entry point.
+
+mod bench;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+use dmloc_config::Config;
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(
+    name = "dmloc",
+    version,
+    about = "Markov localisation with heatmap regression and convolutional odometry"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Inspect configuration files.
+    Config {
+        #[command(subcommand)]
+        command: ConfigCommand,
+    },
+    /// Measure the parts of the pipeline.
+    Bench {
+        #[command(subcommand)]
+        command: BenchCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum ConfigCommand {
+    /// Parse and validate a config file; print the effective values.
+    Check {
+        file: PathBuf,
+        /// Print the effective configuration (with defaults filled in) as TOML.
+        #[arg(long)]
+        print: bool,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// The Markov grid: predict, correct, extract and the full cycle at the configured size.
+    Grid(bench::GridArgs),
+}
+
+/// A config file, or the embedded default when none is given.
+#[derive(Args, Clone, Debug)]
+pub struct ConfigArg {
+    /// Config file (default: the embedded demo configuration).
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+}
+
+impl ConfigArg {
+    pub fn load(&self) -> Result<(Config, String)> {
+        match &self.config {
+            Some(p) => Ok((Config::load(p)?, p.display().to_string())),
+            None => Ok((Config::embedded_default()?, "<embedded default>".into())),
+        }
+    }
+}
+
+fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("DMLOC_LOG")
+                .unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match run(Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Config {
+            command: ConfigCommand::Check { file, print },
+        } => {
+            let cfg = Config::load(&file)?;
+            let g = cfg.geometry();
+            println!(
+                "{}: ok — grid {} × {} × {} ({:.1} MiB f32), cell {} m, backend {}, source {:?}, prefix {:?}",
+                file.display(),
+                g.ntheta,
+                g.ny,
+                g.nx,
+                g.volume_bytes() as f64 / (1 << 20) as f64,
+                g.cell_m,
+                cfg.grid.backend.as_str(),
+                cfg.source.kind,
+                cfg.effective_prefix(),
+            );
+            if print {
+                print!(
+                    "{}",
+                    toml::to_string_pretty(&cfg).context("serialising the effective config")?
+                );
+            }
+            Ok(())
+        }
+        Command::Bench {
+            command: BenchCommand::Grid(args),
+        } => bench::grid(&args),
+    }
+}

@@ -17,15 +17,28 @@ pub const PREFIX_ENV: &str = "DMLOC_PREFIX";
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("cannot read config file {path}: {source}")]
-    Read { path: PathBuf, source: std::io::Error },
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("config file {path}: {message}")]
     Parse { path: String, message: String },
     #[error("config {origin}: `{key}` = {value}: {reason}")]
-    Invalid { origin: String, key: String, value: String, reason: String },
+    Invalid {
+        origin: String,
+        key: String,
+        value: String,
+        reason: String,
+    },
 }
 
 fn invalid(key: &str, value: impl std::fmt::Display, reason: impl Into<String>) -> ConfigError {
-    ConfigError::Invalid { origin: String::new(), key: key.into(), value: value.to_string(), reason: reason.into() }
+    ConfigError::Invalid {
+        origin: String::new(),
+        key: key.into(),
+        value: value.to_string(),
+        reason: reason.into(),
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
@@ -52,7 +65,9 @@ pub struct Topics {
 
 impl Default for Topics {
     fn default() -> Self {
-        Self { prefix: "dmloc".into() }
+        Self {
+            prefix: "dmloc".into(),
+        }
     }
 }
 
@@ -71,7 +86,12 @@ pub struct Map {
 
 impl Default for Map {
     fn default() -> Self {
-        Self { origin_m: [0.0, 0.0], cell_m: 0.5, size_cells: [160, 160], theta_bins: 36 }
+        Self {
+            origin_m: [0.0, 0.0],
+            cell_m: 0.5,
+            size_cells: [160, 160],
+            theta_bins: 36,
+        }
     }
 }
 
@@ -87,7 +107,10 @@ pub struct Motion {
 
 impl Default for Motion {
     fn default() -> Self {
-        Self { alpha: [0.2; 4], kernel: [15, 21, 21] }
+        Self {
+            alpha: [0.2; 4],
+            kernel: [15, 21, 21],
+        }
     }
 }
 
@@ -157,7 +180,10 @@ pub struct Grid {
 
 impl Default for Grid {
     fn default() -> Self {
-        Self { backend: Backend::Auto, memory_budget_mib: 512 }
+        Self {
+            backend: Backend::Auto,
+            memory_budget_mib: 512,
+        }
     }
 }
 
@@ -213,7 +239,10 @@ pub struct Model {
 
 impl Default for Model {
     fn default() -> Self {
-        Self { path: PathBuf::from("models/heatmap.safetensors"), top_bands: 2 }
+        Self {
+            path: PathBuf::from("models/heatmap.safetensors"),
+            top_bands: 2,
+        }
     }
 }
 
@@ -285,25 +314,38 @@ impl Config {
 
     /// Parses and validates; `origin` names the text's source in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let cfg: Config =
-            toml::from_str(text).map_err(|e| ConfigError::Parse { path: origin.into(), message: e.to_string() })?;
+        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: origin.into(),
+            message: e.to_string(),
+        })?;
         cfg.validate().map_err(|e| match e {
-            ConfigError::Invalid { key, value, reason, .. } => {
-                ConfigError::Invalid { origin: origin.into(), key, value, reason }
-            }
+            ConfigError::Invalid {
+                key, value, reason, ..
+            } => ConfigError::Invalid {
+                origin: origin.into(),
+                key,
+                value,
+                reason,
+            },
             other => other,
         })?;
         Ok(cfg)
     }
 
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.into(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.into(),
+            source,
+        })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
     /// The topic prefix after the `DMLOC_PREFIX` override.
     pub fn effective_prefix(&self) -> String {
-        std::env::var(PREFIX_ENV).ok().filter(|p| !p.is_empty()).unwrap_or_else(|| self.topics.prefix.clone())
+        std::env::var(PREFIX_ENV)
+            .ok()
+            .filter(|p| !p.is_empty())
+            .unwrap_or_else(|| self.topics.prefix.clone())
     }
 
     pub fn geometry(&self) -> GridGeometry {
@@ -324,8 +366,17 @@ impl Config {
         let e = &self.extract;
         FilterParams {
             geometry: self.geometry(),
-            noise: MotionNoise { alpha1: a[0], alpha2: a[1], alpha3: a[2], alpha4: a[3] },
-            kernel: KernelLimits { theta: kt, y: ky, x: kx },
+            noise: MotionNoise {
+                alpha1: a[0],
+                alpha2: a[1],
+                alpha3: a[2],
+                alpha4: a[3],
+            },
+            kernel: KernelLimits {
+                theta: kt,
+                y: ky,
+                x: kx,
+            },
             sensor_floor: self.sensor.floor,
             extract: ExtractParams {
                 fit_radius_m: e.fit_radius_m,
@@ -340,7 +391,8 @@ impl Config {
     /// Checks every value a parse cannot; the error names the key.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let p = &self.topics.prefix;
-        if p.is_empty() || !p.is_ascii() || p.starts_with('/') || p.ends_with('/') || p.len() > 200 {
+        if p.is_empty() || !p.is_ascii() || p.starts_with('/') || p.ends_with('/') || p.len() > 200
+        {
             return Err(invalid(
                 "topics.prefix",
                 format!("{p:?}"),
@@ -352,29 +404,48 @@ impl Config {
             return Err(invalid("map.cell_m", m.cell_m, "must be > 0"));
         }
         if m.origin_m.iter().any(|v| !v.is_finite()) {
-            return Err(invalid("map.origin_m", format!("{:?}", m.origin_m), "must be finite"));
+            return Err(invalid(
+                "map.origin_m",
+                format!("{:?}", m.origin_m),
+                "must be finite",
+            ));
         }
         if m.size_cells.contains(&0) {
-            return Err(invalid("map.size_cells", format!("{:?}", m.size_cells), "both sizes must be ≥ 1"));
+            return Err(invalid(
+                "map.size_cells",
+                format!("{:?}", m.size_cells),
+                "both sizes must be ≥ 1",
+            ));
         }
         if m.theta_bins < 4 {
             return Err(invalid("map.theta_bins", m.theta_bins, "must be ≥ 4"));
         }
         for (i, a) in self.motion.alpha.iter().enumerate() {
             if !(a.is_finite() && *a >= 0.0) {
-                return Err(invalid(&format!("motion.alpha[{i}]"), a, "must be finite and ≥ 0"));
+                return Err(invalid(
+                    &format!("motion.alpha[{i}]"),
+                    a,
+                    "must be finite and ≥ 0",
+                ));
             }
         }
         for (k, name) in self.motion.kernel.iter().zip(["theta", "y", "x"]) {
             if k % 2 == 0 {
-                return Err(invalid("motion.kernel", format!("{:?}", self.motion.kernel), format!("the {name} size must be odd")));
+                return Err(invalid(
+                    "motion.kernel",
+                    format!("{:?}", self.motion.kernel),
+                    format!("the {name} size must be odd"),
+                ));
             }
         }
         if self.motion.kernel[0] > m.theta_bins {
             return Err(invalid(
                 "motion.kernel",
                 format!("{:?}", self.motion.kernel),
-                format!("the theta size must not exceed map.theta_bins ({})", m.theta_bins),
+                format!(
+                    "the theta size must not exceed map.theta_bins ({})",
+                    m.theta_bins
+                ),
             ));
         }
         let f = self.sensor.floor;
@@ -382,7 +453,10 @@ impl Config {
             return Err(invalid("sensor.floor", f, "must be in (0, 1]"));
         }
         let e = &self.extract;
-        for (key, v) in [("extract.fit_radius_m", e.fit_radius_m), ("extract.mode_separation_m", e.mode_separation_m)] {
+        for (key, v) in [
+            ("extract.fit_radius_m", e.fit_radius_m),
+            ("extract.mode_separation_m", e.mode_separation_m),
+        ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(invalid(key, v, "must be > 0"));
             }
@@ -390,7 +464,10 @@ impl Config {
         if e.top_k == 0 {
             return Err(invalid("extract.top_k", 0, "must be ≥ 1"));
         }
-        for (key, v) in [("extract.lost_mass", e.lost_mass), ("extract.ambiguous_ratio", e.ambiguous_ratio)] {
+        for (key, v) in [
+            ("extract.lost_mass", e.lost_mass),
+            ("extract.ambiguous_ratio", e.ambiguous_ratio),
+        ] {
             if !(0.0..=1.0).contains(&v) {
                 return Err(invalid(key, v, "must be in [0, 1]"));
             }
@@ -409,15 +486,30 @@ impl Config {
         }
         let s = &self.source;
         if s.kind == SourceKind::Replay && s.dataset.is_none() {
-            return Err(invalid("source.dataset", "(missing)", "required when source.kind = \"replay\""));
+            return Err(invalid(
+                "source.dataset",
+                "(missing)",
+                "required when source.kind = \"replay\"",
+            ));
         }
         if !(s.real_time_factor.is_finite() && s.real_time_factor >= 0.0) {
-            return Err(invalid("source.real_time_factor", s.real_time_factor, "must be ≥ 0 (0 = as fast as possible)"));
+            return Err(invalid(
+                "source.real_time_factor",
+                s.real_time_factor,
+                "must be ≥ 0 (0 = as fast as possible)",
+            ));
         }
         if s.frame_size.contains(&0) {
-            return Err(invalid("source.frame_size", format!("{:?}", s.frame_size), "both sizes must be ≥ 1"));
+            return Err(invalid(
+                "source.frame_size",
+                format!("{:?}", s.frame_size),
+                "both sizes must be ≥ 1",
+            ));
         }
-        for (key, v) in [("source.frame_rate_hz", s.frame_rate_hz), ("source.odometry_rate_hz", s.odometry_rate_hz)] {
+        for (key, v) in [
+            ("source.frame_rate_hz", s.frame_rate_hz),
+            ("source.odometry_rate_hz", s.odometry_rate_hz),
+        ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(invalid(key, v, "must be > 0"));
             }
@@ -426,17 +518,32 @@ impl Config {
             return Err(invalid("model.top_bands", 0, "must be ≥ 1"));
         }
         let sup = &self.supervisor;
-        for (key, v) in [("supervisor.grace_s", sup.grace_s), ("supervisor.ready_timeout_s", sup.ready_timeout_s)] {
+        for (key, v) in [
+            ("supervisor.grace_s", sup.grace_s),
+            ("supervisor.ready_timeout_s", sup.ready_timeout_s),
+        ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(invalid(key, v, "must be > 0"));
             }
         }
-        for (name, pol) in [("ingest", &sup.ingest), ("inference", &sup.inference), ("grid", &sup.grid)] {
+        for (name, pol) in [
+            ("ingest", &sup.ingest),
+            ("inference", &sup.inference),
+            ("grid", &sup.grid),
+        ] {
             if !(pol.window_s.is_finite() && pol.window_s > 0.0) {
-                return Err(invalid(&format!("supervisor.{name}.window_s"), pol.window_s, "must be > 0"));
+                return Err(invalid(
+                    &format!("supervisor.{name}.window_s"),
+                    pol.window_s,
+                    "must be > 0",
+                ));
             }
             if !(pol.progress_deadline_s.is_finite() && pol.progress_deadline_s > 0.0) {
-                return Err(invalid(&format!("supervisor.{name}.progress_deadline_s"), pol.progress_deadline_s, "must be > 0"));
+                return Err(invalid(
+                    &format!("supervisor.{name}.progress_deadline_s"),
+                    pol.progress_deadline_s,
+                    "must be > 0",
+                ));
             }
             if pol.max_delay_ms < pol.delay_ms {
                 return Err(invalid(
@@ -447,7 +554,9 @@ impl Config {
             }
         }
         // Whatever the grid library itself refuses, with the config's key names.
-        self.filter_params().validate().map_err(|e| invalid("map/motion/sensor/extract", "", e.to_string()))?;
+        self.filter_params()
+            .validate()
+            .map_err(|e| invalid("map/motion/sensor/extract", "", e.to_string()))?;
         Ok(())
     }
 }
@@ -457,7 +566,9 @@ mod tests {
     use super::*;
 
     fn err_of(text: &str) -> String {
-        Config::from_toml_str(text, "test.toml").unwrap_err().to_string()
+        Config::from_toml_str(text, "test.toml")
+            .unwrap_err()
+            .to_string()
     }
 
     #[test]
@@ -469,10 +580,14 @@ mod tests {
     #[test]
     fn shipped_configs_are_valid() {
         for f in ["default.toml", "paper.toml"] {
-            let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config").join(f);
+            let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../../config")
+                .join(f);
             Config::load(&p).unwrap_or_else(|e| panic!("{f}: {e}"));
         }
-        let paper = Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/paper.toml")).unwrap();
+        let paper =
+            Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/paper.toml"))
+                .unwrap();
         let g = paper.geometry();
         assert_eq!((g.ntheta, g.ny, g.nx), (72, 256, 256));
         assert_eq!(paper.motion.kernel, [15, 21, 21]);
@@ -486,7 +601,10 @@ mod tests {
     #[test]
     fn errors_name_key_and_value() {
         let e = err_of("[map]\ntheta_bins = 3\n");
-        assert!(e.contains("map.theta_bins") && e.contains("= 3") && e.contains("test.toml"), "{e}");
+        assert!(
+            e.contains("map.theta_bins") && e.contains("= 3") && e.contains("test.toml"),
+            "{e}"
+        );
         let e = err_of("[map]\ncell_m = 0.0\n");
         assert!(e.contains("map.cell_m") && e.contains("must be > 0"), "{e}");
         let e = err_of("[motion]\nkernel = [15, 20, 21]\n");
@@ -519,7 +637,9 @@ mod tests {
 
     #[test]
     fn missing_file_names_the_path() {
-        let e = Config::load(Path::new("no/such/dmloc.toml")).unwrap_err().to_string();
+        let e = Config::load(Path::new("no/such/dmloc.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("no/such/dmloc.toml"), "{e}");
     }
 }

@@ -82,12 +82,21 @@ impl VolumeBackend for CpuBackend {
             .map(|plane| {
                 let mut total = 0.0f64;
                 for (row, lik) in plane.chunks_mut(1024).zip(likelihood_xy.chunks(1024)) {
-                    let mut acc = 0.0f32;
-                    for (v, &l) in row.iter_mut().zip(lik) {
-                        *v *= l * scale;
-                        acc += *v;
+                    // Eight lanes so the sum vectorises (see extract).
+                    let mut lanes = [0.0f32; 8];
+                    let mut rc = row.chunks_exact_mut(8);
+                    let mut lc = lik.chunks_exact(8);
+                    for (v8, l8) in (&mut rc).zip(&mut lc) {
+                        for k in 0..8 {
+                            v8[k] *= l8[k] * scale;
+                            lanes[k] += v8[k];
+                        }
                     }
-                    total += acc as f64;
+                    for (v, &l) in rc.into_remainder().iter_mut().zip(lc.remainder()) {
+                        *v *= l * scale;
+                        lanes[0] += *v;
+                    }
+                    total += lanes.iter().map(|&l| l as f64).sum::<f64>();
                 }
                 total
             })

@@ -110,12 +110,22 @@ pub fn marginal_and_entropy_terms(
             let mut vlnv = 0.0f64;
             for c in 0..geom.ntheta {
                 let src = &vol[c * p + j0..c * p + j0 + m.len()];
-                let mut acc = 0.0f32;
-                for (d, &v) in m.iter_mut().zip(src) {
-                    *d += v;
-                    acc += v * ln_fast(v);
+                // Eight independent lanes: a single f32 accumulator would serialise the
+                // loop (float addition is not reassociated), lanes let it vectorise.
+                let mut lanes = [0.0f32; 8];
+                let mut dc = m.chunks_exact_mut(8);
+                let mut sc = src.chunks_exact(8);
+                for (d8, s8) in (&mut dc).zip(&mut sc) {
+                    for k in 0..8 {
+                        d8[k] += s8[k];
+                        lanes[k] += s8[k] * ln_fast(s8[k]);
+                    }
                 }
-                vlnv += acc as f64;
+                for (d, &v) in dc.into_remainder().iter_mut().zip(sc.remainder()) {
+                    *d += v;
+                    lanes[0] += v * ln_fast(v);
+                }
+                vlnv += lanes.iter().map(|&l| l as f64).sum::<f64>();
             }
             let mass: f64 = m.iter().map(|&v| v as f64).sum();
             (mass, vlnv)

@@ -92,18 +92,44 @@ pub fn apply_separable(
             || vec![0.0f32; p],
             |scratch, (c, (out, src))| shift_blur_plane(geom, src, scratch, out, c, step, scale),
         );
+    theta_pass(geom, step, tmp, vol);
+}
+
+/// Raw pointer to the output volume, shared by the workers of the θ pass.
+#[derive(Clone, Copy)]
+struct SharedOut(*mut f32);
+// SAFETY: every worker writes only the cells of its own xy block (see `theta_pass`), so no
+// two threads touch the same cell, and the borrow of the slice outlives the scope.
+unsafe impl Send for SharedOut {}
+unsafe impl Sync for SharedOut {}
+
+/// Shift + circular blur across channels, `tmp` → `vol`, block by block over xy: the block's
+/// Θ source rows stay in cache while every output channel reads its k_θ of them, instead of
+/// streaming k_θ whole planes per output plane from memory.
+fn theta_pass(geom: &GridGeometry, step: &MotionStep, tmp: &[f32], vol: &mut [f32]) {
+    const BLOCK: usize = 1024;
+    let p = geom.plane_len();
     let n = geom.ntheta as isize;
     let kt = &step.kernel_theta;
     let r = kt.radius() as isize;
-    let tmp: &[f32] = tmp;
-    vol.par_chunks_mut(p).enumerate().for_each(|(c_out, out)| {
-        out.fill(0.0);
-        for (i, &w) in kt.taps.iter().enumerate() {
-            let c_src =
-                (c_out as isize - step.shift_theta as isize - (i as isize - r)).rem_euclid(n);
-            let src = &tmp[c_src as usize * p..(c_src as usize + 1) * p];
-            for (d, s) in out.iter_mut().zip(src) {
-                *d += w * s;
+    let out = SharedOut(vol.as_mut_ptr());
+    let blocks = p.div_ceil(BLOCK);
+    (0..blocks).into_par_iter().for_each(|b| {
+        let out = out;
+        let j0 = b * BLOCK;
+        let len = BLOCK.min(p - j0);
+        for c_out in 0..geom.ntheta {
+            // SAFETY: cells [c_out·p + j0, c_out·p + j0 + len) belong to block b alone, and
+            // lie inside `vol` (j0 + len ≤ p, c_out < Θ).
+            let dst = unsafe { std::slice::from_raw_parts_mut(out.0.add(c_out * p + j0), len) };
+            dst.fill(0.0);
+            for (i, &w) in kt.taps.iter().enumerate() {
+                let c_src = (c_out as isize - step.shift_theta as isize - (i as isize - r))
+                    .rem_euclid(n) as usize;
+                let src = &tmp[c_src * p + j0..c_src * p + j0 + len];
+                for (d, s) in dst.iter_mut().zip(src) {
+                    *d += w * s;
+                }
             }
         }
     });

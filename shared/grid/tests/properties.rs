@@ -1,0 +1,183 @@
+//! Property tests on random inputs: the separable motion equals the paper's dense stacked
+//! kernel, and a whole filter on the fast path equals one built on the references.
+//!
+//! Tolerances: motion, max |separable − dense| ≤ 2e-5 · max(dense) (f32 sums of ≤ 3 × 41
+//! terms against f64); the whole cycle, volumes within 1e-4 of the largest value, poses
+//! within 1e-3 m and 1e-3 rad, mode masses within 1e-4.
+
+use dmloc_grid::extract::{extract_from, marginal_and_entropy_terms};
+use dmloc_grid::motion::{apply_dense, apply_separable};
+use dmloc_grid::*;
+use proptest::prelude::*;
+
+/// Small deterministic generator so each case's volume comes from one seed.
+struct Rng(u64);
+impl Rng {
+    fn next_f32(&mut self) -> f32 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 40) as f32 / (1u64 << 24) as f32
+    }
+}
+
+fn random_volume(g: &GridGeometry, seed: u64) -> Vec<f32> {
+    let mut r = Rng(seed | 1);
+    (0..g.len()).map(|_| r.next_f32()).collect()
+}
+
+fn odd(k: usize) -> usize {
+    2 * k + 1
+}
+
+prop_compose! {
+    fn geometry()(nx in 6usize..20, ny in 6usize..20, nt in 4usize..13, cell in 0.2f64..1.0) -> GridGeometry {
+        GridGeometry::new(-3.0, 1.0, cell, nx, ny, nt).unwrap()
+    }
+}
+
+prop_compose! {
+    fn delta()(rot1 in -1.5f64..1.5, trans in -3.0f64..3.0, rot2 in -3.0f64..3.0) -> OdometryDelta {
+        OdometryDelta { rot1_rad: rot1, trans_m: trans, rot2_rad: rot2 }
+    }
+}
+
+prop_compose! {
+    fn noise()(a in proptest::array::uniform4(0.0f64..0.5)) -> MotionNoise {
+        MotionNoise { alpha1: a[0], alpha2: a[1], alpha3: a[2], alpha4: a[3] }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    #[test]
+    fn separable_equals_dense(
+        g in geometry(), d in delta(), n in noise(), seed in any::<u64>(),
+        kt in 1usize..3, ky in 1usize..5, kx in 1usize..5, scale in 0.5f32..2.0,
+    ) {
+        let limits = KernelLimits { theta: odd(kt).min(if g.ntheta % 2 == 0 { g.ntheta - 1 } else { g.ntheta }), y: odd(ky), x: odd(kx) };
+        let mut acc = MotionAccumulator::new(g.ntheta);
+        // A first step leaves remainders, so the second exercises the carried-over part.
+        let _ = acc.step(&g, &n, &limits, &d);
+        let step = acc.step(&g, &n, &limits, &d);
+        let src = random_volume(&g, seed);
+        let dense = apply_dense(&g, &step, &src, scale);
+        let mut fast = src.clone();
+        let mut tmp = vec![0.0; g.len()];
+        apply_separable(&g, &step, &mut fast, &mut tmp, scale);
+        let peak = dense.iter().cloned().fold(0.0f32, f32::max);
+        let worst = dense.iter().zip(&fast).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        prop_assert!(worst <= 2e-5 * peak.max(1e-12), "max diff {worst}, peak {peak}, step {step:?}");
+    }
+}
+
+/// The references only: dense stacked-kernel motion, f64 sensor product, normalised
+/// every step.
+struct ReferenceBackend {
+    geom: GridGeometry,
+    vol: Vec<f32>,
+}
+
+impl VolumeBackend for ReferenceBackend {
+    fn name(&self) -> &'static str {
+        "reference"
+    }
+    fn geometry(&self) -> &GridGeometry {
+        &self.geom
+    }
+    fn load(&mut self, values: &[f32]) -> Result<(), GridError> {
+        let s: f64 = values.iter().map(|&v| v as f64).sum();
+        self.vol = values.iter().map(|&v| (v as f64 / s) as f32).collect();
+        Ok(())
+    }
+    fn motion(&mut self, step: &MotionStep) -> Result<(), GridError> {
+        self.vol = apply_dense(&self.geom, step, &self.vol, 1.0);
+        Ok(())
+    }
+    fn correct(&mut self, lik: &[f32]) -> Result<f64, GridError> {
+        let p = self.geom.plane_len();
+        let prod: Vec<f64> = self
+            .vol
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| v as f64 * lik[i % p] as f64)
+            .collect();
+        let s: f64 = prod.iter().sum();
+        let before: f64 = self.vol.iter().map(|&v| v as f64).sum();
+        self.vol = prod.iter().map(|&v| (v / s) as f32).collect();
+        Ok(s / before)
+    }
+    fn extract(&mut self, params: &ExtractParams) -> Result<PoseEstimate, GridError> {
+        let mut marg = vec![0.0; self.geom.plane_len()];
+        let (t, e) = marginal_and_entropy_terms(&self.geom, &self.vol, &mut marg);
+        Ok(extract_from(&self.geom, params, &self.vol, &marg, t, e))
+    }
+    fn read(&mut self) -> Result<Vec<f32>, GridError> {
+        Ok(self.vol.clone())
+    }
+    fn xy_marginal(&mut self) -> Result<Vec<f32>, GridError> {
+        unimplemented!("not used by these tests")
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+
+    #[test]
+    fn whole_cycle_matches_reference(
+        g in geometry(), n in noise(), seed in any::<u64>(),
+        deltas in proptest::collection::vec(delta(), 1..6),
+        x0 in 0.2f64..0.8, y0 in 0.2f64..0.8, yaw0 in -3.0f64..3.0,
+    ) {
+        let params = FilterParams {
+            geometry: g,
+            noise: n,
+            kernel: KernelLimits { theta: 3, y: 7, x: 7 },
+            sensor_floor: 0.05,
+            extract: ExtractParams { fit_radius_m: 2.0, mode_separation_m: 3.0, ..ExtractParams::default() },
+        };
+        let mut fast = MarkovFilter::new(params, Box::new(CpuBackend::new(g).unwrap())).unwrap();
+        let mut reference = MarkovFilter::new(params, Box::new(ReferenceBackend { geom: g, vol: vec![] })).unwrap();
+        let (w, h) = g.extent_m();
+        let start = Pose2::new(g.origin_x_m + x0 * w, g.origin_y_m + y0 * h, yaw0);
+        let cov = [[0.5, 0.1, 0.0], [0.1, 0.4, 0.0], [0.0, 0.0, 0.3]];
+        fast.init_gaussian(start, cov).unwrap();
+        reference.init_gaussian(start, cov).unwrap();
+        let mut rng = Rng(seed | 1);
+        let (m, cell) = (8usize, w.max(h) / 8.0);
+        for d in &deltas {
+            let data: Vec<f32> = (0..m * m).map(|_| rng.next_f32()).collect();
+            let plane = PlaneView { width: m, height: m, origin_x_m: g.origin_x_m, origin_y_m: g.origin_y_m, cell_m: cell, data: &data };
+            // Odometry arrives in two halves, as a stream would deliver it.
+            let half = OdometryDelta { rot1_rad: d.rot1_rad, trans_m: d.trans_m / 2.0, rot2_rad: 0.0 };
+            let rest = OdometryDelta { rot1_rad: 0.0, trans_m: d.trans_m / 2.0, rot2_rad: d.rot2_rad };
+            for f in [&mut fast, &mut reference] {
+                f.predict(&half).unwrap();
+                f.predict(&rest).unwrap();
+                f.correct(&plane).unwrap();
+            }
+        }
+        let a = fast.belief().unwrap();
+        let b = reference.belief().unwrap();
+        let peak = b.iter().cloned().fold(0.0f32, f32::max);
+        let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+        prop_assert!(worst <= 1e-4 * peak, "volume diff {worst} of peak {peak}");
+        let ea = fast.extract().unwrap();
+        let eb = reference.extract().unwrap();
+        prop_assert_eq!(ea.modes.len(), eb.modes.len());
+        for (ma, mb) in ea.modes.iter().zip(&eb.modes) {
+            prop_assert!((ma.mass - mb.mass).abs() < 1e-4, "{:?} vs {:?}", ma, mb);
+            prop_assert!((ma.pose_in_map.x_m - mb.pose_in_map.x_m).abs() < 1e-3);
+            prop_assert!((ma.pose_in_map.y_m - mb.pose_in_map.y_m).abs() < 1e-3);
+            prop_assert!(wrap_angle(ma.pose_in_map.yaw_rad - mb.pose_in_map.yaw_rad).abs() < 1e-3);
+        }
+        for i in 0..3 {
+            for j in 0..3 {
+                let s = (eb.covariance[i][i] * eb.covariance[j][j]).sqrt();
+                prop_assert!((ea.covariance[i][j] - eb.covariance[i][j]).abs() < 1e-3 * s.max(1e-9));
+            }
+        }
+        prop_assert!((ea.entropy_nats - eb.entropy_nats).abs() < 1e-3);
+    }
+}

@@ -1,0 +1,195 @@
+//! Filter topics: `likelihood`, `pose`, `belief`.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::geometry::Covariance3;
+use crate::header::{code_enum, impl_stamped};
+use crate::{Header, Mode, MsgError, Pose2, Stamped, Topic};
+
+/// Checks a row-major plane header against its `[f32]` payload.
+fn validate_plane(
+    topic: Topic,
+    width: u32,
+    height: u32,
+    origin: (f64, f64),
+    cell_m: f64,
+    payload_len: usize,
+) -> Result<(), MsgError> {
+    let malformed = |reason: String| MsgError::Malformed { topic, reason };
+    if width == 0 || height == 0 {
+        return Err(malformed(format!("empty plane {width}x{height}")));
+    }
+    if !(cell_m.is_finite() && cell_m > 0.0) {
+        return Err(malformed(format!("cell size {cell_m} m is not positive")));
+    }
+    if !(origin.0.is_finite() && origin.1.is_finite()) {
+        return Err(malformed(format!("origin {origin:?} is not finite")));
+    }
+    let cells = width as usize * height as usize;
+    if payload_len != cells {
+        return Err(malformed(format!(
+            "payload has {payload_len} cells, header describes {width}x{height} = {cells}"
+        )));
+    }
+    Ok(())
+}
+
+/// User header of a `likelihood` sample: one M×M plane of f32 likelihoods over a map
+/// region, row-major (`index = row × width + col`).
+///
+/// Cell (row 0, col 0) has its outer corner at (`origin_x_m`, `origin_y_m`) in the map;
+/// columns grow along +x and rows along +y, so cell (r, c) is centred at
+/// `origin + ((c + ½)·cell_m, (r + ½)·cell_m)`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("DmlocLikelihoodHeader")]
+#[repr(C)]
+pub struct LikelihoodHeader {
+    /// Common header; source = the frame the plane was inferred from.
+    pub header: Header,
+    /// Columns.
+    pub width: u32,
+    /// Rows.
+    pub height: u32,
+    /// Map x of the plane's corner, m.
+    pub origin_x_m: f64,
+    /// Map y of the plane's corner, m.
+    pub origin_y_m: f64,
+    /// Cell edge length, m.
+    pub cell_m: f64,
+}
+
+const _: () = assert!(size_of::<LikelihoodHeader>() == 72);
+
+impl_stamped!(LikelihoodHeader => Topic::Likelihood);
+
+impl LikelihoodHeader {
+    /// Number of cells (payload elements) the header describes.
+    pub const fn cell_count(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+
+    /// Checks version, geometry and that the payload has `width × height` cells.
+    pub fn validate(&self, payload_len: usize) -> Result<(), MsgError> {
+        self.check_version()?;
+        validate_plane(
+            Topic::Likelihood,
+            self.width,
+            self.height,
+            (self.origin_x_m, self.origin_y_m),
+            self.cell_m,
+            payload_len,
+        )
+    }
+}
+
+/// User header of a `belief` sample: the belief's xy marginal, downsampled, with the
+/// same cell convention as [`LikelihoodHeader`].
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("DmlocBeliefHeader")]
+#[repr(C)]
+pub struct BeliefHeader {
+    /// Common header; source = the frame of the last applied likelihood.
+    pub header: Header,
+    /// Columns.
+    pub width: u32,
+    /// Rows.
+    pub height: u32,
+    /// Map x of the plane's corner, m.
+    pub origin_x_m: f64,
+    /// Map y of the plane's corner, m.
+    pub origin_y_m: f64,
+    /// Cell edge length, m.
+    pub cell_m: f64,
+}
+
+const _: () = assert!(size_of::<BeliefHeader>() == 72);
+
+impl_stamped!(BeliefHeader => Topic::Belief);
+
+impl BeliefHeader {
+    /// Number of cells (payload elements) the header describes.
+    pub const fn cell_count(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+
+    /// Checks version, geometry and that the payload has `width × height` cells.
+    pub fn validate(&self, payload_len: usize) -> Result<(), MsgError> {
+        self.check_version()?;
+        validate_plane(
+            Topic::Belief,
+            self.width,
+            self.height,
+            (self.origin_x_m, self.origin_y_m),
+            self.cell_m,
+            payload_len,
+        )
+    }
+}
+
+code_enum! {
+    /// Filter state, stored as `PoseEstimate::status`.
+    PoseStatus, "pose status" {
+        /// No pose yet (before initialisation or after a relocalise request).
+        Unknown = 0,
+        /// One dominant mode: the pose is usable.
+        Ok = 1,
+        /// Several modes of comparable mass: see `modes`.
+        Ambiguous = 2,
+        /// The belief has spread out: the pose should not be used.
+        Lost = 3,
+    }
+}
+
+/// Most modes a [`PoseEstimate`] reports.
+pub const MAX_MODES: usize = 4;
+
+/// The filter's estimate of the vehicle in the map at `header.stamp_ns`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("DmlocPoseEstimate")]
+#[repr(C)]
+pub struct PoseEstimate {
+    /// Common header; source = the frame of the last applied likelihood.
+    pub header: Header,
+    /// Mean pose in the map frame.
+    pub pose_in_map: Pose2,
+    /// Row-major covariance over (x, y, yaw): m², m·rad, rad².
+    pub covariance: Covariance3,
+    /// [`PoseStatus`] code.
+    pub status: u32,
+    /// Valid entries of `modes`, 0..=[`MAX_MODES`].
+    pub mode_count: u32,
+    /// Entropy of the belief, nats.
+    pub entropy_nats: f64,
+    /// Strongest modes, by decreasing mass.
+    pub modes: [Mode; MAX_MODES],
+    /// `map → odom` correction (REP-105): compose with odometry for a pose at odometry rate.
+    pub map_to_odom: Pose2,
+    /// Age of the newest applied odometry relative to `header.stamp_ns`, ns.
+    pub odom_age_ns: u64,
+}
+
+const _: () = assert!(size_of::<PoseEstimate>() == 312);
+
+impl_stamped!(PoseEstimate => Topic::Pose);
+
+impl PoseEstimate {
+    /// Decoded status.
+    pub fn status(&self) -> Result<PoseStatus, MsgError> {
+        PoseStatus::try_from(self.status)
+    }
+
+    /// The valid modes (a `mode_count` above [`MAX_MODES`] is clamped).
+    pub fn modes(&self) -> &[Mode] {
+        let n = (self.mode_count as usize).min(MAX_MODES);
+        &self.modes[..n]
+    }
+
+    /// Stores up to [`MAX_MODES`] modes; returns how many were kept.
+    pub fn set_modes(&mut self, modes: &[Mode]) -> usize {
+        let n = modes.len().min(MAX_MODES);
+        self.modes = [Mode::default(); MAX_MODES];
+        self.modes[..n].copy_from_slice(&modes[..n]);
+        self.mode_count = n as u32;
+        n
+    }
+}

@@ -58,6 +58,9 @@ pub struct Mode {
     pub pose_in_map: Pose2,
     /// Probability mass within `fit_radius_m` of the mode.
     pub mass: f64,
+    /// Mean resultant length of the heading at the mode, in [0, 1]: 1 when every bit of mass
+    /// points the same way, near 0 when the heading is unknown (then the yaw means little).
+    pub heading_concentration: f64,
 }
 
 /// What the filter believes, in map units.
@@ -104,33 +107,36 @@ pub fn marginal_and_entropy_terms(
     assert_eq!(marg.len(), p);
     marg.par_chunks_mut(CHUNK)
         .enumerate()
-        .map(|(k, m)| {
-            let j0 = k * CHUNK;
-            m.fill(0.0);
-            let mut vlnv = 0.0f64;
-            for c in 0..geom.ntheta {
-                let src = &vol[c * p + j0..c * p + j0 + m.len()];
-                // Eight independent lanes: a single f32 accumulator would serialise the
-                // loop (float addition is not reassociated), lanes let it vectorise.
-                let mut lanes = [0.0f32; 8];
-                let mut dc = m.chunks_exact_mut(8);
-                let mut sc = src.chunks_exact(8);
-                for (d8, s8) in (&mut dc).zip(&mut sc) {
-                    for k in 0..8 {
-                        d8[k] += s8[k];
-                        lanes[k] += s8[k] * ln_fast(s8[k]);
-                    }
-                }
-                for (d, &v) in dc.into_remainder().iter_mut().zip(sc.remainder()) {
-                    *d += v;
-                    lanes[0] += v * ln_fast(v);
-                }
-                vlnv += lanes.iter().map(|&l| l as f64).sum::<f64>();
-            }
-            let mass: f64 = m.iter().map(|&v| v as f64).sum();
-            (mass, vlnv)
-        })
+        .map(|(k, m)| marginal_chunk(geom, vol, m, k * CHUNK))
         .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
+}
+
+/// Marginal and entropy terms of the xy cells `[j0, j0 + m.len())`.
+fn marginal_chunk(geom: &GridGeometry, vol: &[f32], m: &mut [f32], j0: usize) -> (f64, f64) {
+    let p = geom.plane_len();
+    m.fill(0.0);
+    let mut vlnv = 0.0f64;
+    for c in 0..geom.ntheta {
+        let src = &vol[c * p + j0..c * p + j0 + m.len()];
+        // Eight independent lanes: a single f32 accumulator would serialise the
+        // loop (float addition is not reassociated), lanes let it vectorise.
+        let mut lanes = [0.0f32; 8];
+        let mut dc = m.chunks_exact_mut(8);
+        let mut sc = src.chunks_exact(8);
+        for (d8, s8) in (&mut dc).zip(&mut sc) {
+            for k in 0..8 {
+                d8[k] += s8[k];
+                lanes[k] += s8[k] * ln_fast(s8[k]);
+            }
+        }
+        for (d, &v) in dc.into_remainder().iter_mut().zip(sc.remainder()) {
+            *d += v;
+            lanes[0] += v * ln_fast(v);
+        }
+        vlnv += lanes.iter().map(|&l| l as f64).sum::<f64>();
+    }
+    let mass: f64 = m.iter().map(|&v| v as f64).sum();
+    (mass, vlnv)
 }
 
 /// The cells of a disc of `radius_cells` around `(cx, cy)`, clipped to the grid.
@@ -154,7 +160,8 @@ fn disc(
 }
 
 /// Gaussian fit over the disc around a mode: mean (circular in θ) and covariance.
-/// Returns (pose, covariance, mass in the disc), mass as a fraction of `total`.
+/// Returns (pose, covariance, mass in the disc as a fraction of `total`, heading
+/// concentration).
 fn fit(
     geom: &GridGeometry,
     vol: &[f32],
@@ -162,7 +169,7 @@ fn fit(
     cx: usize,
     cy: usize,
     radius_cells: f64,
-) -> (Pose2, [[f64; 3]; 3], f64) {
+) -> (Pose2, [[f64; 3]; 3], f64, f64) {
     let p = geom.plane_len();
     let cells: Vec<(usize, usize)> = disc(geom, cx, cy, radius_cells).collect();
     // First pass: mass, position and heading moments.
@@ -187,7 +194,7 @@ fn fit(
             geom.cell_centre_y_m(cy as f64),
             0.0,
         );
-        return (pose, [[0.0; 3]; 3], 0.0);
+        return (pose, [[0.0; 3]; 3], 0.0, 0.0);
     }
     let (mx, my, mt) = (sx / w, sy / w, ss.atan2(sc));
     let mut cov = [[0.0f64; 3]; 3];
@@ -227,7 +234,7 @@ fn fit(
         geom.cell_centre_y_m(my),
         wrap_angle(mt),
     );
-    (pose, cov, w / total)
+    (pose, cov, w / total, sc.hypot(ss) / w)
 }
 
 /// Extracts the estimate from a (not necessarily normalised) volume and its xy marginal,
@@ -264,11 +271,12 @@ pub fn extract_from(
             break;
         }
         let (cx, cy) = (best % geom.nx, best / geom.nx);
-        let (pose, cov, mass) = fit(geom, vol, total, cx, cy, fit_r);
+        let (pose, cov, mass, heading_concentration) = fit(geom, vol, total, cx, cy, fit_r);
         found.push((
             Mode {
                 pose_in_map: pose,
                 mass,
+                heading_concentration,
             },
             cov,
         ));

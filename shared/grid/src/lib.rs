@@ -10,6 +10,9 @@
 //! stacked-kernel convolution of the paper ([`motion::apply_dense`]) is the reference the
 //! fast separable form is tested against.
 
+// 3 × 3 covariance code reads best with explicit indices.
+#![allow(clippy::needless_range_loop)]
+
 pub mod cpu;
 pub mod extract;
 pub mod filter;
@@ -17,6 +20,7 @@ pub mod geometry;
 pub mod motion;
 pub mod odometry;
 pub mod sensor;
+mod simd;
 
 pub use cpu::CpuBackend;
 pub use extract::{ExtractParams, Mode, PoseEstimate, PoseStatus};
@@ -26,6 +30,11 @@ pub use odometry::{
     Kernel1d, KernelLimits, MotionAccumulator, MotionNoise, MotionStep, OdometryDelta,
 };
 pub use sensor::{PlaneView, ResampleStats};
+
+/// Belief values below this are stored as zero. The belief sums to one, so nothing this
+/// small matters; without it Gaussian tails decay into subnormal floats, which x86 CPUs
+/// multiply about a hundred times slower than normal ones.
+pub const FLUSH_BELOW: f32 = 1e-30;
 
 /// Everything that can go wrong in the grid library.
 #[derive(Debug, thiserror::Error)]

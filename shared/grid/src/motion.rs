@@ -3,13 +3,15 @@
 //! agree up to float rounding. x and y are bounded (mass leaving the map is lost); θ is
 //! circular.
 
+use crate::FLUSH_BELOW;
 use crate::geometry::GridGeometry;
 use crate::odometry::{Kernel1d, MotionStep};
+use crate::simd::{Madd, simd_fn};
 use rayon::prelude::*;
 
 /// `dst[x] += w · src[x − offset]` for every `x` where both indices are in range.
-#[inline]
-fn axpy_shifted(dst: &mut [f32], src: &[f32], w: f32, offset: isize) {
+#[inline(always)]
+fn axpy_shifted<M: Madd>(dst: &mut [f32], src: &[f32], w: f32, offset: isize) {
     let n = dst.len() as isize;
     let lo = offset.max(0);
     let hi = (n + offset).min(n);
@@ -19,21 +21,28 @@ fn axpy_shifted(dst: &mut [f32], src: &[f32], w: f32, offset: isize) {
     let (lo, hi) = (lo as usize, hi as usize);
     let s0 = (lo as isize - offset) as usize;
     let src = &src[s0..s0 + (hi - lo)];
-    for (d, s) in dst[lo..hi].iter_mut().zip(src) {
-        *d += w * s;
+    for (d, &s) in dst[lo..hi].iter_mut().zip(src) {
+        *d = M::madd(w, s, *d);
     }
 }
 
 /// Applies one shift + 1-D blur along a row: `dst = Σ_i taps[i] · src[· − shift − (i − r)]`.
-#[inline]
-fn shift_blur_row(dst: &mut [f32], src: &[f32], shift: i32, kernel: &Kernel1d, scale: f32) {
+#[inline(always)]
+fn shift_blur_row<M: Madd>(
+    dst: &mut [f32],
+    src: &[f32],
+    shift: i32,
+    kernel: &Kernel1d,
+    scale: f32,
+) {
     dst.fill(0.0);
     let r = kernel.radius() as isize;
     for (i, &w) in kernel.taps.iter().enumerate() {
-        axpy_shifted(dst, src, w * scale, shift as isize + i as isize - r);
+        axpy_shifted::<M>(dst, src, w * scale, shift as isize + i as isize - r);
     }
 }
 
+simd_fn! {
 /// x then y shift + blur of one θ plane, `plane` and `out` of `nx · ny` cells.
 fn shift_blur_plane(
     geom: &GridGeometry,
@@ -47,7 +56,7 @@ fn shift_blur_plane(
     let nx = geom.nx;
     let (sx, kx) = (step.shift_x[c], &step.kernel_x[c]);
     for (d, s) in scratch.chunks_exact_mut(nx).zip(src.chunks_exact(nx)) {
-        shift_blur_row(d, s, sx, kx, scale);
+        shift_blur_row::<M>(d, s, sx, kx, scale);
     }
     let (sy, ky) = (step.shift_y[c], &step.kernel_y[c]);
     out.fill(0.0);
@@ -63,11 +72,12 @@ fn shift_blur_plane(
             let y = y as usize;
             let dst_row = &mut out[y * nx..(y + 1) * nx];
             let src_row = &scratch[ys * nx..(ys + 1) * nx];
-            for (d, s) in dst_row.iter_mut().zip(src_row) {
-                *d += w * s;
+            for (d, &s) in dst_row.iter_mut().zip(src_row) {
+                *d = M::madd(w, s, *d);
             }
         }
     }
+}
 }
 
 /// Fast path: per channel shift + blur in x and y (`vol` → `tmp`), then shift + circular
@@ -109,30 +119,39 @@ unsafe impl Sync for SharedOut {}
 fn theta_pass(geom: &GridGeometry, step: &MotionStep, tmp: &[f32], vol: &mut [f32]) {
     const BLOCK: usize = 1024;
     let p = geom.plane_len();
+    let out = SharedOut(vol.as_mut_ptr());
+    let blocks = p.div_ceil(BLOCK);
+    (0..blocks)
+        .into_par_iter()
+        .for_each(|b| theta_block(geom, step, tmp, out, b, BLOCK));
+}
+
+simd_fn! {
+/// One xy block of the θ pass, all output channels.
+fn theta_block(geom: &GridGeometry, step: &MotionStep, tmp: &[f32], out: SharedOut, b: usize, block: usize) {
+    let p = geom.plane_len();
     let n = geom.ntheta as isize;
     let kt = &step.kernel_theta;
     let r = kt.radius() as isize;
-    let out = SharedOut(vol.as_mut_ptr());
-    let blocks = p.div_ceil(BLOCK);
-    (0..blocks).into_par_iter().for_each(|b| {
-        let out = out;
-        let j0 = b * BLOCK;
-        let len = BLOCK.min(p - j0);
-        for c_out in 0..geom.ntheta {
-            // SAFETY: cells [c_out·p + j0, c_out·p + j0 + len) belong to block b alone, and
-            // lie inside `vol` (j0 + len ≤ p, c_out < Θ).
-            let dst = unsafe { std::slice::from_raw_parts_mut(out.0.add(c_out * p + j0), len) };
-            dst.fill(0.0);
-            for (i, &w) in kt.taps.iter().enumerate() {
-                let c_src = (c_out as isize - step.shift_theta as isize - (i as isize - r))
-                    .rem_euclid(n) as usize;
-                let src = &tmp[c_src * p + j0..c_src * p + j0 + len];
-                for (d, s) in dst.iter_mut().zip(src) {
-                    *d += w * s;
-                }
+    let j0 = b * block;
+    let len = block.min(p - j0);
+    for c_out in 0..geom.ntheta {
+        // SAFETY: cells [c_out·p + j0, c_out·p + j0 + len) belong to block b alone, and
+        // lie inside the output volume (j0 + len ≤ p, c_out < Θ).
+        let dst = unsafe { std::slice::from_raw_parts_mut(out.0.add(c_out * p + j0), len) };
+        dst.fill(0.0);
+        for (i, &w) in kt.taps.iter().enumerate() {
+            let c_src = (c_out as isize - step.shift_theta as isize - (i as isize - r)).rem_euclid(n) as usize;
+            let src = &tmp[c_src * p + j0..c_src * p + j0 + len];
+            for (d, &s) in dst.iter_mut().zip(src) {
+                *d = M::madd(w, s, *d);
             }
         }
-    });
+        for d in dst.iter_mut() {
+            *d = if *d < FLUSH_BELOW { 0.0 } else { *d };
+        }
+    }
+}
 }
 
 /// The stacked kernel of the paper: for every source channel c, a 3-D kernel

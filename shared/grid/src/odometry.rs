@@ -468,7 +468,7 @@ mod tests {
         assert_eq!((s.shift_x[6], s.shift_y[6]), (0, -4));
         assert_eq!((s.shift_x[1], s.shift_y[1]), (3, 3));
         assert_eq!(s.shift_theta, 0);
-        assert!(s.is_identity() == false);
+        assert!(!s.is_identity());
     }
 
     #[test]

@@ -86,40 +86,64 @@ pub fn resample(
             .count(),
         cells_outside: 0,
     };
-    let at = |ix: usize, iy: usize| -> f32 {
-        let v = plane.data[iy * plane.width + ix];
-        if v.is_finite() && v >= 0.0 { v } else { floor }
-    };
-    let (w, h) = (plane.width as f64, plane.height as f64);
-    // Plane coordinate of each grid column / row, with cell centres on integers.
-    let us: Vec<f64> = (0..geom.nx)
-        .map(|ix| (geom.cell_centre_x_m(ix as f64) - plane.origin_x_m) / plane.cell_m - 0.5)
-        .collect();
-    for iy in 0..geom.ny {
-        let v = (geom.cell_centre_y_m(iy as f64) - plane.origin_y_m) / plane.cell_m - 0.5;
+    let clean = |v: f32| if v.is_finite() && v >= 0.0 { v } else { floor };
+    /// Where one grid column (or row) samples the plane: two neighbours and a weight.
+    #[derive(Clone, Copy)]
+    struct Tap {
+        i0: usize,
+        i1: usize,
+        f: f32,
+        inside: bool,
+    }
+    let taps =
+        |n_grid: usize, n_plane: usize, centre: &dyn Fn(usize) -> f64, origin: f64| -> Vec<Tap> {
+            (0..n_grid)
+                .map(|i| {
+                    // Plane coordinate with plane cell centres on integers.
+                    let u = (centre(i) - origin) / plane.cell_m - 0.5;
+                    let inside = u >= -0.5 && u <= n_plane as f64 - 0.5;
+                    let u = u.clamp(0.0, (n_plane - 1) as f64);
+                    let i0 = u.floor() as usize;
+                    Tap {
+                        i0,
+                        i1: (i0 + 1).min(n_plane - 1),
+                        f: (u - i0 as f64) as f32,
+                        inside,
+                    }
+                })
+                .collect()
+        };
+    let cols = taps(
+        geom.nx,
+        plane.width,
+        &|ix| geom.cell_centre_x_m(ix as f64),
+        plane.origin_x_m,
+    );
+    let rows = taps(
+        geom.ny,
+        plane.height,
+        &|iy| geom.cell_centre_y_m(iy as f64),
+        plane.origin_y_m,
+    );
+    let outside_cols = cols.iter().filter(|t| !t.inside).count();
+    for (iy, row_tap) in rows.iter().enumerate() {
         let row = &mut out[iy * geom.nx..(iy + 1) * geom.nx];
-        if v < -0.5 || v > h - 0.5 {
+        if !row_tap.inside {
             row.fill(floor);
             stats.cells_outside += geom.nx;
             continue;
         }
-        let v = v.clamp(0.0, h - 1.0);
-        let y0 = v.floor() as usize;
-        let y1 = (y0 + 1).min(plane.height - 1);
-        let fy = (v - y0 as f64) as f32;
-        for (ix, o) in row.iter_mut().enumerate() {
-            let u = us[ix];
-            if u < -0.5 || u > w - 0.5 {
+        stats.cells_outside += outside_cols;
+        let r0 = &plane.data[row_tap.i0 * plane.width..(row_tap.i0 + 1) * plane.width];
+        let r1 = &plane.data[row_tap.i1 * plane.width..(row_tap.i1 + 1) * plane.width];
+        let fy = row_tap.f;
+        for (o, t) in row.iter_mut().zip(&cols) {
+            if !t.inside {
                 *o = floor;
-                stats.cells_outside += 1;
                 continue;
             }
-            let u = u.clamp(0.0, w - 1.0);
-            let x0 = u.floor() as usize;
-            let x1 = (x0 + 1).min(plane.width - 1);
-            let fx = (u - x0 as f64) as f32;
-            let top = at(x0, y0) * (1.0 - fx) + at(x1, y0) * fx;
-            let bottom = at(x0, y1) * (1.0 - fx) + at(x1, y1) * fx;
+            let top = clean(r0[t.i0]) * (1.0 - t.f) + clean(r0[t.i1]) * t.f;
+            let bottom = clean(r1[t.i0]) * (1.0 - t.f) + clean(r1[t.i1]) * t.f;
             *o = (top * (1.0 - fy) + bottom * fy).max(floor);
         }
     }

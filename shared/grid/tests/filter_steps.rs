@@ -1,4 +1,5 @@
 //! Each step of the filter on its own, on the CPU backend.
+#![allow(clippy::needless_range_loop)]
 
 use dmloc_grid::motion::{apply_dense, apply_separable};
 use dmloc_grid::*;

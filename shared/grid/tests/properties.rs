@@ -3,7 +3,8 @@
 //!
 //! Tolerances: motion, max |separable − dense| ≤ 2e-5 · max(dense) (f32 sums of ≤ 3 × 41
 //! terms against f64); the whole cycle, volumes within 1e-4 of the largest value, poses
-//! within 1e-3 m and 1e-3 rad, mode masses within 1e-4.
+//! within 1e-3 m, headings within 1e-4 / R rad where the heading is defined (mean
+//! resultant length R > 0.05), mode masses within 1e-4.
 
 use dmloc_grid::extract::{extract_from, marginal_and_entropy_terms};
 use dmloc_grid::motion::{apply_dense, apply_separable};
@@ -170,12 +171,26 @@ proptest! {
             prop_assert!((ma.mass - mb.mass).abs() < 1e-4, "{:?} vs {:?}", ma, mb);
             prop_assert!((ma.pose_in_map.x_m - mb.pose_in_map.x_m).abs() < 1e-3);
             prop_assert!((ma.pose_in_map.y_m - mb.pose_in_map.y_m).abs() < 1e-3);
-            prop_assert!(wrap_angle(ma.pose_in_map.yaw_rad - mb.pose_in_map.yaw_rad).abs() < 1e-3);
+            // The circular mean amplifies value differences by 1/R (R: resultant length).
+            let r = mb.heading_concentration;
+            prop_assert!((ma.heading_concentration - r).abs() < 1e-4);
+            if r > 0.05 {
+                let tol = 1e-4 / r;
+                prop_assert!(wrap_angle(ma.pose_in_map.yaw_rad - mb.pose_in_map.yaw_rad).abs() < tol);
+            }
         }
+        // Terms with the heading inherit the circular mean's 1/R sensitivity.
+        let r = eb.modes.first().map_or(0.0, |m| m.heading_concentration);
         for i in 0..3 {
             for j in 0..3 {
                 let s = (eb.covariance[i][i] * eb.covariance[j][j]).sqrt();
-                prop_assert!((ea.covariance[i][j] - eb.covariance[i][j]).abs() < 1e-3 * s.max(1e-9));
+                let heading = i == 2 || j == 2;
+                if heading && r <= 0.05 {
+                    continue;
+                }
+                let tol = if heading { 1e-3 / r } else { 1e-3 };
+                let diff = (ea.covariance[i][j] - eb.covariance[i][j]).abs();
+                prop_assert!(diff < tol * s.max(1e-9), "cov[{}][{}] differs by {} (R = {})", i, j, diff, r);
             }
         }
         prop_assert!((ea.entropy_nats - eb.entropy_nats).abs() < 1e-3);

@@ -1,6 +1,9 @@
 //! `dmloc`: the localisation daemon's one entry point.
 
 mod bench;
+mod bench_render;
+mod eval_cmd;
+mod simulate;
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
@@ -30,6 +33,10 @@ enum Command {
         #[command(subcommand)]
         command: BenchCommand,
     },
+    /// Compare an estimated trajectory with the ground truth (TUM files): APE, heading, RPE.
+    Eval(eval_cmd::EvalArgs),
+    /// Write the synthetic car park's datasets (default set: trajectories 1, 2, 3) and pictures.
+    Simulate(simulate::SimArgs),
 }
 
 #[derive(Subcommand)]
@@ -47,6 +54,8 @@ enum ConfigCommand {
 enum BenchCommand {
     /// The Markov grid: predict, correct, extract and the full cycle at the configured size.
     Grid(bench::GridArgs),
+    /// The camera renderer of the synthetic car park: frames per second.
+    Render(bench_render::RenderArgs),
 }
 
 /// A config file, or the embedded default when none is given.
@@ -113,5 +122,10 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bench {
             command: BenchCommand::Grid(args),
         } => bench::grid(&args),
+        Command::Bench {
+            command: BenchCommand::Render(args),
+        } => bench_render::run(&args),
+        Command::Eval(args) => eval_cmd::run(&args),
+        Command::Simulate(args) => simulate::run(&args),
     }
 }

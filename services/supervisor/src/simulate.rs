@@ -1,0 +1,133 @@
+//! `dmloc simulate`: writes the synthetic car park's datasets, with pictures.
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use dmloc_world::dataset::{DatasetSpec, Route, Written, write_dataset};
+use dmloc_world::{Layout, Scene, pictures};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+
+#[derive(Args, Debug)]
+pub struct SimArgs {
+    /// Output directory (the default set: traj1, traj2, traj3, overview.png, contact_sheet.png).
+    #[arg(long)]
+    out: PathBuf,
+    /// Regenerate one dataset from its world.toml instead of the default set.
+    #[arg(long, conflicts_with = "trajectory")]
+    world: Option<PathBuf>,
+    /// Render along an external path (TUM file) in the default car park, into --out.
+    #[arg(long)]
+    trajectory: Option<PathBuf>,
+    /// At most this many frames per trajectory (0 = all): quick sets.
+    #[arg(long, default_value_t = 0)]
+    frames: usize,
+}
+
+fn bar(total: usize, label: &str) -> ProgressBar {
+    let pb = ProgressBar::new(total as u64);
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{prefix:>8} [{bar:40}] {pos}/{len} frames  {per_sec}  eta {eta}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    pb.set_prefix(label.to_string());
+    pb
+}
+
+fn write_one(dir: &Path, spec: &DatasetSpec, label: &str) -> Result<Written> {
+    let pb = bar(0, label);
+    let progress = |done: usize, total: usize| {
+        pb.set_length(total as u64);
+        pb.set_position(done as u64);
+    };
+    let w = write_dataset(dir, spec, &progress)
+        .with_context(|| format!("writing {}", dir.display()))?;
+    pb.finish();
+    Ok(w)
+}
+
+pub fn run(args: &SimArgs) -> Result<()> {
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let specs: Vec<(PathBuf, DatasetSpec)> = if let Some(world) = &args.world {
+        let text = std::fs::read_to_string(world)
+            .with_context(|| format!("reading {}", world.display()))?;
+        let mut spec: DatasetSpec =
+            toml::from_str(&text).with_context(|| format!("parsing {}", world.display()))?;
+        if let Route::File(p) = &spec.route
+            && p.is_relative()
+        {
+            let base = world.parent().unwrap_or(Path::new("."));
+            spec.route = Route::File(base.join(p));
+        }
+        vec![(args.out.clone(), spec)]
+    } else if let Some(path) = &args.trajectory {
+        if !path.exists() {
+            bail!("trajectory file {} does not exist", path.display());
+        }
+        let mut spec = DatasetSpec::default_set().remove(1);
+        spec.trajectory_id = 0;
+        spec.route = Route::File(path.clone());
+        vec![(args.out.clone(), spec)]
+    } else {
+        DatasetSpec::default_set()
+            .into_iter()
+            .map(|s| (args.out.join(format!("traj{}", s.trajectory_id)), s))
+            .collect()
+    };
+    let mut drawn = Vec::new();
+    let mut sheet = Vec::new();
+    for (dir, mut spec) in specs {
+        if args.frames > 0 {
+            spec.max_frames = args.frames;
+        }
+        let label = format!("traj{}", spec.trajectory_id);
+        let w = write_one(&dir, &spec, &label)?;
+        println!(
+            "{}: {} frames, {:.0} s, {:.0} m driven → {}",
+            label,
+            w.frames,
+            w.duration_s,
+            w.ground_truth
+                .windows(2)
+                .map(|p| (p[1].x_m - p[0].x_m).hypot(p[1].y_m - p[0].y_m))
+                .sum::<f64>(),
+            dir.display()
+        );
+        // Four frames spread over each trajectory for the contact sheet.
+        let ds = dmloc_world::dataset::Dataset::open(&dir)?;
+        let n = ds.frames.len();
+        for k in 0..4 {
+            if n > 0 {
+                sheet.push(ds.load_frame(
+                    k * (n - 1) / 3,
+                    spec.camera.width_px,
+                    spec.camera.height_px,
+                )?);
+            }
+        }
+        drawn.push((label, spec, w));
+    }
+    if let Some((_, spec, _)) = drawn.first() {
+        let layout = Layout::generate(&spec.world);
+        let scene = Scene::new(&layout, &spec.day);
+        let trajs: Vec<(&str, &[dmloc_world::trajectory::Sample])> = drawn
+            .iter()
+            .map(|(l, _, w)| (l.as_str(), w.ground_truth.as_slice()))
+            .collect();
+        let overview = args.out.join("overview.png");
+        pictures::overview(&overview, &layout, scene.solids(), &trajs)?;
+        let contact = args.out.join("contact_sheet.png");
+        pictures::contact_sheet(
+            &contact,
+            &sheet,
+            spec.camera.width_px,
+            spec.camera.height_px,
+            4,
+        )?;
+        println!("pictures: {} and {}", overview.display(), contact.display());
+    }
+    Ok(())
+}

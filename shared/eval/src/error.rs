@@ -1,0 +1,46 @@
+use std::path::PathBuf;
+
+/// Everything that can go wrong while reading, evaluating or plotting trajectories.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// A file could not be read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A line of a TUM file is malformed; `line` is 1-based.
+    #[error("{origin}:{line}: {message}")]
+    Parse {
+        origin: String,
+        line: usize,
+        message: String,
+    },
+    /// A pose that is about to be written holds a NaN or an infinity.
+    #[error("pose {index} (stamp {stamp_s} s) has a non-finite value; refusing to write it")]
+    NonFinitePose { index: usize, stamp_s: f64 },
+    /// An evaluation option is out of range.
+    #[error("invalid option {name} = {value}: {reason}")]
+    InvalidOption {
+        name: &'static str,
+        value: String,
+        reason: &'static str,
+    },
+    /// No estimate stamp lies within the allowed difference of a ground-truth stamp.
+    #[error(
+        "no matching stamps between the estimate ({est_poses} poses) and the ground truth \
+         ({gt_poses} poses) with a max. difference of {max_diff_s} s"
+    )]
+    NoMatches {
+        est_poses: usize,
+        gt_poses: usize,
+        max_diff_s: f64,
+    },
+    /// The matched positions do not determine an alignment (too few, or all on a line).
+    #[error("cannot align: {0}")]
+    DegenerateAlignment(String),
+    /// Drawing or encoding a plot failed.
+    #[error("plot {}: {message}", path.display())]
+    Plot { path: PathBuf, message: String },
+}

@@ -1,0 +1,483 @@
+//! The dataset format on disk, written by `dmloc simulate` and read by replay, training and
+//! evaluation. A user can bring their own data in the same format.
+//!
+//! ```text
+//! DIR/frames/000000.png …   camera images (RGB8 PNG, all the same size)
+//! DIR/frames.csv             seq,stamp_ns,file
+//! DIR/groundtruth.tum        stamp tx ty tz qx qy qz qw (map frame)
+//! DIR/odometry.tum           the same for odometry (odom = map at the first pose)
+//! DIR/map.toml               grid geometry: origin_m, cell_m, size_cells, extent_m
+//! DIR/world.toml             everything needed to regenerate the data (simulated sets)
+//! ```
+
+use crate::WorldError;
+use crate::layout::Layout;
+use crate::odometry::noisy_odometry;
+use crate::params::{CameraParams, DayParams, WorldParams};
+use crate::render::Scene;
+use crate::routes;
+use crate::trajectory::Sample;
+use dmloc_eval::tum::{TumPose, read_tum, write_tum};
+use dmloc_grid::MotionNoise;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Which drive a simulated dataset follows.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Route {
+    /// Trajectory 1: every aisle both ways, twice.
+    Training,
+    /// Trajectory 2: a new order, parking and reversing.
+    TestA,
+    /// Trajectory 3: a three-point turn and yet another order.
+    TestB,
+    /// A path given as a TUM file (stored beside the dataset as `path.tum`).
+    File(PathBuf),
+}
+
+/// Odometry simulation: Thrun's model, variance form, sampled at every odometry step.
+///
+/// The default is a good wheel odometry: over trajectory 2 (≈ 500 m) it drifts to an ATE of
+/// about 10 m, the order of the paper's raw odometry (5–25 m). nav2's α = 0.2 are a
+/// filter's deliberately pessimistic per-update noise; drawn at 50 Hz they drift ≈ 80 m
+/// over the same drive.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OdometrySim {
+    pub alpha: [f64; 4],
+    pub seed: u64,
+}
+
+impl Default for OdometrySim {
+    fn default() -> Self {
+        Self {
+            alpha: [0.05, 0.002, 0.05, 0.005],
+            seed: 1,
+        }
+    }
+}
+
+/// `world.toml`: everything that defines a simulated dataset.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DatasetSpec {
+    /// 1, 2 or 3 for the default set; any number for others.
+    pub trajectory_id: u32,
+    pub route: Route,
+    pub frame_rate_hz: f64,
+    pub odometry_rate_hz: f64,
+    /// Cell size of the grid geometry written to `map.toml`.
+    pub map_cell_m: f64,
+    #[serde(default)]
+    pub world: WorldParams,
+    #[serde(default)]
+    pub day: DayParams,
+    #[serde(default)]
+    pub camera: CameraParams,
+    #[serde(default)]
+    pub odometry: OdometrySim,
+    /// Keep only the first this many frames (0 = all): small sets for tests.
+    #[serde(default)]
+    pub max_frames: usize,
+}
+
+impl DatasetSpec {
+    /// The default set: 1 trains, 2 and 3 test; 2 has other parked cars, 3 is another day
+    /// (other cars, dimmer and warmer light, more lights off).
+    pub fn default_set() -> Vec<DatasetSpec> {
+        let base = DatasetSpec {
+            trajectory_id: 1,
+            route: Route::Training,
+            frame_rate_hz: 10.0,
+            odometry_rate_hz: 50.0,
+            map_cell_m: 0.5,
+            world: WorldParams::default(),
+            day: DayParams::default(),
+            camera: CameraParams::default(),
+            odometry: OdometrySim {
+                seed: 11,
+                ..OdometrySim::default()
+            },
+            max_frames: 0,
+        };
+        vec![
+            base.clone(),
+            DatasetSpec {
+                trajectory_id: 2,
+                route: Route::TestA,
+                day: DayParams {
+                    seed: 2,
+                    ..DayParams::default()
+                },
+                odometry: OdometrySim {
+                    seed: 12,
+                    ..OdometrySim::default()
+                },
+                ..base.clone()
+            },
+            DatasetSpec {
+                trajectory_id: 3,
+                route: Route::TestB,
+                day: DayParams {
+                    seed: 3,
+                    occupancy: 0.6,
+                    light_gain: 0.75,
+                    lights_off: 0.2,
+                    tint: [1.05, 0.95, 0.8],
+                },
+                odometry: OdometrySim {
+                    seed: 13,
+                    ..OdometrySim::default()
+                },
+                ..base
+            },
+        ]
+    }
+
+    pub fn validate(&self) -> Result<(), WorldError> {
+        let ratio = self.odometry_rate_hz / self.frame_rate_hz;
+        if !(self.frame_rate_hz > 0.0 && self.odometry_rate_hz > 0.0)
+            || (ratio - ratio.round()).abs() > 1e-9
+            || ratio < 1.0
+        {
+            return Err(WorldError::Invalid(format!(
+                "odometry_rate_hz ({}) must be a whole multiple of frame_rate_hz ({})",
+                self.odometry_rate_hz, self.frame_rate_hz
+            )));
+        }
+        if self.map_cell_m.is_nan() || self.map_cell_m <= 0.0 {
+            return Err(WorldError::Invalid(format!(
+                "map_cell_m must be > 0, got {}",
+                self.map_cell_m
+            )));
+        }
+        if self.camera.width_px == 0 || self.camera.height_px == 0 {
+            return Err(WorldError::Invalid("camera size must be ≥ 1 × 1".into()));
+        }
+        Ok(())
+    }
+
+    fn odometry_period_ns(&self) -> u64 {
+        (1e9 / self.odometry_rate_hz).round() as u64
+    }
+
+    fn frame_stride(&self) -> usize {
+        (self.odometry_rate_hz / self.frame_rate_hz).round() as usize
+    }
+
+    /// Ground truth at the odometry rate, for the scene of this spec's day.
+    pub fn ground_truth(
+        &self,
+        scene: &Scene,
+        dir: Option<&Path>,
+    ) -> Result<Vec<Sample>, WorldError> {
+        let period = self.odometry_period_ns();
+        Ok(match &self.route {
+            Route::Training => routes::training(scene, period),
+            Route::TestA => routes::test_a(scene, period),
+            Route::TestB => routes::test_b(scene, period),
+            Route::File(p) => {
+                let p = match dir {
+                    Some(d) if p.is_relative() => d.join(p),
+                    _ => p.clone(),
+                };
+                let poses = read_tum(&p).map_err(|e| WorldError::File {
+                    path: p.display().to_string(),
+                    message: e.to_string(),
+                })?;
+                resample(&poses, period)
+            }
+        })
+    }
+}
+
+/// `map.toml`: the grid geometry that covers the world.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MapInfo {
+    pub origin_m: [f64; 2],
+    pub cell_m: f64,
+    pub size_cells: [usize; 2],
+    pub extent_m: [f64; 2],
+}
+
+/// Resamples a TUM path at `period_ns` by linear interpolation (heading along the shorter
+/// arc), from its first to its last stamp.
+pub fn resample(poses: &[TumPose], period_ns: u64) -> Vec<Sample> {
+    let planar: Vec<(u64, f64, f64, f64)> = poses
+        .iter()
+        .map(|p| {
+            let (x, y, yaw) = p.to_planar();
+            (p.stamp_ns(), x, y, yaw)
+        })
+        .collect();
+    let (Some(first), Some(last)) = (planar.first(), planar.last()) else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    let mut j = 0;
+    let mut t = first.0;
+    while t <= last.0 {
+        while j + 1 < planar.len() && planar[j + 1].0 <= t {
+            j += 1;
+        }
+        let a = planar[j];
+        let s = if j + 1 < planar.len() {
+            let b = planar[j + 1];
+            let f = (t - a.0) as f64 / (b.0 - a.0).max(1) as f64;
+            Sample {
+                stamp_ns: t,
+                x_m: a.1 + f * (b.1 - a.1),
+                y_m: a.2 + f * (b.2 - a.2),
+                yaw_rad: dmloc_grid::wrap_angle(a.3 + f * dmloc_grid::wrap_angle(b.3 - a.3)),
+            }
+        } else {
+            Sample {
+                stamp_ns: t,
+                x_m: a.1,
+                y_m: a.2,
+                yaw_rad: a.3,
+            }
+        };
+        out.push(s);
+        t += period_ns;
+    }
+    out
+}
+
+fn io_err(path: &Path, e: impl std::fmt::Display) -> WorldError {
+    WorldError::File {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+fn to_tum(samples: &[Sample]) -> Vec<TumPose> {
+    samples
+        .iter()
+        .map(|s| TumPose::from_planar(s.stamp_ns, s.x_m, s.y_m, s.yaw_rad))
+        .collect()
+}
+
+/// What writing a dataset produced.
+#[derive(Debug, Clone)]
+pub struct Written {
+    pub frames: usize,
+    pub ground_truth: Vec<Sample>,
+    pub odometry: Vec<Sample>,
+    pub duration_s: f64,
+}
+
+/// Renders and writes one dataset into `dir`, calling `progress(done, total)` as frames
+/// are written. Same spec → byte-identical files.
+pub fn write_dataset(
+    dir: &Path,
+    spec: &DatasetSpec,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Written, WorldError> {
+    spec.validate()?;
+    let frames_dir = dir.join("frames");
+    std::fs::create_dir_all(&frames_dir).map_err(|e| io_err(&frames_dir, e))?;
+    let layout = Layout::generate(&spec.world);
+    let scene = Scene::new(&layout, &spec.day);
+    let mut spec_out = spec.clone();
+    if let Route::File(p) = &spec.route {
+        // Keep the path with the data so world.toml regenerates it.
+        let dst = dir.join("path.tum");
+        std::fs::copy(p, &dst).map_err(|e| io_err(p, e))?;
+        spec_out.route = Route::File(PathBuf::from("path.tum"));
+    }
+    let gt = spec.ground_truth(&scene, None)?;
+    let a = spec.odometry.alpha;
+    let noise = MotionNoise {
+        alpha1: a[0],
+        alpha2: a[1],
+        alpha3: a[2],
+        alpha4: a[3],
+    };
+    let stride = spec.frame_stride();
+    let mut frame_idx: Vec<usize> = (0..gt.len()).step_by(stride).collect();
+    if spec.max_frames > 0 {
+        frame_idx.truncate(spec.max_frames);
+    }
+    let gt_used: Vec<Sample> = match frame_idx.last() {
+        Some(&last) => gt[..=last].to_vec(),
+        None => Vec::new(),
+    };
+    let odom = noisy_odometry(&gt_used, &noise, spec.odometry.seed);
+    let total = frame_idx.len();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let cam = &spec.camera;
+    frame_idx
+        .par_iter()
+        .enumerate()
+        .try_for_each_init(Vec::new, |buf, (seq, &i)| {
+            let s = &gt_used[i];
+            scene.render(cam, s.x_m, s.y_m, s.yaw_rad, seq as u64, buf);
+            let path = frames_dir.join(format!("{seq:06}.png"));
+            image::save_buffer(
+                &path,
+                buf,
+                cam.width_px,
+                cam.height_px,
+                image::ColorType::Rgb8,
+            )
+            .map_err(|e| io_err(&path, e))?;
+            let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            progress(n, total);
+            Ok::<(), WorldError>(())
+        })?;
+    let mut csv = String::from("seq,stamp_ns,file\n");
+    for (seq, &i) in frame_idx.iter().enumerate() {
+        csv.push_str(&format!(
+            "{seq},{},frames/{seq:06}.png\n",
+            gt_used[i].stamp_ns
+        ));
+    }
+    let p = dir.join("frames.csv");
+    std::fs::write(&p, csv).map_err(|e| io_err(&p, e))?;
+    let p = dir.join("groundtruth.tum");
+    write_tum(&p, &to_tum(&gt_used)).map_err(|e| io_err(&p, e))?;
+    let p = dir.join("odometry.tum");
+    write_tum(&p, &to_tum(&odom)).map_err(|e| io_err(&p, e))?;
+    let [w, h] = spec.world.size_m;
+    let size_cells = [
+        (w / spec.map_cell_m).ceil() as usize,
+        (h / spec.map_cell_m).ceil() as usize,
+    ];
+    let map = MapInfo {
+        origin_m: [0.0, 0.0],
+        cell_m: spec.map_cell_m,
+        size_cells,
+        extent_m: [w, h],
+    };
+    let p = dir.join("map.toml");
+    std::fs::write(&p, toml::to_string(&map).map_err(|e| io_err(&p, e))?)
+        .map_err(|e| io_err(&p, e))?;
+    let p = dir.join("world.toml");
+    let text = format!(
+        "# Regenerates this dataset: dmloc simulate --world world.toml --out DIR\n{}",
+        toml::to_string(&spec_out).map_err(|e| io_err(&p, e))?
+    );
+    std::fs::write(&p, text).map_err(|e| io_err(&p, e))?;
+    let duration_s = gt_used.last().map_or(0.0, |s| s.stamp_ns as f64 * 1e-9);
+    Ok(Written {
+        frames: total,
+        ground_truth: gt_used,
+        odometry: odom,
+        duration_s,
+    })
+}
+
+/// One line of `frames.csv`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameEntry {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub path: PathBuf,
+}
+
+/// A dataset directory, read.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    pub dir: PathBuf,
+    pub frames: Vec<FrameEntry>,
+    pub ground_truth: Vec<TumPose>,
+    pub odometry: Vec<TumPose>,
+    pub map: MapInfo,
+    /// Present for simulated sets.
+    pub spec: Option<DatasetSpec>,
+}
+
+impl Dataset {
+    pub fn open(dir: &Path) -> Result<Self, WorldError> {
+        let csv_path = dir.join("frames.csv");
+        let text = std::fs::read_to_string(&csv_path).map_err(|e| io_err(&csv_path, e))?;
+        let mut frames = Vec::new();
+        for (n, line) in text.lines().enumerate() {
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') || (n == 0 && line.starts_with("seq")) {
+                continue;
+            }
+            let bad = |what: &str| WorldError::File {
+                path: format!("{}:{}", csv_path.display(), n + 1),
+                message: format!("{what} in {line:?} (expected seq,stamp_ns,file)"),
+            };
+            let mut it = line.split(',');
+            let seq = it
+                .next()
+                .and_then(|v| v.trim().parse::<u64>().ok())
+                .ok_or_else(|| bad("bad seq"))?;
+            let stamp_ns = it
+                .next()
+                .and_then(|v| v.trim().parse::<u64>().ok())
+                .ok_or_else(|| bad("bad stamp_ns"))?;
+            let file = it
+                .next()
+                .map(str::trim)
+                .filter(|f| !f.is_empty())
+                .ok_or_else(|| bad("missing file"))?;
+            if it.next().is_some() {
+                return Err(bad("too many fields"));
+            }
+            if let Some(prev) = frames.last().map(|f: &FrameEntry| f.stamp_ns)
+                && stamp_ns < prev
+            {
+                return Err(bad("stamps go backwards"));
+            }
+            frames.push(FrameEntry {
+                seq,
+                stamp_ns,
+                path: dir.join(file),
+            });
+        }
+        let tum = |name: &str| {
+            let p = dir.join(name);
+            read_tum(&p).map_err(|e| io_err(&p, e))
+        };
+        let ground_truth = tum("groundtruth.tum")?;
+        let odometry = tum("odometry.tum")?;
+        let map_path = dir.join("map.toml");
+        let map_text = std::fs::read_to_string(&map_path).map_err(|e| io_err(&map_path, e))?;
+        let map: MapInfo = toml::from_str(&map_text).map_err(|e| io_err(&map_path, e))?;
+        let spec_path = dir.join("world.toml");
+        let spec = match std::fs::read_to_string(&spec_path) {
+            Ok(t) => Some(toml::from_str(&t).map_err(|e| io_err(&spec_path, e))?),
+            Err(_) => None,
+        };
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            frames,
+            ground_truth,
+            odometry,
+            map,
+            spec,
+        })
+    }
+
+    /// Loads frame `i` as RGB8, refusing a file that is unreadable or not `width × height`.
+    pub fn load_frame(&self, i: usize, width: u32, height: u32) -> Result<Vec<u8>, WorldError> {
+        let f = self.frames.get(i).ok_or_else(|| {
+            WorldError::Invalid(format!("no frame {i} in {}", self.dir.display()))
+        })?;
+        load_rgb(&f.path, width, height)
+    }
+}
+
+/// Reads a PNG (or any format `image` decodes) as RGB8 of the expected size.
+pub fn load_rgb(path: &Path, width: u32, height: u32) -> Result<Vec<u8>, WorldError> {
+    let img = image::open(path).map_err(|e| io_err(path, e))?;
+    if img.width() != width || img.height() != height {
+        return Err(io_err(
+            path,
+            format!(
+                "image is {} × {}, expected {width} × {height}",
+                img.width(),
+                img.height()
+            ),
+        ));
+    }
+    Ok(img.to_rgb8().into_raw())
+}

@@ -1,0 +1,110 @@
+//! Simulated wheel odometry: Thrun's odometry motion model (variance form) sampled at every
+//! odometry step, so the integrated odometry drifts as a real vehicle's does.
+
+use crate::rng::Rng;
+use crate::trajectory::Sample;
+use dmloc_grid::{MotionNoise, OdometryDelta, Pose2};
+
+/// Draws a noisy version of `delta`: each component plus a zero-mean Gaussian with the
+/// variance of the model (`MotionNoise::variances`).
+pub fn sample_delta(delta: &OdometryDelta, noise: &MotionNoise, rng: &mut Rng) -> OdometryDelta {
+    let (v_rot1, v_trans, v_rot2) = noise.variances(delta);
+    OdometryDelta {
+        rot1_rad: delta.rot1_rad + v_rot1.sqrt() * rng.normal(),
+        trans_m: delta.trans_m + v_trans.sqrt() * rng.normal(),
+        rot2_rad: delta.rot2_rad + v_rot2.sqrt() * rng.normal(),
+    }
+}
+
+/// Odometry poses for a ground-truth trajectory sampled at the odometry rate. The `odom`
+/// frame coincides with `map` at the first sample, so raw odometry can be compared with
+/// ground truth directly; from there on every step's noise accumulates.
+pub fn noisy_odometry(ground_truth: &[Sample], noise: &MotionNoise, seed: u64) -> Vec<Sample> {
+    let mut rng = Rng::derive(seed, 0x0D0);
+    let Some(first) = ground_truth.first() else {
+        return Vec::new();
+    };
+    let mut odom = Pose2::new(first.x_m, first.y_m, first.yaw_rad);
+    let mut out = Vec::with_capacity(ground_truth.len());
+    out.push(*first);
+    for w in ground_truth.windows(2) {
+        let a = Pose2::new(w[0].x_m, w[0].y_m, w[0].yaw_rad);
+        let b = Pose2::new(w[1].x_m, w[1].y_m, w[1].yaw_rad);
+        let delta = OdometryDelta::from_relative(&a.between(&b));
+        let noisy = sample_delta(&delta, noise, &mut rng);
+        odom = odom.compose(&noisy.to_relative());
+        out.push(Sample {
+            stamp_ns: w[1].stamp_ns,
+            x_m: odom.x_m,
+            y_m: odom.y_m,
+            yaw_rad: odom.yaw_rad,
+        });
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sample_variance_matches_the_formula() {
+        let noise = MotionNoise {
+            alpha1: 0.2,
+            alpha2: 0.1,
+            alpha3: 0.3,
+            alpha4: 0.05,
+        };
+        let d = OdometryDelta {
+            rot1_rad: 0.3,
+            trans_m: 0.5,
+            rot2_rad: -0.2,
+        };
+        let (v1, vt, v2) = noise.variances(&d);
+        let mut rng = Rng::new(42);
+        let n = 200_000;
+        let draws: Vec<OdometryDelta> =
+            (0..n).map(|_| sample_delta(&d, &noise, &mut rng)).collect();
+        let var = |f: &dyn Fn(&OdometryDelta) -> f64, mean: f64| {
+            draws.iter().map(|x| (f(x) - mean).powi(2)).sum::<f64>() / n as f64
+        };
+        let s1 = var(&|x| x.rot1_rad, d.rot1_rad);
+        let st = var(&|x| x.trans_m, d.trans_m);
+        let s2 = var(&|x| x.rot2_rad, d.rot2_rad);
+        for (got, want) in [(s1, v1), (st, vt), (s2, v2)] {
+            assert!(
+                (got - want).abs() < 0.1 * want,
+                "sample variance {got} vs {want}"
+            );
+        }
+    }
+
+    #[test]
+    fn standing_still_does_not_drift_and_motion_does() {
+        let still: Vec<Sample> = (0..100)
+            .map(|k| Sample {
+                stamp_ns: k * 20_000_000,
+                x_m: 3.0,
+                y_m: 4.0,
+                yaw_rad: 0.5,
+            })
+            .collect();
+        let odom = noisy_odometry(&still, &MotionNoise::default(), 1);
+        assert!(
+            odom.iter()
+                .all(|s| (s.x_m - 3.0).abs() < 1e-12 && (s.y_m - 4.0).abs() < 1e-12)
+        );
+        let moving: Vec<Sample> = (0..500)
+            .map(|k| Sample {
+                stamp_ns: k * 20_000_000,
+                x_m: 0.05 * k as f64,
+                y_m: 0.0,
+                yaw_rad: 0.0,
+            })
+            .collect();
+        let odom = noisy_odometry(&moving, &MotionNoise::default(), 1);
+        let last = odom.last().unwrap();
+        assert!(((last.x_m - 24.95).powi(2) + last.y_m.powi(2)).sqrt() > 0.01);
+        assert_eq!(noisy_odometry(&moving, &MotionNoise::default(), 1), odom);
+    }
+}

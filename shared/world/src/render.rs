@@ -1,0 +1,510 @@
+//! A CPU ray-caster for the car park: per image column one 2-D ray through a uniform grid
+//! of the solids (all boxes standing on the floor), per pixel the first surface its 3-D
+//! ray meets — a box face, the floor or the ceiling — textured and shaded.
+
+use crate::layout::{Layout, Material, Solid, WALL_M};
+use crate::params::{CameraParams, DayParams};
+use crate::rng::Rng;
+
+const GRID_CELL_M: f64 = 0.5;
+
+/// The solids of one day, indexed for ray casting, with that day's lights.
+pub struct Scene {
+    layout: Layout,
+    solids: Vec<Solid>,
+    day: DayParams,
+    lights: Vec<[f64; 2]>,
+    /// Per grid cell, the range of `items` holding the solids that overlap it.
+    cell_start: Vec<u32>,
+    items: Vec<u32>,
+    nx: usize,
+    ny: usize,
+}
+
+/// What a pixel shows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Surface {
+    Floor,
+    Ceiling,
+    Solid(Material),
+    /// Beyond the camera's range, or level with the horizon in open space.
+    Dark,
+}
+
+/// One hit of a column's 2-D ray with a box.
+#[derive(Clone, Copy)]
+struct Hit {
+    dist_m: f64,
+    solid: u32,
+    /// Position along the face, metres (for textures).
+    u_m: f64,
+    /// The face is perpendicular to x (true) or y.
+    x_face: bool,
+}
+
+impl Scene {
+    pub fn new(layout: &Layout, day: &DayParams) -> Self {
+        let solids = layout.with_cars(day);
+        let on = layout.lights_on(day);
+        let lights = layout
+            .lights
+            .iter()
+            .zip(on)
+            .filter(|(_, on)| *on)
+            .map(|(l, _)| *l)
+            .collect();
+        let [w, h] = layout.params.size_m;
+        let nx = (w / GRID_CELL_M).ceil() as usize + 1;
+        let ny = (h / GRID_CELL_M).ceil() as usize + 1;
+        let mut lists: Vec<Vec<u32>> = vec![Vec::new(); nx * ny];
+        for (i, s) in solids.iter().enumerate() {
+            let (x0, y0) = (
+                (s.min[0] / GRID_CELL_M).floor() as isize,
+                (s.min[1] / GRID_CELL_M).floor() as isize,
+            );
+            let (x1, y1) = (
+                (s.max[0] / GRID_CELL_M).floor() as isize,
+                (s.max[1] / GRID_CELL_M).floor() as isize,
+            );
+            for cy in y0.max(0)..=y1.min(ny as isize - 1) {
+                for cx in x0.max(0)..=x1.min(nx as isize - 1) {
+                    lists[cy as usize * nx + cx as usize].push(i as u32);
+                }
+            }
+        }
+        let mut cell_start = Vec::with_capacity(nx * ny + 1);
+        let mut items = Vec::new();
+        for l in &lists {
+            cell_start.push(items.len() as u32);
+            items.extend_from_slice(l);
+        }
+        cell_start.push(items.len() as u32);
+        Self {
+            layout: layout.clone(),
+            solids,
+            day: day.clone(),
+            lights,
+            cell_start,
+            items,
+            nx,
+            ny,
+        }
+    }
+
+    pub fn layout(&self) -> &Layout {
+        &self.layout
+    }
+
+    pub fn solids(&self) -> &[Solid] {
+        &self.solids
+    }
+
+    /// Does the footprint of a vehicle (a disc of `radius_m`) at (x, y) touch a solid?
+    pub fn collides(&self, x: f64, y: f64, radius_m: f64) -> bool {
+        self.solids.iter().any(|s| {
+            let dx = (s.min[0] - x).max(0.0).max(x - s.max[0]);
+            let dy = (s.min[1] - y).max(0.0).max(y - s.max[1]);
+            dx * dx + dy * dy < radius_m * radius_m
+        })
+    }
+
+    /// Casts one 2-D ray; returns the hits sorted by distance, up to the first full-height one.
+    fn cast(&self, ox: f64, oy: f64, dx: f64, dy: f64, max_m: f64, hits: &mut Vec<Hit>) {
+        hits.clear();
+        let ceiling = self.layout.params.ceiling_m;
+        let mut cx = (ox / GRID_CELL_M).floor() as isize;
+        let mut cy = (oy / GRID_CELL_M).floor() as isize;
+        let step_x = if dx > 0.0 { 1 } else { -1 };
+        let step_y = if dy > 0.0 { 1 } else { -1 };
+        let inv_dx = if dx.abs() > 1e-12 {
+            1.0 / dx
+        } else {
+            f64::INFINITY.copysign(dx)
+        };
+        let inv_dy = if dy.abs() > 1e-12 {
+            1.0 / dy
+        } else {
+            f64::INFINITY.copysign(dy)
+        };
+        let next = |c: isize, s: isize, o: f64, inv: f64| {
+            let boundary = (c + if s > 0 { 1 } else { 0 }) as f64 * GRID_CELL_M;
+            ((boundary - o) * inv).abs()
+        };
+        let mut t_x = if inv_dx.is_finite() {
+            next(cx, step_x, ox, inv_dx)
+        } else {
+            f64::INFINITY
+        };
+        let mut t_y = if inv_dy.is_finite() {
+            next(cy, step_y, oy, inv_dy)
+        } else {
+            f64::INFINITY
+        };
+        let dt_x = (GRID_CELL_M * inv_dx).abs();
+        let dt_y = (GRID_CELL_M * inv_dy).abs();
+        let mut tested: [u32; 16] = [u32::MAX; 16];
+        let mut n_tested = 0usize;
+        let mut t_cell = 0.0;
+        let mut blocked_at = f64::INFINITY;
+        while t_cell < max_m && t_cell < blocked_at {
+            if cx < 0 || cy < 0 || cx >= self.nx as isize || cy >= self.ny as isize {
+                break;
+            }
+            let cell = cy as usize * self.nx + cx as usize;
+            let (a, b) = (
+                self.cell_start[cell] as usize,
+                self.cell_start[cell + 1] as usize,
+            );
+            for &si in &self.items[a..b] {
+                if tested[..n_tested.min(16)].contains(&si) {
+                    continue;
+                }
+                tested[n_tested % 16] = si;
+                n_tested += 1;
+                let s = &self.solids[si as usize];
+                // Slab intersection of the ray with the box footprint.
+                let (tx0, tx1) = ((s.min[0] - ox) * inv_dx, (s.max[0] - ox) * inv_dx);
+                let (ty0, ty1) = ((s.min[1] - oy) * inv_dy, (s.max[1] - oy) * inv_dy);
+                let (tx_near, tx_far) = (tx0.min(tx1), tx0.max(tx1));
+                let (ty_near, ty_far) = (ty0.min(ty1), ty0.max(ty1));
+                let t_near = tx_near.max(ty_near);
+                let t_far = tx_far.min(ty_far);
+                if t_far < t_near.max(0.0) || t_near < 0.0 {
+                    continue; // missed, or the camera is inside it
+                }
+                let x_face = tx_near > ty_near;
+                let (hx, hy) = (ox + t_near * dx, oy + t_near * dy);
+                let u_m = if x_face { hy } else { hx };
+                hits.push(Hit {
+                    dist_m: t_near,
+                    solid: si,
+                    u_m,
+                    x_face,
+                });
+                if s.height_m >= ceiling - 1e-9 {
+                    blocked_at = blocked_at.min(t_near);
+                }
+            }
+            if t_x < t_y {
+                t_cell = t_x;
+                t_x += dt_x;
+                cx += step_x;
+            } else {
+                t_cell = t_y;
+                t_y += dt_y;
+                cy += step_y;
+            }
+        }
+        hits.sort_by(|a, b| a.dist_m.total_cmp(&b.dist_m));
+        if let Some(k) = hits
+            .iter()
+            .position(|h| self.solids[h.solid as usize].height_m >= ceiling - 1e-9)
+        {
+            hits.truncate(k + 1);
+        }
+    }
+
+    /// Brightness from the ceiling lights at a floor point (1 under a light).
+    fn light_at(&self, x: f64, y: f64) -> f64 {
+        let mut l = 0.0;
+        // Only nearby lights matter; the list is short enough to scan per call at this size,
+        // but bound it by a quick distance test.
+        for p in &self.lights {
+            let d2 = (p[0] - x).powi(2) + (p[1] - y).powi(2);
+            if d2 < 64.0 {
+                l += 1.0 / (1.0 + 0.25 * d2);
+            }
+        }
+        l
+    }
+
+    /// Renders one RGB8 image (`width · height · 3` bytes, row 0 at the top) from a camera
+    /// on a vehicle at `pose` (x, y, yaw) in the map. `frame_seed` draws the sensor noise.
+    pub fn render(
+        &self,
+        cam: &CameraParams,
+        x_m: f64,
+        y_m: f64,
+        yaw_rad: f64,
+        frame_seed: u64,
+        out: &mut Vec<u8>,
+    ) {
+        let (w, h) = (cam.width_px as usize, cam.height_px as usize);
+        out.clear();
+        out.resize(w * h * 3, 0);
+        let (sy, cy) = yaw_rad.sin_cos();
+        let ox = x_m + cam.forward_m * cy;
+        let oy = y_m + cam.forward_m * sy;
+        let f = (w as f64 / 2.0) / (cam.hfov_deg.to_radians() / 2.0).tan();
+        let (cx_px, cy_px) = (w as f64 / 2.0, h as f64 / 2.0);
+        let gain = self.day.light_gain;
+        let tint = self.day.tint;
+        let mut hits = Vec::with_capacity(16);
+        // Floor and ceiling lighting is smooth: sample it once per (column, row) lazily.
+        for col in 0..w {
+            let yl = -((col as f64 + 0.5) - cx_px) / f;
+            let norm = (1.0 + yl * yl).sqrt();
+            // Ray direction in the map (unit, 2-D).
+            let (dx, dy) = ((cy - sy * yl) / norm, (sy + cy * yl) / norm);
+            self.cast(ox, oy, dx, dy, cam.max_range_m, &mut hits);
+            for row in 0..h {
+                let zv = -((row as f64 + 0.5) - cy_px) / f; // rise per unit forward
+                let (_, _, c) = self.pixel(cam, &hits, zv / norm, (ox, oy), (dx, dy));
+                let i = (row * w + col) * 3;
+                for k in 0..3 {
+                    out[i + k] = (c[k] * gain * tint[k]).clamp(0.0, 255.0) as u8;
+                }
+            }
+        }
+        if cam.noise_std > 0.0 {
+            let mut rng = Rng::derive(self.day.seed ^ 0x5EED, frame_seed);
+            for v in out.iter_mut() {
+                *v = (*v as f64 + cam.noise_std * rng.normal())
+                    .round()
+                    .clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+
+    /// What one pixel sees: `slope` is its ray's rise per metre of horizontal distance,
+    /// `hits` the column's box hits.
+    fn pixel(
+        &self,
+        cam: &CameraParams,
+        hits: &[Hit],
+        slope: f64,
+        o: (f64, f64),
+        d: (f64, f64),
+    ) -> (Surface, f64, [f64; 3]) {
+        let ceiling = self.layout.params.ceiling_m;
+        for hit in hits {
+            let z = cam.height_m + slope * hit.dist_m;
+            if !(0.0..=ceiling).contains(&z) {
+                break; // the floor or ceiling comes first
+            }
+            let s = &self.solids[hit.solid as usize];
+            if z <= s.height_m {
+                return (
+                    Surface::Solid(s.material),
+                    hit.dist_m,
+                    self.shade_solid(s, hit, z, hit.dist_m),
+                );
+            }
+        }
+        const DARK: [f64; 3] = [8.0, 8.0, 9.0];
+        let (dist, floor) = if slope < 0.0 {
+            (cam.height_m / -slope, true)
+        } else if slope > 0.0 {
+            ((ceiling - cam.height_m) / slope, false)
+        } else {
+            return (Surface::Dark, f64::INFINITY, DARK);
+        };
+        if dist > cam.max_range_m {
+            return (Surface::Dark, dist, DARK);
+        }
+        let (x, y) = (o.0 + d.0 * dist, o.1 + d.1 * dist);
+        if floor {
+            (Surface::Floor, dist, self.shade_floor(x, y, dist))
+        } else {
+            (Surface::Ceiling, dist, self.shade_ceiling(x, y, dist))
+        }
+    }
+
+    /// What pixel (`col`, `row`) of a camera on a vehicle at (x, y, yaw) sees, and how far.
+    pub fn probe(
+        &self,
+        cam: &CameraParams,
+        x_m: f64,
+        y_m: f64,
+        yaw_rad: f64,
+        col: u32,
+        row: u32,
+    ) -> (Surface, f64) {
+        let (sy, cy) = yaw_rad.sin_cos();
+        let (ox, oy) = (x_m + cam.forward_m * cy, y_m + cam.forward_m * sy);
+        let (w, h) = (cam.width_px as f64, cam.height_px as f64);
+        let f = (w / 2.0) / (cam.hfov_deg.to_radians() / 2.0).tan();
+        let yl = -((col as f64 + 0.5) - w / 2.0) / f;
+        let norm = (1.0 + yl * yl).sqrt();
+        let (dx, dy) = ((cy - sy * yl) / norm, (sy + cy * yl) / norm);
+        let mut hits = Vec::new();
+        self.cast(ox, oy, dx, dy, cam.max_range_m, &mut hits);
+        let zv = -((row as f64 + 0.5) - h / 2.0) / f;
+        let (s, dist, _) = self.pixel(cam, &hits, zv / norm, (ox, oy), (dx, dy));
+        (s, dist)
+    }
+
+    fn fog(&self, c: [f64; 3], d: f64) -> [f64; 3] {
+        let k = (-d / 22.0).exp();
+        [
+            c[0] * k + 10.0 * (1.0 - k),
+            c[1] * k + 10.0 * (1.0 - k),
+            c[2] * k + 12.0 * (1.0 - k),
+        ]
+    }
+
+    fn shade_floor(&self, x: f64, y: f64, d: f64) -> [f64; 3] {
+        let lay = &self.layout;
+        let mut c = [70.0, 70.0, 74.0]; // asphalt
+        if !lay.is_inside(x, y) {
+            // Through an exit: daylight outside.
+            return self.fog([170.0, 175.0, 165.0], d * 0.3);
+        }
+        let p = &lay.params;
+        // Bay lines: at bay boundaries across the row, and the back line.
+        for r in &lay.bay_rows {
+            if r.contains(x, y) {
+                let u = (x - r.min[0]) / p.bay_width_m;
+                let frac = u - u.round();
+                if (frac * p.bay_width_m).abs() < 0.06 {
+                    c = [215.0, 215.0, 210.0];
+                }
+            }
+        }
+        // Aisle arrows: a white arrow every 15 m along the centre of east–west aisles,
+        // pointing east on even aisles and west on odd ones.
+        for (k, a) in lay.aisles_x.iter().enumerate() {
+            let dy = y - a.a[1];
+            if dy.abs() < 0.6 {
+                let s = (x - a.a[0]).rem_euclid(15.0) - 7.5; // -7.5..7.5 around an arrow
+                let s = if k % 2 == 0 { s } else { -s };
+                let shaft = s > -1.5 && s < 0.3 && dy.abs() < 0.12;
+                let head = (0.3..1.2).contains(&s) && dy.abs() < 0.5 * (1.2 - s);
+                if shaft || head {
+                    c = [220.0, 220.0, 215.0];
+                }
+            }
+        }
+        // Ramp lane: yellow chevrons.
+        if lay.ramp.contains(x, y) {
+            let v = (x + (y - lay.ramp.min[1]).abs()).rem_euclid(3.0);
+            c = if v < 0.6 {
+                [200.0, 170.0, 40.0]
+            } else {
+                [85.0, 82.0, 80.0]
+            };
+        }
+        let light = 0.35 + 0.9 * self.light_at(x, y);
+        self.fog([c[0] * light, c[1] * light, c[2] * light], d)
+    }
+
+    fn shade_ceiling(&self, x: f64, y: f64, d: f64) -> [f64; 3] {
+        if !self.layout.is_inside(x, y) {
+            return self.fog([150.0, 160.0, 175.0], d * 0.3);
+        }
+        for l in &self.lights {
+            if (l[0] - x).abs() < 0.7 && (l[1] - y).abs() < 0.25 {
+                return self.fog([250.0, 250.0, 240.0], d * 0.5);
+            }
+        }
+        // Beams every 7.5 m across x give the ceiling structure.
+        let beam = (x - WALL_M).rem_euclid(7.5) < 0.4;
+        let base = if beam { 95.0 } else { 120.0 };
+        let light = 0.5 + 0.5 * self.light_at(x, y).min(1.0);
+        self.fog([base * light, base * light, base * light * 1.03], d)
+    }
+
+    fn shade_solid(&self, s: &Solid, hit: &Hit, z: f64, d: f64) -> [f64; 3] {
+        let face = if hit.x_face { 0.95 } else { 0.8 };
+        let u = hit.u_m;
+        let c: [f64; 3] = match s.material {
+            Material::Wall => {
+                if (0.9..1.3).contains(&z) {
+                    [40.0, 80.0, 160.0] // the level's blue band
+                } else if (1.7..2.2).contains(&z) && u.rem_euclid(15.0) < 1.2 {
+                    [230.0, 230.0, 230.0] // repeated level sign
+                } else {
+                    let panel = if u.rem_euclid(3.0) < 0.05 { 0.8 } else { 1.0 };
+                    [150.0 * panel, 150.0 * panel, 145.0 * panel]
+                }
+            }
+            Material::MuralWall => {
+                let wave = ((u * 0.8).sin() * 0.5 + 0.5) * 1.2;
+                if z < 0.4 + wave {
+                    [230.0, 120.0, 30.0]
+                } else {
+                    [200.0, 60.0, 50.0]
+                }
+            }
+            Material::ExitWall => {
+                if (1.6..2.2).contains(&z) && u.rem_euclid(2.0) < 1.4 {
+                    [30.0, 170.0, 70.0] // exit sign
+                } else {
+                    [150.0, 150.0, 145.0]
+                }
+            }
+            Material::Pillar => {
+                if z < 0.45 {
+                    // Hazard stripes (diagonal).
+                    if (u + z).rem_euclid(0.3) < 0.15 {
+                        [220.0, 190.0, 20.0]
+                    } else {
+                        [25.0, 25.0, 25.0]
+                    }
+                } else if (1.0..1.4).contains(&z) {
+                    [40.0, 80.0, 160.0]
+                } else if (1.65..2.05).contains(&z) && (u.rem_euclid(0.6) - 0.3).abs() < 0.2 {
+                    [30.0, 60.0, 200.0] // the "P" sign on every face of every pillar
+                } else {
+                    [185.0, 185.0, 180.0]
+                }
+            }
+            Material::LiftCore => {
+                let door = u.rem_euclid(4.0);
+                if z < 2.1 && (1.2..2.8).contains(&door) {
+                    [175.0, 180.0, 190.0] // steel doors
+                } else {
+                    [225.0, 190.0, 40.0]
+                }
+            }
+            Material::RampWall => {
+                // The ramp rises towards +x: above the slope line the wall is in shadow.
+                let slope_z = ((u - self.layout.ramp.min[0])
+                    / (self.layout.ramp.max[0] - self.layout.ramp.min[0]))
+                    .clamp(0.0, 1.0)
+                    * 2.4;
+                if z < slope_z {
+                    [120.0, 120.0, 118.0]
+                } else {
+                    [60.0, 60.0, 62.0]
+                }
+            }
+            Material::Car(rgb) => {
+                let [r, g, b] = rgb.map(|v| v as f64);
+                if z < 0.35 {
+                    [20.0, 20.0, 20.0] // wheels / shadow
+                } else if z > s.height_m - 0.5 {
+                    [r * 0.25 + 15.0, g * 0.25 + 20.0, b * 0.25 + 30.0] // glass
+                } else {
+                    [r, g, b]
+                }
+            }
+        };
+        let light = 0.55 + 0.5 * self.light_at(hit_x(hit, s), hit_y(hit, s)).min(1.2);
+        self.fog(
+            [
+                c[0] * face * light,
+                c[1] * face * light,
+                c[2] * face * light,
+            ],
+            d,
+        )
+    }
+}
+
+/// Approximate floor position of a hit (its face centre line), for lighting.
+fn hit_x(hit: &Hit, s: &Solid) -> f64 {
+    if hit.x_face {
+        0.5 * (s.min[0] + s.max[0])
+    } else {
+        hit.u_m
+    }
+}
+
+fn hit_y(hit: &Hit, s: &Solid) -> f64 {
+    if hit.x_face {
+        hit.u_m
+    } else {
+        0.5 * (s.min[1] + s.max[1])
+    }
+}

@@ -1,0 +1,140 @@
+//! The default set's three drives. Trajectory 1 (training) covers every aisle in both
+//! directions, twice, in different lanes and with a weave, plus a parking manoeuvre;
+//! trajectories 2 and 3 (testing) drive the same aisles in new orders and speeds with
+//! parking, reversing and a three-point turn — 3 on another day.
+
+use crate::layout::Layout;
+use crate::render::Scene;
+use crate::trajectory::{RouteDriver, Sample, Side, sample};
+
+use Side::{Left as L, Right as R};
+
+/// A bay on the right of an aisle driven from `from` towards `to`, free on this day, near
+/// the fraction `at` of the way.
+fn free_bay_on_right(
+    scene: &Scene,
+    aisle: usize,
+    eastbound: bool,
+    at: f64,
+) -> Option<([f64; 2], f64)> {
+    let lay = scene.layout();
+    let a = &lay.aisles_x[aisle];
+    let want_into = if eastbound {
+        -std::f64::consts::FRAC_PI_2
+    } else {
+        std::f64::consts::FRAC_PI_2
+    };
+    let target_x = a.a[0] + at * (a.b[0] - a.a[0]);
+    lay.bays
+        .iter()
+        .filter(|b| b.aisle == aisle && (b.into_rad - want_into).abs() < 1e-6)
+        .filter(|b| {
+            !scene.solids().iter().any(|s| {
+                matches!(s.material, crate::Material::Car(_))
+                    && b.centre[0] > s.min[0]
+                    && b.centre[0] < s.max[0]
+                    && b.centre[1] > s.min[1]
+                    && b.centre[1] < s.max[1]
+            })
+        })
+        .min_by(|p, q| {
+            (p.centre[0] - target_x)
+                .abs()
+                .total_cmp(&(q.centre[0] - target_x).abs())
+        })
+        .map(|b| (b.centre, b.into_rad))
+}
+
+/// Every east–west aisle once, alternating direction, bottom to top (`up`) or top to bottom;
+/// ends in the lane just before the last node. The first aisle is driven towards `first_end`.
+fn serpentine(d: &mut RouteDriver<'_>, up: bool, first_east: bool) {
+    let n = d.layout.aisles_x.len();
+    let order: Vec<usize> = if up {
+        (0..n).collect()
+    } else {
+        (0..n).rev().collect()
+    };
+    for (k, &i) in order.iter().enumerate() {
+        let east = (k % 2 == 0) == first_east;
+        let (start, end) = if east { (L, R) } else { (R, L) };
+        if k > 0 {
+            // Arriving along the cross aisle: turn into aisle i.
+            d.leg((i, start), Some((i, end)));
+        }
+        let next = order.get(k + 1).map(|&j| (j, end));
+        d.leg((i, end), next);
+    }
+}
+
+/// Trajectory 1: serpentine up and down twice (each aisle both ways, twice), with
+/// different lanes and a weave on the second pass, and one parking manoeuvre.
+pub fn training(scene: &Scene, period_ns: u64) -> Vec<Sample> {
+    let lay: &Layout = scene.layout();
+    let n = lay.aisles_x.len();
+    // With an odd number of aisles the up pass ends eastbound on the top aisle; a three-point
+    // turn there starts the down pass westbound, so every aisle is driven both ways.
+    let top_east = n % 2 == 1;
+    let mut d = RouteDriver::new(lay, (0, L), (0, R), 2.6, 1.3);
+    serpentine(&mut d, true, true);
+    d.three_point_turn();
+    serpentine(&mut d, false, !top_east);
+    d.three_point_turn();
+    // Second round: near the centre of the aisle, weaving ±0.8 m, slower, with a stop in a bay.
+    d.lane_m = 0.2;
+    d.turtle.weave = (0.8, 23.0);
+    d.turtle.v_cruise = 2.2;
+    if let Some((bay, into)) = free_bay_on_right(scene, 0, true, 0.3) {
+        d.park_and_leave(bay, into, 3.0);
+    }
+    serpentine(&mut d, true, true);
+    d.three_point_turn();
+    serpentine(&mut d, false, !top_east);
+    sample(&d.turtle.points, period_ns)
+}
+
+/// Trajectory 2: a new order at other speeds — the outer loop, then the middle aisles,
+/// parking on the way and reversing out.
+pub fn test_a(scene: &Scene, period_ns: u64) -> Vec<Sample> {
+    let lay = scene.layout();
+    let top = lay.aisles_x.len() - 1;
+    let mut d = RouteDriver::new(lay, (0, R), (0, L), 2.9, 1.0);
+    // Along the bottom aisle westwards, up the left cross aisle to the top, east.
+    d.leg((0, L), Some((top, L)));
+    d.leg((top, L), Some((top, R)));
+    d.leg((top, R), Some((2, R)));
+    if let Some((bay, into)) = free_bay_on_right(scene, 2, false, 0.5) {
+        d.leg((2, R), Some((2, L)));
+        d.park_and_leave(bay, into, 4.0);
+    } else {
+        d.leg((2, R), Some((2, L)));
+    }
+    d.turtle.v_cruise = 2.0;
+    d.leg((2, L), Some((1, L)));
+    d.leg((1, L), Some((1, R)));
+    d.leg((1, R), Some((3, R)));
+    d.leg((3, R), Some((3, L)));
+    d.leg((3, L), None);
+    sample(&d.turtle.points, period_ns)
+}
+
+/// Trajectory 3 ("another day"): a three-point turn halfway along an aisle and a route
+/// that visits the aisles in yet another order.
+pub fn test_b(scene: &Scene, period_ns: u64) -> Vec<Sample> {
+    let lay = scene.layout();
+    let top = lay.aisles_x.len() - 1;
+    let mut d = RouteDriver::new(lay, (1, L), (1, R), 2.4, 1.3);
+    // East along aisle 1, stop halfway, turn round, back west.
+    let a = &lay.aisles_x[1];
+    d.turtle.forward_to(0.5 * (a.a[0] + a.b[0]));
+    d.three_point_turn();
+    d.leg((1, L), Some((3, L)));
+    d.leg((3, L), Some((3, R)));
+    d.leg((3, R), Some((top, R)));
+    d.leg((top, R), Some((top, L)));
+    d.leg((top, L), Some((0, L)));
+    d.leg((0, L), Some((0, R)));
+    d.leg((0, R), Some((2, R)));
+    d.leg((2, R), Some((2, L)));
+    d.leg((2, L), None);
+    sample(&d.turtle.points, period_ns)
+}

@@ -1,0 +1,220 @@
+//! The car park as a user of the data sees it: determinism, what the camera sees, the
+//! dataset round trip, and drivable trajectories.
+
+use dmloc_world::dataset::{Dataset, DatasetSpec, Route, write_dataset};
+use dmloc_world::layout::WALL_M;
+use dmloc_world::trajectory::Sample;
+use dmloc_world::*;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+fn small_spec(route: Route, frames: usize) -> DatasetSpec {
+    let mut s = DatasetSpec::default_set().remove(1);
+    s.route = route;
+    s.max_frames = frames;
+    s
+}
+
+fn read_tree(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.insert(
+                    p.strip_prefix(dir).unwrap().display().to_string(),
+                    std::fs::read(&p).unwrap(),
+                );
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn same_seed_gives_byte_identical_datasets() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let spec = small_spec(Route::TestA, 12);
+    write_dataset(a.path(), &spec, &|_, _| {}).unwrap();
+    write_dataset(b.path(), &spec, &|_, _| {}).unwrap();
+    let (ta, tb) = (read_tree(a.path()), read_tree(b.path()));
+    assert_eq!(ta.len(), 12 + 5, "{:?}", ta.keys().collect::<Vec<_>>());
+    assert_eq!(ta, tb);
+    // Another day's seed changes the pictures (other parked cars).
+    let c = tempfile::tempdir().unwrap();
+    let mut other = spec.clone();
+    other.day.seed += 100;
+    write_dataset(c.path(), &other, &|_, _| {}).unwrap();
+    let tc = read_tree(c.path());
+    assert_ne!(ta["frames/000005.png"], tc["frames/000005.png"]);
+}
+
+#[test]
+fn world_toml_regenerates_the_dataset() {
+    let a = tempfile::tempdir().unwrap();
+    let spec = small_spec(Route::TestB, 6);
+    write_dataset(a.path(), &spec, &|_, _| {}).unwrap();
+    let text = std::fs::read_to_string(a.path().join("world.toml")).unwrap();
+    let again: DatasetSpec = toml::from_str(&text).unwrap();
+    assert_eq!(again, spec);
+}
+
+#[test]
+fn a_camera_facing_a_wall_sees_the_wall() {
+    let layout = Layout::generate(&WorldParams::default());
+    let scene = Scene::new(&layout, &DayParams::default());
+    let cam = CameraParams {
+        noise_std: 0.0,
+        ..CameraParams::default()
+    };
+    // Facing the top wall from 4 m below it, between the ramp and the corner.
+    let [_, h] = layout.params.size_m;
+    let (x, y) = (10.0, h - WALL_M - 4.0 - cam.forward_m);
+    let (surface, dist) = scene.probe(
+        &cam,
+        x,
+        y,
+        std::f64::consts::FRAC_PI_2,
+        cam.width_px / 2,
+        cam.height_px / 2,
+    );
+    assert_eq!(surface, Surface::Solid(Material::Wall));
+    assert!((dist - 4.0).abs() < 0.05, "distance {dist}");
+    // Looking down the same way sees the floor, up the ceiling.
+    assert_eq!(
+        scene
+            .probe(
+                &cam,
+                x,
+                y,
+                std::f64::consts::FRAC_PI_2,
+                cam.width_px / 2,
+                cam.height_px - 1
+            )
+            .0,
+        Surface::Floor
+    );
+    assert_eq!(
+        scene
+            .probe(&cam, x, y, std::f64::consts::FRAC_PI_2, cam.width_px / 2, 0)
+            .0,
+        Surface::Ceiling
+    );
+    // The rendered centre pixel is the wall's grey, not the dark floor or a bright light.
+    let mut img = Vec::new();
+    scene.render(&cam, x, y, std::f64::consts::FRAC_PI_2, 0, &mut img);
+    let i = ((cam.height_px / 2 * cam.width_px + cam.width_px / 2) * 3) as usize;
+    let (r, g, b) = (img[i] as i32, img[i + 1] as i32, img[i + 2] as i32);
+    assert!(
+        (r - g).abs() < 12 && (g - b).abs() < 12 && r > 30,
+        "centre pixel {r} {g} {b}"
+    );
+}
+
+#[test]
+fn dataset_round_trips_and_bad_files_are_named() {
+    let d = tempfile::tempdir().unwrap();
+    let spec = small_spec(Route::TestA, 10);
+    let written = write_dataset(d.path(), &spec, &|_, _| {}).unwrap();
+    let ds = Dataset::open(d.path()).unwrap();
+    assert_eq!(ds.frames.len(), 10);
+    assert_eq!(ds.spec.as_ref(), Some(&spec));
+    assert_eq!(ds.ground_truth.len(), written.ground_truth.len());
+    for (p, s) in ds.ground_truth.iter().zip(&written.ground_truth) {
+        let (x, y, yaw) = p.to_planar();
+        assert_eq!(p.stamp_ns(), s.stamp_ns);
+        assert!(
+            (x - s.x_m).abs() < 1e-9
+                && (y - s.y_m).abs() < 1e-9
+                && dmloc_grid::wrap_angle(yaw - s.yaw_rad).abs() < 1e-9
+        );
+    }
+    for (k, f) in ds.frames.iter().enumerate() {
+        assert_eq!(f.seq, k as u64);
+        assert_eq!(f.stamp_ns, k as u64 * 100_000_000);
+    }
+    assert_eq!(ds.map.size_cells, [160, 160]);
+    let (w, h) = (spec.camera.width_px, spec.camera.height_px);
+    assert_eq!(ds.load_frame(3, w, h).unwrap().len(), (w * h * 3) as usize);
+    let e = ds.load_frame(3, w + 1, h).unwrap_err().to_string();
+    assert!(
+        e.contains("000003.png") && e.contains("expected 129 × 96"),
+        "{e}"
+    );
+    // A malformed frames.csv line is reported with file and line number.
+    let csv = d.path().join("frames.csv");
+    let good = std::fs::read_to_string(&csv).unwrap();
+    std::fs::write(&csv, format!("{good}11,notanumber,frames/x.png\n")).unwrap();
+    let e = Dataset::open(d.path()).unwrap_err().to_string();
+    assert!(e.contains("frames.csv:12") && e.contains("stamp_ns"), "{e}");
+    // A missing file names its path.
+    std::fs::write(&csv, good).unwrap();
+    std::fs::remove_file(d.path().join("odometry.tum")).unwrap();
+    let e = Dataset::open(d.path()).unwrap_err().to_string();
+    assert!(e.contains("odometry.tum"), "{e}");
+}
+
+fn speed_ok(samples: &[Sample]) -> bool {
+    samples.windows(2).all(|w| {
+        let dt = (w[1].stamp_ns - w[0].stamp_ns) as f64 * 1e-9;
+        (w[1].x_m - w[0].x_m).hypot(w[1].y_m - w[0].y_m) / dt <= 3.0 + 1e-6
+    })
+}
+
+#[test]
+fn default_trajectories_are_drivable_and_cover_the_aisles() {
+    let layout = Layout::generate(&WorldParams::default());
+    for spec in DatasetSpec::default_set() {
+        let scene = Scene::new(&layout, &spec.day);
+        let gt = spec.ground_truth(&scene, None).unwrap();
+        assert!(
+            speed_ok(&gt),
+            "trajectory {} exceeds 3 m/s",
+            spec.trajectory_id
+        );
+        let hits = gt
+            .iter()
+            .filter(|s| scene.collides(s.x_m, s.y_m, 0.9))
+            .count();
+        assert_eq!(
+            hits, 0,
+            "trajectory {} drives through something",
+            spec.trajectory_id
+        );
+        assert!(gt.iter().all(|s| layout.is_inside(s.x_m, s.y_m)));
+        let frames = gt.len() / 5;
+        if spec.trajectory_id == 1 {
+            assert!(frames >= 3000, "training has {frames} frames");
+            // Every east–west aisle is driven in both directions.
+            for a in &layout.aisles_x {
+                let on = |east: bool| {
+                    gt.iter().any(|s| {
+                        (s.y_m - a.a[1]).abs() < 2.0
+                            && (s.yaw_rad.cos() > 0.9) == east
+                            && s.yaw_rad.cos().abs() > 0.9
+                    })
+                };
+                assert!(
+                    on(true) && on(false),
+                    "aisle at y = {} not driven both ways",
+                    a.a[1]
+                );
+            }
+        }
+        // Reversing happens on the test drives (parking, three-point turn).
+        if spec.trajectory_id > 1 {
+            let reversing = gt.windows(2).any(|w| {
+                let (dx, dy) = (w[1].x_m - w[0].x_m, w[1].y_m - w[0].y_m);
+                dx * w[0].yaw_rad.cos() + dy * w[0].yaw_rad.sin() < -1e-3
+            });
+            assert!(
+                reversing,
+                "trajectory {} never reverses",
+                spec.trajectory_id
+            );
+        }
+    }
+}

@@ -41,6 +41,8 @@ fn build_bins() -> Result<PathBuf, String> {
         "--quiet",
         "-p",
         "dmloc-supervisor",
+        "-p",
+        "dmloc-ingest",
         "--bins",
     ]);
     if release {
@@ -68,5 +70,19 @@ pub fn dmloc(args: &[&str]) -> (bool, String, String) {
         out.status.success(),
         String::from_utf8_lossy(&out.stdout).into_owned(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// A topic prefix no other test or running instance uses.
+pub fn unique_prefix(test: &str) -> String {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static N: AtomicU32 = AtomicU32::new(0);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.subsec_nanos());
+    format!(
+        "dmloc_test_{test}_{}_{}_{nanos}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
     )
 }

@@ -210,7 +210,10 @@ pub struct Source {
     pub frame_size: [u32; 2],
     pub frame_rate_hz: f64,
     pub odometry_rate_hz: f64,
+    /// Seed of the simulated odometry noise (sim only).
     pub seed: u64,
+    /// Stop after this many frames (0 = the whole trajectory).
+    pub max_frames: usize,
 }
 
 impl Default for Source {
@@ -224,6 +227,7 @@ impl Default for Source {
             frame_rate_hz: 10.0,
             odometry_rate_hz: 50.0,
             seed: 1,
+            max_frames: 0,
         }
     }
 }

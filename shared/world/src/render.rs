@@ -229,9 +229,28 @@ impl Scene {
         frame_seed: u64,
         out: &mut Vec<u8>,
     ) {
-        let (w, h) = (cam.width_px as usize, cam.height_px as usize);
         out.clear();
-        out.resize(w * h * 3, 0);
+        out.resize(cam.width_px as usize * cam.height_px as usize * 3, 0);
+        self.render_into(cam, x_m, y_m, yaw_rad, frame_seed, out);
+    }
+
+    /// [`Scene::render`] into a caller's buffer of exactly `width · height · 3` bytes (for
+    /// example a sample loaned from shared memory, so the frame is written in place).
+    pub fn render_into(
+        &self,
+        cam: &CameraParams,
+        x_m: f64,
+        y_m: f64,
+        yaw_rad: f64,
+        frame_seed: u64,
+        out: &mut [u8],
+    ) {
+        let (w, h) = (cam.width_px as usize, cam.height_px as usize);
+        assert_eq!(
+            out.len(),
+            w * h * 3,
+            "render_into needs a width × height × 3 buffer"
+        );
         let (sy, cy) = yaw_rad.sin_cos();
         let ox = x_m + cam.forward_m * cy;
         let oy = y_m + cam.forward_m * sy;

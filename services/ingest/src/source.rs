@@ -1,0 +1,241 @@
+//! Sensor sources: the simulated car park (rendered live) and dataset replay. Both yield one
+//! time-ordered stream of events; frames are produced straight into the caller's buffer.
+
+use anyhow::{Context, Result, bail};
+use dmloc_config::{Config, SourceKind};
+use dmloc_grid::MotionNoise;
+use dmloc_world::dataset::{Dataset, DatasetSpec};
+use dmloc_world::odometry::noisy_odometry;
+use dmloc_world::trajectory::Sample;
+use dmloc_world::{CameraParams, Layout, Scene};
+use std::io::BufReader;
+use std::path::PathBuf;
+
+/// One thing to publish, in stamp order.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Event {
+    Odometry(usize),
+    GroundTruth(usize),
+    Frame(usize),
+}
+
+/// Where the pixels come from.
+enum Pixels {
+    Sim {
+        scene: Box<Scene>,
+        camera: CameraParams,
+    },
+    Replay {
+        files: Vec<PathBuf>,
+    },
+}
+
+/// A source, fully planned: every pose and stamp is known before the first is published.
+pub struct Source {
+    pub name: String,
+    pub width: u32,
+    pub height: u32,
+    pub odometry: Vec<Sample>,
+    pub ground_truth: Vec<Sample>,
+    /// Per frame: (stamp_ns, ground-truth pose at the frame).
+    pub frames: Vec<(u64, Sample)>,
+    pixels: Pixels,
+}
+
+fn planar(p: &dmloc_eval::TumPose) -> Sample {
+    let (x_m, y_m, yaw_rad) = p.to_planar();
+    Sample {
+        stamp_ns: p.stamp_ns(),
+        x_m,
+        y_m,
+        yaw_rad,
+    }
+}
+
+impl Source {
+    pub fn from_config(cfg: &Config) -> Result<Self> {
+        let s = &cfg.source;
+        let [width, height] = s.frame_size;
+        let mut src = match s.kind {
+            SourceKind::Sim => {
+                let mut spec = DatasetSpec::default_set()
+                    .into_iter()
+                    .find(|d| d.trajectory_id == s.trajectory)
+                    .with_context(|| format!("source.trajectory = {}: the simulated car park has trajectories 1, 2 and 3", s.trajectory))?;
+                spec.camera.width_px = width;
+                spec.camera.height_px = height;
+                spec.frame_rate_hz = s.frame_rate_hz;
+                spec.odometry_rate_hz = s.odometry_rate_hz;
+                spec.odometry.seed = s.seed;
+                spec.validate().context("source")?;
+                let layout = Layout::generate(&spec.world);
+                let scene = Scene::new(&layout, &spec.day);
+                let gt = spec.ground_truth(&scene, None)?;
+                let a = spec.odometry.alpha;
+                let noise = MotionNoise {
+                    alpha1: a[0],
+                    alpha2: a[1],
+                    alpha3: a[2],
+                    alpha4: a[3],
+                };
+                let odom = noisy_odometry(&gt, &noise, spec.odometry.seed);
+                let stride = (s.odometry_rate_hz / s.frame_rate_hz).round().max(1.0) as usize;
+                let frames = gt
+                    .iter()
+                    .step_by(stride)
+                    .map(|g| (g.stamp_ns, *g))
+                    .collect();
+                Source {
+                    name: format!("sim trajectory {}", s.trajectory),
+                    width,
+                    height,
+                    odometry: odom,
+                    ground_truth: gt,
+                    frames,
+                    pixels: Pixels::Sim {
+                        scene: Box::new(scene),
+                        camera: spec.camera,
+                    },
+                }
+            }
+            SourceKind::Replay => {
+                let dir = s
+                    .dataset
+                    .as_ref()
+                    .context("source.dataset is required for replay")?;
+                let ds =
+                    Dataset::open(dir).with_context(|| format!("replaying {}", dir.display()))?;
+                for f in &ds.frames {
+                    if !f.path.is_file() {
+                        bail!(
+                            "frame {} listed in {} is missing: {}",
+                            f.seq,
+                            dir.join("frames.csv").display(),
+                            f.path.display()
+                        );
+                    }
+                }
+                // A size mismatch is a configuration error: refuse it before publishing.
+                if let Some(first) = ds.frames.first() {
+                    let (w, h) = image::image_dimensions(&first.path)
+                        .with_context(|| format!("reading frame {}", first.path.display()))?;
+                    if (w, h) != (width, height) {
+                        bail!(
+                            "frame {} is {w} × {h}, but source.frame_size is [{width}, {height}]",
+                            first.path.display()
+                        );
+                    }
+                }
+                let gt: Vec<Sample> = ds.ground_truth.iter().map(planar).collect();
+                let frames = ds
+                    .frames
+                    .iter()
+                    .map(|f| (f.stamp_ns, nearest(&gt, f.stamp_ns)))
+                    .collect();
+                Source {
+                    name: format!("replay {}", dir.display()),
+                    width,
+                    height,
+                    odometry: ds.odometry.iter().map(planar).collect(),
+                    ground_truth: gt,
+                    frames,
+                    pixels: Pixels::Replay {
+                        files: ds.frames.iter().map(|f| f.path.clone()).collect(),
+                    },
+                }
+            }
+        };
+        if s.max_frames > 0 && src.frames.len() > s.max_frames {
+            src.frames.truncate(s.max_frames);
+            let last = src.frames.last().map_or(0, |f| f.0);
+            src.odometry.retain(|o| o.stamp_ns <= last);
+            src.ground_truth.retain(|g| g.stamp_ns <= last);
+        }
+        Ok(src)
+    }
+
+    pub fn frame_bytes(&self) -> usize {
+        self.width as usize * self.height as usize * 3
+    }
+
+    /// Every event in stamp order; at equal stamps odometry first, so a consumer has the
+    /// motion up to a frame before the frame.
+    pub fn events(&self) -> Vec<(u64, Event)> {
+        let mut ev: Vec<(u64, u8, Event)> =
+            Vec::with_capacity(self.odometry.len() + self.ground_truth.len() + self.frames.len());
+        ev.extend(
+            self.odometry
+                .iter()
+                .enumerate()
+                .map(|(i, o)| (o.stamp_ns, 0, Event::Odometry(i))),
+        );
+        ev.extend(
+            self.ground_truth
+                .iter()
+                .enumerate()
+                .map(|(i, g)| (g.stamp_ns, 1, Event::GroundTruth(i))),
+        );
+        ev.extend(
+            self.frames
+                .iter()
+                .enumerate()
+                .map(|(i, f)| (f.0, 2, Event::Frame(i))),
+        );
+        ev.sort_by_key(|e| (e.0, e.1));
+        ev.into_iter().map(|(t, _, e)| (t, e)).collect()
+    }
+
+    /// Writes frame `i` into `out` (exactly `frame_bytes()` long): rendered, or decoded from
+    /// its file straight into the buffer. A file that is unreadable or of the wrong size is
+    /// an error naming the file.
+    pub fn fill_frame(&self, i: usize, out: &mut [u8]) -> Result<()> {
+        match &self.pixels {
+            Pixels::Sim { scene, camera } => {
+                let g = self.frames[i].1;
+                scene.render_into(camera, g.x_m, g.y_m, g.yaw_rad, i as u64, out);
+                Ok(())
+            }
+            Pixels::Replay { files } => {
+                use image::ImageDecoder;
+                let path = &files[i];
+                let file = std::fs::File::open(path)
+                    .with_context(|| format!("opening frame {}", path.display()))?;
+                let decoder = image::codecs::png::PngDecoder::new(BufReader::new(file))
+                    .with_context(|| format!("reading frame {}", path.display()))?;
+                let (w, h) = decoder.dimensions();
+                if (w, h) != (self.width, self.height)
+                    || decoder.color_type() != image::ColorType::Rgb8
+                {
+                    bail!(
+                        "frame {} is {w} × {h} {:?}, source.frame_size is {} × {} RGB8",
+                        path.display(),
+                        decoder.color_type(),
+                        self.width,
+                        self.height
+                    );
+                }
+                decoder
+                    .read_image(out)
+                    .with_context(|| format!("decoding frame {}", path.display()))?;
+                Ok(())
+            }
+        }
+    }
+}
+
+/// The sample nearest in time (the list is sorted by stamp).
+fn nearest(samples: &[Sample], stamp_ns: u64) -> Sample {
+    let i = samples.partition_point(|s| s.stamp_ns < stamp_ns);
+    let cands = [i.checked_sub(1), Some(i).filter(|&i| i < samples.len())];
+    cands
+        .into_iter()
+        .flatten()
+        .map(|k| samples[k])
+        .min_by_key(|s| s.stamp_ns.abs_diff(stamp_ns))
+        .unwrap_or(Sample {
+            stamp_ns,
+            x_m: f64::NAN,
+            y_m: f64::NAN,
+            yaw_rad: f64::NAN,
+        })
+}

@@ -218,3 +218,32 @@ fn default_trajectories_are_drivable_and_cover_the_aisles() {
         }
     }
 }
+
+#[test]
+fn an_external_tum_path_is_resampled_and_rendered() {
+    let d = tempfile::tempdir().unwrap();
+    let path = d.path().join("my_path.tum");
+    // A 10 m drive east along aisle 1 in 5 s, given at 2 Hz.
+    let layout = Layout::generate(&WorldParams::default());
+    let y = layout.aisles_x[1].a[1];
+    let poses: Vec<_> = (0..=10)
+        .map(|k| dmloc_eval::TumPose::from_planar(k * 500_000_000, 20.0 + k as f64, y, 0.0))
+        .collect();
+    dmloc_eval::write_tum(&path, &poses).unwrap();
+    let out = d.path().join("set");
+    let spec = small_spec(Route::File(path), 0);
+    let w = write_dataset(&out, &spec, &|_, _| {}).unwrap();
+    // 5 s at 10 Hz, both ends included; ground truth at 50 Hz.
+    assert_eq!(w.frames, 51);
+    assert_eq!(w.ground_truth.len(), 251);
+    assert!(
+        (w.ground_truth[125].x_m - 25.0).abs() < 1e-9,
+        "{:?}",
+        w.ground_truth[125]
+    );
+    // The path travels with the data, so world.toml regenerates it.
+    assert!(out.join("path.tum").is_file());
+    let again: DatasetSpec =
+        toml::from_str(&std::fs::read_to_string(out.join("world.toml")).unwrap()).unwrap();
+    assert_eq!(again.route, Route::File("path.tum".into()));
+}

@@ -70,16 +70,122 @@ fn grid_bench_reports_every_row_as_json() {
     assert_eq!(v["volume"], serde_json::json!([8, 24, 32]));
 }
 
+fn bench_rows(out: &str) -> serde_json::Value {
+    let v: serde_json::Value =
+        serde_json::from_str(out).expect("bench --json prints one JSON object");
+    let names: Vec<&str> = v["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        ["predict (separable)", "correct", "extract", "full cycle"]
+    );
+    for r in v["rows"].as_array().unwrap() {
+        assert!(r["median_ms"].as_f64().unwrap() > 0.0);
+    }
+    v
+}
+
+/// `--backend wgpu` runs wherever any wgpu adapter exists (lavapipe in CI) and reports it;
+/// without one it fails with the message that says what to install. With
+/// `DMLOC_REQUIRE_GPU_TESTS=1` a missing adapter fails the test.
 #[test]
-fn wgpu_backend_request_is_a_clear_error_until_it_exists() {
-    let (ok, _, err) = dmloc(&[
+fn wgpu_backend_runs_or_names_the_missing_driver() {
+    let (ok, out, err) = dmloc(&[
         "bench",
         "grid",
         "--config",
         "tests/fixtures/tiny.toml",
         "--backend",
         "wgpu",
+        "--iters",
+        "2",
+        "--json",
     ]);
-    assert!(!ok);
-    assert!(err.contains("wgpu"), "{err}");
+    if ok {
+        let v = bench_rows(&out);
+        assert_eq!(v["backend"], "wgpu");
+        let name = v["adapter"]["name"].as_str().unwrap_or_default();
+        assert!(!name.is_empty(), "{}", v["adapter"]);
+        assert!(v["adapter"]["device_type"].is_string(), "{}", v["adapter"]);
+        assert_eq!(v["volume"], serde_json::json!([8, 24, 32]));
+    } else {
+        assert!(
+            err.contains("no wgpu adapter found") && err.contains("mesa-vulkan-drivers"),
+            "{err}"
+        );
+        let required = std::env::var("DMLOC_REQUIRE_GPU_TESTS").is_ok_and(|v| v == "1");
+        assert!(!required, "DMLOC_REQUIRE_GPU_TESTS=1 but: {err}");
+        eprintln!("SKIPPED: no wgpu adapter (install mesa-vulkan-drivers)");
+    }
+}
+
+/// `--backend auto` takes wgpu only on a real GPU and says which backend it measured.
+#[test]
+fn auto_backend_reports_its_choice() {
+    let (ok, out, err) = dmloc(&[
+        "bench",
+        "grid",
+        "--config",
+        "tests/fixtures/tiny.toml",
+        "--backend",
+        "auto",
+        "--iters",
+        "2",
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let v = bench_rows(&out);
+    assert!(err.contains("backend auto:"), "{err}");
+    match v["backend"].as_str() {
+        Some("cpu") => assert!(v["adapter"].is_null()),
+        Some("wgpu") => {
+            let t = v["adapter"]["device_type"].as_str().unwrap_or_default();
+            assert!(t.ends_with("GPU") && t != "virtual GPU", "{t}");
+        }
+        other => panic!("backend {other:?}"),
+    }
+}
+
+#[test]
+fn simulate_writes_the_default_set_and_its_pictures() {
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().to_str().unwrap();
+    let (ok, stdout, err) = dmloc(&["simulate", "--out", dir, "--frames", "4"]);
+    assert!(ok, "{err}");
+    for t in 1..=3 {
+        let d = out.path().join(format!("traj{t}"));
+        for f in [
+            "frames.csv",
+            "groundtruth.tum",
+            "odometry.tum",
+            "map.toml",
+            "world.toml",
+            "frames/000003.png",
+        ] {
+            assert!(d.join(f).is_file(), "traj{t}/{f} missing");
+        }
+        assert!(stdout.contains(&format!("traj{t}: 4 frames")), "{stdout}");
+    }
+    for p in ["overview.png", "contact_sheet.png"] {
+        let img = image::open(out.path().join(p)).unwrap();
+        assert!(img.width() > 100 && img.height() > 100);
+    }
+    // The raw odometry evaluates against the ground truth.
+    let gt = out.path().join("traj2/groundtruth.tum");
+    let od = out.path().join("traj2/odometry.tum");
+    let (ok, json, err) = dmloc(&[
+        "eval",
+        "--gt",
+        gt.to_str().unwrap(),
+        "--est",
+        od.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert!(v["ape_m"]["rmse"].as_f64().unwrap() >= 0.0, "{v}");
 }

@@ -1,14 +1,15 @@
 //! `dmloc bench grid`: timings of the Markov grid at the configured size.
 
 use crate::ConfigArg;
-use anyhow::{Result, bail};
+use anyhow::Result;
 use clap::Args;
 use dmloc_config::Backend;
 use dmloc_grid::motion::{StackedKernel, apply_dense, apply_separable};
 use dmloc_grid::{
     CpuBackend, FilterParams, GridGeometry, Kernel1d, MarkovFilter, MotionStep, OdometryDelta,
-    PlaneView, Pose2,
+    PlaneView, Pose2, VolumeBackend,
 };
+use dmloc_grid_wgpu::{GpuContext, Preference, WgpuBackend, device_type_name};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
@@ -39,6 +40,8 @@ struct Row {
 struct Report {
     config: String,
     backend: String,
+    /// The wgpu adapter the rows ran on (null for the CPU backend).
+    adapter: Option<Adapter>,
     threads: usize,
     volume: [usize; 3],
     volume_mib: f64,
@@ -46,6 +49,56 @@ struct Report {
     rows: Vec<Row>,
     dense_vs_separable: DenseComparison,
     memory: Memory,
+}
+
+#[derive(Serialize)]
+struct Adapter {
+    name: String,
+    device_type: String,
+    api: String,
+    driver: String,
+}
+
+impl Adapter {
+    fn of(ctx: &GpuContext) -> Self {
+        let i = ctx.info();
+        Self {
+            name: i.name.clone(),
+            device_type: device_type_name(i.device_type).into(),
+            api: format!("{:?}", i.backend),
+            driver: format!("{} {}", i.driver, i.driver_info).trim().to_string(),
+        }
+    }
+}
+
+/// The backend to measure, and the device to wait for before a timer stops.
+fn open_backend(
+    backend: Backend,
+    params: &FilterParams,
+) -> Result<(Box<dyn VolumeBackend>, Option<GpuContext>)> {
+    let geom = params.geometry;
+    let ctx = match backend {
+        Backend::Cpu => None,
+        Backend::Wgpu => GpuContext::open(Preference::Wgpu)?,
+        Backend::Auto => {
+            let ctx = GpuContext::open(Preference::Auto)?;
+            match &ctx {
+                Some(c) => eprintln!("backend auto: GPU adapter {}, using wgpu", c.describe()),
+                None => eprintln!(
+                    "backend auto: no real GPU adapter (software adapters are slower than \
+                     the CPU backend), using the CPU backend"
+                ),
+            }
+            ctx
+        }
+    };
+    Ok(match ctx {
+        Some(ctx) => (
+            Box::new(WgpuBackend::new(&ctx, geom, params.kernel)?),
+            Some(ctx),
+        ),
+        None => (Box::new(CpuBackend::new(geom)?), None),
+    })
 }
 
 #[derive(Serialize)]
@@ -121,19 +174,13 @@ pub fn grid(args: &GridArgs) -> Result<()> {
         Some(_) => Backend::Auto,
         None => cfg.grid.backend,
     };
-    let backend_name = match backend {
-        Backend::Cpu => "cpu",
-        Backend::Auto => {
-            tracing::info!("backend auto: no GPU backend is built into this dmloc, using the CPU");
-            "cpu"
-        }
-        Backend::Wgpu => {
-            bail!("backend wgpu: this dmloc has no wgpu backend yet; use --backend cpu")
-        }
-    };
     let params: FilterParams = cfg.filter_params();
     let geom = params.geometry;
-    let mut filter = MarkovFilter::new(params, Box::new(CpuBackend::new(geom)?))?;
+    let (volume_backend, gpu) = open_backend(backend, &params)?;
+    let backend_name = volume_backend.name();
+    let mut filter = MarkovFilter::new(params, volume_backend)?;
+    // GPU passes are queued, not run, when a call returns: a timer must wait for them.
+    let sync = || gpu.as_ref().map_or(Ok(()), GpuContext::wait);
     let (w_m, h_m) = geom.extent_m();
     let centre = Pose2::new(
         geom.origin_x_m + 0.5 * w_m,
@@ -172,6 +219,7 @@ pub fn grid(args: &GridArgs) -> Result<()> {
         time(args.iters, || {
             check(filter.predict(&delta));
             check(filter.apply_motion().map(|_| ()));
+            check(sync());
         }),
     );
     row(
@@ -199,6 +247,7 @@ pub fn grid(args: &GridArgs) -> Result<()> {
     let report = Report {
         config: origin,
         backend: backend_name.into(),
+        adapter: gpu.as_ref().map(Adapter::of),
         threads: rayon::current_num_threads(),
         volume: [geom.ntheta, geom.ny, geom.nx],
         volume_mib: geom.volume_bytes() as f64 / (1 << 20) as f64,
@@ -282,6 +331,12 @@ fn print_table(r: &Report) {
         "dmloc bench grid — {} — backend {}, {} threads — volume {} × {} × {} ({:.1} MiB f32)",
         r.config, r.backend, r.threads, r.volume[0], r.volume[1], r.volume[2], r.volume_mib
     );
+    if let Some(a) = &r.adapter {
+        println!(
+            "adapter: {} ({}, {}, driver {})",
+            a.name, a.device_type, a.api, a.driver
+        );
+    }
     println!("motion per cycle: {}", r.motion);
     println!();
     println!("{:<34} {:>10} {:>10}", "step", "median ms", "p90 ms");
@@ -292,6 +347,9 @@ fn print_table(r: &Report) {
         );
     }
     let d = &r.dense_vs_separable;
+    if r.backend != "cpu" {
+        println!("(the dense-vs-separable rows are the CPU reference forms)");
+    }
     let size = format!("{} × {} × {}", d.volume[0], d.volume[1], d.volume[2]);
     let k = format!(
         "{} × {} × {}",
@@ -313,8 +371,14 @@ fn print_table(r: &Report) {
     );
     println!();
     let m = &r.memory;
+    // The bandwidth is the host's: against a GPU's cycle it is no yardstick.
+    let host = if r.backend == "cpu" {
+        ""
+    } else {
+        " (host, not the GPU)"
+    };
     println!(
-        "memory: copy {:.1} GB/s → one read+write pass over the volume {:.2} ms; full cycle = {:.1} passes",
+        "memory{host}: copy {:.1} GB/s → one read+write pass over the volume {:.2} ms; full cycle = {:.1} passes",
         m.copy_gb_per_s, m.volume_pass_ms, m.cycle_in_passes
     );
 }

@@ -139,54 +139,146 @@ fn marginal_chunk(geom: &GridGeometry, vol: &[f32], m: &mut [f32], j0: usize) ->
     (mass, vlnv)
 }
 
-/// The cells of a disc of `radius_cells` around `(cx, cy)`, clipped to the grid.
-fn disc(
-    geom: &GridGeometry,
-    cx: usize,
-    cy: usize,
-    radius_cells: f64,
-) -> impl Iterator<Item = (usize, usize)> {
-    let r = radius_cells.max(0.0);
-    let ri = r.floor() as isize;
-    let (nx, ny) = (geom.nx as isize, geom.ny as isize);
-    let (cx, cy) = (cx as isize, cy as isize);
-    (-ri..=ri).flat_map(move |dy| {
-        (-ri..=ri).filter_map(move |dx| {
-            let (x, y) = (cx + dx, cy + dy);
-            let inside = x >= 0 && y >= 0 && x < nx && y < ny;
-            ((dx * dx + dy * dy) as f64 <= r * r && inside).then_some((x as usize, y as usize))
-        })
-    })
+/// The cells whose offset `(dx, dy)` from a centre cell satisfies `dx² + dy² ≤ r²`, in whole
+/// cells, so every backend selects exactly the same cells (no float comparison at the rim).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Disc {
+    /// ⌊r⌋: the largest |dx| or |dy| in the disc.
+    pub reach: usize,
+    /// ⌊r²⌋: `dx² + dy² ≤ r²` holds exactly when `dx² + dy² ≤ ⌊r²⌋`.
+    pub radius_sq: u64,
 }
 
-/// Gaussian fit over the disc around a mode: mean (circular in θ) and covariance.
-/// Returns (pose, covariance, mass in the disc as a fraction of `total`, heading
-/// concentration).
-fn fit(
+impl Disc {
+    /// The disc of radius `radius_cells` (negative counts as 0).
+    pub fn new(radius_cells: f64) -> Self {
+        let r = radius_cells.max(0.0);
+        Self {
+            reach: r.floor() as usize,
+            radius_sq: (r * r).floor() as u64,
+        }
+    }
+
+    pub fn contains(&self, dx: isize, dy: isize) -> bool {
+        (dx * dx + dy * dy) as u64 <= self.radius_sq
+    }
+
+    /// The disc's cells around `(cx, cy)`, clipped to the grid, row by row.
+    pub fn cells(
+        self,
+        geom: &GridGeometry,
+        cx: usize,
+        cy: usize,
+    ) -> impl Iterator<Item = (usize, usize)> {
+        let ri = self.reach as isize;
+        let (nx, ny) = (geom.nx as isize, geom.ny as isize);
+        let (cx, cy) = (cx as isize, cy as isize);
+        (-ri..=ri).flat_map(move |dy| {
+            (-ri..=ri).filter_map(move |dx| {
+                let (x, y) = (cx + dx, cy + dy);
+                let inside = x >= 0 && y >= 0 && x < nx && y < ny;
+                (inside && self.contains(dx, dy)).then_some((x as usize, y as usize))
+            })
+        })
+    }
+}
+
+/// The disc in which a mode's mass and Gaussian fit are taken.
+pub fn fit_disc(geom: &GridGeometry, params: &ExtractParams) -> Disc {
+    Disc::new(params.fit_radius_m / geom.cell_m)
+}
+
+/// Sums over one θ channel of the fit disc around a mode, with `(dx, dy)` the offset in
+/// cells from the mode's centre cell. Offsets, not absolute cells, keep the second moments
+/// small, so a backend may sum them in f32 without cancellation when they are centred.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct DiscMoments {
+    pub mass: f64,
+    pub sum_dx: f64,
+    pub sum_dy: f64,
+    pub sum_dxx: f64,
+    pub sum_dxy: f64,
+    pub sum_dyy: f64,
+}
+
+/// The mode centres (cells of the xy marginal), in the order found: the highest peak, then
+/// the highest outside `mode_separation_m` of every earlier one, up to `top_k`. Runs on the
+/// marginal alone, so a backend that keeps the volume elsewhere only needs the marginal here.
+pub fn mode_centres(
+    geom: &GridGeometry,
+    params: &ExtractParams,
+    marg: &[f32],
+) -> Vec<(usize, usize)> {
+    let sep = Disc::new(params.mode_separation_m.max(params.fit_radius_m) / geom.cell_m);
+    let mut work = marg.to_vec();
+    let mut found = Vec::with_capacity(params.top_k);
+    for _ in 0..params.top_k.max(1) {
+        let (best, &peak) = match work.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) {
+            Some(b) => b,
+            None => break,
+        };
+        if peak <= 0.0 {
+            break;
+        }
+        let (cx, cy) = (best % geom.nx, best / geom.nx);
+        found.push((cx, cy));
+        for (x, y) in sep.cells(geom, cx, cy) {
+            work[y * geom.nx + x] = 0.0;
+        }
+    }
+    found
+}
+
+/// The disc moments of every channel around `(cx, cy)`, from a volume in host memory;
+/// `out` has one entry per channel.
+pub fn disc_moments(
     geom: &GridGeometry,
     vol: &[f32],
-    total: f64,
+    disc: Disc,
     cx: usize,
     cy: usize,
-    radius_cells: f64,
-) -> (Pose2, [[f64; 3]; 3], f64, f64) {
+    out: &mut [DiscMoments],
+) {
     let p = geom.plane_len();
-    let cells: Vec<(usize, usize)> = disc(geom, cx, cy, radius_cells).collect();
-    // First pass: mass, position and heading moments.
-    let (mut w, mut sx, mut sy, mut sc, mut ss) = (0.0f64, 0.0, 0.0, 0.0, 0.0);
-    let trig: Vec<(f64, f64)> = (0..geom.ntheta)
-        .map(|c| geom.theta_rad(c).sin_cos())
-        .collect();
-    for c in 0..geom.ntheta {
-        let (s, co) = trig[c];
+    assert_eq!(out.len(), geom.ntheta);
+    let cells: Vec<(usize, usize)> = disc.cells(geom, cx, cy).collect();
+    for (c, m) in out.iter_mut().enumerate() {
+        *m = DiscMoments::default();
         for &(x, y) in &cells {
             let v = vol[c * p + y * geom.nx + x] as f64;
-            w += v;
-            sx += v * x as f64;
-            sy += v * y as f64;
-            sc += v * co;
-            ss += v * s;
+            let (dx, dy) = (x as f64 - cx as f64, y as f64 - cy as f64);
+            m.mass += v;
+            m.sum_dx += v * dx;
+            m.sum_dy += v * dy;
+            m.sum_dxx += v * dx * dx;
+            m.sum_dxy += v * dx * dy;
+            m.sum_dyy += v * dy * dy;
         }
+    }
+}
+
+/// Gaussian fit around the mode at `(cx, cy)` from its per-channel disc moments: mean
+/// (circular in θ) and covariance. Returns (pose, covariance, mass in the disc as a
+/// fraction of `total`, heading concentration).
+fn fit_from_moments(
+    geom: &GridGeometry,
+    cx: usize,
+    cy: usize,
+    moments: &[DiscMoments],
+    total: f64,
+) -> (Pose2, [[f64; 3]; 3], f64, f64) {
+    let (mut w, mut sdx, mut sdy, mut sc, mut ss) = (0.0f64, 0.0, 0.0, 0.0, 0.0);
+    let (mut sxx, mut sxy, mut syy) = (0.0f64, 0.0, 0.0);
+    for (c, m) in moments.iter().enumerate() {
+        let (s, co) = geom.theta_rad(c).sin_cos();
+        w += m.mass;
+        sdx += m.sum_dx;
+        sdy += m.sum_dy;
+        sxx += m.sum_dxx;
+        sxy += m.sum_dxy;
+        syy += m.sum_dyy;
+        sc += m.mass * co;
+        ss += m.mass * s;
     }
     if w <= 0.0 {
         let pose = Pose2::new(
@@ -196,54 +288,52 @@ fn fit(
         );
         return (pose, [[0.0; 3]; 3], 0.0, 0.0);
     }
-    let (mx, my, mt) = (sx / w, sy / w, ss.atan2(sc));
+    // Mean offset from the centre cell, and the mean heading.
+    let (mdx, mdy, mt) = (sdx / w, sdy / w, ss.atan2(sc));
+    let cell = geom.cell_m;
+    // Σ v·(d − m̄)(e − ē) = Σ v·d·e − m̄_d·Σ v·e, since Σ v·d = m̄_d·w.
     let mut cov = [[0.0f64; 3]; 3];
-    {
-        let cell = geom.cell_m;
-        for c in 0..geom.ntheta {
-            let dt = wrap_angle(geom.theta_rad(c) - mt);
-            for &(x, y) in &cells {
-                let v = vol[c * p + y * geom.nx + x] as f64;
-                if v == 0.0 {
-                    continue;
-                }
-                let d = [(x as f64 - mx) * cell, (y as f64 - my) * cell, dt];
-                for i in 0..3 {
-                    for j in 0..3 {
-                        cov[i][j] += v * d[i] * d[j];
-                    }
-                }
-            }
+    cov[0][0] = (sxx - mdx * sdx) * cell * cell;
+    cov[0][1] = (sxy - mdx * sdy) * cell * cell;
+    cov[1][1] = (syy - mdy * sdy) * cell * cell;
+    for (c, m) in moments.iter().enumerate() {
+        let dt = wrap_angle(geom.theta_rad(c) - mt);
+        cov[0][2] += dt * (m.sum_dx - mdx * m.mass) * cell;
+        cov[1][2] += dt * (m.sum_dy - mdy * m.mass) * cell;
+        cov[2][2] += dt * dt * m.mass;
+    }
+    cov[1][0] = cov[0][1];
+    cov[2][0] = cov[0][2];
+    cov[2][1] = cov[1][2];
+    // A cell is an interval, not a point: add the variance of a uniform over one cell (and
+    // one channel), so a belief in a single cell still reports its resolution.
+    let quant = [
+        cell * cell / 12.0,
+        cell * cell / 12.0,
+        geom.theta_step_rad().powi(2) / 12.0,
+    ];
+    for i in 0..3 {
+        for j in 0..3 {
+            cov[i][j] /= w;
         }
-        // A cell is an interval, not a point: add the variance of a uniform over one cell
-        // (and one channel), so a belief in a single cell still reports its resolution.
-        let quant = [
-            cell * cell / 12.0,
-            cell * cell / 12.0,
-            geom.theta_step_rad().powi(2) / 12.0,
-        ];
-        for i in 0..3 {
-            for j in 0..3 {
-                cov[i][j] /= w;
-            }
-            cov[i][i] += quant[i];
-        }
+        cov[i][i] += quant[i];
     }
     let pose = Pose2::new(
-        geom.cell_centre_x_m(mx),
-        geom.cell_centre_y_m(my),
+        geom.cell_centre_x_m(cx as f64 + mdx),
+        geom.cell_centre_y_m(cy as f64 + mdy),
         wrap_angle(mt),
     );
     (pose, cov, w / total, sc.hypot(ss) / w)
 }
 
-/// Extracts the estimate from a (not necessarily normalised) volume and its xy marginal,
-/// as computed by [`marginal_and_entropy_terms`].
-pub fn extract_from(
+/// The estimate from the total mass, Σ v·ln v, the mode centres found by [`mode_centres`]
+/// and their disc moments (`centres.len() × Θ`, mode-major, as [`disc_moments`] computes
+/// them). This is the part of the extraction that every backend shares.
+pub fn estimate_from_moments(
     geom: &GridGeometry,
     params: &ExtractParams,
-    vol: &[f32],
-    marg: &[f32],
+    centres: &[(usize, usize)],
+    moments: &[DiscMoments],
     total: f64,
     sum_vlnv: f64,
 ) -> PoseEstimate {
@@ -256,34 +346,22 @@ pub fn extract_from(
             modes: Vec::new(),
         };
     }
+    assert_eq!(moments.len(), centres.len() * geom.ntheta);
     // With p = v / S: Σ p ln p = (Σ v ln v)/S − ln S.
     let entropy_nats = (total.ln() - sum_vlnv / total).max(0.0);
-    let fit_r = params.fit_radius_m / geom.cell_m;
-    let sep_r = params.mode_separation_m.max(params.fit_radius_m) / geom.cell_m;
-    let mut work = marg.to_vec();
-    let mut found: Vec<(Mode, [[f64; 3]; 3])> = Vec::with_capacity(params.top_k);
-    for _ in 0..params.top_k.max(1) {
-        let (best, &peak) = match work.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) {
-            Some(b) => b,
-            None => break,
-        };
-        if peak <= 0.0 {
-            break;
-        }
-        let (cx, cy) = (best % geom.nx, best / geom.nx);
-        let (pose, cov, mass, heading_concentration) = fit(geom, vol, total, cx, cy, fit_r);
-        found.push((
-            Mode {
+    let mut found: Vec<(Mode, [[f64; 3]; 3])> = centres
+        .iter()
+        .zip(moments.chunks_exact(geom.ntheta))
+        .map(|(&(cx, cy), m)| {
+            let (pose, cov, mass, heading_concentration) = fit_from_moments(geom, cx, cy, m, total);
+            let mode = Mode {
                 pose_in_map: pose,
                 mass,
                 heading_concentration,
-            },
-            cov,
-        ));
-        for (x, y) in disc(geom, cx, cy, sep_r) {
-            work[y * geom.nx + x] = 0.0;
-        }
-    }
+            };
+            (mode, cov)
+        })
+        .collect();
     // The dominant mode is the one with the most mass, not the highest peak.
     found.sort_by(|a, b| b.0.mass.total_cmp(&a.0.mass));
     let (pose_in_map, covariance) = found
@@ -310,6 +388,28 @@ pub fn extract_from(
     }
 }
 
+/// Extracts the estimate from a (not necessarily normalised) volume and its xy marginal,
+/// as computed by [`marginal_and_entropy_terms`].
+pub fn extract_from(
+    geom: &GridGeometry,
+    params: &ExtractParams,
+    vol: &[f32],
+    marg: &[f32],
+    total: f64,
+    sum_vlnv: f64,
+) -> PoseEstimate {
+    if !(total.is_finite() && total > 0.0) {
+        return estimate_from_moments(geom, params, &[], &[], total, sum_vlnv);
+    }
+    let centres = mode_centres(geom, params, marg);
+    let disc = fit_disc(geom, params);
+    let mut moments = vec![DiscMoments::default(); centres.len() * geom.ntheta];
+    for (&(cx, cy), m) in centres.iter().zip(moments.chunks_exact_mut(geom.ntheta)) {
+        disc_moments(geom, vol, disc, cx, cy, m);
+    }
+    estimate_from_moments(geom, params, &centres, &moments, total, sum_vlnv)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -323,5 +423,90 @@ mod tests {
             x *= 1.37;
         }
         assert_eq!(0.0 * ln_fast(0.0), 0.0);
+    }
+
+    /// The moment form of the fit equals the direct two-pass fit (mean, then central
+    /// moments over the disc cells) to 1e-12.
+    #[test]
+    fn moment_fit_matches_direct_fit() {
+        let g = GridGeometry::new(0.0, 0.0, 0.5, 23, 17, 8).unwrap();
+        let mut s = 12345u64;
+        let vol: Vec<f32> = (0..g.len())
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (s >> 40) as f32 / (1u64 << 24) as f32
+            })
+            .collect();
+        let (cx, cy, r) = (3usize, 12usize, 4.3);
+        let disc = Disc::new(r);
+        let mut m = vec![DiscMoments::default(); g.ntheta];
+        disc_moments(&g, &vol, disc, cx, cy, &mut m);
+        let total: f64 = vol.iter().map(|&v| v as f64).sum();
+        let (pose, cov, mass, _) = fit_from_moments(&g, cx, cy, &m, total);
+        // Direct form.
+        let cells: Vec<(usize, usize)> = disc.cells(&g, cx, cy).collect();
+        let val = |c: usize, x: usize, y: usize| vol[g.index(c, y, x)] as f64;
+        let (mut w, mut sx, mut sy, mut sc, mut ss) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for c in 0..g.ntheta {
+            let (sn, co) = g.theta_rad(c).sin_cos();
+            for &(x, y) in &cells {
+                let v = val(c, x, y);
+                w += v;
+                sx += v * x as f64;
+                sy += v * y as f64;
+                sc += v * co;
+                ss += v * sn;
+            }
+        }
+        let (mx, my, mt) = (sx / w, sy / w, ss.atan2(sc));
+        let mut direct = [[0.0f64; 3]; 3];
+        for c in 0..g.ntheta {
+            let dt = wrap_angle(g.theta_rad(c) - mt);
+            for &(x, y) in &cells {
+                let v = val(c, x, y);
+                let d = [(x as f64 - mx) * g.cell_m, (y as f64 - my) * g.cell_m, dt];
+                for i in 0..3 {
+                    for j in 0..3 {
+                        direct[i][j] += v * d[i] * d[j] / w;
+                    }
+                }
+            }
+        }
+        assert!((pose.x_m - g.cell_centre_x_m(mx)).abs() < 1e-12);
+        assert!((pose.y_m - g.cell_centre_y_m(my)).abs() < 1e-12);
+        assert!(wrap_angle(pose.yaw_rad - mt).abs() < 1e-12);
+        assert!((mass - w / total).abs() < 1e-12);
+        let quant = [
+            g.cell_m.powi(2) / 12.0,
+            g.cell_m.powi(2) / 12.0,
+            g.theta_step_rad().powi(2) / 12.0,
+        ];
+        for i in 0..3 {
+            for j in 0..3 {
+                let want = direct[i][j] + if i == j { quant[i] } else { 0.0 };
+                assert!(
+                    (cov[i][j] - want).abs() < 1e-12,
+                    "cov[{i}][{j}] {} vs {want}",
+                    cov[i][j]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn disc_rim_is_exact() {
+        // r = 3/0.35: r² = 73.47, so (8, 3) (73) is in and (7, 5) (74) is out.
+        let d = Disc::new(3.0 / 0.35);
+        assert_eq!((d.reach, d.radius_sq), (8, 73));
+        assert!(d.contains(8, 3) && d.contains(-3, -8) && !d.contains(7, 5));
+        assert_eq!(
+            Disc::new(-1.0),
+            Disc {
+                reach: 0,
+                radius_sq: 0
+            }
+        );
     }
 }

@@ -1,0 +1,950 @@
+//! [`WgpuBackend`]: the belief volume in device memory, every pass a compute kernel.
+
+use crate::context::{GpuContext, backend_error};
+use dmloc_grid::extract::{
+    DiscMoments, ExtractParams, PoseEstimate, estimate_from_moments, fit_disc, mode_centres,
+};
+use dmloc_grid::motion::StackedKernel;
+use dmloc_grid::{FLUSH_BELOW, GridError, GridGeometry, KernelLimits, MotionStep, VolumeBackend};
+use std::sync::mpsc;
+
+/// Invocations of the reduction workgroups (and of the 64 × 4 volume workgroups).
+const WG: u32 = 256;
+const WG_X: u32 = 64;
+const WG_Y: u32 = 4;
+/// Moments per channel per mode: mass, Σdx, Σdy, Σdx², Σdx·dy, Σdy².
+const MOMENTS: usize = 6;
+/// Modes whose moments fit before the buffers grow (the default `top_k` is 4).
+const INITIAL_MODES: usize = 8;
+/// Words of the motion header before the per-channel entries, and words per channel.
+const HEAD: usize = 4;
+const HEAD_PER_CHANNEL: usize = 6;
+
+const COMMON: &str = include_str!("shaders/common.wgsl");
+const MOTION: &str = include_str!("shaders/motion.wgsl");
+const CORRECT: &str = include_str!("shaders/correct.wgsl");
+const EXTRACT: &str = include_str!("shaders/extract.wgsl");
+
+/// Matches `Geom` in common.wgsl.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct GeomUniform {
+    nx: u32,
+    ny: u32,
+    ntheta: u32,
+    plane: u32,
+    groups_x: u32,
+    groups_y: u32,
+    plane_partials: u32,
+    _pad: u32,
+}
+
+/// An f32 as an exact WGSL hexadecimal literal, so shader constants equal the host's.
+fn wgsl_f32(v: f32) -> String {
+    let bits = v.to_bits();
+    let sign = if bits >> 31 == 1 { "-" } else { "" };
+    let exp = ((bits >> 23) & 0xff) as i32;
+    let mant = bits & 0x007f_ffff;
+    if exp == 0 && mant == 0 {
+        return format!("{sign}0.0f");
+    }
+    // Normal numbers only (every constant used here is one).
+    format!("{sign}0x1.{:06x}p{}f", mant << 1, exp - 127)
+}
+
+/// Shader source: constants from the grid crate, the shared helpers, then `body`.
+fn shader_source(body: &str) -> String {
+    let consts = [
+        ("FLUSH_BELOW", FLUSH_BELOW),
+        ("SQRT_2", std::f32::consts::SQRT_2),
+        ("LN_2", std::f32::consts::LN_2),
+        // The series coefficients of `dmloc_grid::extract::ln_fast`, rounded as there.
+        ("C3", 2.0f32 / 3.0),
+        ("C5", 2.0f32 / 5.0),
+        ("C7", 2.0f32 / 7.0),
+        ("C9", 2.0f32 / 9.0),
+    ];
+    let mut s = String::new();
+    for (name, v) in consts {
+        s += &format!("const {name}: f32 = {};\n", wgsl_f32(v));
+    }
+    s += &format!("const WG: u32 = {WG}u;\n");
+    s += COMMON;
+    s += body;
+    s
+}
+
+struct Pipelines {
+    blur_x: wgpu::ComputePipeline,
+    blur_y: wgpu::ComputePipeline,
+    blur_theta: wgpu::ComputePipeline,
+    reset_scale: wgpu::ComputePipeline,
+    dense: wgpu::ComputePipeline,
+    multiply: wgpu::ComputePipeline,
+    finish_mass: wgpu::ComputePipeline,
+    flush_volume: wgpu::ComputePipeline,
+    marginal: wgpu::ComputePipeline,
+    finish_marginal: wgpu::ComputePipeline,
+    disc_moments: wgpu::ComputePipeline,
+}
+
+impl Pipelines {
+    fn new(device: &wgpu::Device) -> Self {
+        let module = |label: &str, body: &str| {
+            device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(label),
+                source: wgpu::ShaderSource::Wgsl(shader_source(body).into()),
+            })
+        };
+        let motion = module("motion", MOTION);
+        let correct = module("correct", CORRECT);
+        let extract = module("extract", EXTRACT);
+        let p = |m: &wgpu::ShaderModule, entry: &str| {
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout: None,
+                module: m,
+                entry_point: Some(entry),
+                compilation_options: Default::default(),
+                cache: None,
+            })
+        };
+        Self {
+            blur_x: p(&motion, "blur_x"),
+            blur_y: p(&motion, "blur_y"),
+            blur_theta: p(&motion, "blur_theta"),
+            reset_scale: p(&motion, "reset_scale"),
+            dense: p(&motion, "dense"),
+            multiply: p(&correct, "multiply"),
+            finish_mass: p(&correct, "finish_mass"),
+            flush_volume: p(&correct, "flush_volume"),
+            marginal: p(&extract, "marginal"),
+            finish_marginal: p(&extract, "finish_marginal"),
+            disc_moments: p(&extract, "disc_moments"),
+        }
+    }
+}
+
+/// A bind group for `pipeline`'s derived layout: exactly the bindings its entry point uses.
+fn bind(
+    device: &wgpu::Device,
+    pipeline: &wgpu::ComputePipeline,
+    entries: &[(u32, &wgpu::Buffer)],
+) -> wgpu::BindGroup {
+    let entries: Vec<wgpu::BindGroupEntry<'_>> = entries
+        .iter()
+        .map(|&(binding, buf)| wgpu::BindGroupEntry {
+            binding,
+            resource: buf.as_entire_binding(),
+        })
+        .collect();
+    device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: None,
+        layout: &pipeline.get_bind_group_layout(0),
+        entries: &entries,
+    })
+}
+
+fn storage(
+    device: &wgpu::Device,
+    label: &str,
+    bytes: u64,
+    extra: wgpu::BufferUsages,
+) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: bytes.max(16),
+        usage: wgpu::BufferUsages::STORAGE | extra,
+        mapped_at_creation: false,
+    })
+}
+
+fn readback(device: &wgpu::Device, label: &str, bytes: u64) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: bytes.max(16),
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    })
+}
+
+/// The motion passes' bind groups, rebuilt when the taps buffer grows.
+struct MotionGroups {
+    /// Indexed by the source volume.
+    blur_x: [wgpu::BindGroup; 2],
+    blur_y: [wgpu::BindGroup; 2],
+    blur_theta: [wgpu::BindGroup; 2],
+}
+
+/// The belief volume in device memory, with the same semantics as
+/// [`dmloc_grid::CpuBackend`]: normalisation is deferred (a factor kept on the device,
+/// folded into the next pass), values below [`FLUSH_BELOW`] are stored as zero, and the
+/// motion taps and operation order are those of the CPU's separable form.
+///
+/// Two volume buffers alternate as source and destination of the motion passes, so
+/// nothing is copied or allocated per cycle; the small taps and mode buffers grow only if
+/// a step or `top_k` exceeds what [`WgpuBackend::new`] sized them for.
+pub struct WgpuBackend {
+    ctx: GpuContext,
+    geom: GridGeometry,
+    pipes: Pipelines,
+    geom_buf: wgpu::Buffer,
+    vols: [wgpu::Buffer; 2],
+    /// Which of `vols` holds the belief.
+    cur: usize,
+    head: wgpu::Buffer,
+    taps: wgpu::Buffer,
+    taps_cap: usize,
+    /// [scale, mass of the last product, total mass, Σ v·ln v].
+    state: wgpu::Buffer,
+    lik: wgpu::Buffer,
+    /// Only bound (in the reduction groups); held so its lifetime is plain.
+    _partials: wgpu::Buffer,
+    marg: wgpu::Buffer,
+    centres: wgpu::Buffer,
+    moments: wgpu::Buffer,
+    moments_readback: wgpu::Buffer,
+    modes_cap: usize,
+    readback: wgpu::Buffer,
+    motion_groups: MotionGroups,
+    reset_group: wgpu::BindGroup,
+    multiply_group: [wgpu::BindGroup; 2],
+    flush_group: [wgpu::BindGroup; 2],
+    finish_mass_group: wgpu::BindGroup,
+    marginal_group: [wgpu::BindGroup; 2],
+    finish_marginal_group: wgpu::BindGroup,
+    moments_group: [wgpu::BindGroup; 2],
+    groups: [u32; 2],
+    // Host staging, sized once.
+    head_host: Vec<i32>,
+    taps_host: Vec<f32>,
+    marg_host: Vec<f32>,
+    centres_host: Vec<u32>,
+    moments_host: Vec<f32>,
+}
+
+impl WgpuBackend {
+    /// Allocates the volume (twice, for the alternating motion passes) and every buffer and
+    /// pipeline on `ctx`'s device. `kernel` sizes the taps buffer: the motion update's
+    /// largest kernels. Starts uniform, like the CPU backend.
+    pub fn new(
+        ctx: &GpuContext,
+        geom: GridGeometry,
+        kernel: KernelLimits,
+    ) -> Result<Self, GridError> {
+        geom.validate()?;
+        ctx.check()?;
+        let device = &ctx.device;
+        let limits = device.limits();
+        let n = geom.len();
+        let vol_bytes = geom.volume_bytes() as u64;
+        let max_binding = limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size);
+        if vol_bytes > max_binding || n > i32::MAX as usize {
+            return Err(backend_error(format!(
+                "the belief volume ({:.1} MiB) exceeds the adapter's largest storage buffer \
+                 ({:.1} MiB): reduce map.size_cells or map.theta_bins, or use backend = \"cpu\"",
+                vol_bytes as f64 / (1 << 20) as f64,
+                max_binding as f64 / (1 << 20) as f64
+            )));
+        }
+        let gx = geom.nx.div_ceil(WG_X as usize) as u32;
+        let gy = geom.ny.div_ceil(WG_Y as usize) as u32;
+        let max_groups = limits.max_compute_workgroups_per_dimension;
+        if gx > max_groups || gy > max_groups || geom.ntheta as u32 > max_groups {
+            return Err(backend_error(format!(
+                "grid {} × {} × {} needs more workgroups per dimension than the adapter's {max_groups}",
+                geom.ntheta, geom.ny, geom.nx
+            )));
+        }
+        let plane = geom.plane_len();
+        let uniform = GeomUniform {
+            nx: geom.nx as u32,
+            ny: geom.ny as u32,
+            ntheta: geom.ntheta as u32,
+            plane: plane as u32,
+            groups_x: gx,
+            groups_y: gy,
+            plane_partials: gx * gy,
+            _pad: 0,
+        };
+
+        let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let pipes = Pipelines::new(device);
+        use wgpu::BufferUsages as U;
+        let geom_buf = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("geometry"),
+            size: std::mem::size_of::<GeomUniform>() as u64,
+            usage: U::UNIFORM | U::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let vols = [
+            storage(device, "belief a", vol_bytes, U::COPY_SRC | U::COPY_DST),
+            storage(device, "belief b", vol_bytes, U::COPY_SRC | U::COPY_DST),
+        ];
+        let taps_cap = geom.ntheta * (kernel.x.max(3) + kernel.y.max(3)) + kernel.theta.max(3);
+        let head = storage(
+            device,
+            "motion head",
+            ((HEAD + HEAD_PER_CHANNEL * geom.ntheta) * 4) as u64,
+            U::COPY_DST,
+        );
+        let taps = storage(device, "motion taps", (taps_cap * 4) as u64, U::COPY_DST);
+        let state = storage(device, "state", 16, U::COPY_SRC | U::COPY_DST);
+        let lik = storage(device, "likelihood", (plane * 4) as u64, U::COPY_DST);
+        // Two sums per workgroup (the marginal's mass and Σ v·ln v).
+        let n_partials = 2 * uniform.plane_partials as u64;
+        let partials = storage(device, "partial sums", n_partials * 4, U::empty());
+        let marg = storage(device, "xy marginal", (plane * 4) as u64, U::COPY_SRC);
+        let modes_cap = INITIAL_MODES;
+        let (centres, moments, moments_readback) = mode_buffers(device, &geom, modes_cap);
+        let readback = readback(device, "read-back", vol_bytes.max(((plane + 4) * 4) as u64));
+
+        let motion_groups = motion_groups(device, &pipes, &geom_buf, &vols, &head, &taps, &state);
+        let reset_group = bind(device, &pipes.reset_scale, &[(5, &state)]);
+        let multiply_group = [0, 1].map(|s| {
+            bind(
+                device,
+                &pipes.multiply,
+                &[
+                    (0, &geom_buf),
+                    (1, &vols[s]),
+                    (2, &lik),
+                    (3, &state),
+                    (4, &partials),
+                ],
+            )
+        });
+        let flush_group = [0, 1].map(|s| {
+            bind(
+                device,
+                &pipes.flush_volume,
+                &[(0, &geom_buf), (1, &vols[s])],
+            )
+        });
+        let finish_mass_group = bind(
+            device,
+            &pipes.finish_mass,
+            &[(0, &geom_buf), (3, &state), (4, &partials)],
+        );
+        let marginal_group = [0, 1].map(|s| {
+            bind(
+                device,
+                &pipes.marginal,
+                &[(0, &geom_buf), (1, &vols[s]), (2, &marg), (3, &partials)],
+            )
+        });
+        let finish_marginal_group = bind(
+            device,
+            &pipes.finish_marginal,
+            &[(0, &geom_buf), (3, &partials), (4, &state)],
+        );
+        let moments_group = moment_groups(device, &pipes, &geom_buf, &vols, &centres, &moments);
+        let validation = pollster::block_on(validation.pop());
+        let oom = pollster::block_on(oom.pop());
+        if let Some(e) = validation.or(oom) {
+            return Err(backend_error(format!(
+                "setting up the grid on the device: {e}"
+            )));
+        }
+
+        let queue = &ctx.queue;
+        queue.write_buffer(&geom_buf, 0, bytemuck::bytes_of(&uniform));
+        queue.write_buffer(&vols[0], 0, bytemuck::cast_slice(&vec![1.0 / n as f32; n]));
+        queue.write_buffer(&state, 0, bytemuck::cast_slice(&[1.0f32, 0.0, 0.0, 0.0]));
+        let backend = Self {
+            ctx: ctx.clone(),
+            geom,
+            pipes,
+            geom_buf,
+            vols,
+            cur: 0,
+            head,
+            taps,
+            taps_cap,
+            state,
+            lik,
+            _partials: partials,
+            marg,
+            centres,
+            moments,
+            moments_readback,
+            modes_cap,
+            readback,
+            motion_groups,
+            reset_group,
+            multiply_group,
+            flush_group,
+            finish_mass_group,
+            marginal_group,
+            finish_marginal_group,
+            moments_group,
+            groups: [gx, gy],
+            head_host: Vec::with_capacity(HEAD + HEAD_PER_CHANNEL * geom.ntheta),
+            taps_host: Vec::with_capacity(taps_cap),
+            marg_host: vec![0.0; plane],
+            centres_host: Vec::with_capacity(4 + 2 * modes_cap),
+            moments_host: Vec::with_capacity(modes_cap * geom.ntheta * MOMENTS),
+        };
+        backend.ctx.check()?;
+        Ok(backend)
+    }
+
+    pub fn context(&self) -> &GpuContext {
+        &self.ctx
+    }
+
+    /// Blocks until every pass submitted so far has run. `motion` returns as soon as its
+    /// passes are queued; time it with this.
+    pub fn finish(&self) -> Result<(), GridError> {
+        self.ctx.wait()
+    }
+
+    /// The motion update as the paper's single dense convolution with the stacked kernel
+    /// (the reference for `motion`, which must agree with it to float rounding). Costs
+    /// Θ·X·Y·K_θ·K_y·K_x and allocates its kernel per call: small grids and tests only.
+    pub fn dense_motion(&mut self, step: &MotionStep) -> Result<(), GridError> {
+        self.ctx.check()?;
+        self.validate_step(step)?;
+        let k = StackedKernel::build(step);
+        let weights: Vec<f32> = k.weights.iter().map(|&w| w as f32).collect();
+        let radii =
+            [k.radius_theta, k.radius_y, k.radius_x].map(|r| i32::try_from(r).unwrap_or(i32::MAX));
+        let device = &self.ctx.device;
+        use wgpu::BufferUsages as U;
+        let head = storage(device, "dense head", 16, U::COPY_DST);
+        let wbuf = storage(
+            device,
+            "dense kernel",
+            (weights.len() * 4) as u64,
+            U::COPY_DST,
+        );
+        self.ctx.queue.write_buffer(
+            &head,
+            0,
+            bytemuck::cast_slice(&[radii[0], radii[1], radii[2], 0]),
+        );
+        self.ctx
+            .queue
+            .write_buffer(&wbuf, 0, bytemuck::cast_slice(&weights));
+        let (s, d) = (self.cur, 1 - self.cur);
+        let group = bind(
+            device,
+            &self.pipes.dense,
+            &[
+                (0, &self.geom_buf),
+                (1, &self.vols[s]),
+                (2, &self.vols[d]),
+                (5, &self.state),
+                (6, &head),
+                (7, &wbuf),
+            ],
+        );
+        let mut enc = self.encoder();
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            self.volume_dispatch(&mut pass, &self.pipes.dense, &group);
+            pass.set_pipeline(&self.pipes.reset_scale);
+            pass.set_bind_group(0, &self.reset_group, &[]);
+            pass.dispatch_workgroups(1, 1, 1);
+        }
+        self.submit(enc)?;
+        self.cur = d;
+        Ok(())
+    }
+
+    fn encoder(&self) -> wgpu::CommandEncoder {
+        self.ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor::default())
+    }
+
+    fn submit(&self, enc: wgpu::CommandEncoder) -> Result<(), GridError> {
+        self.ctx.queue.submit([enc.finish()]);
+        self.ctx.check()
+    }
+
+    /// One invocation per cell: (X / 64) × (Y / 4) × Θ workgroups.
+    fn volume_dispatch(
+        &self,
+        pass: &mut wgpu::ComputePass<'_>,
+        pipeline: &wgpu::ComputePipeline,
+        group: &wgpu::BindGroup,
+    ) {
+        pass.set_pipeline(pipeline);
+        pass.set_bind_group(0, group, &[]);
+        pass.dispatch_workgroups(self.groups[0], self.groups[1], self.geom.ntheta as u32);
+    }
+
+    fn validate_step(&self, step: &MotionStep) -> Result<(), GridError> {
+        let n = self.geom.ntheta;
+        let lens = [
+            step.shift_x.len(),
+            step.shift_y.len(),
+            step.kernel_x.len(),
+            step.kernel_y.len(),
+        ];
+        if lens.iter().any(|&l| l != n) {
+            return Err(GridError::Kernel(format!(
+                "motion step has per-channel entries {lens:?}, the grid has {n} channels"
+            )));
+        }
+        Ok(())
+    }
+
+    /// Writes the step's shifts and taps into the motion buffers (growing the taps buffer
+    /// if this step's kernels exceed it).
+    fn upload_step(&mut self, step: &MotionStep) -> Result<(), GridError> {
+        let n = self.geom.ntheta;
+        let to_i32 = |v: usize| {
+            i32::try_from(v).map_err(|_| GridError::Kernel(format!("kernel of {v} taps")))
+        };
+        // Beyond the grid plus the kernel, a shift moves everything off the map: clamping
+        // keeps the shader's index arithmetic in range without changing the result.
+        let clamp = |s: i32, extent: usize, len: usize| {
+            let lim = (extent + len) as i64;
+            (s as i64).clamp(-lim, lim) as i32
+        };
+        self.head_host.clear();
+        self.taps_host.clear();
+        let kt = &step.kernel_theta.taps;
+        self.head_host.extend([
+            step.shift_theta.rem_euclid(n as i32),
+            0,
+            to_i32(kt.len())?,
+            0,
+        ]);
+        self.taps_host.extend_from_slice(kt);
+        for c in 0..n {
+            let (kx, ky) = (&step.kernel_x[c].taps, &step.kernel_y[c].taps);
+            let off_x = to_i32(self.taps_host.len())?;
+            self.taps_host.extend_from_slice(kx);
+            let off_y = to_i32(self.taps_host.len())?;
+            self.taps_host.extend_from_slice(ky);
+            self.head_host.extend([
+                clamp(step.shift_x[c], self.geom.nx, kx.len()),
+                clamp(step.shift_y[c], self.geom.ny, ky.len()),
+                off_x,
+                to_i32(kx.len())?,
+                off_y,
+                to_i32(ky.len())?,
+            ]);
+        }
+        if self.taps_host.len() > self.taps_cap {
+            let cap = self.taps_host.len().max(2 * self.taps_cap);
+            tracing::debug!(taps = cap, "growing the motion taps buffer");
+            let device = &self.ctx.device;
+            self.taps = storage(
+                device,
+                "motion taps",
+                (cap * 4) as u64,
+                wgpu::BufferUsages::COPY_DST,
+            );
+            self.taps_cap = cap;
+            self.motion_groups = motion_groups(
+                device,
+                &self.pipes,
+                &self.geom_buf,
+                &self.vols,
+                &self.head,
+                &self.taps,
+                &self.state,
+            );
+        }
+        let q = &self.ctx.queue;
+        q.write_buffer(&self.head, 0, bytemuck::cast_slice(&self.head_host));
+        if !self.taps_host.is_empty() {
+            q.write_buffer(&self.taps, 0, bytemuck::cast_slice(&self.taps_host));
+        }
+        Ok(())
+    }
+
+    /// The marginal into `marg_host`; returns (total mass, Σ v·ln v) of the stored values.
+    fn marginal(&mut self) -> Result<(f64, f64), GridError> {
+        let plane = self.geom.plane_len() as u64;
+        let mut enc = self.encoder();
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            pass.set_pipeline(&self.pipes.marginal);
+            pass.set_bind_group(0, &self.marginal_group[self.cur], &[]);
+            pass.dispatch_workgroups(self.groups[0], self.groups[1], 1);
+            pass.set_pipeline(&self.pipes.finish_marginal);
+            pass.set_bind_group(0, &self.finish_marginal_group, &[]);
+            pass.dispatch_workgroups(1, 1, 1);
+        }
+        enc.copy_buffer_to_buffer(&self.marg, 0, &self.readback, 0, plane * 4);
+        enc.copy_buffer_to_buffer(&self.state, 0, &self.readback, plane * 4, 16);
+        self.submit(enc)?;
+        let mut state = [0.0f32; 4];
+        let (p, marg) = (plane as usize, &mut self.marg_host);
+        read_back_with(&self.ctx, &self.readback, (plane + 4) * 4, &mut |bytes| {
+            decode_f32(&bytes[..p * 4], marg);
+            decode_f32(&bytes[p * 4..], &mut state);
+        })?;
+        Ok((state[2] as f64, state[3] as f64))
+    }
+
+    /// Grows the centre and moment buffers to hold `modes` modes.
+    fn reserve_modes(&mut self, modes: usize) -> Result<(), GridError> {
+        let max = self
+            .ctx
+            .device
+            .limits()
+            .max_compute_workgroups_per_dimension as usize;
+        if modes > max {
+            return Err(GridError::Extract(format!(
+                "{modes} modes exceed the adapter's {max} workgroups per dimension: lower extract.top_k"
+            )));
+        }
+        if modes <= self.modes_cap {
+            return Ok(());
+        }
+        let cap = modes.max(2 * self.modes_cap);
+        tracing::debug!(modes = cap, "growing the mode buffers");
+        let device = &self.ctx.device;
+        (self.centres, self.moments, self.moments_readback) = mode_buffers(device, &self.geom, cap);
+        self.moments_group = moment_groups(
+            device,
+            &self.pipes,
+            &self.geom_buf,
+            &self.vols,
+            &self.centres,
+            &self.moments,
+        );
+        self.modes_cap = cap;
+        Ok(())
+    }
+}
+
+/// Maps the first `bytes` of `buf` after the submitted work and hands them to `f`.
+fn read_back_with(
+    ctx: &GpuContext,
+    buf: &wgpu::Buffer,
+    bytes: u64,
+    f: &mut dyn FnMut(&[u8]),
+) -> Result<(), GridError> {
+    let slice = buf.slice(..bytes);
+    let (tx, rx) = mpsc::channel();
+    slice.map_async(wgpu::MapMode::Read, move |r| {
+        // The receiver waits below; a send only fails once it is gone.
+        let _ = tx.send(r);
+    });
+    ctx.wait()?;
+    match rx.try_recv() {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => return Err(backend_error(format!("reading back from the device: {e}"))),
+        Err(_) => return Err(backend_error("reading back: the mapping never completed")),
+    }
+    {
+        let view = slice
+            .get_mapped_range()
+            .map_err(|e| backend_error(format!("reading back: {e}")))?;
+        f(&view);
+    }
+    buf.unmap();
+    ctx.check()
+}
+
+/// Little-endian-agnostic copy of mapped bytes into floats (the mapping may be unaligned).
+fn decode_f32(bytes: &[u8], out: &mut [f32]) {
+    match bytemuck::try_cast_slice::<u8, f32>(bytes) {
+        Ok(s) => {
+            let k = s.len().min(out.len());
+            out[..k].copy_from_slice(&s[..k]);
+        }
+        Err(_) => {
+            for (o, b) in out.iter_mut().zip(bytes.chunks_exact(4)) {
+                *o = bytemuck::pod_read_unaligned(b);
+            }
+        }
+    }
+}
+
+fn mode_buffers(
+    device: &wgpu::Device,
+    geom: &GridGeometry,
+    modes: usize,
+) -> (wgpu::Buffer, wgpu::Buffer, wgpu::Buffer) {
+    use wgpu::BufferUsages as U;
+    let moment_bytes = (modes * geom.ntheta * MOMENTS * 4) as u64;
+    (
+        storage(
+            device,
+            "mode centres",
+            ((4 + 2 * modes) * 4) as u64,
+            U::COPY_DST,
+        ),
+        storage(device, "disc moments", moment_bytes, U::COPY_SRC),
+        readback(device, "disc moments read-back", moment_bytes),
+    )
+}
+
+fn motion_groups(
+    device: &wgpu::Device,
+    pipes: &Pipelines,
+    geom: &wgpu::Buffer,
+    vols: &[wgpu::Buffer; 2],
+    head: &wgpu::Buffer,
+    taps: &wgpu::Buffer,
+    state: &wgpu::Buffer,
+) -> MotionGroups {
+    let pair = |p: &wgpu::ComputePipeline, with_state: bool| {
+        [0usize, 1].map(|s| {
+            let mut e = vec![
+                (0, geom),
+                (1, &vols[s]),
+                (2, &vols[1 - s]),
+                (3, head),
+                (4, taps),
+            ];
+            if with_state {
+                e.push((5, state));
+            }
+            bind(device, p, &e)
+        })
+    };
+    MotionGroups {
+        blur_x: pair(&pipes.blur_x, true),
+        blur_y: pair(&pipes.blur_y, false),
+        blur_theta: pair(&pipes.blur_theta, false),
+    }
+}
+
+fn moment_groups(
+    device: &wgpu::Device,
+    pipes: &Pipelines,
+    geom: &wgpu::Buffer,
+    vols: &[wgpu::Buffer; 2],
+    centres: &wgpu::Buffer,
+    moments: &wgpu::Buffer,
+) -> [wgpu::BindGroup; 2] {
+    [0usize, 1].map(|s| {
+        bind(
+            device,
+            &pipes.disc_moments,
+            &[(0, geom), (1, &vols[s]), (5, centres), (6, moments)],
+        )
+    })
+}
+
+impl VolumeBackend for WgpuBackend {
+    fn name(&self) -> &'static str {
+        "wgpu"
+    }
+
+    fn geometry(&self) -> &GridGeometry {
+        &self.geom
+    }
+
+    fn load(&mut self, values: &[f32]) -> Result<(), GridError> {
+        self.ctx.check()?;
+        let n = self.geom.len();
+        if values.len() != n {
+            return Err(GridError::BeliefSize {
+                got: values.len(),
+                want: n,
+            });
+        }
+        // Host data: summed here in f64, exactly as the CPU backend does.
+        let sum: f64 = values.iter().map(|&v| v as f64).sum();
+        if !(sum.is_finite() && sum > 0.0) {
+            return Err(GridError::InitialPose(format!("belief sums to {sum}")));
+        }
+        let scale = (1.0 / sum) as f32;
+        let q = &self.ctx.queue;
+        q.write_buffer(&self.vols[self.cur], 0, bytemuck::cast_slice(values));
+        q.write_buffer(&self.state, 0, bytemuck::bytes_of(&scale));
+        let mut enc = self.encoder();
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            self.volume_dispatch(
+                &mut pass,
+                &self.pipes.flush_volume,
+                &self.flush_group[self.cur],
+            );
+        }
+        self.submit(enc)
+    }
+
+    fn motion(&mut self, step: &MotionStep) -> Result<(), GridError> {
+        self.ctx.check()?;
+        self.validate_step(step)?;
+        self.upload_step(step)?;
+        let (a, b) = (self.cur, 1 - self.cur);
+        let g = &self.motion_groups;
+        let mut enc = self.encoder();
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            self.volume_dispatch(&mut pass, &self.pipes.blur_x, &g.blur_x[a]);
+            self.volume_dispatch(&mut pass, &self.pipes.blur_y, &g.blur_y[b]);
+            self.volume_dispatch(&mut pass, &self.pipes.blur_theta, &g.blur_theta[a]);
+            pass.set_pipeline(&self.pipes.reset_scale);
+            pass.set_bind_group(0, &self.reset_group, &[]);
+            pass.dispatch_workgroups(1, 1, 1);
+        }
+        self.submit(enc)?;
+        self.cur = b;
+        Ok(())
+    }
+
+    fn correct(&mut self, likelihood_xy: &[f32]) -> Result<f64, GridError> {
+        self.ctx.check()?;
+        let p = self.geom.plane_len();
+        if likelihood_xy.len() != p {
+            return Err(GridError::Plane(format!(
+                "resampled plane has {} cells, the grid has {p}",
+                likelihood_xy.len()
+            )));
+        }
+        self.ctx
+            .queue
+            .write_buffer(&self.lik, 0, bytemuck::cast_slice(likelihood_xy));
+        let mut enc = self.encoder();
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            pass.set_pipeline(&self.pipes.multiply);
+            pass.set_bind_group(0, &self.multiply_group[self.cur], &[]);
+            pass.dispatch_workgroups(self.groups[0], self.groups[1], 1);
+            pass.set_pipeline(&self.pipes.finish_mass);
+            pass.set_bind_group(0, &self.finish_mass_group, &[]);
+            pass.dispatch_workgroups(1, 1, 1);
+        }
+        enc.copy_buffer_to_buffer(&self.state, 0, &self.readback, 0, 16);
+        self.submit(enc)?;
+        let mut state = [0.0f32; 4];
+        read_back_with(&self.ctx, &self.readback, 16, &mut |b| {
+            decode_f32(b, &mut state)
+        })?;
+        Ok(state[1] as f64)
+    }
+
+    fn extract(&mut self, params: &ExtractParams) -> Result<PoseEstimate, GridError> {
+        self.ctx.check()?;
+        let (total, sum_vlnv) = self.marginal()?;
+        let geom = self.geom;
+        if !(total.is_finite() && total > 0.0) {
+            return Ok(estimate_from_moments(
+                &geom,
+                params,
+                &[],
+                &[],
+                total,
+                sum_vlnv,
+            ));
+        }
+        // The mode search: non-maximum suppression over the read-back marginal, on the host.
+        let centres = mode_centres(&geom, params, &self.marg_host);
+        if centres.is_empty() {
+            return Ok(estimate_from_moments(
+                &geom,
+                params,
+                &[],
+                &[],
+                total,
+                sum_vlnv,
+            ));
+        }
+        self.reserve_modes(centres.len())?;
+        let disc = fit_disc(&geom, params);
+        // Beyond the grid the disc adds no cells: clamp so the square stays small and ⌊r²⌋
+        // fits in 32 bits, without changing which grid cells are in it.
+        let big = geom.nx.max(geom.ny) as u64;
+        let (reach, r2) = if disc.reach as u64 > big {
+            (big, disc.radius_sq.min(2 * big * big))
+        } else {
+            (disc.reach as u64, disc.radius_sq)
+        };
+        self.centres_host.clear();
+        self.centres_host
+            .extend([reach as u32, r2 as u32, centres.len() as u32, 0]);
+        for &(cx, cy) in &centres {
+            self.centres_host.extend([cx as u32, cy as u32]);
+        }
+        self.ctx
+            .queue
+            .write_buffer(&self.centres, 0, bytemuck::cast_slice(&self.centres_host));
+        let floats = centres.len() * geom.ntheta * MOMENTS;
+        let mut enc = self.encoder();
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            pass.set_pipeline(&self.pipes.disc_moments);
+            pass.set_bind_group(0, &self.moments_group[self.cur], &[]);
+            pass.dispatch_workgroups(geom.ntheta as u32, centres.len() as u32, 1);
+        }
+        enc.copy_buffer_to_buffer(
+            &self.moments,
+            0,
+            &self.moments_readback,
+            0,
+            (floats * 4) as u64,
+        );
+        self.submit(enc)?;
+        let raw = &mut self.moments_host;
+        raw.resize(floats, 0.0);
+        read_back_with(
+            &self.ctx,
+            &self.moments_readback,
+            (floats * 4) as u64,
+            &mut |b| decode_f32(b, raw),
+        )?;
+        let moments: Vec<DiscMoments> = raw
+            .chunks_exact(MOMENTS)
+            .map(|m| DiscMoments {
+                mass: m[0] as f64,
+                sum_dx: m[1] as f64,
+                sum_dy: m[2] as f64,
+                sum_dxx: m[3] as f64,
+                sum_dxy: m[4] as f64,
+                sum_dyy: m[5] as f64,
+            })
+            .collect();
+        Ok(estimate_from_moments(
+            &geom, params, &centres, &moments, total, sum_vlnv,
+        ))
+    }
+
+    fn read(&mut self) -> Result<Vec<f32>, GridError> {
+        self.ctx.check()?;
+        let bytes = self.geom.volume_bytes() as u64;
+        let mut enc = self.encoder();
+        enc.copy_buffer_to_buffer(&self.vols[self.cur], 0, &self.readback, 0, bytes);
+        self.submit(enc)?;
+        let mut out = vec![0.0f32; self.geom.len()];
+        read_back_with(&self.ctx, &self.readback, bytes, &mut |b| {
+            decode_f32(b, &mut out)
+        })?;
+        let sum: f64 = out.iter().map(|&v| v as f64).sum();
+        let s = if sum > 0.0 { (1.0 / sum) as f32 } else { 0.0 };
+        out.iter_mut().for_each(|v| *v *= s);
+        Ok(out)
+    }
+
+    fn xy_marginal(&mut self) -> Result<Vec<f32>, GridError> {
+        self.ctx.check()?;
+        let (total, _) = self.marginal()?;
+        let s = if total > 0.0 {
+            (1.0 / total) as f32
+        } else {
+            0.0
+        };
+        Ok(self.marg_host.iter().map(|&v| v * s).collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wgsl_literals_are_exact() {
+        assert_eq!(wgsl_f32(1.0), "0x1.000000p0f");
+        assert_eq!(wgsl_f32(0.5), "0x1.000000p-1f");
+        assert_eq!(wgsl_f32(-1.5), "-0x1.800000p0f");
+        assert_eq!(wgsl_f32(0.0), "0.0f");
+        // 1e-30 = 0x1.4484bfeebc2a0p-100 in f64, rounded to 24 bits.
+        let s = wgsl_f32(FLUSH_BELOW);
+        assert!(s.starts_with("0x1.") && s.ends_with("p-100f"), "{s}");
+    }
+}

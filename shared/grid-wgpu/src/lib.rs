@@ -1,0 +1,20 @@
+//! The belief volume on the GPU: a wgpu backend for the Markov grid.
+//!
+//! [`GpuContext::open`] picks an adapter ([`Preference::Auto`] only a real GPU, since the
+//! CPU backend beats a software rasteriser; [`Preference::Wgpu`] any adapter, lavapipe
+//! included, which is how CI tests these kernels). [`WgpuBackend`] implements
+//! [`dmloc_grid::VolumeBackend`] with the same semantics as [`dmloc_grid::CpuBackend`]:
+//! every pass over the volume is a WGSL compute kernel and the volume never leaves the
+//! device on the hot path. What does come back per cycle: the product's mass (one f32) on
+//! `correct`, and on `extract` the xy marginal plus two sums, then 6 sums per channel per
+//! mode. The mode search over the marginal and the final fit arithmetic (a few hundred
+//! f64 operations) run on the host, through the grid crate's own functions, so both
+//! backends give the same `PoseEstimate` up to float summation order.
+
+mod backend;
+mod context;
+
+pub use backend::WgpuBackend;
+pub use context::{GpuContext, Preference, WgpuError, device_type_name};
+/// The wgpu version this crate is built against, for callers that name its types.
+pub use wgpu;

@@ -1,9 +1,12 @@
 //! `dmloc`: the localisation daemon's one entry point.
 
 mod bench;
+mod bench_model;
 mod bench_render;
 mod eval_cmd;
+mod evaluate_cmd;
 mod simulate;
+mod train_cmd;
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
@@ -37,6 +40,10 @@ enum Command {
     Eval(eval_cmd::EvalArgs),
     /// Write the synthetic car park's datasets (default set: trajectories 1, 2, 3) and pictures.
     Simulate(simulate::SimArgs),
+    /// The paper's comparison offline: raw odometry, PoseNet, heatmap only, heatmap + odometry.
+    Evaluate(evaluate_cmd::EvaluateArgs),
+    /// Train the heatmap regressor (or the PoseNet baseline) on a dataset.
+    Train(train_cmd::TrainArgs),
 }
 
 #[derive(Subcommand)]
@@ -56,6 +63,8 @@ enum BenchCommand {
     Grid(bench::GridArgs),
     /// The camera renderer of the synthetic car park: frames per second.
     Render(bench_render::RenderArgs),
+    /// The sensor model and PoseNet: batch-1 latency.
+    Model(bench_model::ModelArgs),
 }
 
 /// A config file, or the embedded default when none is given.
@@ -125,7 +134,12 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bench {
             command: BenchCommand::Render(args),
         } => bench_render::run(&args),
+        Command::Bench {
+            command: BenchCommand::Model(args),
+        } => bench_model::run(&args),
         Command::Eval(args) => eval_cmd::run(&args),
         Command::Simulate(args) => simulate::run(&args),
+        Command::Evaluate(args) => evaluate_cmd::run(&args),
+        Command::Train(args) => train_cmd::run(&args),
     }
 }

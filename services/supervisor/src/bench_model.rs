@@ -1,0 +1,69 @@
+//! `dmloc bench model`: batch-1 latency of the sensor model and PoseNet.
+
+use anyhow::Result;
+use clap::Args;
+use dmloc_heatmap::{PoseRegressor, SensorModel};
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Args, Debug)]
+pub struct ModelArgs {
+    #[arg(long, default_value = "models/heatmap.safetensors")]
+    heatmap: PathBuf,
+    #[arg(long, default_value = "models/posenet.safetensors")]
+    posenet: PathBuf,
+    #[arg(long, default_value_t = 50)]
+    iters: usize,
+    #[arg(long)]
+    json: bool,
+}
+
+fn time(iters: usize, mut f: impl FnMut() -> Result<()>) -> Result<(f64, f64)> {
+    for _ in 0..3 {
+        f()?;
+    }
+    let mut ms = Vec::with_capacity(iters);
+    for _ in 0..iters.max(1) {
+        let t = Instant::now();
+        f()?;
+        ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    ms.sort_by(f64::total_cmp);
+    Ok((ms[ms.len() / 2], ms[(ms.len() * 9 / 10).min(ms.len() - 1)]))
+}
+
+pub fn run(args: &ModelArgs) -> Result<()> {
+    let heatmap = SensorModel::load(&args.heatmap, None)?;
+    let posenet = PoseRegressor::load(&args.posenet, None)?;
+    // A camera frame at the dataset size; the model resamples it to its input.
+    let (w, h) = (128usize, 96usize);
+    let rgb: Vec<u8> = (0..w * h * 3).map(|i| ((i * 37) % 251) as u8).collect();
+    let (hm_med, hm_p90) = time(args.iters, || {
+        heatmap.plane(&rgb, w, h).map(|_| ()).map_err(Into::into)
+    })?;
+    let (pn_med, pn_p90) = time(args.iters, || {
+        posenet.pose(&rgb, w, h).map(|_| ()).map_err(Into::into)
+    })?;
+    let threads = rayon::current_num_threads();
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({"threads": threads, "image": [w, h],
+                "heatmap": {"input": heatmap.card.model.input, "heatmap_size": heatmap.heatmap_size(), "median_ms": hm_med, "p90_ms": hm_p90},
+                "posenet": {"input": posenet.card.model.input, "median_ms": pn_med, "p90_ms": pn_p90}})
+        );
+    } else {
+        println!("dmloc bench model — batch 1, {w} × {h} RGB frame, {threads} threads");
+        println!("{:<44} {:>10} {:>10}", "model", "median ms", "p90 ms");
+        let [iw, ih] = heatmap.card.model.input;
+        let m = heatmap.heatmap_size();
+        println!(
+            "{:<44} {:>10.2} {:>10.2}",
+            format!("heatmap regressor ({iw}×{ih} → {m}×{m} plane)"),
+            hm_med,
+            hm_p90
+        );
+        println!("{:<44} {:>10.2} {:>10.2}", "PoseNet", pn_med, pn_p90);
+    }
+    Ok(())
+}

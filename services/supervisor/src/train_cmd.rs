@@ -1,0 +1,153 @@
+//! `dmloc train`: trains the heatmap regressor or the PoseNet baseline on a dataset.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use dmloc_heatmap::train::{Progress, TrainOptions, train};
+use dmloc_heatmap::{Arch, ModelConfig};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    /// Dataset directory (e.g. data/traj1).
+    #[arg(long)]
+    data: PathBuf,
+    /// Weights to write (safetensors); the model card goes beside it as NAME.card.json.
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, value_parser = ["heatmap", "posenet"], default_value = "heatmap")]
+    arch: String,
+    /// Network size: small (CPU default), paper (ResNet-50-like, 256² heatmaps; a GPU) or
+    /// tiny (for tests of the pipeline).
+    #[arg(long, value_parser = ["small", "paper", "tiny"], default_value = "small")]
+    preset: String,
+    #[arg(long, default_value_t = 8)]
+    epochs: usize,
+    #[arg(long, default_value_t = 32)]
+    batch: usize,
+    /// Adam learning rate (the paper: 1e-4).
+    #[arg(long, default_value_t = 1e-4)]
+    lr: f64,
+    /// Step decay: multiply the learning rate by --gamma every this many epochs.
+    #[arg(long, default_value_t = 4)]
+    lr_step: usize,
+    #[arg(long, default_value_t = 0.5)]
+    gamma: f64,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Use only the first N frames (0 = all).
+    #[arg(long, default_value_t = 0)]
+    max_frames: usize,
+    /// Train on every N-th frame (validation uses all held-out frames).
+    #[arg(long, default_value_t = 1)]
+    stride: usize,
+    /// Continue from the checkpoint at --out (its card says how many epochs are done).
+    #[arg(long)]
+    resume: bool,
+}
+
+pub fn run(args: &TrainArgs) -> Result<()> {
+    let arch = if args.arch == "posenet" {
+        Arch::Posenet
+    } else {
+        Arch::Heatmap
+    };
+    let model = match args.preset.as_str() {
+        "paper" => ModelConfig::paper(arch),
+        "tiny" => ModelConfig::tiny(arch),
+        _ => ModelConfig::small(arch),
+    };
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let command = format!(
+        "dmloc train --data {} --out {} --arch {} --preset {} --epochs {} --batch {} --lr {} --lr-step {} --gamma {} --seed {}{}",
+        args.data.display(),
+        args.out.display(),
+        args.arch,
+        args.preset,
+        args.epochs,
+        args.batch,
+        args.lr,
+        args.lr_step,
+        args.gamma,
+        args.seed,
+        if args.max_frames > 0 {
+            format!(" --max-frames {}", args.max_frames)
+        } else {
+            String::new()
+        }
+    ) + &if args.stride > 1 {
+        format!(" --stride {}", args.stride)
+    } else {
+        String::new()
+    };
+    let opts = TrainOptions {
+        data: args.data.clone(),
+        out: args.out.clone(),
+        model,
+        epochs: args.epochs,
+        batch: args.batch,
+        lr: args.lr,
+        lr_step_epochs: args.lr_step,
+        gamma: args.gamma,
+        seed: args.seed,
+        max_frames: args.max_frames,
+        stride: args.stride,
+        resume: args.resume,
+        command,
+    };
+    let pb = ProgressBar::new(0);
+    pb.set_style(
+        ProgressStyle::with_template(
+            "epoch {prefix} [{bar:30}] {pos}/{len} steps  {msg}  eta {eta}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    let mut last_val: Option<f64> = None;
+    let mut smooth = None::<f64>;
+    let mut report = |p: &Progress| {
+        if p.step == 1 {
+            pb.set_length(p.steps as u64);
+            pb.set_prefix(format!("{}/{}", p.epoch + 1, p.epochs));
+            pb.reset();
+        }
+        if let Some(v) = p.val_median_m {
+            last_val = Some(v);
+            let line = format!(
+                "epoch {}/{}: train loss {:.4}, validation median error {:.2} m",
+                p.epoch + 1,
+                p.epochs,
+                p.loss,
+                v
+            );
+            if pb.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                pb.println(line);
+            }
+            return;
+        }
+        let s = smooth.map_or(p.loss, |s| 0.9 * s + 0.1 * p.loss);
+        smooth = Some(s);
+        pb.set_position(p.step as u64);
+        pb.set_message(format!(
+            "loss {s:.4}{}",
+            last_val.map_or(String::new(), |v| format!("  val median {v:.2} m"))
+        ));
+    };
+    let card = train(&opts, &mut report)?;
+    pb.finish_and_clear();
+    println!(
+        "{}: {} epochs, validation median {:.2} m, RMSE {:.2} m ({} train / {} validation frames, {:.0} s)",
+        args.out.display(),
+        card.metrics.epochs_done,
+        card.metrics.val_median_m.unwrap_or(f64::NAN),
+        card.metrics.val_rmse_m.unwrap_or(f64::NAN),
+        card.training.frames_train,
+        card.training.frames_val,
+        card.metrics.seconds
+    );
+    Ok(())
+}

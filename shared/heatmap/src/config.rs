@@ -1,0 +1,145 @@
+//! The network's shape as data: a small default that trains on a 2-core CPU, and the
+//! paper's sizes as a named preset for a GPU.
+
+use serde::{Deserialize, Serialize};
+
+/// Which network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Arch {
+    /// Image → bird's-eye pose-likelihood heatmap (the paper's sensor model).
+    Heatmap,
+    /// Image → (x, y, cos θ, sin θ) by direct regression (the PoseNet baseline).
+    Posenet,
+}
+
+impl Arch {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Arch::Heatmap => "heatmap",
+            Arch::Posenet => "posenet",
+        }
+    }
+}
+
+/// Shape of the encoder and the decoder.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    pub arch: Arch,
+    /// Network input `[width, height]`; frames are box-downsampled to it.
+    pub input: [usize; 2],
+    /// Encoder stage widths; the stem halves the resolution, every stage after the first
+    /// halves it again (a ResNet without its fully connected layers).
+    pub encoder_widths: Vec<usize>,
+    /// Residual blocks per stage (basic blocks, two 3 × 3 convolutions each).
+    pub blocks_per_stage: usize,
+    /// Side of the square feature map the bridge produces.
+    pub bridge_size: usize,
+    /// Decoder widths, one per upsampling block: the first `base_blocks` are base blocks,
+    /// the rest output blocks that each emit a heatmap.
+    pub decoder_widths: Vec<usize>,
+    pub base_blocks: usize,
+    /// Likelihood bands N.
+    pub bands: usize,
+    /// Bands summed into the sensor plane (the top n of N).
+    pub top_bands: usize,
+    /// σ of the target Gaussian around the true position, metres.
+    pub target_sigma_m: f64,
+}
+
+impl ModelConfig {
+    /// The CPU default: 64 × 48 input, encoder widths 12–96, a 64 × 64 heatmap (1.25 m per
+    /// cell over the 80 m car park) with heads at 8, 16, 32 and 64.
+    pub fn small(arch: Arch) -> Self {
+        Self {
+            arch,
+            input: [64, 48],
+            encoder_widths: vec![12, 24, 48, 96],
+            blocks_per_stage: 1,
+            bridge_size: 2,
+            decoder_widths: vec![96, 64, 48, 32, 16],
+            base_blocks: 1,
+            bands: 8,
+            top_bands: 2,
+            target_sigma_m: 3.0,
+        }
+    }
+
+    /// A few-thousand-parameter network for tests of the whole pipeline (learns little).
+    pub fn tiny(arch: Arch) -> Self {
+        Self {
+            arch,
+            input: [32, 24],
+            encoder_widths: vec![8, 16],
+            blocks_per_stage: 1,
+            bridge_size: 2,
+            decoder_widths: vec![16, 8, 8],
+            base_blocks: 1,
+            bands: 4,
+            top_bands: 1,
+            target_sigma_m: 4.0,
+        }
+    }
+
+    /// The paper's network (ResNet-50-like widths, 256 × 256 heatmaps at 32 … 256): for a GPU.
+    pub fn paper(arch: Arch) -> Self {
+        Self {
+            arch,
+            input: [256, 192],
+            encoder_widths: vec![256, 512, 1024, 2048],
+            blocks_per_stage: 3,
+            bridge_size: 1,
+            decoder_widths: vec![1024, 512, 256, 256, 128, 64, 32, 32],
+            base_blocks: 4,
+            bands: 8,
+            top_bands: 2,
+            target_sigma_m: 1.0,
+        }
+    }
+
+    /// Heatmap side M of the final output.
+    pub fn heatmap_size(&self) -> usize {
+        self.bridge_size << self.decoder_widths.len()
+    }
+
+    /// Sides of the supervised heatmaps, coarse to fine.
+    pub fn head_sizes(&self) -> Vec<usize> {
+        (self.base_blocks..self.decoder_widths.len())
+            .map(|k| self.bridge_size << (k + 1))
+            .collect()
+    }
+
+    /// Spatial size `[w, h]` of the encoder output.
+    pub fn encoder_output(&self) -> [usize; 2] {
+        let mut s = self.input;
+        // stem /2, then stages 2.. each /2
+        for _ in 0..self.encoder_widths.len() {
+            s = [s[0].div_ceil(2), s[1].div_ceil(2)];
+        }
+        s
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if self.encoder_widths.is_empty() || self.decoder_widths.is_empty() {
+            return Err("encoder_widths and decoder_widths must not be empty".into());
+        }
+        if self.base_blocks >= self.decoder_widths.len() {
+            return Err(format!(
+                "base_blocks ({}) must leave at least one output block of {}",
+                self.base_blocks,
+                self.decoder_widths.len()
+            ));
+        }
+        if self.bands < 2 || self.top_bands == 0 || self.top_bands >= self.bands {
+            return Err(format!(
+                "need 2 ≤ bands and 1 ≤ top_bands < bands, got {} / {}",
+                self.bands, self.top_bands
+            ));
+        }
+        if self.input[0] < 16 || self.input[1] < 16 || self.bridge_size == 0 {
+            return Err("input must be at least 16 × 16 and bridge_size ≥ 1".into());
+        }
+        Ok(())
+    }
+}

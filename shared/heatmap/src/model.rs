@@ -1,0 +1,292 @@
+//! Weights with their model card, and the two inference APIs: the sensor model (image →
+//! likelihood plane) and the PoseNet regressor (image → pose).
+
+use crate::HeatmapError;
+use crate::config::{Arch, ModelConfig};
+use crate::data::to_input;
+use crate::net::{HeatmapNet, PoseNet};
+use crate::target::{MapFrame, plane_from_logits};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Card format version.
+pub const CARD_FORMAT: u32 = 1;
+
+/// How a model was made and how well it did: written beside the weights as
+/// `NAME.card.json`, checked on load.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelCard {
+    pub format: u32,
+    pub model: ModelConfig,
+    /// The map region the heatmap covers (and PoseNet's normalisation).
+    pub map: MapFrame,
+    /// The world the training data came from (`world.toml`'s seed), when known.
+    pub world_seed: Option<u64>,
+    pub training: TrainingInfo,
+    pub metrics: Metrics,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingInfo {
+    /// The exact command line that trained it.
+    pub command: String,
+    pub data: String,
+    pub seed: u64,
+    pub epochs: usize,
+    pub batch: usize,
+    pub lr: f64,
+    pub lr_step_epochs: usize,
+    pub gamma: f64,
+    pub frames_train: usize,
+    pub frames_val: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct Metrics {
+    pub epochs_done: usize,
+    pub train_loss: f64,
+    /// Position error on the validation split, metres (None without validation frames).
+    pub val_median_m: Option<f64>,
+    pub val_rmse_m: Option<f64>,
+    pub seconds: f64,
+}
+
+/// `dir/name.safetensors` → `dir/name.card.json`.
+pub fn card_path(weights: &Path) -> PathBuf {
+    let stem = weights
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    weights.with_file_name(format!("{stem}.card.json"))
+}
+
+impl ModelCard {
+    pub fn load(weights: &Path) -> Result<Self, HeatmapError> {
+        let p = card_path(weights);
+        let text = std::fs::read_to_string(&p).map_err(|e| {
+            HeatmapError::Model(format!(
+                "model card {} (beside {}): {e}",
+                p.display(),
+                weights.display()
+            ))
+        })?;
+        let card: ModelCard = serde_json::from_str(&text)
+            .map_err(|e| HeatmapError::Model(format!("model card {}: {e}", p.display())))?;
+        if card.format != CARD_FORMAT {
+            return Err(HeatmapError::Model(format!(
+                "model card {}: format {} (expected {CARD_FORMAT})",
+                p.display(),
+                card.format
+            )));
+        }
+        Ok(card)
+    }
+
+    pub fn save(&self, weights: &Path) -> Result<(), HeatmapError> {
+        let p = card_path(weights);
+        let text =
+            serde_json::to_string_pretty(self).map_err(|e| HeatmapError::Model(e.to_string()))?;
+        std::fs::write(&p, text + "\n")
+            .map_err(|e| HeatmapError::Model(format!("{}: {e}", p.display())))
+    }
+
+    /// Refuses a card whose architecture or map differs from what the caller runs.
+    pub fn check(
+        &self,
+        weights: &Path,
+        arch: Arch,
+        map: Option<&MapFrame>,
+    ) -> Result<(), HeatmapError> {
+        let p = card_path(weights);
+        if self.model.arch != arch {
+            return Err(HeatmapError::Mismatch(format!(
+                "{}: model.arch is \"{}\", expected \"{}\"",
+                p.display(),
+                self.model.arch.as_str(),
+                arch.as_str()
+            )));
+        }
+        if let Some(m) = map {
+            let close =
+                |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).abs() < 1e-6 && (a[1] - b[1]).abs() < 1e-6;
+            if !close(self.map.origin_m, m.origin_m) || !close(self.map.extent_m, m.extent_m) {
+                return Err(HeatmapError::Mismatch(format!(
+                    "{}: the model covers origin {:?} m, extent {:?} m; the configured map is origin {:?} m, extent {:?} m",
+                    p.display(),
+                    self.map.origin_m,
+                    self.map.extent_m,
+                    m.origin_m,
+                    m.extent_m
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The network and its variables, either kind.
+pub(crate) enum Net {
+    Heatmap(HeatmapNet),
+    Posenet(PoseNet),
+}
+
+pub(crate) fn build(
+    cfg: &ModelConfig,
+    varmap: &VarMap,
+    device: &Device,
+) -> Result<Net, HeatmapError> {
+    cfg.validate().map_err(HeatmapError::Config)?;
+    let vb = VarBuilder::from_varmap(varmap, DType::F32, device);
+    Ok(match cfg.arch {
+        Arch::Heatmap => Net::Heatmap(HeatmapNet::new(cfg, vb)?),
+        Arch::Posenet => Net::Posenet(PoseNet::new(cfg, vb)?),
+    })
+}
+
+/// Loads weights and card, checking both against what the caller expects.
+fn load(
+    weights: &Path,
+    arch: Arch,
+    map: Option<&MapFrame>,
+) -> Result<(ModelCard, Net, VarMap), HeatmapError> {
+    if !weights.is_file() {
+        return Err(HeatmapError::Model(format!(
+            "model weights {} not found",
+            weights.display()
+        )));
+    }
+    let card = ModelCard::load(weights)?;
+    card.check(weights, arch, map)?;
+    let device = Device::Cpu;
+    let mut varmap = VarMap::new();
+    let net = build(&card.model, &varmap, &device)?;
+    varmap.load(weights).map_err(|e| {
+        HeatmapError::Mismatch(format!(
+            "{}: weights do not fit the card's architecture: {e}",
+            weights.display()
+        ))
+    })?;
+    Ok((card, net, varmap))
+}
+
+/// Images to a `[B, 3, h, w]` tensor at the model's input size.
+fn batch(cfg: &ModelConfig, images: &[(&[u8], usize, usize)]) -> Result<Tensor, HeatmapError> {
+    let [w, h] = cfg.input;
+    let per = 3 * w * h;
+    let mut data = vec![0.0f32; images.len() * per];
+    for (k, (rgb, sw, sh)) in images.iter().enumerate() {
+        if rgb.len() != sw * sh * 3 {
+            return Err(HeatmapError::Input(format!(
+                "image of {} bytes is not {sw} × {sh} RGB8",
+                rgb.len()
+            )));
+        }
+        to_input(rgb, *sw, *sh, w, h, &mut data[k * per..(k + 1) * per]);
+    }
+    Ok(Tensor::from_vec(
+        data,
+        (images.len(), 3, h, w),
+        &Device::Cpu,
+    )?)
+}
+
+/// The sensor model: camera image → M × M likelihood plane over the card's map region.
+pub struct SensorModel {
+    pub card: ModelCard,
+    net: HeatmapNet,
+    _vars: VarMap,
+}
+
+impl SensorModel {
+    /// `map`: the map the caller localises in; a model trained for another is refused.
+    pub fn load(weights: &Path, map: Option<&MapFrame>) -> Result<Self, HeatmapError> {
+        let (card, net, vars) = load(weights, Arch::Heatmap, map)?;
+        match net {
+            Net::Heatmap(net) => Ok(Self {
+                card,
+                net,
+                _vars: vars,
+            }),
+            Net::Posenet(_) => Err(HeatmapError::Mismatch("not a heatmap model".into())),
+        }
+    }
+
+    pub fn heatmap_size(&self) -> usize {
+        self.card.model.heatmap_size()
+    }
+
+    /// Planes (row-major, row 0 at the map origin's y) for CHW frames already at input size.
+    pub fn planes_from_input(&self, input: &Tensor) -> Result<Vec<Vec<f32>>, HeatmapError> {
+        let heads = self.net.forward(input, false)?;
+        let last = heads
+            .last()
+            .ok_or_else(|| HeatmapError::Config("the network has no output head".into()))?;
+        let planes = plane_from_logits(last, self.card.model.top_bands)?;
+        let b = planes.dim(0)?;
+        Ok((0..b)
+            .map(|i| {
+                planes
+                    .get(i)
+                    .and_then(|p| p.flatten_all()?.to_vec1::<f32>())
+            })
+            .collect::<Result<_, _>>()?)
+    }
+
+    /// One RGB8 image (any size; it is resampled to the input) → its plane.
+    pub fn plane(&self, rgb: &[u8], width: usize, height: usize) -> Result<Vec<f32>, HeatmapError> {
+        let x = batch(&self.card.model, &[(rgb, width, height)])?;
+        Ok(self.planes_from_input(&x)?.remove(0))
+    }
+}
+
+/// PoseNet: camera image → pose in the map.
+pub struct PoseRegressor {
+    pub card: ModelCard,
+    net: PoseNet,
+    _vars: VarMap,
+}
+
+impl PoseRegressor {
+    pub fn load(weights: &Path, map: Option<&MapFrame>) -> Result<Self, HeatmapError> {
+        let (card, net, vars) = load(weights, Arch::Posenet, map)?;
+        match net {
+            Net::Posenet(net) => Ok(Self {
+                card,
+                net,
+                _vars: vars,
+            }),
+            Net::Heatmap(_) => Err(HeatmapError::Mismatch("not a PoseNet model".into())),
+        }
+    }
+
+    /// Poses (x, y, yaw) for CHW frames already at input size.
+    pub fn poses_from_input(&self, input: &Tensor) -> Result<Vec<(f64, f64, f64)>, HeatmapError> {
+        let out = self.net.forward(input, false)?.to_vec2::<f32>()?;
+        let m = &self.card.map;
+        Ok(out
+            .iter()
+            .map(|r| {
+                (
+                    m.origin_m[0] + r[0] as f64 * m.extent_m[0],
+                    m.origin_m[1] + r[1] as f64 * m.extent_m[1],
+                    (r[3] as f64).atan2(r[2] as f64),
+                )
+            })
+            .collect())
+    }
+
+    pub fn pose(
+        &self,
+        rgb: &[u8],
+        width: usize,
+        height: usize,
+    ) -> Result<(f64, f64, f64), HeatmapError> {
+        let x = batch(&self.card.model, &[(rgb, width, height)])?;
+        Ok(self.poses_from_input(&x)?.remove(0))
+    }
+}

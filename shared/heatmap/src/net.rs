@@ -1,0 +1,249 @@
+//! The networks (paper §III-B): a ResNet encoder without its fully connected layers, a
+//! bridge from image space to heatmap space, and a decoder of upsampling blocks whose last
+//! blocks each emit a heatmap (multi-scale supervision); and PoseNet on the same encoder.
+
+use crate::config::ModelConfig;
+use candle_core::{Module, ModuleT, Result, Tensor};
+use candle_nn::{
+    BatchNorm, Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig, Linear, VarBuilder,
+    batch_norm, conv_transpose2d, conv2d, conv2d_no_bias, linear,
+};
+
+fn conv3(cin: usize, cout: usize, stride: usize, vb: VarBuilder) -> Result<Conv2d> {
+    conv2d_no_bias(
+        cin,
+        cout,
+        3,
+        Conv2dConfig {
+            padding: 1,
+            stride,
+            ..Default::default()
+        },
+        vb,
+    )
+}
+
+/// conv → BatchNorm → ReLU.
+struct ConvBnRelu {
+    conv: Conv2d,
+    bn: BatchNorm,
+}
+
+impl ConvBnRelu {
+    fn new(cin: usize, cout: usize, stride: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            conv: conv3(cin, cout, stride, vb.pp("conv"))?,
+            bn: batch_norm(cout, 1e-5, vb.pp("bn"))?,
+        })
+    }
+
+    fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        self.bn.forward_t(&self.conv.forward(x)?, train)?.relu()
+    }
+}
+
+/// ResNet basic block: two 3 × 3 convolutions and a shortcut.
+struct BasicBlock {
+    a: ConvBnRelu,
+    b_conv: Conv2d,
+    b_bn: BatchNorm,
+    shortcut: Option<(Conv2d, BatchNorm)>,
+}
+
+impl BasicBlock {
+    fn new(cin: usize, cout: usize, stride: usize, vb: VarBuilder) -> Result<Self> {
+        let shortcut = if stride != 1 || cin != cout {
+            let cfg = Conv2dConfig {
+                stride,
+                ..Default::default()
+            };
+            Some((
+                conv2d_no_bias(cin, cout, 1, cfg, vb.pp("down"))?,
+                batch_norm(cout, 1e-5, vb.pp("down_bn"))?,
+            ))
+        } else {
+            None
+        };
+        Ok(Self {
+            a: ConvBnRelu::new(cin, cout, stride, vb.pp("a"))?,
+            b_conv: conv3(cout, cout, 1, vb.pp("b"))?,
+            b_bn: batch_norm(cout, 1e-5, vb.pp("b_bn"))?,
+            shortcut,
+        })
+    }
+
+    fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let y = self.a.forward(x, train)?;
+        let y = self.b_bn.forward_t(&self.b_conv.forward(&y)?, train)?;
+        let s = match &self.shortcut {
+            Some((c, bn)) => bn.forward_t(&c.forward(x)?, train)?,
+            None => x.clone(),
+        };
+        (y + s)?.relu()
+    }
+}
+
+/// The encoder: a stride-2 stem, then stages of basic blocks, each after the first halving
+/// the resolution.
+pub struct Encoder {
+    stem: ConvBnRelu,
+    blocks: Vec<BasicBlock>,
+}
+
+impl Encoder {
+    pub fn new(cfg: &ModelConfig, vb: VarBuilder) -> Result<Self> {
+        let w = &cfg.encoder_widths;
+        let stem = ConvBnRelu::new(3, w[0], 2, vb.pp("stem"))?;
+        let mut blocks = Vec::new();
+        let mut cin = w[0];
+        for (s, &cout) in w.iter().enumerate() {
+            for b in 0..cfg.blocks_per_stage.max(1) {
+                let stride = if s > 0 && b == 0 { 2 } else { 1 };
+                blocks.push(BasicBlock::new(
+                    cin,
+                    cout,
+                    stride,
+                    vb.pp(format!("stage{s}.{b}")),
+                )?);
+                cin = cout;
+            }
+        }
+        Ok(Self { stem, blocks })
+    }
+
+    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let mut y = self.stem.forward(x, train)?;
+        for b in &self.blocks {
+            y = b.forward(&y, train)?;
+        }
+        Ok(y)
+    }
+}
+
+/// Decoder block: transposed convolution 2 × 2 / stride 2, then 2 × [3 × 3 conv + BN + ReLU].
+struct UpBlock {
+    up: ConvTranspose2d,
+    c1: ConvBnRelu,
+    c2: ConvBnRelu,
+    head: Option<Conv2d>,
+}
+
+impl UpBlock {
+    fn forward(&self, x: &Tensor, train: bool) -> Result<(Tensor, Option<Tensor>)> {
+        let y = self.up.forward(x)?;
+        let y = self.c2.forward(&self.c1.forward(&y, train)?, train)?;
+        let h = match &self.head {
+            Some(head) => Some(head.forward(&y)?),
+            None => None,
+        };
+        Ok((y, h))
+    }
+}
+
+/// The heatmap regressor.
+pub struct HeatmapNet {
+    cfg: ModelConfig,
+    encoder: Encoder,
+    bridge: Linear,
+    blocks: Vec<UpBlock>,
+}
+
+impl HeatmapNet {
+    pub fn new(cfg: &ModelConfig, vb: VarBuilder) -> Result<Self> {
+        let encoder = Encoder::new(cfg, vb.pp("encoder"))?;
+        let [ew, eh] = cfg.encoder_output();
+        let enc_c = *cfg.encoder_widths.last().unwrap_or(&1);
+        let b = cfg.bridge_size;
+        let dw = &cfg.decoder_widths;
+        // A convolution whose kernel covers the whole encoder output, i.e. a linear map:
+        // every image position may vote for every map position (pooling would lose where
+        // things are in the view).
+        let bridge = linear(enc_c * ew * eh, dw[0] * b * b, vb.pp("bridge"))?;
+        let mut blocks = Vec::new();
+        for (k, &cout) in dw.iter().enumerate() {
+            let cin = if k == 0 { dw[0] } else { dw[k - 1] };
+            let vbk = vb.pp(format!("up{k}"));
+            let up = conv_transpose2d(
+                cin,
+                cout,
+                2,
+                ConvTranspose2dConfig {
+                    stride: 2,
+                    ..Default::default()
+                },
+                vbk.pp("up"),
+            )?;
+            let head = if k >= cfg.base_blocks {
+                Some(conv2d(
+                    cout,
+                    cfg.bands,
+                    1,
+                    Default::default(),
+                    vbk.pp("head"),
+                )?)
+            } else {
+                None
+            };
+            blocks.push(UpBlock {
+                up,
+                c1: ConvBnRelu::new(cout, cout, 1, vbk.pp("c1"))?,
+                c2: ConvBnRelu::new(cout, cout, 1, vbk.pp("c2"))?,
+                head,
+            });
+        }
+        Ok(Self {
+            cfg: cfg.clone(),
+            encoder,
+            bridge,
+            blocks,
+        })
+    }
+
+    /// `x`: `[B, 3, H, W]` in [0, 1]. Returns the band logits of every output block, coarse
+    /// to fine, each `[B, N, S, S]`.
+    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Vec<Tensor>> {
+        let f = self.encoder.forward(x, train)?;
+        let bsz = f.dim(0)?;
+        let b = self.cfg.bridge_size;
+        let mut y = self.bridge.forward(&f.flatten_from(1)?)?.relu()?.reshape((
+            bsz,
+            self.cfg.decoder_widths[0],
+            b,
+            b,
+        ))?;
+        let mut heads = Vec::new();
+        for blk in &self.blocks {
+            let (next, h) = blk.forward(&y, train)?;
+            if let Some(h) = h {
+                heads.push(h);
+            }
+            y = next;
+        }
+        Ok(heads)
+    }
+}
+
+/// PoseNet: the same encoder, global average pooling, two fully connected layers to
+/// (x, y, cos θ, sin θ), positions normalised to the map extent.
+pub struct PoseNet {
+    encoder: Encoder,
+    fc1: Linear,
+    fc2: Linear,
+}
+
+impl PoseNet {
+    pub fn new(cfg: &ModelConfig, vb: VarBuilder) -> Result<Self> {
+        let c = *cfg.encoder_widths.last().unwrap_or(&1);
+        Ok(Self {
+            encoder: Encoder::new(cfg, vb.pp("encoder"))?,
+            fc1: linear(c, 256, vb.pp("fc1"))?,
+            fc2: linear(256, 4, vb.pp("fc2"))?,
+        })
+    }
+
+    /// `[B, 4]`: x and y in [0, 1] of the map extent, cos θ, sin θ.
+    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let f = self.encoder.forward(x, train)?.mean((2, 3))?;
+        self.fc2.forward(&self.fc1.forward(&f)?.relu()?)
+    }
+}

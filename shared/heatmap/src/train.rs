@@ -1,0 +1,329 @@
+//! Training: Adam with the paper's step decay, augmentation, a validation split, per-epoch
+//! checkpoints (weights + card) and resume.
+
+use crate::HeatmapError;
+use crate::config::ModelConfig;
+use crate::data::{Frames, augment};
+use crate::model::{CARD_FORMAT, Metrics, ModelCard, Net, TrainingInfo, build, card_path};
+use crate::target::{MapFrame, argmax_rows, batch_targets, head_loss, plane_from_logits};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
+use dmloc_world::dataset::Dataset;
+use dmloc_world::rng::Rng;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    pub data: PathBuf,
+    pub out: PathBuf,
+    pub model: ModelConfig,
+    pub epochs: usize,
+    pub batch: usize,
+    pub lr: f64,
+    /// Multiply the learning rate by `gamma` every this many epochs.
+    pub lr_step_epochs: usize,
+    pub gamma: f64,
+    pub seed: u64,
+    /// Use only the first this many frames (0 = all).
+    pub max_frames: usize,
+    /// Train on every this-many-th frame (consecutive frames at 10 Hz are near copies).
+    pub stride: usize,
+    pub resume: bool,
+    /// Recorded in the card.
+    pub command: String,
+}
+
+/// Reported after every step (`val_*` after each epoch).
+#[derive(Debug, Clone, Default)]
+pub struct Progress {
+    pub epoch: usize,
+    pub epochs: usize,
+    pub step: usize,
+    pub steps: usize,
+    pub loss: f64,
+    pub val_median_m: Option<f64>,
+}
+
+/// Every 10th block of 50 consecutive frames is held out: neighbouring frames are nearly
+/// the same view, so a random split would leak.
+pub fn split(n: usize) -> (Vec<usize>, Vec<usize>) {
+    (0..n).partition(|i| (i / 50) % 10 != 9)
+}
+
+/// Seeded initialisation (candle's CPU generator cannot be seeded): He-normal weights,
+/// unit scales and zero biases and running means, in name order.
+fn init(varmap: &VarMap, seed: u64) -> Result<(), HeatmapError> {
+    let mut rng = Rng::derive(seed, 0x1417);
+    let data = varmap
+        .data()
+        .lock()
+        .map_err(|_| HeatmapError::Config("variable map poisoned".into()))?;
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    for name in names {
+        let var = &data[name];
+        let shape = var.shape().clone();
+        let dims = shape.dims().to_vec();
+        let n = shape.elem_count();
+        let leaf = name.rsplit('.').next().unwrap_or("");
+        let values: Vec<f32> = match leaf {
+            "running_var" => vec![1.0; n],
+            "running_mean" | "bias" => vec![0.0; n],
+            "weight" if dims.len() == 1 => vec![1.0; n], // BatchNorm scale
+            _ => {
+                let fan_in: usize = if dims.len() > 1 {
+                    dims[1..].iter().product()
+                } else {
+                    1
+                };
+                let std = (2.0 / fan_in.max(1) as f64).sqrt();
+                (0..n).map(|_| (rng.normal() * std) as f32).collect()
+            }
+        };
+        var.set(&Tensor::from_vec(values, shape, &Device::Cpu)?)?;
+    }
+    Ok(())
+}
+
+fn input_tensor(
+    frames: &Frames,
+    idx: &[usize],
+    aug: Option<&mut Rng>,
+) -> Result<Tensor, HeatmapError> {
+    let [w, h] = frames.input;
+    let per = 3 * w * h;
+    let mut data = Vec::with_capacity(idx.len() * per);
+    for &i in idx {
+        data.extend_from_slice(frames.frame(i));
+    }
+    if let Some(rng) = aug {
+        for chunk in data.chunks_mut(per) {
+            augment(chunk, w, h, rng);
+        }
+    }
+    Ok(Tensor::from_vec(data, (idx.len(), 3, h, w), &Device::Cpu)?)
+}
+
+/// Position errors on `idx` (metres), from the heatmap's argmax or PoseNet's output.
+pub(crate) fn position_errors(
+    net: &Net,
+    cfg: &ModelConfig,
+    map: &MapFrame,
+    frames: &Frames,
+    idx: &[usize],
+) -> Result<Vec<f64>, HeatmapError> {
+    let mut errs = Vec::with_capacity(idx.len());
+    for chunk in idx.chunks(64) {
+        let x = input_tensor(frames, chunk, None)?;
+        let est: Vec<(f64, f64)> = match net {
+            Net::Heatmap(n) => {
+                let heads = n.forward(&x, false)?;
+                let last = heads
+                    .last()
+                    .ok_or_else(|| HeatmapError::Config("no output head".into()))?;
+                let s = cfg.heatmap_size();
+                let planes = plane_from_logits(last, cfg.top_bands)?.flatten_from(1)?;
+                argmax_rows(&planes)?
+                    .into_iter()
+                    .map(|k| map.cell_centre(s, (k as usize % s) as f64, (k as usize / s) as f64))
+                    .collect()
+            }
+            Net::Posenet(n) => n
+                .forward(&x, false)?
+                .to_vec2::<f32>()?
+                .iter()
+                .map(|r| {
+                    (
+                        map.origin_m[0] + r[0] as f64 * map.extent_m[0],
+                        map.origin_m[1] + r[1] as f64 * map.extent_m[1],
+                    )
+                })
+                .collect(),
+        };
+        for (&i, (ex, ey)) in chunk.iter().zip(est) {
+            let (x, y, _) = frames.poses[i];
+            errs.push((ex - x).hypot(ey - y));
+        }
+    }
+    Ok(errs)
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    if s.is_empty() {
+        f64::NAN
+    } else {
+        s[s.len() / 2]
+    }
+}
+
+/// Trains and writes `opts.out` (safetensors) and its card after every epoch.
+pub fn train(
+    opts: &TrainOptions,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<ModelCard, HeatmapError> {
+    let cfg = &opts.model;
+    cfg.validate().map_err(HeatmapError::Config)?;
+    let ds = Dataset::open(&opts.data).map_err(|e| HeatmapError::Data(e.to_string()))?;
+    let map = MapFrame {
+        origin_m: ds.map.origin_m,
+        extent_m: ds.map.extent_m,
+    };
+    let frames = Frames::load(&opts.data, cfg.input, opts.max_frames)?;
+    let (train_idx, val_idx) = split(frames.len());
+    let stride = opts.stride.max(1);
+    let train_idx: Vec<usize> = train_idx.into_iter().filter(|i| i % stride == 0).collect();
+    if train_idx.is_empty() {
+        return Err(HeatmapError::Data(format!(
+            "{}: no training frames",
+            opts.data.display()
+        )));
+    }
+    let device = Device::Cpu;
+    let mut varmap = VarMap::new();
+    let net = build(cfg, &varmap, &device)?;
+    init(&varmap, opts.seed)?;
+    let mut start_epoch = 0;
+    let mut seconds_before = 0.0;
+    if opts.resume && opts.out.is_file() {
+        let card = ModelCard::load(&opts.out)?;
+        card.check(&opts.out, cfg.arch, Some(&map))?;
+        if card.model != *cfg {
+            return Err(HeatmapError::Mismatch(format!(
+                "{}: the checkpoint's model differs from the requested one",
+                card_path(&opts.out).display()
+            )));
+        }
+        varmap.load(&opts.out)?;
+        start_epoch = card.metrics.epochs_done;
+        seconds_before = card.metrics.seconds;
+    }
+    let trainable: Vec<_> = {
+        let data = varmap
+            .data()
+            .lock()
+            .map_err(|_| HeatmapError::Config("variable map poisoned".into()))?;
+        let mut named: Vec<_> = data
+            .iter()
+            .filter(|(k, _)| !k.ends_with("running_mean") && !k.ends_with("running_var"))
+            .collect();
+        named.sort_by(|a, b| a.0.cmp(b.0));
+        named.into_iter().map(|(_, v)| v.clone()).collect()
+    };
+    let lr_at =
+        |epoch: usize| opts.lr * opts.gamma.powi((epoch / opts.lr_step_epochs.max(1)) as i32);
+    let mut opt = AdamW::new(
+        trainable,
+        ParamsAdamW {
+            lr: lr_at(start_epoch),
+            weight_decay: 0.0,
+            ..Default::default()
+        },
+    )?;
+    let heads = cfg.head_sizes();
+    let steps = train_idx.len().div_ceil(opts.batch.max(1));
+    let started = Instant::now();
+    let mut card = ModelCard {
+        format: CARD_FORMAT,
+        model: cfg.clone(),
+        map,
+        world_seed: ds.spec.as_ref().map(|s| s.world.seed),
+        training: TrainingInfo {
+            command: opts.command.clone(),
+            data: opts.data.display().to_string(),
+            seed: opts.seed,
+            epochs: opts.epochs,
+            batch: opts.batch,
+            lr: opts.lr,
+            lr_step_epochs: opts.lr_step_epochs,
+            gamma: opts.gamma,
+            frames_train: train_idx.len(),
+            frames_val: val_idx.len(),
+        },
+        metrics: Metrics::default(),
+    };
+    for epoch in start_epoch..opts.epochs {
+        opt.set_learning_rate(lr_at(epoch));
+        let mut order = train_idx.clone();
+        let mut rng = Rng::derive(opts.seed, 1000 + epoch as u64);
+        for i in (1..order.len()).rev() {
+            order.swap(i, rng.below(i + 1));
+        }
+        let mut loss_sum = 0.0;
+        for (step, chunk) in order.chunks(opts.batch.max(1)).enumerate() {
+            let x = input_tensor(&frames, chunk, Some(&mut rng))?;
+            let loss = match &net {
+                Net::Heatmap(n) => {
+                    let out = n.forward(&x, true)?;
+                    let pos: Vec<(f64, f64)> = chunk
+                        .iter()
+                        .map(|&i| (frames.poses[i].0, frames.poses[i].1))
+                        .collect();
+                    let targets =
+                        batch_targets(&map, &heads, &pos, cfg.target_sigma_m, cfg.bands, &device)?;
+                    let mut total = Tensor::zeros((), DType::F32, &device)?;
+                    for (logits, (bands, values)) in out.iter().zip(&targets) {
+                        total = (total + head_loss(logits, bands, values)?)?;
+                    }
+                    total
+                }
+                Net::Posenet(n) => {
+                    let out = n.forward(&x, true)?;
+                    let t: Vec<f32> = chunk
+                        .iter()
+                        .flat_map(|&i| {
+                            let (px, py, yaw) = frames.poses[i];
+                            [
+                                ((px - map.origin_m[0]) / map.extent_m[0]) as f32,
+                                ((py - map.origin_m[1]) / map.extent_m[1]) as f32,
+                                yaw.cos() as f32,
+                                yaw.sin() as f32,
+                            ]
+                        })
+                        .collect();
+                    let t = Tensor::from_vec(t, (chunk.len(), 4), &device)?;
+                    // Position (normalised) and heading terms, PoseNet's β = 1 at this scale.
+                    (out - t)?.sqr()?.mean_all()?
+                }
+            };
+            opt.backward_step(&loss)?;
+            let l = loss.to_scalar::<f32>()? as f64;
+            loss_sum += l;
+            progress(&Progress {
+                epoch,
+                epochs: opts.epochs,
+                step: step + 1,
+                steps,
+                loss: l,
+                val_median_m: None,
+            });
+        }
+        let errs = position_errors(&net, cfg, &map, &frames, &val_idx)?;
+        let med = (!errs.is_empty()).then(|| median(&errs));
+        let rmse = (!errs.is_empty())
+            .then(|| (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt());
+        card.metrics = Metrics {
+            epochs_done: epoch + 1,
+            train_loss: loss_sum / steps as f64,
+            val_median_m: med,
+            val_rmse_m: rmse,
+            seconds: seconds_before + started.elapsed().as_secs_f64(),
+        };
+        varmap.save(&opts.out)?;
+        card.save(&opts.out)?;
+        progress(&Progress {
+            epoch,
+            epochs: opts.epochs,
+            step: steps,
+            steps,
+            loss: card.metrics.train_loss,
+            val_median_m: Some(med.unwrap_or(f64::NAN)),
+        });
+    }
+    if card.metrics.epochs_done == 0 {
+        card.metrics.epochs_done = start_epoch;
+    }
+    Ok(card)
+}

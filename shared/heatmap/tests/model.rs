@@ -1,0 +1,191 @@
+//! The networks on tiny configurations: shapes, learning, save → load, model cards.
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use dmloc_heatmap::model::{CARD_FORMAT, Metrics, ModelCard, TrainingInfo};
+use dmloc_heatmap::net::{HeatmapNet, PoseNet};
+use dmloc_heatmap::target::{MapFrame, batch_targets, head_loss};
+use dmloc_heatmap::{Arch, ModelConfig, PoseRegressor, SensorModel};
+
+fn tiny(arch: Arch) -> ModelConfig {
+    ModelConfig::tiny(arch)
+}
+
+const MAP: MapFrame = MapFrame {
+    origin_m: [0.0, 0.0],
+    extent_m: [40.0, 40.0],
+};
+
+fn images(n: usize, seed: u32) -> Tensor {
+    let data: Vec<f32> = (0..n * 3 * 24 * 32)
+        .map(|i| {
+            ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) as f32
+                / (1u32 << 24) as f32
+        })
+        .collect();
+    Tensor::from_vec(data, (n, 3, 24, 32), &Device::Cpu).unwrap()
+}
+
+#[test]
+fn output_shapes_at_every_scale() {
+    let cfg = tiny(Arch::Heatmap);
+    assert_eq!(cfg.heatmap_size(), 16);
+    assert_eq!(cfg.head_sizes(), vec![8, 16]);
+    let vm = VarMap::new();
+    let net =
+        HeatmapNet::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+    let heads = net.forward(&images(3, 1), false).unwrap();
+    assert_eq!(heads.len(), 2);
+    assert_eq!(heads[0].dims(), &[3, 4, 8, 8]);
+    assert_eq!(heads[1].dims(), &[3, 4, 16, 16]);
+    let pn = PoseNet::new(
+        &tiny(Arch::Posenet),
+        VarBuilder::from_varmap(&VarMap::new(), DType::F32, &Device::Cpu),
+    )
+    .unwrap();
+    assert_eq!(pn.forward(&images(2, 1), false).unwrap().dims(), &[2, 4]);
+    // The default and the paper's preset have the sizes they claim.
+    assert_eq!(ModelConfig::small(Arch::Heatmap).heatmap_size(), 64);
+    assert_eq!(
+        ModelConfig::small(Arch::Heatmap).head_sizes(),
+        vec![8, 16, 32, 64]
+    );
+    assert_eq!(ModelConfig::paper(Arch::Heatmap).heatmap_size(), 256);
+    assert_eq!(
+        ModelConfig::paper(Arch::Heatmap).head_sizes(),
+        vec![32, 64, 128, 256]
+    );
+}
+
+#[test]
+fn loss_falls_on_a_tiny_batch() {
+    let cfg = tiny(Arch::Heatmap);
+    let vm = VarMap::new();
+    let net =
+        HeatmapNet::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+    let x = images(4, 7);
+    let pos = [(5.0, 5.0), (30.0, 10.0), (20.0, 35.0), (12.0, 22.0)];
+    let targets = batch_targets(
+        &MAP,
+        &cfg.head_sizes(),
+        &pos,
+        cfg.target_sigma_m,
+        cfg.bands,
+        &Device::Cpu,
+    )
+    .unwrap();
+    let loss = || {
+        let heads = net.forward(&x, true).unwrap();
+        let mut t = Tensor::zeros((), DType::F32, &Device::Cpu).unwrap();
+        for (h, (b, v)) in heads.iter().zip(&targets) {
+            t = (t + head_loss(h, b, v).unwrap()).unwrap();
+        }
+        t
+    };
+    let mut opt = AdamW::new(
+        vm.all_vars(),
+        ParamsAdamW {
+            lr: 3e-3,
+            weight_decay: 0.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let first = loss().to_scalar::<f32>().unwrap();
+    for _ in 0..15 {
+        opt.backward_step(&loss()).unwrap();
+    }
+    let last = loss().to_scalar::<f32>().unwrap();
+    assert!(last < 0.7 * first, "loss {first} → {last}");
+}
+
+fn card(cfg: &ModelConfig) -> ModelCard {
+    ModelCard {
+        format: CARD_FORMAT,
+        model: cfg.clone(),
+        map: MAP,
+        world_seed: Some(1),
+        training: TrainingInfo {
+            command: "test".into(),
+            data: "none".into(),
+            seed: 1,
+            epochs: 0,
+            batch: 1,
+            lr: 0.0,
+            lr_step_epochs: 1,
+            gamma: 1.0,
+            frames_train: 0,
+            frames_val: 0,
+        },
+        metrics: Metrics::default(),
+    }
+}
+
+#[test]
+fn save_then_load_gives_identical_outputs_and_cards_are_checked() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("tiny.safetensors");
+    let cfg = tiny(Arch::Heatmap);
+    let vm = VarMap::new();
+    let net =
+        HeatmapNet::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+    vm.save(&path).unwrap();
+    card(&cfg).save(&path).unwrap();
+    let x = images(2, 3);
+    let before: Vec<f32> = net
+        .forward(&x, false)
+        .unwrap()
+        .last()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let model = SensorModel::load(&path, Some(&MAP)).unwrap();
+    let heads_after = model.planes_from_input(&x).unwrap();
+    assert_eq!(heads_after.len(), 2);
+    assert_eq!(heads_after[0].len(), 16 * 16);
+    // Same logits → same planes: recompute the plane from the saved net's logits.
+    let logits = Tensor::from_vec(before, (2, 4, 16, 16), &Device::Cpu).unwrap();
+    let want = dmloc_heatmap::target::plane_from_logits(&logits, 1)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    let got: Vec<f32> = heads_after.concat();
+    assert_eq!(got, want, "outputs differ after save → load");
+
+    // A different map is refused, naming the card.
+    let other = MapFrame {
+        origin_m: [0.0, 0.0],
+        extent_m: [80.0, 80.0],
+    };
+    let e = SensorModel::load(&path, Some(&other))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("tiny.card.json") && e.contains("extent"), "{e}");
+    // A heatmap model loaded as PoseNet is refused.
+    let e = PoseRegressor::load(&path, None).err().unwrap().to_string();
+    assert!(e.contains("model.arch") && e.contains("posenet"), "{e}");
+    // A card that claims another architecture than the weights hold is refused.
+    let mut wrong = card(&cfg);
+    wrong.model.decoder_widths = vec![16, 8, 4];
+    wrong.save(&path).unwrap();
+    let e = SensorModel::load(&path, None).err().unwrap().to_string();
+    assert!(e.contains("do not fit"), "{e}");
+    // No card at all.
+    std::fs::remove_file(dir.path().join("tiny.card.json")).unwrap();
+    let e = SensorModel::load(&path, None).err().unwrap().to_string();
+    assert!(e.contains("tiny.card.json"), "{e}");
+    // No weights.
+    let e = SensorModel::load(&dir.path().join("missing.safetensors"), None)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("missing.safetensors") && e.contains("not found"),
+        "{e}"
+    );
+}

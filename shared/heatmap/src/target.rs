@@ -138,14 +138,8 @@ mod tests {
                 (cx.round() as usize, cy.round() as usize),
                 "({x}, {y})"
             );
-            assert_eq!(
-                band_of(t[best], 8),
-                if t[best] >= 0.875 {
-                    7
-                } else {
-                    band_of(t[best], 8)
-                }
-            );
+            // Within half a cell (0.9 m) of the true position, σ = 2 m: the top band.
+            assert_eq!(band_of(t[best], 8), 7, "peak value {}", t[best]);
         }
         assert_eq!(band_of(0.0, 8), 0);
         assert_eq!(band_of(1.0, 8), 7);

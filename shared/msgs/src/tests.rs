@@ -675,8 +675,10 @@ fn isolated_config() -> Config {
 }
 
 /// Not a test on its own: when run as a child by `dead_nodes_are_cleaned`, it opens a
-/// topic, reports readiness and waits to be killed.
+/// topic, reports readiness and waits to be killed. Ignored in normal runs, so it never
+/// counts as a passing test.
 #[test]
+#[ignore = "child process of dead_nodes_are_cleaned"]
 fn dead_node_child() {
     let Ok(prefix) = std::env::var(CHILD_ENV) else {
         return;
@@ -737,6 +739,7 @@ fn dead_nodes_are_cleaned() {
         Command::new(std::env::current_exe().unwrap())
             .args([
                 "--exact",
+                "--ignored",
                 "tests::dead_node_child",
                 "--nocapture",
                 "--test-threads=1",

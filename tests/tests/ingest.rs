@@ -186,3 +186,61 @@ fn sigterm_stops_it_cleanly_and_a_second_instance_is_refused() {
     let (ok, log) = stderr_of(first);
     assert!(ok && log.contains("termination requested"), "{log}");
 }
+
+#[test]
+fn at_rtf_0_it_waits_for_each_frames_likelihood_and_drops_nothing() {
+    use dmloc_msgs::{Header, LikelihoodHeader, open_likelihood};
+    let data = tiny_dataset(15);
+    let prefix = unique_prefix("lossless");
+    let topics = Topics::new(prefix.clone()).unwrap();
+    let node = create_node("ingest_ack_test").unwrap();
+    let frames = open_frames(&node, &topics, 128 * 96 * 3)
+        .unwrap()
+        .subscriber()
+        .unwrap();
+    let planes = open_likelihood(&node, &topics, 4)
+        .unwrap()
+        .publisher()
+        .unwrap();
+    let mut child = ingest(
+        &prefix,
+        &[
+            "--dataset",
+            data.path().to_str().unwrap(),
+            "--rtf",
+            "0",
+            "--wait-for-likelihood",
+        ],
+    );
+    // A slow consumer: 30 ms per frame, far slower than an unpaced replay.
+    let mut seqs = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while child.try_wait().unwrap().is_none() {
+        assert!(Instant::now() < deadline, "ingest did not finish");
+        if let Some(s) = frames.receive().unwrap() {
+            let h = s.user_header().header;
+            seqs.push(h.seq);
+            drop(s);
+            std::thread::sleep(Duration::from_millis(30));
+            let mut plane = planes.loan_slice_uninit(4).unwrap();
+            *plane.user_header_mut() = LikelihoodHeader {
+                header: Header::derived(h.seq, h.stamp_ns, &h),
+                width: 2,
+                height: 2,
+                origin_x_m: 0.0,
+                origin_y_m: 0.0,
+                cell_m: 40.0,
+            };
+            plane.write_from_fn(|_| 0.5).send().unwrap();
+        } else {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    while let Some(s) = frames.receive().unwrap() {
+        seqs.push(s.user_header().header.seq);
+    }
+    let (ok, log) = stderr_of(child);
+    assert!(ok, "{log}");
+    assert_eq!(seqs, (0..15).collect::<Vec<u64>>(), "{log}");
+    assert!(!log.contains("going on"), "an ack timed out: {log}");
+}

@@ -8,6 +8,7 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use dmloc_config::{Config, SourceKind};
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
+use dmloc_msgs::open_likelihood;
 use dmloc_msgs::{
     FrameHeader, GroundTruth, Header, Odometry, PixelFormat, Pose2, Topic, Topics,
     cleanup_dead_nodes, create_node, default_config, open_events, open_frames, open_ground_truth,
@@ -42,6 +43,9 @@ struct Cli {
     /// Override source.max_frames.
     #[arg(long)]
     frames: Option<usize>,
+    /// Set source.wait_for_likelihood: at --rtf 0, wait for each frame's likelihood plane.
+    #[arg(long)]
+    wait_for_likelihood: bool,
 }
 
 fn load_config(cli: &Cli) -> Result<Config> {
@@ -68,6 +72,9 @@ fn load_config(cli: &Cli) -> Result<Config> {
     }
     if let Some(n) = cli.frames {
         cfg.source.max_frames = n;
+    }
+    if cli.wait_for_likelihood {
+        cfg.source.wait_for_likelihood = true;
     }
     cfg.validate()?;
     Ok(cfg)
@@ -126,6 +133,15 @@ fn run(cli: &Cli) -> Result<()> {
     let frame_events = open_events(&node, &topics, Topic::Frames)?.notifier()?;
     let odom_events = open_events(&node, &topics, Topic::Odometry)?.notifier()?;
     let rtf = cfg.source.real_time_factor;
+    // Lossless pacing: the consumer's planes say how far it has got.
+    let acks = if rtf == 0.0 && cfg.source.wait_for_likelihood {
+        let g = cfg.geometry();
+        Some(open_likelihood(&node, &topics, g.plane_len().max(256 * 256))?.subscriber()?)
+    } else {
+        None
+    };
+    let ack_timeout = Duration::from_secs_f64(cfg.source.ack_timeout_s);
+    let mut acked: Option<u64> = None;
     info!(
         source = %source.name, frames = source.frames.len(), odometry = source.odometry.len(),
         size = %format!("{} × {}", source.width, source.height), rtf, prefix = topics.prefix(),
@@ -190,6 +206,33 @@ fn run(cli: &Cli) -> Result<()> {
                 sample.send().context("publishing a frame")?;
                 frame_events.notify().context("waking frame subscribers")?;
                 n.frames += 1;
+                if let Some(sub) = &acks {
+                    let since = Instant::now();
+                    let mut stop = false;
+                    while acked.is_none_or(|a| a < i as u64) {
+                        while let Some(s) = sub.receive().context("reading likelihood acks")? {
+                            let src = s.user_header().header.source_seq;
+                            acked = Some(acked.map_or(src, |a| a.max(src)));
+                        }
+                        if acked.is_some_and(|a| a >= i as u64) {
+                            break;
+                        }
+                        if since.elapsed() > ack_timeout {
+                            warn!(
+                                "no likelihood plane for frame {i} within {ack_timeout:?}: going on"
+                            );
+                            break;
+                        }
+                        if node.wait(Duration::from_millis(1)).is_err() {
+                            stop = true;
+                            break;
+                        }
+                    }
+                    if stop {
+                        info!("termination requested: stopping");
+                        break;
+                    }
+                }
                 if n.frames % 100 == 0 {
                     info!(
                         frames = n.frames,

@@ -214,6 +214,11 @@ pub struct Source {
     pub seed: u64,
     /// Stop after this many frames (0 = the whole trajectory).
     pub max_frames: usize,
+    /// At `real_time_factor = 0`, after each frame wait until a `likelihood` plane derived
+    /// from it is published, so the pipeline sets the pace and no frame is dropped.
+    pub wait_for_likelihood: bool,
+    /// Longest wait for that plane before going on (with a warning), seconds.
+    pub ack_timeout_s: f64,
 }
 
 impl Default for Source {
@@ -228,6 +233,8 @@ impl Default for Source {
             odometry_rate_hz: 50.0,
             seed: 1,
             max_frames: 0,
+            wait_for_likelihood: false,
+            ack_timeout_s: 5.0,
         }
     }
 }
@@ -501,6 +508,13 @@ impl Config {
                 "source.real_time_factor",
                 s.real_time_factor,
                 "must be ≥ 0 (0 = as fast as possible)",
+            ));
+        }
+        if !(s.ack_timeout_s.is_finite() && s.ack_timeout_s > 0.0) {
+            return Err(invalid(
+                "source.ack_timeout_s",
+                s.ack_timeout_s,
+                "must be > 0",
             ));
         }
         if s.frame_size.contains(&0) {

@@ -446,9 +446,7 @@ impl WgpuBackend {
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
             self.volume_dispatch(&mut pass, &self.pipes.dense, &group);
-            pass.set_pipeline(&self.pipes.reset_scale);
-            pass.set_bind_group(0, &self.reset_group, &[]);
-            pass.dispatch_workgroups(1, 1, 1);
+            Self::single_dispatch(&mut pass, &self.pipes.reset_scale, &self.reset_group);
         }
         self.submit(enc)?;
         self.cur = d;
@@ -476,6 +474,29 @@ impl WgpuBackend {
         pass.set_pipeline(pipeline);
         pass.set_bind_group(0, group, &[]);
         pass.dispatch_workgroups(self.groups[0], self.groups[1], self.geom.ntheta as u32);
+    }
+
+    /// One invocation grid over an X × Y plane (kernels that loop over θ themselves).
+    fn plane_dispatch(
+        &self,
+        pass: &mut wgpu::ComputePass<'_>,
+        pipeline: &wgpu::ComputePipeline,
+        group: &wgpu::BindGroup,
+    ) {
+        pass.set_pipeline(pipeline);
+        pass.set_bind_group(0, group, &[]);
+        pass.dispatch_workgroups(self.groups[0], self.groups[1], 1);
+    }
+
+    /// A single workgroup: the finishing step of a reduction, or a scalar update.
+    fn single_dispatch(
+        pass: &mut wgpu::ComputePass<'_>,
+        pipeline: &wgpu::ComputePipeline,
+        group: &wgpu::BindGroup,
+    ) {
+        pass.set_pipeline(pipeline);
+        pass.set_bind_group(0, group, &[]);
+        pass.dispatch_workgroups(1, 1, 1);
     }
 
     fn validate_step(&self, step: &MotionStep) -> Result<(), GridError> {
@@ -567,12 +588,16 @@ impl WgpuBackend {
         let mut enc = self.encoder();
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
-            pass.set_pipeline(&self.pipes.marginal);
-            pass.set_bind_group(0, &self.marginal_group[self.cur], &[]);
-            pass.dispatch_workgroups(self.groups[0], self.groups[1], 1);
-            pass.set_pipeline(&self.pipes.finish_marginal);
-            pass.set_bind_group(0, &self.finish_marginal_group, &[]);
-            pass.dispatch_workgroups(1, 1, 1);
+            self.plane_dispatch(
+                &mut pass,
+                &self.pipes.marginal,
+                &self.marginal_group[self.cur],
+            );
+            Self::single_dispatch(
+                &mut pass,
+                &self.pipes.finish_marginal,
+                &self.finish_marginal_group,
+            );
         }
         enc.copy_buffer_to_buffer(&self.marg, 0, &self.readback, 0, plane * 4);
         enc.copy_buffer_to_buffer(&self.state, 0, &self.readback, plane * 4, 16);
@@ -780,9 +805,7 @@ impl VolumeBackend for WgpuBackend {
             self.volume_dispatch(&mut pass, &self.pipes.blur_x, &g.blur_x[a]);
             self.volume_dispatch(&mut pass, &self.pipes.blur_y, &g.blur_y[b]);
             self.volume_dispatch(&mut pass, &self.pipes.blur_theta, &g.blur_theta[a]);
-            pass.set_pipeline(&self.pipes.reset_scale);
-            pass.set_bind_group(0, &self.reset_group, &[]);
-            pass.dispatch_workgroups(1, 1, 1);
+            Self::single_dispatch(&mut pass, &self.pipes.reset_scale, &self.reset_group);
         }
         self.submit(enc)?;
         self.cur = b;
@@ -804,12 +827,12 @@ impl VolumeBackend for WgpuBackend {
         let mut enc = self.encoder();
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
-            pass.set_pipeline(&self.pipes.multiply);
-            pass.set_bind_group(0, &self.multiply_group[self.cur], &[]);
-            pass.dispatch_workgroups(self.groups[0], self.groups[1], 1);
-            pass.set_pipeline(&self.pipes.finish_mass);
-            pass.set_bind_group(0, &self.finish_mass_group, &[]);
-            pass.dispatch_workgroups(1, 1, 1);
+            self.plane_dispatch(
+                &mut pass,
+                &self.pipes.multiply,
+                &self.multiply_group[self.cur],
+            );
+            Self::single_dispatch(&mut pass, &self.pipes.finish_mass, &self.finish_mass_group);
         }
         enc.copy_buffer_to_buffer(&self.state, 0, &self.readback, 0, 16);
         self.submit(enc)?;

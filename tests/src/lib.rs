@@ -43,6 +43,10 @@ fn build_bins() -> Result<PathBuf, String> {
         "dmloc-supervisor",
         "-p",
         "dmloc-ingest",
+        "-p",
+        "dmloc-inference",
+        "-p",
+        "dmloc-markov-grid",
         "--bins",
     ]);
     if release {
@@ -85,4 +89,39 @@ pub fn unique_prefix(test: &str) -> String {
         std::process::id(),
         N.fetch_add(1, Ordering::Relaxed)
     )
+}
+
+/// Simulates a tiny dataset (`frames` per trajectory) into `data`.
+pub fn simulate_tiny(data: &Path, frames: usize) {
+    let frames = frames.to_string();
+    let (ok, _, err) = dmloc(&[
+        "simulate",
+        "--out",
+        &data.to_string_lossy(),
+        "--frames",
+        &frames,
+    ]);
+    assert!(ok, "dmloc simulate: {err}");
+}
+
+/// Trains a tiny `arch` model (heatmap | posenet) for one epoch on `traj_dir`; returns
+/// `dmloc train`'s stdout.
+pub fn train_tiny(traj_dir: &Path, out: &Path, arch: &str) -> String {
+    let (ok, stdout, err) = dmloc(&[
+        "train",
+        "--data",
+        &traj_dir.to_string_lossy(),
+        "--out",
+        &out.to_string_lossy(),
+        "--arch",
+        arch,
+        "--preset",
+        "tiny",
+        "--epochs",
+        "1",
+        "--batch",
+        "8",
+    ]);
+    assert!(ok, "dmloc train --arch {arch}: {err}");
+    stdout
 }

@@ -1,40 +1,18 @@
 //! The offline comparison end to end on a tiny dataset and tiny models: simulate → train
 //! both networks → evaluate, as a user runs them.
 
-use dmloc_tests::dmloc;
+use dmloc_tests::{dmloc, simulate_tiny, train_tiny};
 
 #[test]
 fn simulate_train_evaluate_end_to_end() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let data = d.join("data");
-    let (ok, _, err) = dmloc(&[
-        "simulate",
-        "--out",
-        data.to_str().unwrap(),
-        "--frames",
-        "30",
-    ]);
-    assert!(ok, "{err}");
+    simulate_tiny(&data, 30);
     let traj1 = data.join("traj1");
     for arch in ["heatmap", "posenet"] {
         let out = d.join(format!("{arch}.safetensors"));
-        let (ok, stdout, err) = dmloc(&[
-            "train",
-            "--data",
-            traj1.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--arch",
-            arch,
-            "--preset",
-            "tiny",
-            "--epochs",
-            "1",
-            "--batch",
-            "8",
-        ]);
-        assert!(ok, "{arch}: {err}");
+        let stdout = train_tiny(&traj1, &out, arch);
         assert!(stdout.contains("1 epochs"), "{stdout}");
         let card = std::fs::read_to_string(d.join(format!("{arch}.card.json"))).unwrap();
         assert!(

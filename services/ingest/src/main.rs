@@ -4,20 +4,21 @@
 
 mod source;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Parser;
 use dmloc_config::{Config, SourceKind};
+use dmloc_msgs::iceoryx2::port::subscriber::Subscriber;
+use dmloc_msgs::iceoryx2::prelude::ipc;
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
-use dmloc_msgs::open_likelihood;
 use dmloc_msgs::{
-    FrameHeader, GroundTruth, Header, Odometry, PixelFormat, Pose2, Topic, Topics,
-    cleanup_dead_nodes, create_node, default_config, open_events, open_frames, open_ground_truth,
-    open_odometry,
+    FrameHeader, GroundTruth, Header, Odometry, PixelFormat, Pose2, Topic, open_events,
+    open_frames, open_ground_truth, open_odometry,
 };
+use dmloc_msgs::{LikelihoodHeader, PoseEstimate, open_likelihood, open_pose};
 use source::{Event, Source};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-use tracing::{error, info, warn};
+use tracing::{info, warn};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -46,6 +47,43 @@ struct Cli {
     /// Set source.wait_for_likelihood: at --rtf 0, wait for each frame's likelihood plane.
     #[arg(long)]
     wait_for_likelihood: bool,
+    /// Set source.wait_for_pose: at --rtf 0, wait for the pose derived from each frame.
+    #[arg(long)]
+    wait_for_pose: bool,
+}
+
+/// Whose output paces a lossless run.
+enum Acks {
+    Likelihood(Subscriber<ipc::Service, [f32], LikelihoodHeader>),
+    Pose(Subscriber<ipc::Service, PoseEstimate, ()>),
+}
+
+impl Acks {
+    fn what(&self) -> &'static str {
+        match self {
+            Acks::Likelihood(_) => "likelihood plane",
+            Acks::Pose(_) => "pose",
+        }
+    }
+
+    /// The newest source frame seq acknowledged since the last call.
+    fn drain(&self) -> Result<Option<u64>> {
+        let mut newest: Option<u64> = None;
+        let mut see = |src: u64| newest = Some(newest.map_or(src, |n| n.max(src)));
+        match self {
+            Acks::Likelihood(sub) => {
+                while let Some(s) = sub.receive().context("reading likelihood acks")? {
+                    see(s.user_header().header.source_seq);
+                }
+            }
+            Acks::Pose(sub) => {
+                while let Some(s) = sub.receive().context("reading pose acks")? {
+                    see(s.payload().header.source_seq);
+                }
+            }
+        }
+        Ok(newest)
+    }
 }
 
 fn load_config(cli: &Cli) -> Result<Config> {
@@ -76,26 +114,17 @@ fn load_config(cli: &Cli) -> Result<Config> {
     if cli.wait_for_likelihood {
         cfg.source.wait_for_likelihood = true;
     }
+    if cli.wait_for_pose {
+        cfg.source.wait_for_pose = true;
+    }
     cfg.validate()?;
     Ok(cfg)
 }
 
 fn main() -> std::process::ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("DMLOC_LOG")
-                .unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
-    match run(&Cli::parse()) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            error!("{e:#}");
-            eprintln!("error: {e:#}");
-            std::process::ExitCode::FAILURE
-        }
-    }
+    dmloc_runtime::init_logging();
+    // `{:#}` keeps anyhow's chain of causes on one line.
+    dmloc_runtime::exit_code(run(&Cli::parse()).map_err(|e| format!("{e:#}")))
 }
 
 /// What the run did, for the closing log line.
@@ -110,33 +139,27 @@ struct Counters {
 fn run(cli: &Cli) -> Result<()> {
     let cfg = load_config(cli)?;
     let source = Source::from_config(&cfg)?;
-    let topics = Topics::new(cfg.effective_prefix())?;
-    let cleaned = cleanup_dead_nodes(&default_config())?;
-    if cleaned.cleaned > 0 {
-        info!(
-            cleaned = cleaned.cleaned,
-            "removed the shared-memory resources of dead nodes"
-        );
-    }
-    let node = create_node("dmloc-ingest")?;
+    let (node, topics) = dmloc_runtime::start_node("dmloc-ingest", &cfg)?;
     let frames = open_frames(&node, &topics, source.frame_bytes())?;
-    if frames.service().dynamic_config().number_of_publishers() > 0 {
-        bail!(
-            "another camera-ingest is already publishing on {}: stop it or use another prefix ({} or topics.prefix)",
-            frames.name(),
-            dmloc_msgs::PREFIX_ENV
-        );
-    }
+    dmloc_runtime::refuse_second_instance(
+        "camera-ingest",
+        frames.name(),
+        frames.service().dynamic_config().number_of_publishers(),
+    )?;
     let frame_pub = frames.publisher()?;
     let odom_pub = open_odometry(&node, &topics)?.publisher()?;
     let gt_pub = open_ground_truth(&node, &topics)?.publisher()?;
     let frame_events = open_events(&node, &topics, Topic::Frames)?.notifier()?;
     let odom_events = open_events(&node, &topics, Topic::Odometry)?.notifier()?;
     let rtf = cfg.source.real_time_factor;
-    // Lossless pacing: the consumer's planes say how far it has got.
-    let acks = if rtf == 0.0 && cfg.source.wait_for_likelihood {
+    // Lossless pacing: the consumer's planes (or the grid's poses) say how far it has got.
+    let acks = if rtf == 0.0 && cfg.source.wait_for_pose {
+        Some(Acks::Pose(open_pose(&node, &topics)?.subscriber()?))
+    } else if rtf == 0.0 && cfg.source.wait_for_likelihood {
         let g = cfg.geometry();
-        Some(open_likelihood(&node, &topics, g.plane_len().max(256 * 256))?.subscriber()?)
+        Some(Acks::Likelihood(
+            open_likelihood(&node, &topics, g.plane_len().max(256 * 256))?.subscriber()?,
+        ))
     } else {
         None
     };
@@ -210,8 +233,7 @@ fn run(cli: &Cli) -> Result<()> {
                     let since = Instant::now();
                     let mut stop = false;
                     while acked.is_none_or(|a| a < i as u64) {
-                        while let Some(s) = sub.receive().context("reading likelihood acks")? {
-                            let src = s.user_header().header.source_seq;
+                        if let Some(src) = sub.drain()? {
                             acked = Some(acked.map_or(src, |a| a.max(src)));
                         }
                         if acked.is_some_and(|a| a >= i as u64) {
@@ -219,7 +241,8 @@ fn run(cli: &Cli) -> Result<()> {
                         }
                         if since.elapsed() > ack_timeout {
                             warn!(
-                                "no likelihood plane for frame {i} within {ack_timeout:?}: going on"
+                                "no {} for frame {i} within {ack_timeout:?}: going on",
+                                sub.what()
                             );
                             break;
                         }

@@ -6,10 +6,10 @@ use clap::Args;
 use dmloc_config::Backend;
 use dmloc_grid::motion::{StackedKernel, apply_dense, apply_separable};
 use dmloc_grid::{
-    CpuBackend, FilterParams, GridGeometry, Kernel1d, MarkovFilter, MotionStep, OdometryDelta,
-    PlaneView, Pose2, VolumeBackend,
+    FilterParams, GridGeometry, Kernel1d, MarkovFilter, MotionStep, OdometryDelta, PlaneView,
+    Pose2, VolumeBackend,
 };
-use dmloc_grid_wgpu::{GpuContext, Preference, WgpuBackend, device_type_name};
+use dmloc_grid_wgpu::{BackendChoice, GpuContext, device_type_name, open_volume};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
@@ -76,29 +76,12 @@ fn open_backend(
     backend: Backend,
     params: &FilterParams,
 ) -> Result<(Box<dyn VolumeBackend>, Option<GpuContext>)> {
-    let geom = params.geometry;
-    let ctx = match backend {
-        Backend::Cpu => None,
-        Backend::Wgpu => GpuContext::open(Preference::Wgpu)?,
-        Backend::Auto => {
-            let ctx = GpuContext::open(Preference::Auto)?;
-            match &ctx {
-                Some(c) => eprintln!("backend auto: GPU adapter {}, using wgpu", c.describe()),
-                None => eprintln!(
-                    "backend auto: no real GPU adapter (software adapters are slower than \
-                     the CPU backend), using the CPU backend"
-                ),
-            }
-            ctx
-        }
+    let choice = match backend {
+        Backend::Cpu => BackendChoice::Cpu,
+        Backend::Wgpu => BackendChoice::Wgpu,
+        Backend::Auto => BackendChoice::Auto,
     };
-    Ok(match ctx {
-        Some(ctx) => (
-            Box::new(WgpuBackend::new(&ctx, geom, params.kernel)?),
-            Some(ctx),
-        ),
-        None => (Box::new(CpuBackend::new(geom)?), None),
-    })
+    Ok(open_volume(choice, params)?)
 }
 
 #[derive(Serialize)]

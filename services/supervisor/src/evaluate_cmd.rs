@@ -7,8 +7,8 @@ use anyhow::{Context, Result, bail};
 use candle_core::{Device, Tensor};
 use clap::Args;
 use dmloc_eval::plot::{PALETTE, Rgb, plot_trajectories};
-use dmloc_eval::{ErrorStats, EvalOptions, TumPose, evaluate};
-use dmloc_grid::{CpuBackend, MarkovFilter, PlaneView, Pose2};
+use dmloc_eval::{ErrorStats, EvalOptions, TumPose, evaluate, write_tum};
+use dmloc_grid::{CpuBackend, Localiser, MarkovFilter, PlaneView, Pose2};
 use dmloc_heatmap::data::Frames;
 use dmloc_heatmap::target::gaussian_target;
 use dmloc_heatmap::{MapFrame, PoseRegressor, SensorModel};
@@ -40,15 +40,16 @@ pub struct EvaluateArgs {
     json: bool,
 }
 
+/// One method's row of the comparison table (also `dmloc demo`'s).
 #[derive(Serialize)]
-struct Row {
-    method: String,
-    rmse_m: f64,
-    mean_m: f64,
-    median_m: f64,
-    std_m: f64,
-    max_m: f64,
-    frames: usize,
+pub(crate) struct Row {
+    pub method: String,
+    pub rmse_m: f64,
+    pub mean_m: f64,
+    pub median_m: f64,
+    pub std_m: f64,
+    pub max_m: f64,
+    pub frames: usize,
 }
 
 #[derive(Serialize)]
@@ -58,7 +59,7 @@ struct TrajReport {
     plot: String,
 }
 
-fn row(name: &str, s: &ErrorStats) -> Row {
+pub(crate) fn row(name: &str, s: &ErrorStats) -> Row {
     Row {
         method: name.into(),
         rmse_m: s.rmse,
@@ -70,18 +71,24 @@ fn row(name: &str, s: &ErrorStats) -> Row {
     }
 }
 
-/// The pose list nearest each stamp (both sorted).
-fn at_stamps(poses: &[TumPose], stamps: &[u64]) -> Vec<TumPose> {
+/// The pose nearest `stamp_ns` in a stamp-sorted list.
+pub(crate) fn nearest(poses: &[TumPose], stamp_ns: u64) -> Option<&TumPose> {
+    let i = poses.partition_point(|p| p.stamp_ns() < stamp_ns);
+    [i.saturating_sub(1), i.min(poses.len().saturating_sub(1))]
+        .into_iter()
+        .filter_map(|k| poses.get(k))
+        .min_by_key(|p| p.stamp_ns().abs_diff(stamp_ns))
+}
+
+/// The pose list nearest each stamp (both sorted), re-stamped; empty if `poses` is.
+pub(crate) fn at_stamps(poses: &[TumPose], stamps: &[u64]) -> Vec<TumPose> {
     stamps
         .iter()
-        .map(|&s| {
-            let i = poses.partition_point(|p| p.stamp_ns() < s);
-            let best = [i.saturating_sub(1), i.min(poses.len() - 1)]
-                .into_iter()
-                .min_by_key(|&k| poses[k].stamp_ns().abs_diff(s))
-                .unwrap_or(0);
-            let (x, y, yaw) = poses[best].to_planar();
-            TumPose::from_planar(s, x, y, yaw)
+        .filter_map(|&s| {
+            nearest(poses, s).map(|p| {
+                let (x, y, yaw) = p.to_planar();
+                TumPose::from_planar(s, x, y, yaw)
+            })
         })
         .collect()
 }
@@ -188,7 +195,8 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         origin_m: [geom.origin_x_m, geom.origin_y_m],
         extent_m: [w_m, h_m],
     };
-    let heatmap = SensorModel::load(&args.heatmap, Some(&map))?;
+    let mut heatmap = SensorModel::load(&args.heatmap, Some(&map))?;
+    heatmap.card.model.top_bands = cfg.model.top_bands;
     let posenet = PoseRegressor::load(&args.posenet, Some(&map))?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
@@ -245,26 +253,27 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
                 TumPose::from_planar(s, x, y, 0.0)
             })
             .collect();
-        // H+O: the Markov filter fed with every odometry reading and every plane.
+        // H+O: the Markov filter fed with every odometry reading and every plane, through
+        // the same sequencing the markov-grid process uses.
         let run_filter = |known_start: bool| -> Result<Vec<TumPose>> {
             let params = cfg.filter_params();
-            let mut f = MarkovFilter::new(params, Box::new(CpuBackend::new(params.geometry)?))?;
+            let f = MarkovFilter::new(params, Box::new(CpuBackend::new(params.geometry)?))?;
+            let mut loc = Localiser::new(f);
             if known_start {
                 let (x, y, yaw) = gt[0].to_planar();
-                f.init_gaussian(
-                    Pose2::new(x, y, yaw),
-                    [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.03]],
-                )?;
+                loc.set_pose(Pose2::new(x, y, yaw), cfg.grid.initial_covariance())?;
+            } else {
+                loc.relocalise()?;
             }
             let mut out = Vec::with_capacity(stamps.len());
             let mut j = 0usize;
-            let to_pose = |p: &TumPose| {
-                let (x, y, yaw) = p.to_planar();
-                Pose2::new(x, y, yaw)
-            };
             for (k, &s) in stamps.iter().enumerate() {
-                while j + 1 < odom_all.len() && odom_all[j + 1].stamp_ns() <= s {
-                    f.predict_between(&to_pose(&odom_all[j]), &to_pose(&odom_all[j + 1]))?;
+                while j < odom_all.len() && odom_all[j].stamp_ns() <= s {
+                    let (x, y, yaw) = odom_all[j].to_planar();
+                    if let Err(r) = loc.push_odometry(odom_all[j].stamp_ns(), Pose2::new(x, y, yaw))
+                    {
+                        bail!("odometry reading {j} of trajectory {t}: {r:?}");
+                    }
                     j += 1;
                 }
                 let plane = PlaneView {
@@ -275,8 +284,10 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
                     cell_m: map.extent_m[0] / m as f64,
                     data: &planes[k],
                 };
-                f.correct(&plane)?;
-                let e = f.extract()?;
+                let e = match loc.apply_plane(s, &plane)? {
+                    Ok(applied) => applied.estimate,
+                    Err(r) => bail!("frame {k} of trajectory {t}: {r:?}"),
+                };
                 out.push(TumPose::from_planar(
                     s,
                     e.pose_in_map.x_m,
@@ -288,6 +299,15 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         };
         let ho = run_filter(true)?;
         let ho_global = run_filter(false)?;
+        for (name, series) in [
+            ("odometry", &odom),
+            ("posenet", &posenet_est),
+            ("heatmap", &h_est),
+            ("ho", &ho),
+            ("ho_unknown_start", &ho_global),
+        ] {
+            write_tum(args.out.join(format!("traj{t}_{name}.tum")), series)?;
+        }
         let rows = vec![
             row("Raw odometry", &stats(&gt, &odom)?),
             row("PoseNet", &stats(&gt, &posenet_est)?),

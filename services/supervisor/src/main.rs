@@ -3,8 +3,13 @@
 mod bench;
 mod bench_model;
 mod bench_render;
+mod bench_transport;
+mod client;
+mod demo;
 mod eval_cmd;
 mod evaluate_cmd;
+mod graph;
+mod run_cmd;
 mod simulate;
 mod train_cmd;
 
@@ -26,6 +31,18 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The daemon: start camera-ingest, heatmap-inference and markov-grid, keep them alive.
+    Run(run_cmd::RunArgs),
+    /// The whole graph on the synthetic car park, live, then the results and a plot.
+    Demo(demo::DemoArgs),
+    /// Subscribe to a topic and print its samples as JSON lines.
+    Echo(client::EchoArgs),
+    /// Set the vehicle's pose (initial pose with a covariance) on the running grid.
+    SetPose(client::SetPoseArgs),
+    /// Global re-localisation: the running grid forgets its pose (uniform belief).
+    Relocalise(client::ControlArgs),
+    /// Ask the running grid for its current estimate.
+    Status(client::ControlArgs),
     /// Inspect configuration files.
     Config {
         #[command(subcommand)]
@@ -65,6 +82,8 @@ enum BenchCommand {
     Render(bench_render::RenderArgs),
     /// The sensor model and PoseNet: batch-1 latency.
     Model(bench_model::ModelArgs),
+    /// Frame transport latency: iceoryx2 zero-copy vs a Unix socket with postcard.
+    Transport(bench_transport::TransportArgs),
 }
 
 /// A config file, or the embedded default when none is given.
@@ -85,13 +104,7 @@ impl ConfigArg {
 }
 
 fn main() -> std::process::ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("DMLOC_LOG")
-                .unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    dmloc_runtime::init_logging();
     match run(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
@@ -137,6 +150,15 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bench {
             command: BenchCommand::Model(args),
         } => bench_model::run(&args),
+        Command::Bench {
+            command: BenchCommand::Transport(args),
+        } => bench_transport::run(&args),
+        Command::Run(args) => run_cmd::run(&args),
+        Command::Demo(args) => demo::run(&args),
+        Command::Echo(args) => client::echo(&args),
+        Command::SetPose(args) => client::set_pose(&args),
+        Command::Relocalise(args) => client::relocalise(&args),
+        Command::Status(args) => client::status(&args),
         Command::Eval(args) => eval_cmd::run(&args),
         Command::Simulate(args) => simulate::run(&args),
         Command::Evaluate(args) => evaluate_cmd::run(&args),

@@ -176,6 +176,18 @@ pub struct Grid {
     pub backend: Backend,
     /// Upper bound for the belief volume and its scratch copy, MiB.
     pub memory_budget_mib: usize,
+    /// Start pose `[x_m, y_m, yaw_rad]` in the map; absent = unknown (uniform belief)
+    /// until a client sets one. A warm restart starts from the last published pose instead.
+    pub initial_pose: Option<[f64; 3]>,
+    /// Standard deviation of an initial or set pose in x and y, m.
+    pub initial_sigma_m: f64,
+    /// Standard deviation of an initial or set pose in heading, rad.
+    pub initial_sigma_yaw_rad: f64,
+    /// The `belief` topic carries the xy marginal downsampled by this factor per axis.
+    pub belief_downsample: usize,
+    /// A plane waits at most this long for the odometry up to its stamp, ms; then it is
+    /// applied with the odometry there is (and `odom_age_ns` says how old it is).
+    pub odometry_wait_ms: u64,
 }
 
 impl Default for Grid {
@@ -183,7 +195,20 @@ impl Default for Grid {
         Self {
             backend: Backend::Auto,
             memory_budget_mib: 512,
+            initial_pose: None,
+            initial_sigma_m: 1.0,
+            initial_sigma_yaw_rad: 0.173_205_080_756_887_72, // variance 0.03 rad²
+            belief_downsample: 4,
+            odometry_wait_ms: 200,
         }
+    }
+}
+
+impl Grid {
+    /// Covariance of an initial or set pose over (x, y, yaw).
+    pub fn initial_covariance(&self) -> [[f64; 3]; 3] {
+        let (s, t) = (self.initial_sigma_m, self.initial_sigma_yaw_rad);
+        [[s * s, 0.0, 0.0], [0.0, s * s, 0.0], [0.0, 0.0, t * t]]
     }
 }
 
@@ -217,6 +242,9 @@ pub struct Source {
     /// At `real_time_factor = 0`, after each frame wait until a `likelihood` plane derived
     /// from it is published, so the pipeline sets the pace and no frame is dropped.
     pub wait_for_likelihood: bool,
+    /// At `real_time_factor = 0`, after each frame wait until the `pose` derived from it
+    /// is published: the whole graph sets the pace (lossless end to end).
+    pub wait_for_pose: bool,
     /// Longest wait for that plane before going on (with a warning), seconds.
     pub ack_timeout_s: f64,
 }
@@ -234,6 +262,7 @@ impl Default for Source {
             seed: 1,
             max_frames: 0,
             wait_for_likelihood: false,
+            wait_for_pose: false,
             ack_timeout_s: 5.0,
         }
     }
@@ -493,6 +522,35 @@ impl Config {
                     "the belief and its scratch copy need {need_mib} MiB, over grid.memory_budget_mib = {}",
                     self.grid.memory_budget_mib
                 ),
+            ));
+        }
+        let g = &self.grid;
+        for (key, v) in [
+            ("grid.initial_sigma_m", g.initial_sigma_m),
+            ("grid.initial_sigma_yaw_rad", g.initial_sigma_yaw_rad),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(invalid(key, v, "must be > 0"));
+            }
+        }
+        if let Some(p) = g.initial_pose {
+            let (w_m, h_m) = geom.extent_m();
+            let inside = p.iter().all(|v| v.is_finite())
+                && (geom.origin_x_m..=geom.origin_x_m + w_m).contains(&p[0])
+                && (geom.origin_y_m..=geom.origin_y_m + h_m).contains(&p[1]);
+            if !inside {
+                return Err(invalid(
+                    "grid.initial_pose",
+                    format!("{p:?}"),
+                    "must be finite and inside the map",
+                ));
+            }
+        }
+        if g.belief_downsample == 0 || g.belief_downsample > m.size_cells[0].min(m.size_cells[1]) {
+            return Err(invalid(
+                "grid.belief_downsample",
+                g.belief_downsample,
+                "must be ≥ 1 and at most the map's smaller size in cells",
             ));
         }
         let s = &self.source;

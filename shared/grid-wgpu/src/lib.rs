@@ -18,3 +18,45 @@ pub use backend::WgpuBackend;
 pub use context::{GpuContext, Preference, WgpuError, device_type_name};
 /// The wgpu version this crate is built against, for callers that name its types.
 pub use wgpu;
+
+/// Which backend holds the belief volume.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BackendChoice {
+    /// wgpu on a real GPU adapter, else the CPU backend.
+    Auto,
+    /// wgpu on any adapter (software ones included); none is an error.
+    Wgpu,
+    /// The CPU backend.
+    Cpu,
+}
+
+/// The volume backend for `choice`, and the GPU context when wgpu was picked (callers
+/// that time GPU work wait on it). `auto` logs which it took and why.
+pub fn open_volume(
+    choice: BackendChoice,
+    params: &dmloc_grid::FilterParams,
+) -> Result<(Box<dyn dmloc_grid::VolumeBackend>, Option<GpuContext>), dmloc_grid::GridError> {
+    let geom = params.geometry;
+    let ctx = match choice {
+        BackendChoice::Cpu => None,
+        BackendChoice::Wgpu => GpuContext::open(Preference::Wgpu)?,
+        BackendChoice::Auto => {
+            let ctx = GpuContext::open(Preference::Auto)?;
+            match &ctx {
+                Some(c) => tracing::info!("backend auto: GPU adapter {}, using wgpu", c.describe()),
+                None => tracing::info!(
+                    "backend auto: no real GPU adapter (software adapters are slower than \
+                     the CPU backend), using the CPU backend"
+                ),
+            }
+            ctx
+        }
+    };
+    Ok(match ctx {
+        Some(ctx) => (
+            Box::new(WgpuBackend::new(&ctx, geom, params.kernel)?),
+            Some(ctx),
+        ),
+        None => (Box::new(dmloc_grid::CpuBackend::new(geom)?), None),
+    })
+}

@@ -17,6 +17,7 @@ pub mod cpu;
 pub mod extract;
 pub mod filter;
 pub mod geometry;
+pub mod localiser;
 pub mod motion;
 pub mod odometry;
 pub mod sensor;
@@ -26,6 +27,7 @@ pub use cpu::CpuBackend;
 pub use extract::{ExtractParams, Mode, PoseEstimate, PoseStatus};
 pub use filter::{CorrectReport, FilterParams, MarkovFilter, VolumeBackend};
 pub use geometry::{GridGeometry, Pose2, wrap_angle};
+pub use localiser::{Applied, Drops, Localiser, Rejected};
 pub use odometry::{
     Kernel1d, KernelLimits, MotionAccumulator, MotionNoise, MotionStep, OdometryDelta,
 };

@@ -56,9 +56,12 @@ pub struct LikelihoodHeader {
     pub origin_y_m: f64,
     /// Cell edge length, m.
     pub cell_m: f64,
+    /// Frames the inference skipped so far (newer ones arrived first, or the frame was
+    /// malformed), cumulative since the process started.
+    pub frames_dropped: u64,
 }
 
-const _: () = assert!(size_of::<LikelihoodHeader>() == 72);
+const _: () = assert!(size_of::<LikelihoodHeader>() == 80);
 
 impl_stamped!(LikelihoodHeader => Topic::Likelihood);
 
@@ -166,9 +169,12 @@ pub struct PoseEstimate {
     pub map_to_odom: Pose2,
     /// Age of the newest applied odometry relative to `header.stamp_ns`, ns.
     pub odom_age_ns: u64,
+    /// Inputs the grid did not use so far (stale planes, stale or non-finite odometry,
+    /// gaps in the planes' sequence), cumulative since the process started.
+    pub inputs_dropped: u64,
 }
 
-const _: () = assert!(size_of::<PoseEstimate>() == 312);
+const _: () = assert!(size_of::<PoseEstimate>() == 320);
 
 impl_stamped!(PoseEstimate => Topic::Pose);
 

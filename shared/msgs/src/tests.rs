@@ -134,6 +134,7 @@ fn likelihood_plane_round_trip() {
         origin_x_m: -10.0,
         origin_y_m: 5.0,
         cell_m: 1.25,
+        frames_dropped: 0,
     };
     let cells = header.cell_count();
 
@@ -423,6 +424,7 @@ fn malformed_values_are_rejected() {
         origin_x_m: 0.0,
         origin_y_m: 0.0,
         cell_m: 0.0,
+        frames_dropped: 0,
     };
     assert!(plane.validate(16).is_err());
 

@@ -1,0 +1,392 @@
+//! markov-grid: owns the belief volume. Applies odometry up to each likelihood plane's
+//! stamp, then the plane; publishes the pose (and, for viewers, the belief's xy
+//! marginal); answers control requests (set pose, re-localise, status). Started with
+//! `--warm-start`, it resumes from the last published pose instead of from scratch.
+
+mod convert;
+
+use anyhow::{Context, Result, anyhow};
+use clap::Parser;
+use dmloc_config::{Backend, Config};
+use dmloc_grid::{Localiser, MarkovFilter, PlaneView, Pose2, Rejected};
+use dmloc_grid_wgpu::{BackendChoice, open_volume};
+use dmloc_msgs::iceoryx2::prelude::WaitSetBuilder;
+use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
+use dmloc_msgs::{
+    BeliefHeader, ControlKind, ControlRequest, ControlResponse, Header, LikelihoodHeader,
+    PoseEstimate, Stamped, Topic, open_belief, open_control, open_events, open_likelihood,
+    open_odometry, open_pose,
+};
+use dmloc_runtime::{
+    Wake, WarmStart, init_logging, load_config, refuse_second_instance, start_node,
+};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use tracing::{error, info, warn};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "dmloc-markov-grid",
+    about = "markov-grid: odometry and likelihood planes in, pose out, on the dmloc topics"
+)]
+struct Cli {
+    /// Config file (default: the embedded demo configuration).
+    #[arg(long, short)]
+    config: Option<PathBuf>,
+    /// Resume from a published pose: `seq,stamp_ns,x,y,yaw,` + 9 covariance values (the
+    /// supervisor passes the last pose it saw when it restarts the grid).
+    #[arg(long, value_parser = WarmStart::parse)]
+    warm_start: Option<WarmStart>,
+}
+
+fn main() -> std::process::ExitCode {
+    init_logging();
+    // `{:#}` keeps anyhow's chain of causes on one line.
+    dmloc_runtime::exit_code(run(&Cli::parse()).map_err(|e| format!("{e:#}")))
+}
+
+/// Where the belief starts.
+fn initial_belief(loc: &mut Localiser, cfg: &Config, warm: Option<&WarmStart>) -> Result<bool> {
+    if let Some(w) = warm {
+        let [x, y, yaw] = w.pose_in_map;
+        // The published covariance, widened by a cell and a heading bin so that a very
+        // sure pose still gives a volume that can move.
+        let g = cfg.geometry();
+        let mut cov = convert::matrix(&w.covariance);
+        cov[0][0] += g.cell_m * g.cell_m;
+        cov[1][1] += g.cell_m * g.cell_m;
+        cov[2][2] += g.theta_step_rad() * g.theta_step_rad();
+        let pose = Pose2::new(x, y, yaw);
+        if loc.set_pose(pose, cov).is_err() {
+            // Not positive definite (a hand-edited argument): the configured spread.
+            loc.set_pose(pose, cfg.grid.initial_covariance())?;
+        }
+        info!(
+            x_m = x,
+            y_m = y,
+            yaw_rad = yaw,
+            seq = w.seq,
+            "warm start from the last published pose"
+        );
+        return Ok(true);
+    }
+    if let Some([x, y, yaw]) = cfg.grid.initial_pose {
+        loc.set_pose(Pose2::new(x, y, yaw), cfg.grid.initial_covariance())
+            .context("grid.initial_pose")?;
+        info!(
+            x_m = x,
+            y_m = y,
+            yaw_rad = yaw,
+            "start from grid.initial_pose"
+        );
+        return Ok(true);
+    }
+    loc.relocalise()?;
+    info!("no initial pose: global localisation (uniform belief)");
+    Ok(false)
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let cfg = load_config(cli.config.as_deref())?;
+    let params = cfg.filter_params();
+    let geom = params.geometry;
+    let choice = match cfg.grid.backend {
+        Backend::Auto => BackendChoice::Auto,
+        Backend::Wgpu => BackendChoice::Wgpu,
+        Backend::Cpu => BackendChoice::Cpu,
+    };
+    let (backend, _ctx) = open_volume(choice, &params).context("grid.backend")?;
+    let filter = MarkovFilter::new(params, backend)?;
+    info!(
+        backend = filter.backend_name(),
+        "belief volume {} × {} × {}", geom.ntheta, geom.ny, geom.nx
+    );
+    let mut loc = Localiser::new(filter);
+    let mut known = initial_belief(&mut loc, &cfg, cli.warm_start.as_ref())?;
+
+    let (node, topics) = start_node("dmloc-markov-grid", &cfg)?;
+    let pose_service = open_pose(&node, &topics)?;
+    refuse_second_instance(
+        "markov-grid",
+        pose_service.name(),
+        pose_service
+            .service()
+            .dynamic_config()
+            .number_of_publishers(),
+    )?;
+    let down = cfg.grid.belief_downsample;
+    let (bw, bh) = (geom.nx.div_ceil(down), geom.ny.div_ceil(down));
+    let belief_service = open_belief(&node, &topics, bw * bh)?;
+    let planes = open_likelihood(&node, &topics, geom.plane_len())?;
+    let plane_sub = planes.subscriber()?;
+    let odom_sub = open_odometry(&node, &topics)?.subscriber()?;
+    let control = open_control(&node, &topics)?.server()?;
+    let pose_pub = pose_service.publisher()?;
+    let belief_pub = belief_service.publisher()?;
+    let pose_events = open_events(&node, &topics, Topic::Pose)?.notifier()?;
+    let plane_listener = open_events(&node, &topics, Topic::Likelihood)?.listener()?;
+    let odom_listener = open_events(&node, &topics, Topic::Odometry)?.listener()?;
+    let control_listener = open_events(&node, &topics, Topic::Control)?.listener()?;
+    let waitset = WaitSetBuilder::new()
+        .create()
+        .map_err(|e| anyhow!("creating a waitset: {e:?}"))?;
+    let mut _guards = Vec::new();
+    for l in [&plane_listener, &odom_listener, &control_listener] {
+        _guards.push(
+            waitset
+                .attach_notification(l)
+                .map_err(|e| anyhow!("attaching a listener: {e:?}"))?,
+        );
+    }
+    info!(prefix = topics.prefix(), "markov-grid ready");
+
+    let mut seq = cli.warm_start.map_or(0, |w| w.seq + 1);
+    // What a status request answers before the first plane.
+    let mut last_estimate = estimate_now(&mut loc, known, &PoseEstimate::default())?;
+    let mut last_plane_seq: Option<u64> = None;
+    let mut gaps = 0u64;
+    let mut held: Option<(PlaneSample, Instant)> = None;
+    let odom_wait = Duration::from_millis(cfg.grid.odometry_wait_ms);
+    let mut bad_odometry_logged = 0u64;
+    let started = Instant::now();
+    let mut grid_busy = Duration::ZERO;
+    loop {
+        let timeout = match &held {
+            Some((_, since)) => odom_wait
+                .saturating_sub(since.elapsed())
+                .max(Duration::from_millis(1)),
+            None => Duration::from_millis(100),
+        };
+        if dmloc_runtime::wait(
+            &waitset,
+            &[&plane_listener, &odom_listener, &control_listener],
+            timeout,
+        )? == Wake::Stop
+        {
+            info!("termination requested: stopping");
+            break;
+        }
+        // Odometry first: a plane needs the motion up to its stamp.
+        while let Some(s) = odom_sub.receive().context("receiving odometry")? {
+            let o = *s.payload();
+            let rejected = match o.validate() {
+                Err(e) => Some(e.to_string()),
+                Ok(()) => loc
+                    .push_odometry(o.header.stamp_ns, convert::pose(&o.pose_in_odom))
+                    .err()
+                    .map(|r| format!("{r:?} at stamp {} ns", o.header.stamp_ns)),
+            };
+            if let Some(why) = rejected {
+                if bad_odometry_logged < 10 {
+                    warn!(seq = o.header.seq, "odometry refused: {why}");
+                }
+                bad_odometry_logged += 1;
+                if o.validate().is_err() {
+                    // validate() failures are not counted by the localiser.
+                    gaps += 1;
+                }
+            }
+        }
+        // Control requests.
+        while let Some(request) = control.receive().context("receiving a control request")? {
+            let req = *request.payload();
+            let (ok, message) = match handle_control(&mut loc, &cfg, &req) {
+                Ok(m) => (true, m),
+                Err(e) => (false, format!("{e:#}")),
+            };
+            if ok && req.kind() != Ok(ControlKind::Status) {
+                known = req.kind() == Ok(ControlKind::SetPose);
+                last_estimate = estimate_now(&mut loc, known, &last_estimate)?;
+            }
+            let response = ControlResponse::new(
+                Header::derived(req.header.seq, req.header.stamp_ns, &req.header),
+                ok,
+                &last_estimate,
+                &message,
+            );
+            if let Err(e) = request.send_copy(response) {
+                warn!("answering a control request: {e:?}");
+            }
+            info!(kind = ?req.kind(), ok, "control: {message}");
+        }
+        // Planes, in order; each waits (a bounded time) for its odometry.
+        loop {
+            if held.is_none() {
+                match plane_sub
+                    .receive()
+                    .context("receiving a likelihood plane")?
+                {
+                    Some(s) => held = Some((s, Instant::now())),
+                    None => break,
+                }
+            }
+            let Some((sample, since)) = &held else { break };
+            let h = *sample.user_header();
+            if let Err(e) = h.validate(sample.payload().len()) {
+                error!("refusing a likelihood plane: {e}");
+                gaps += 1;
+                held = None;
+                continue;
+            }
+            if !loc.odometry_covers(h.header.stamp_ns) && since.elapsed() < odom_wait {
+                break; // wait for the odometry
+            }
+            if let Some(last) = last_plane_seq {
+                gaps += h.header.seq.saturating_sub(last + 1);
+            }
+            last_plane_seq = Some(h.header.seq);
+            let t0 = Instant::now();
+            let view = PlaneView {
+                width: h.width as usize,
+                height: h.height as usize,
+                origin_x_m: h.origin_x_m,
+                origin_y_m: h.origin_y_m,
+                cell_m: h.cell_m,
+                data: sample.payload(),
+            };
+            match loc.apply_plane(h.header.stamp_ns, &view)? {
+                Err(Rejected::StalePlane) => {
+                    warn!(
+                        seq = h.header.seq,
+                        "likelihood plane older than the newest applied: dropped"
+                    );
+                }
+                Err(other) => warn!("plane not applied: {other:?}"),
+                Ok(applied) => {
+                    known = true;
+                    let drops = loc.drops().total() + gaps;
+                    let mut est = convert::estimate(&applied.estimate, known);
+                    est.header = Header::derived(seq, h.header.stamp_ns, &h.header);
+                    if let Some((odom_ns, odom_pose)) = applied.odom {
+                        est.odom_age_ns = h.header.stamp_ns.saturating_sub(odom_ns);
+                        let p = applied.estimate.pose_in_map;
+                        let m2o = p.compose(&odom_pose.between(&Pose2::default()));
+                        est.map_to_odom = dmloc_msgs::Pose2::new(m2o.x_m, m2o.y_m, m2o.yaw_rad);
+                    }
+                    est.inputs_dropped = drops;
+                    pose_pub.send_copy(est).context("publishing the pose")?;
+                    pose_events.notify().context("waking pose subscribers")?;
+                    last_estimate = est;
+                    seq += 1;
+                    if belief_service
+                        .service()
+                        .dynamic_config()
+                        .number_of_subscribers()
+                        > 0
+                    {
+                        publish_belief(&mut loc, &belief_pub, &est.header, down, bw, bh)?;
+                    }
+                    grid_busy += t0.elapsed();
+                    if seq.is_multiple_of(100) {
+                        info!(
+                            poses = seq,
+                            dropped = drops,
+                            status = ?est.status(),
+                            mean_ms = grid_busy.as_secs_f64() * 1e3 / seq.max(1) as f64,
+                            "progress"
+                        );
+                    }
+                }
+            }
+            held = None;
+        }
+    }
+    info!(
+        poses = seq,
+        dropped = loc.drops().total() + gaps,
+        wall_s = started.elapsed().as_secs_f64(),
+        "markov-grid done"
+    );
+    Ok(())
+}
+
+/// Applies one control request; the message says what was done.
+fn handle_control(loc: &mut Localiser, cfg: &Config, req: &ControlRequest) -> Result<String> {
+    req.check_version()?;
+    match req.kind()? {
+        ControlKind::SetPose => {
+            let p = req.pose_in_map;
+            if !p.is_finite() {
+                anyhow::bail!("set_pose: pose_in_map {p:?} is not finite");
+            }
+            let g = cfg.geometry();
+            let (w, h) = g.extent_m();
+            if !((g.origin_x_m..=g.origin_x_m + w).contains(&p.x_m)
+                && (g.origin_y_m..=g.origin_y_m + h).contains(&p.y_m))
+            {
+                anyhow::bail!("set_pose: ({}, {}) is outside the map", p.x_m, p.y_m);
+            }
+            // An all-zero covariance means "the configured spread".
+            let cov = if req.covariance.iter().all(|v| *v == 0.0) {
+                cfg.grid.initial_covariance()
+            } else {
+                convert::matrix(&req.covariance)
+            };
+            loc.set_pose(convert::pose(&p), cov)
+                .context("set_pose: the covariance must be symmetric positive definite")?;
+            Ok(format!(
+                "pose set to ({:.2}, {:.2}, {:.3})",
+                p.x_m, p.y_m, p.yaw_rad
+            ))
+        }
+        ControlKind::Relocalise => {
+            loc.relocalise()?;
+            Ok("global re-localisation: the belief is uniform".into())
+        }
+        ControlKind::Status => Ok("status".into()),
+    }
+}
+
+/// The estimate after a control request (no new plane): stamp and source of the last.
+fn estimate_now(loc: &mut Localiser, known: bool, last: &PoseEstimate) -> Result<PoseEstimate> {
+    let e = loc.estimate()?;
+    let mut est = convert::estimate(&e, known);
+    est.header = last.header;
+    est.inputs_dropped = last.inputs_dropped;
+    Ok(est)
+}
+
+fn publish_belief(
+    loc: &mut Localiser,
+    publisher: &dmloc_msgs::iceoryx2::port::publisher::Publisher<
+        dmloc_msgs::iceoryx2::prelude::ipc::Service,
+        [f32],
+        BeliefHeader,
+    >,
+    header: &Header,
+    down: usize,
+    bw: usize,
+    bh: usize,
+) -> Result<()> {
+    let g = loc.filter().params().geometry;
+    let xy = loc.filter_mut().xy_marginal()?;
+    let mut sample = publisher
+        .loan_slice_uninit(bw * bh)
+        .context("loaning a belief plane")?;
+    *sample.user_header_mut() = BeliefHeader {
+        header: *header,
+        width: bw as u32,
+        height: bh as u32,
+        origin_x_m: g.origin_x_m,
+        origin_y_m: g.origin_y_m,
+        cell_m: g.cell_m * down as f64,
+    };
+    let sample = sample.write_from_fn(|k| {
+        let (bx, by) = (k % bw, k / bw);
+        let mut sum = 0.0f32;
+        for y in by * down..((by + 1) * down).min(g.ny) {
+            for x in bx * down..((bx + 1) * down).min(g.nx) {
+                sum += xy[y * g.nx + x];
+            }
+        }
+        sum
+    });
+    sample.send().context("publishing the belief")?;
+    Ok(())
+}
+
+type PlaneSample = dmloc_msgs::iceoryx2::sample::Sample<
+    dmloc_msgs::iceoryx2::prelude::ipc::Service,
+    [f32],
+    LikelihoodHeader,
+>;

@@ -1,0 +1,198 @@
+//! heatmap-inference: subscribes to camera frames, runs the sensor model on the newest one
+//! (older ones are dropped and counted) and publishes its likelihood plane, written in
+//! place into a loaned shared-memory slice, stamped with the frame's seq and stamp.
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use dmloc_heatmap::{MapFrame, SensorModel};
+use dmloc_msgs::iceoryx2::prelude::WaitSetBuilder;
+use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
+use dmloc_msgs::{FrameHeader, Header, LikelihoodHeader, PixelFormat, Topic};
+use dmloc_runtime::{Wake, init_logging, load_config, refuse_second_instance, start_node};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use tracing::{error, info, warn};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "dmloc-inference",
+    about = "heatmap-inference: camera frames → likelihood planes on the dmloc topics"
+)]
+struct Cli {
+    /// Config file (default: the embedded demo configuration).
+    #[arg(long, short)]
+    config: Option<PathBuf>,
+}
+
+fn main() -> std::process::ExitCode {
+    init_logging();
+    // `{:#}` keeps anyhow's chain of causes on one line.
+    dmloc_runtime::exit_code(run(&Cli::parse()).map_err(|e| format!("{e:#}")))
+}
+
+/// A frame the model cannot take, named for the log.
+fn check_frame(h: &FrameHeader, payload_len: usize, want: [u32; 2]) -> Result<()> {
+    let format = h.validate(payload_len)?;
+    if format != PixelFormat::Rgb8 {
+        bail!("pixel format {format:?}, the model takes Rgb8");
+    }
+    if [h.width, h.height] != want {
+        bail!(
+            "{} × {} pixels, the camera is configured as {} × {} (source.frame_size)",
+            h.width,
+            h.height,
+            want[0],
+            want[1]
+        );
+    }
+    Ok(())
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let cfg = load_config(cli.config.as_deref())?;
+    let geom = cfg.geometry();
+    let (w_m, h_m) = geom.extent_m();
+    let map = MapFrame {
+        origin_m: [geom.origin_x_m, geom.origin_y_m],
+        extent_m: [w_m, h_m],
+    };
+    let mut model = SensorModel::load(&cfg.model.path, Some(&map))
+        .with_context(|| format!("model.path = {}", cfg.model.path.display()))?;
+    model.card.model.top_bands = cfg.model.top_bands;
+    model.card.model.validate().map_err(|e| {
+        anyhow::anyhow!(
+            "model.top_bands = {} does not fit {}: {e}",
+            cfg.model.top_bands,
+            cfg.model.path.display()
+        )
+    })?;
+    let m = model.heatmap_size();
+    let cell_m = w_m / m as f64;
+
+    let (node, topics) = start_node("dmloc-inference", &cfg)?;
+    let [fw, fh] = cfg.source.frame_size;
+    let frames = open_frames_for(&node, &topics, fw, fh)?;
+    let planes = dmloc_msgs::open_likelihood(&node, &topics, m * m)?;
+    refuse_second_instance(
+        "heatmap-inference",
+        planes.name(),
+        planes.service().dynamic_config().number_of_publishers(),
+    )?;
+    let frame_sub = frames.subscriber()?;
+    let frame_listener = dmloc_msgs::open_events(&node, &topics, Topic::Frames)?.listener()?;
+    let plane_pub = planes.publisher()?;
+    let plane_events = dmloc_msgs::open_events(&node, &topics, Topic::Likelihood)?.notifier()?;
+    let waitset = WaitSetBuilder::new()
+        .create()
+        .map_err(|e| anyhow::anyhow!("creating a waitset: {e:?}"))?;
+    let _guard = waitset
+        .attach_notification(&frame_listener)
+        .map_err(|e| anyhow::anyhow!("attaching the frames listener: {e:?}"))?;
+    info!(
+        model = %cfg.model.path.display(), heatmap = m, prefix = topics.prefix(),
+        "heatmap-inference ready"
+    );
+
+    let mut seq = 0u64;
+    let mut dropped = 0u64;
+    let mut last_frame_seq: Option<u64> = None;
+    let mut busy = Duration::ZERO;
+    let started = Instant::now();
+    let mut packed = Vec::new();
+    loop {
+        if dmloc_runtime::wait(&waitset, &[&frame_listener], Duration::from_millis(500))?
+            == Wake::Stop
+        {
+            info!("termination requested: stopping");
+            break;
+        }
+        // Newest frame wins: drain the queue, keep the last.
+        let mut newest = None;
+        while let Some(sample) = frame_sub.receive().context("receiving a frame")? {
+            if newest.is_some() {
+                dropped += 1;
+            }
+            newest = Some(sample);
+        }
+        let Some(frame) = newest else { continue };
+        let fhdr = *frame.user_header();
+        // Frames lost to the queue's overflow show up as gaps in seq.
+        if let Some(last) = last_frame_seq {
+            dropped += fhdr.header.seq.saturating_sub(last + 1);
+        }
+        last_frame_seq = Some(fhdr.header.seq);
+        if let Err(e) = check_frame(&fhdr, frame.payload().len(), [fw, fh]) {
+            dropped += 1;
+            error!(seq = fhdr.header.seq, "refusing frame: {e:#}");
+            continue;
+        }
+        let t0 = Instant::now();
+        // Read in place; only a padded stride needs repacking.
+        let row = fhdr.width as usize * 3;
+        let rgb: &[u8] = if fhdr.stride_bytes as usize == row {
+            frame.payload()
+        } else {
+            packed.clear();
+            for r in frame.payload().chunks(fhdr.stride_bytes as usize) {
+                packed.extend_from_slice(&r[..row]);
+            }
+            &packed
+        };
+        let plane = match model.plane(rgb, fhdr.width as usize, fhdr.height as usize) {
+            Ok(p) => p,
+            Err(e) => {
+                dropped += 1;
+                warn!(seq = fhdr.header.seq, "inference failed: {e:#}");
+                continue;
+            }
+        };
+        drop(frame);
+        let mut sample = plane_pub
+            .loan_slice_uninit(m * m)
+            .context("loaning a likelihood plane")?;
+        *sample.user_header_mut() = LikelihoodHeader {
+            header: Header::derived(seq, fhdr.header.stamp_ns, &fhdr.header),
+            width: m as u32,
+            height: m as u32,
+            origin_x_m: map.origin_m[0],
+            origin_y_m: map.origin_m[1],
+            cell_m,
+            frames_dropped: dropped,
+        };
+        sample
+            .write_from_slice(&plane)
+            .send()
+            .context("publishing a likelihood plane")?;
+        plane_events
+            .notify()
+            .context("waking likelihood subscribers")?;
+        busy += t0.elapsed();
+        seq += 1;
+        if seq.is_multiple_of(100) {
+            info!(
+                planes = seq,
+                dropped,
+                mean_ms = busy.as_secs_f64() * 1e3 / seq as f64,
+                "progress"
+            );
+        }
+    }
+    info!(
+        planes = seq,
+        dropped,
+        wall_s = started.elapsed().as_secs_f64(),
+        "heatmap-inference done"
+    );
+    Ok(())
+}
+
+/// `frames`, sized for the configured camera.
+fn open_frames_for(
+    node: &dmloc_msgs::iceoryx2::node::Node<dmloc_msgs::iceoryx2::prelude::ipc::Service>,
+    topics: &dmloc_msgs::Topics,
+    width: u32,
+    height: u32,
+) -> Result<dmloc_msgs::FramesService> {
+    let bytes = width as usize * height as usize * 3;
+    Ok(dmloc_msgs::open_frames(node, topics, bytes)?)
+}

@@ -1,0 +1,326 @@
+//! Clients of a running graph: `dmloc echo` (subscribe, print JSON lines) and the control
+//! requests `dmloc set-pose`, `dmloc relocalise`, `dmloc status`.
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::{Args, ValueEnum};
+use dmloc_config::Config;
+use dmloc_msgs::iceoryx2::prelude::WaitSetBuilder;
+use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
+use dmloc_msgs::{
+    ControlRequest, ControlResponse, GroundTruth, Header, Health, LikelihoodHeader, Odometry,
+    PoseEstimate, Topic, Topics, create_node, open_belief, open_control, open_events,
+    open_ground_truth, open_health, open_likelihood, open_odometry, open_pose,
+};
+use dmloc_runtime::Wake;
+use serde_json::{Value, json};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use crate::ConfigArg;
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum EchoTopic {
+    Pose,
+    Health,
+    Odometry,
+    GroundTruth,
+    Likelihood,
+    Belief,
+}
+
+#[derive(Args, Debug)]
+pub struct EchoArgs {
+    /// The topic to print.
+    #[arg(value_enum, default_value = "pose")]
+    topic: EchoTopic,
+    /// Stop after this many samples (0 = until Ctrl-C).
+    #[arg(long, short = 'n', default_value_t = 0)]
+    count: u64,
+    /// Stop after this many seconds without a sample (0 = never).
+    #[arg(long, default_value_t = 0.0)]
+    idle_timeout_s: f64,
+    #[command(flatten)]
+    config: ConfigArg,
+}
+
+fn topics_of(config: &ConfigArg) -> Result<(Config, Topics)> {
+    let (cfg, _) = config.load()?;
+    let topics = Topics::new(cfg.effective_prefix())?;
+    Ok((cfg, topics))
+}
+
+fn node_name(what: &str) -> String {
+    format!("dmloc-{what}-{}", std::process::id())
+}
+
+pub fn pose_json(p: &PoseEstimate) -> Value {
+    json!({
+        "seq": p.header.seq,
+        "stamp_ns": p.header.stamp_ns,
+        "source_seq": p.header.source_seq,
+        "source_stamp_ns": p.header.source_stamp_ns,
+        "x_m": p.pose_in_map.x_m,
+        "y_m": p.pose_in_map.y_m,
+        "yaw_rad": p.pose_in_map.yaw_rad,
+        "covariance": p.covariance,
+        "status": p.status().map_or_else(|e| e.to_string(), |s| format!("{s:?}").to_lowercase()),
+        "entropy_nats": p.entropy_nats,
+        "modes": p.modes().iter().map(|m| json!({
+            "x_m": m.x_m, "y_m": m.y_m, "yaw_rad": m.yaw_rad, "mass": m.mass
+        })).collect::<Vec<_>>(),
+        "map_to_odom": {
+            "x_m": p.map_to_odom.x_m, "y_m": p.map_to_odom.y_m, "yaw_rad": p.map_to_odom.yaw_rad
+        },
+        "odom_age_ns": p.odom_age_ns,
+        "inputs_dropped": p.inputs_dropped,
+    })
+}
+
+pub fn health_json(h: &Health) -> Value {
+    json!({
+        "seq": h.header.seq,
+        "stamp_ns": h.header.stamp_ns,
+        "services": h.services().iter().map(|s| json!({
+            "name": s.name(),
+            "state": s.state().map_or_else(|e| e.to_string(), |v| format!("{v:?}").to_lowercase()),
+            "restarts": s.restarts,
+            "drops": s.drops,
+            "pid": s.pid,
+            "last_error": s.last_error(),
+        })).collect::<Vec<_>>(),
+    })
+}
+
+fn odometry_json(o: &Odometry) -> Value {
+    json!({
+        "seq": o.header.seq, "stamp_ns": o.header.stamp_ns,
+        "x_m": o.pose_in_odom.x_m, "y_m": o.pose_in_odom.y_m, "yaw_rad": o.pose_in_odom.yaw_rad,
+    })
+}
+
+fn ground_truth_json(g: &GroundTruth) -> Value {
+    json!({
+        "seq": g.header.seq, "stamp_ns": g.header.stamp_ns,
+        "x_m": g.pose_in_map.x_m, "y_m": g.pose_in_map.y_m, "yaw_rad": g.pose_in_map.yaw_rad,
+    })
+}
+
+/// A plane summarised: its geometry and where its maximum is.
+fn plane_json(h: &LikelihoodHeader, data: &[f32]) -> Value {
+    let (k, max) = data
+        .iter()
+        .enumerate()
+        .fold((0, f32::MIN), |b, (i, &v)| if v > b.1 { (i, v) } else { b });
+    let w = h.width.max(1) as usize;
+    json!({
+        "seq": h.header.seq, "stamp_ns": h.header.stamp_ns,
+        "source_seq": h.header.source_seq,
+        "width": h.width, "height": h.height, "cell_m": h.cell_m,
+        "origin_m": [h.origin_x_m, h.origin_y_m],
+        "max": max,
+        "max_at_m": [
+            h.origin_x_m + ((k % w) as f64 + 0.5) * h.cell_m,
+            h.origin_y_m + ((k / w) as f64 + 0.5) * h.cell_m
+        ],
+        "frames_dropped": h.frames_dropped,
+    })
+}
+
+/// Subscribes to one topic and prints each sample as a JSON line on stdout.
+pub fn echo(args: &EchoArgs) -> Result<()> {
+    let (cfg, topics) = topics_of(&args.config)?;
+    let node = create_node(&node_name("echo"))?;
+    let topic = match args.topic {
+        EchoTopic::Pose => Topic::Pose,
+        EchoTopic::Health => Topic::Health,
+        EchoTopic::Odometry => Topic::Odometry,
+        EchoTopic::GroundTruth => Topic::GroundTruth,
+        EchoTopic::Likelihood => Topic::Likelihood,
+        EchoTopic::Belief => Topic::Belief,
+    };
+    let listener = open_events(&node, &topics, topic)?.listener()?;
+    let waitset = WaitSetBuilder::new()
+        .create()
+        .map_err(|e| anyhow!("creating a waitset: {e:?}"))?;
+    let _guard = waitset
+        .attach_notification(&listener)
+        .map_err(|e| anyhow!("attaching a listener: {e:?}"))?;
+    let g = cfg.geometry();
+    // One receiving closure per payload type, behind one signature.
+    let mut next: Box<dyn FnMut() -> Result<Option<Value>>> = match topic {
+        Topic::Pose => {
+            let sub = open_pose(&node, &topics)?.subscriber()?;
+            Box::new(move || Ok(sub.receive()?.map(|s| pose_json(s.payload()))))
+        }
+        Topic::Health => {
+            let sub = open_health(&node, &topics)?.subscriber()?;
+            Box::new(move || Ok(sub.receive()?.map(|s| health_json(s.payload()))))
+        }
+        Topic::Odometry => {
+            let sub = open_odometry(&node, &topics)?.subscriber()?;
+            Box::new(move || Ok(sub.receive()?.map(|s| odometry_json(s.payload()))))
+        }
+        Topic::GroundTruth => {
+            let sub = open_ground_truth(&node, &topics)?.subscriber()?;
+            Box::new(move || Ok(sub.receive()?.map(|s| ground_truth_json(s.payload()))))
+        }
+        Topic::Likelihood => {
+            let sub = open_likelihood(&node, &topics, g.plane_len())?.subscriber()?;
+            Box::new(move || {
+                Ok(sub
+                    .receive()?
+                    .map(|s| plane_json(s.user_header(), s.payload())))
+            })
+        }
+        _ => {
+            let sub = open_belief(&node, &topics, g.plane_len())?.subscriber()?;
+            Box::new(move || {
+                Ok(sub.receive()?.map(|s| {
+                    let h = s.user_header();
+                    let as_plane = LikelihoodHeader {
+                        header: h.header,
+                        width: h.width,
+                        height: h.height,
+                        origin_x_m: h.origin_x_m,
+                        origin_y_m: h.origin_y_m,
+                        cell_m: h.cell_m,
+                        frames_dropped: 0,
+                    };
+                    plane_json(&as_plane, s.payload())
+                }))
+            })
+        }
+    };
+    let mut printed = 0u64;
+    let mut last = Instant::now();
+    loop {
+        while let Some(v) = next()? {
+            println!("{v}");
+            printed += 1;
+            last = Instant::now();
+            if args.count > 0 && printed >= args.count {
+                return Ok(());
+            }
+        }
+        if args.idle_timeout_s > 0.0 && last.elapsed().as_secs_f64() > args.idle_timeout_s {
+            bail!(
+                "no sample on {} for {} s",
+                topics.service_name(topic),
+                args.idle_timeout_s
+            );
+        }
+        if dmloc_runtime::wait(&waitset, &[&listener], Duration::from_millis(200))? == Wake::Stop {
+            return Ok(());
+        }
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct ControlArgs {
+    #[command(flatten)]
+    config: ConfigArg,
+    /// How long to wait for the grid's answer.
+    #[arg(long, default_value_t = 3.0)]
+    timeout_s: f64,
+}
+
+#[derive(Args, Debug)]
+pub struct SetPoseArgs {
+    /// x in the map, m.
+    #[arg(allow_hyphen_values = true)]
+    x_m: f64,
+    /// y in the map, m.
+    #[arg(allow_hyphen_values = true)]
+    y_m: f64,
+    /// Heading in the map, rad.
+    #[arg(allow_hyphen_values = true)]
+    theta_rad: f64,
+    /// σ in x and y, m (default: grid.initial_sigma_m).
+    #[arg(long)]
+    sigma_m: Option<f64>,
+    /// σ in heading, rad (default: grid.initial_sigma_yaw_rad).
+    #[arg(long)]
+    sigma_yaw_rad: Option<f64>,
+    #[command(flatten)]
+    control: ControlArgs,
+}
+
+fn response_json(r: &ControlResponse) -> Value {
+    json!({
+        "ok": r.is_ok(),
+        "message": r.message(),
+        "status": r.status().map_or_else(|e| e.to_string(), |s| format!("{s:?}").to_lowercase()),
+        "x_m": r.pose_in_map.x_m,
+        "y_m": r.pose_in_map.y_m,
+        "yaw_rad": r.pose_in_map.yaw_rad,
+        "covariance": r.covariance,
+        "entropy_nats": r.entropy_nats,
+    })
+}
+
+/// Sends one request to the grid and prints its answer as JSON.
+fn request(args: &ControlArgs, make: impl FnOnce(Header, &Config) -> ControlRequest) -> Result<()> {
+    let (cfg, topics) = topics_of(&args.config)?;
+    let node = create_node(&node_name("control"))?;
+    let control = open_control(&node, &topics)?;
+    if control.service().dynamic_config().number_of_servers() == 0 {
+        bail!(
+            "no markov-grid serves {}: is `dmloc run` up on prefix {:?}?",
+            control.name(),
+            topics.prefix()
+        );
+    }
+    let client = control.client()?;
+    let wake = open_events(&node, &topics, Topic::Control)?.notifier()?;
+    let stamp_ns = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    let req = make(Header::new(u64::from(std::process::id()), stamp_ns), &cfg);
+    let pending = client
+        .send_copy(req)
+        .map_err(|e| anyhow!("sending to {}: {e:?}", control.name()))?;
+    wake.notify().context("waking the grid")?;
+    let until = Instant::now() + Duration::from_secs_f64(args.timeout_s);
+    loop {
+        if let Some(r) = pending
+            .receive()
+            .map_err(|e| anyhow!("reading the answer: {e:?}"))?
+        {
+            let r = *r.payload();
+            println!("{}", response_json(&r));
+            if !r.is_ok() {
+                bail!("the grid refused the request: {}", r.message());
+            }
+            return Ok(());
+        }
+        if Instant::now() > until {
+            bail!(
+                "no answer from {} within {} s",
+                control.name(),
+                args.timeout_s
+            );
+        }
+        if node.wait(Duration::from_millis(5)).is_err() {
+            bail!("interrupted");
+        }
+    }
+}
+
+pub fn set_pose(args: &SetPoseArgs) -> Result<()> {
+    request(&args.control, |h, cfg| {
+        let s = args.sigma_m.unwrap_or(cfg.grid.initial_sigma_m);
+        let t = args.sigma_yaw_rad.unwrap_or(cfg.grid.initial_sigma_yaw_rad);
+        ControlRequest::set_pose(
+            h,
+            dmloc_msgs::Pose2::new(args.x_m, args.y_m, args.theta_rad),
+            [s * s, 0.0, 0.0, 0.0, s * s, 0.0, 0.0, 0.0, t * t],
+        )
+    })
+}
+
+pub fn relocalise(args: &ControlArgs) -> Result<()> {
+    request(args, |h, _| ControlRequest::relocalise(h))
+}
+
+pub fn status(args: &ControlArgs) -> Result<()> {
+    request(args, |h, _| ControlRequest::status(h))
+}

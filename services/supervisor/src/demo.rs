@@ -1,0 +1,392 @@
+//! `dmloc demo`: the whole graph on the synthetic car park. camera-ingest renders a test
+//! trajectory live, heatmap-inference and markov-grid localise, and this process watches
+//! the topics like any client: live progress (frames, error against ground truth,
+//! latency, drops), then the online run's row of the comparison table, the trajectory as
+//! TUM and a PNG of it over the ground truth.
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::Args;
+use dmloc_config::SourceKind;
+use dmloc_eval::plot::{PALETTE, Rgb, plot_trajectories};
+use dmloc_eval::{EvalOptions, TumPose, evaluate, write_tum};
+use dmloc_msgs::iceoryx2::prelude::WaitSetBuilder;
+use dmloc_msgs::{
+    PREFIX_ENV, Topic, Topics, create_node, open_events, open_frames, open_ground_truth,
+    open_likelihood, open_odometry, open_pose,
+};
+use dmloc_runtime::Wake;
+use dmloc_world::dataset::{Dataset, DatasetSpec};
+use dmloc_world::{Layout, Scene};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use crate::ConfigArg;
+use crate::evaluate_cmd::{Row, at_stamps, nearest, row};
+use crate::graph::Graph;
+
+#[derive(Args, Debug)]
+pub struct DemoArgs {
+    #[command(flatten)]
+    config: ConfigArg,
+    /// The simulated trajectory to drive (2 and 3 are the test trajectories).
+    #[arg(long, default_value_t = 2)]
+    trajectory: u32,
+    /// Stop after this many frames (0 = the whole trajectory).
+    #[arg(long, default_value_t = 0)]
+    frames: usize,
+    /// Real-time factor: 0 = lossless, as fast as the slowest service; 1 = sensor rate.
+    #[arg(long, default_value_t = 0.0)]
+    rtf: f64,
+    /// Do not give the grid the start pose: global localisation from a uniform belief.
+    #[arg(long)]
+    unknown_start: bool,
+    /// Where the trajectory, plot and summary go.
+    #[arg(long, default_value = "results/demo")]
+    out: PathBuf,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Serialize, Default)]
+struct Latency {
+    samples: usize,
+    end_to_end_p50_ms: f64,
+    end_to_end_p99_ms: f64,
+    inference_p50_ms: f64,
+    inference_p99_ms: f64,
+    grid_p50_ms: f64,
+    grid_p99_ms: f64,
+}
+
+#[derive(Serialize)]
+struct Summary {
+    trajectory: String,
+    real_time_factor: f64,
+    frames_seen: usize,
+    poses: usize,
+    frames_dropped_by_inference: u64,
+    inputs_dropped_by_grid: u64,
+    poses_out_of_order: usize,
+    wall_s: f64,
+    rows: Vec<Row>,
+    latency: Latency,
+    estimate_tum: String,
+    plot: String,
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i]
+}
+
+fn tum(stamp_ns: u64, p: &dmloc_msgs::Pose2) -> TumPose {
+    TumPose::from_planar(stamp_ns, p.x_m, p.y_m, p.yaw_rad)
+}
+
+/// Where the vehicle starts: what a user would give as the initial pose.
+fn start_pose(cfg: &dmloc_config::Config) -> Result<[f64; 3]> {
+    match cfg.source.kind {
+        SourceKind::Sim => {
+            let spec = DatasetSpec::default_set()
+                .into_iter()
+                .find(|d| d.trajectory_id == cfg.source.trajectory)
+                .ok_or_else(|| {
+                    anyhow!(
+                        "--trajectory {}: the car park has trajectories 1, 2 and 3",
+                        cfg.source.trajectory
+                    )
+                })?;
+            let layout = Layout::generate(&spec.world);
+            let scene = Scene::new(&layout, &spec.day);
+            let gt = spec.ground_truth(&scene, None)?;
+            let first = gt.first().context("the trajectory is empty")?;
+            Ok([first.x_m, first.y_m, first.yaw_rad])
+        }
+        SourceKind::Replay => {
+            let dir = cfg
+                .source
+                .dataset
+                .as_ref()
+                .context("source.dataset is required for replay")?;
+            let ds = Dataset::open(dir).with_context(|| format!("opening {}", dir.display()))?;
+            let frame = ds.frames.first().context("the dataset has no frames")?;
+            let p = nearest(&ds.ground_truth, frame.stamp_ns)
+                .context("the dataset has no ground truth")?;
+            let (x, y, yaw) = p.to_planar();
+            Ok([x, y, yaw])
+        }
+    }
+}
+
+pub fn run(args: &DemoArgs) -> Result<()> {
+    let (mut cfg, _) = args.config.load()?;
+    if cfg.source.kind == SourceKind::Sim {
+        cfg.source.trajectory = args.trajectory;
+    }
+    if args.frames > 0 {
+        cfg.source.max_frames = args.frames;
+    }
+    cfg.source.real_time_factor = args.rtf;
+    cfg.source.wait_for_pose = args.rtf == 0.0;
+    if args.unknown_start {
+        cfg.grid.initial_pose = None;
+    } else if cfg.grid.initial_pose.is_none() {
+        cfg.grid.initial_pose = Some(start_pose(&cfg)?);
+    }
+    // Its own prefix, so a demo never meets a running daemon.
+    if std::env::var_os(PREFIX_ENV).is_none() {
+        cfg.topics.prefix = format!("dmloc-demo-{}", std::process::id());
+    }
+    cfg.validate()?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+
+    // Subscribe before anything publishes.
+    let topics = Topics::new(cfg.effective_prefix())?;
+    let node = create_node(&format!("dmloc-demo-{}", std::process::id()))?;
+    let g = cfg.geometry();
+    let [fw, fh] = cfg.source.frame_size;
+    let frame_sub = open_frames(&node, &topics, (fw * fh * 3) as usize)?.subscriber()?;
+    let plane_sub = open_likelihood(&node, &topics, g.plane_len())?.subscriber()?;
+    let pose_sub = open_pose(&node, &topics)?.subscriber()?;
+    let gt_sub = open_ground_truth(&node, &topics)?.subscriber()?;
+    let odom_sub = open_odometry(&node, &topics)?.subscriber()?;
+    let listeners = [
+        Topic::Frames,
+        Topic::Likelihood,
+        Topic::Pose,
+        Topic::Odometry,
+    ]
+    .map(|t| open_events(&node, &topics, t).and_then(|e| e.listener()));
+    let listeners: Vec<_> = listeners.into_iter().collect::<Result<_, _>>()?;
+    let waitset = WaitSetBuilder::new()
+        .create()
+        .map_err(|e| anyhow!("creating a waitset: {e:?}"))?;
+    let mut guards = Vec::new();
+    for l in &listeners {
+        guards.push(
+            waitset
+                .attach_notification(l)
+                .map_err(|e| anyhow!("attaching a listener: {e:?}"))?,
+        );
+    }
+    let listener_refs: Vec<_> = listeners.iter().collect();
+
+    let what = match cfg.source.kind {
+        SourceKind::Sim => format!("sim trajectory {}", cfg.source.trajectory),
+        SourceKind::Replay => format!(
+            "replay of {}",
+            cfg.source
+                .dataset
+                .as_ref()
+                .map_or(String::new(), |d| d.display().to_string())
+        ),
+    };
+    eprintln!(
+        "dmloc demo: {what}, real-time factor {}{}, prefix {}",
+        args.rtf,
+        if args.rtf == 0.0 { " (lossless)" } else { "" },
+        topics.prefix()
+    );
+    let started = Instant::now();
+    let mut graph = Graph::start(&cfg)?;
+
+    let bar = ProgressBar::new(if cfg.source.max_frames > 0 {
+        cfg.source.max_frames as u64
+    } else {
+        0
+    });
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} {elapsed_precise} {pos} frames {msg}")
+            .map_err(|e| anyhow!("progress style: {e}"))?,
+    );
+    let mut frame_at: HashMap<u64, Instant> = HashMap::new();
+    let mut plane_at: HashMap<u64, Instant> = HashMap::new();
+    let (mut e2e, mut inf, mut grid_ms) = (Vec::new(), Vec::new(), Vec::new());
+    let mut gt: Vec<TumPose> = Vec::new();
+    let mut odom: Vec<TumPose> = Vec::new();
+    let mut est: Vec<TumPose> = Vec::new();
+    let (mut frames_seen, mut frames_dropped, mut grid_dropped) = (0usize, 0u64, 0u64);
+    let mut last_seq: Option<u64> = None;
+    let mut out_of_order = 0usize;
+    let mut last_pose_at = Instant::now();
+    let mut interrupted = false;
+    loop {
+        let now = Instant::now();
+        while let Some(s) = frame_sub.receive()? {
+            frame_at.insert(s.user_header().header.seq, now);
+            frames_seen += 1;
+        }
+        while let Some(s) = plane_sub.receive()? {
+            let h = s.user_header();
+            plane_at.insert(h.header.source_seq, now);
+            frames_dropped = h.frames_dropped;
+        }
+        while let Some(s) = gt_sub.receive()? {
+            gt.push(tum(s.payload().header.stamp_ns, &s.payload().pose_in_map));
+        }
+        while let Some(s) = odom_sub.receive()? {
+            odom.push(tum(s.payload().header.stamp_ns, &s.payload().pose_in_odom));
+        }
+        while let Some(s) = pose_sub.receive()? {
+            let p = *s.payload();
+            last_pose_at = now;
+            if last_seq.is_some_and(|q| p.header.seq <= q) {
+                out_of_order += 1;
+            }
+            last_seq = Some(p.header.seq);
+            grid_dropped = p.inputs_dropped;
+            let src = p.header.source_seq;
+            if let Some(tf) = frame_at.remove(&src) {
+                e2e.push(now.duration_since(tf).as_secs_f64() * 1e3);
+                if let Some(tp) = plane_at.remove(&src) {
+                    inf.push(tp.duration_since(tf).as_secs_f64() * 1e3);
+                    grid_ms.push(now.duration_since(tp).as_secs_f64() * 1e3);
+                }
+            }
+            let e = tum(p.header.stamp_ns, &p.pose_in_map);
+            let err = nearest(&gt, p.header.stamp_ns).map(|g| {
+                let (gx, gy, _) = g.to_planar();
+                (gx - p.pose_in_map.x_m).hypot(gy - p.pose_in_map.y_m)
+            });
+            est.push(e);
+            bar.set_position(frames_seen as u64);
+            let mut sorted = e2e.clone();
+            sorted.sort_by(f64::total_cmp);
+            bar.set_message(format!(
+                "| error {} | latency p50 {:.1} ms | status {} | drops {}",
+                err.map_or("?".into(), |e| format!("{e:5.2} m")),
+                percentile(&sorted, 0.5),
+                p.status()
+                    .map_or_else(|e| e.to_string(), |s| format!("{s:?}").to_lowercase()),
+                frames_dropped + grid_dropped,
+            ));
+        }
+        let tick = graph.tick()?;
+        if let Some(why) = tick.failed {
+            bar.abandon();
+            graph.shutdown();
+            bail!("{why}");
+        }
+        if graph.source_finished() && last_pose_at.elapsed() > Duration::from_millis(1500) {
+            break;
+        }
+        if dmloc_runtime::wait(&waitset, &listener_refs, Duration::from_millis(50))? == Wake::Stop {
+            interrupted = true;
+            break;
+        }
+    }
+    bar.finish_and_clear();
+    graph.shutdown();
+    let wall_s = started.elapsed().as_secs_f64();
+    if est.is_empty() {
+        bail!("no pose was published");
+    }
+
+    // Results.
+    let opts = EvalOptions {
+        max_diff_s: 0.001,
+        ..EvalOptions::default()
+    };
+    let stamps: Vec<u64> = est.iter().map(TumPose::stamp_ns).collect();
+    let odom_at = at_stamps(&odom, &stamps);
+    let mut rows = Vec::new();
+    for (name, series) in [
+        ("Raw odometry", &odom_at),
+        ("H+O online (dmloc demo)", &est),
+    ] {
+        rows.push(row(name, &evaluate(&gt, series, &opts)?.ape));
+    }
+    let est_path = args.out.join("estimate.tum");
+    write_tum(&est_path, &est)?;
+    write_tum(args.out.join("groundtruth.tum"), &gt)?;
+    let plot = args.out.join("trajectory.png");
+    let gt_at = at_stamps(&gt, &stamps);
+    plot_trajectories(
+        &plot,
+        &[
+            ("ground truth", &gt_at, Rgb::GROUND_TRUTH),
+            ("raw odometry", &odom_at, PALETTE[1]),
+            ("H+O online", &est, PALETTE[0]),
+        ],
+        &format!("dmloc demo: {what}, online estimate over ground truth"),
+    )?;
+    let sorted = |v: &Vec<f64>| {
+        let mut v = v.clone();
+        v.sort_by(f64::total_cmp);
+        v
+    };
+    let (se, si, sg) = (sorted(&e2e), sorted(&inf), sorted(&grid_ms));
+    let summary = Summary {
+        trajectory: what,
+        real_time_factor: args.rtf,
+        frames_seen,
+        poses: est.len(),
+        frames_dropped_by_inference: frames_dropped,
+        inputs_dropped_by_grid: grid_dropped,
+        poses_out_of_order: out_of_order,
+        wall_s,
+        rows,
+        latency: Latency {
+            samples: se.len(),
+            end_to_end_p50_ms: percentile(&se, 0.5),
+            end_to_end_p99_ms: percentile(&se, 0.99),
+            inference_p50_ms: percentile(&si, 0.5),
+            inference_p99_ms: percentile(&si, 0.99),
+            grid_p50_ms: percentile(&sg, 0.5),
+            grid_p99_ms: percentile(&sg, 0.99),
+        },
+        estimate_tum: est_path.display().to_string(),
+        plot: plot.display().to_string(),
+    };
+    std::fs::write(
+        args.out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?,
+    )
+    .context("writing summary.json")?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        print_summary(&summary);
+    }
+    if interrupted {
+        eprintln!("(interrupted: the results cover the frames up to the stop)");
+    }
+    Ok(())
+}
+
+fn print_summary(s: &Summary) {
+    println!(
+        "\n{}: {} frames, {} poses in {:.1} s; dropped: {} frames (inference), {} inputs (grid)",
+        s.trajectory,
+        s.frames_seen,
+        s.poses,
+        s.wall_s,
+        s.frames_dropped_by_inference,
+        s.inputs_dropped_by_grid
+    );
+    println!("position error (m), per frame, not aligned");
+    println!(
+        "{:<28} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "method", "RMSE", "mean", "median", "std", "max"
+    );
+    for r in &s.rows {
+        println!(
+            "{:<28} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2}",
+            r.method, r.rmse_m, r.mean_m, r.median_m, r.std_m, r.max_m
+        );
+    }
+    let l = &s.latency;
+    println!(
+        "latency, frame seen → pose seen (ms): p50 {:.2}, p99 {:.2}; of it inference p50 {:.2}, grid p50 {:.2}",
+        l.end_to_end_p50_ms, l.end_to_end_p99_ms, l.inference_p50_ms, l.grid_p50_ms
+    );
+    println!("trajectory: {}\nplot: {}", s.estimate_tum, s.plot);
+}

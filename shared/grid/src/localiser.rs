@@ -1,0 +1,322 @@
+//! The markov-grid's sequencing rules, independent of any transport: odometry is applied
+//! up to a likelihood plane's stamp before the plane, a plane older than the newest
+//! applied one is dropped and counted, and bad odometry is refused without touching the
+//! belief.
+//!
+//! The online grid process and the offline evaluation both drive a [`Localiser`], so the
+//! only thing that can make their trajectories differ is what the transport delivers.
+
+use std::collections::VecDeque;
+
+use crate::{GridError, MarkovFilter, PlaneView, Pose2, PoseEstimate};
+
+/// Why an input was not used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rejected {
+    /// A plane stamped before the newest applied one.
+    StalePlane,
+    /// An odometry reading stamped at or before the previous one.
+    StaleOdometry,
+    /// An odometry reading with a NaN or infinite pose.
+    NonFiniteOdometry,
+}
+
+/// Counters of inputs that were not used.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Drops {
+    pub stale_planes: u64,
+    pub stale_odometry: u64,
+    pub non_finite_odometry: u64,
+}
+
+impl Drops {
+    pub fn total(&self) -> u64 {
+        self.stale_planes + self.stale_odometry + self.non_finite_odometry
+    }
+}
+
+/// The result of applying one plane.
+#[derive(Debug, Clone)]
+pub struct Applied {
+    pub estimate: PoseEstimate,
+    /// The newest odometry reading applied before the plane, if any: stamp and pose in
+    /// `odom`, for the `map → odom` correction.
+    pub odom: Option<(u64, Pose2)>,
+}
+
+/// A [`MarkovFilter`] fed in stamp order.
+pub struct Localiser {
+    filter: MarkovFilter,
+    /// The reading the next motion starts from.
+    last_applied_odom: Option<(u64, Pose2)>,
+    /// Readings received but not yet applied (stamps increasing).
+    pending: VecDeque<(u64, Pose2)>,
+    newest_odom_ns: Option<u64>,
+    newest_plane_ns: Option<u64>,
+    drops: Drops,
+}
+
+impl Localiser {
+    pub fn new(filter: MarkovFilter) -> Self {
+        Self {
+            filter,
+            last_applied_odom: None,
+            pending: VecDeque::new(),
+            newest_odom_ns: None,
+            newest_plane_ns: None,
+            drops: Drops::default(),
+        }
+    }
+
+    pub fn filter(&self) -> &MarkovFilter {
+        &self.filter
+    }
+
+    pub fn filter_mut(&mut self) -> &mut MarkovFilter {
+        &mut self.filter
+    }
+
+    pub fn drops(&self) -> Drops {
+        self.drops
+    }
+
+    /// Stamp of the newest odometry reading received.
+    pub fn newest_odom_ns(&self) -> Option<u64> {
+        self.newest_odom_ns
+    }
+
+    /// Stamp of the newest plane applied.
+    pub fn newest_plane_ns(&self) -> Option<u64> {
+        self.newest_plane_ns
+    }
+
+    /// Queues one odometry reading (pose of the vehicle in `odom`). Readings must come in
+    /// stamp order; a stale or non-finite one is counted and refused.
+    pub fn push_odometry(&mut self, stamp_ns: u64, pose_in_odom: Pose2) -> Result<(), Rejected> {
+        let finite = pose_in_odom.x_m.is_finite()
+            && pose_in_odom.y_m.is_finite()
+            && pose_in_odom.yaw_rad.is_finite();
+        if !finite {
+            self.drops.non_finite_odometry += 1;
+            return Err(Rejected::NonFiniteOdometry);
+        }
+        if self.newest_odom_ns.is_some_and(|t| stamp_ns <= t) {
+            self.drops.stale_odometry += 1;
+            return Err(Rejected::StaleOdometry);
+        }
+        self.newest_odom_ns = Some(stamp_ns);
+        self.pending.push_back((stamp_ns, pose_in_odom));
+        Ok(())
+    }
+
+    /// Whether every odometry reading up to `stamp_ns` has arrived (one at or after it
+    /// has), so a plane at that stamp can be applied without missing motion.
+    pub fn odometry_covers(&self, stamp_ns: u64) -> bool {
+        self.newest_odom_ns.is_some_and(|t| t >= stamp_ns)
+    }
+
+    /// Whether a plane at `stamp_ns` would be dropped as stale.
+    pub fn is_stale(&self, stamp_ns: u64) -> bool {
+        self.newest_plane_ns.is_some_and(|t| stamp_ns < t)
+    }
+
+    /// Applies the queued odometry up to `stamp_ns`, then the plane, and extracts the pose.
+    /// `Ok(Err(StalePlane))` (counted) when the plane is older than the newest applied.
+    pub fn apply_plane(
+        &mut self,
+        stamp_ns: u64,
+        plane: &PlaneView<'_>,
+    ) -> Result<Result<Applied, Rejected>, GridError> {
+        if self.is_stale(stamp_ns) {
+            self.drops.stale_planes += 1;
+            return Ok(Err(Rejected::StalePlane));
+        }
+        self.advance_odometry(stamp_ns)?;
+        self.filter.correct(plane)?;
+        let estimate = self.filter.extract()?;
+        self.newest_plane_ns = Some(stamp_ns);
+        Ok(Ok(Applied {
+            estimate,
+            odom: self.last_applied_odom,
+        }))
+    }
+
+    /// Moves the belief with every queued reading stamped at or before `stamp_ns`.
+    pub fn advance_odometry(&mut self, stamp_ns: u64) -> Result<(), GridError> {
+        while let Some(&(t, pose)) = self.pending.front() {
+            if t > stamp_ns {
+                break;
+            }
+            self.pending.pop_front();
+            if let Some((_, from)) = self.last_applied_odom {
+                self.filter.predict_between(&from, &pose)?;
+            }
+            self.last_applied_odom = Some((t, pose));
+        }
+        Ok(())
+    }
+
+    /// Resets the belief to a Gaussian; queued odometry stays (it is motion after now).
+    pub fn set_pose(
+        &mut self,
+        pose_in_map: Pose2,
+        covariance: [[f64; 3]; 3],
+    ) -> Result<(), GridError> {
+        self.filter.init_gaussian(pose_in_map, covariance)
+    }
+
+    /// Global re-localisation: a uniform belief.
+    pub fn relocalise(&mut self) -> Result<(), GridError> {
+        self.filter.init_uniform()
+    }
+
+    /// The current estimate, with odometry applied up to the newest reading.
+    pub fn estimate(&mut self) -> Result<PoseEstimate, GridError> {
+        self.filter.extract()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{CpuBackend, ExtractParams, FilterParams, GridGeometry, KernelLimits, MotionNoise};
+
+    fn filter() -> MarkovFilter {
+        let geometry = GridGeometry {
+            origin_x_m: 0.0,
+            origin_y_m: 0.0,
+            cell_m: 0.5,
+            nx: 40,
+            ny: 32,
+            ntheta: 12,
+        };
+        let params = FilterParams {
+            geometry,
+            noise: MotionNoise {
+                alpha1: 0.05,
+                alpha2: 0.002,
+                alpha3: 0.05,
+                alpha4: 0.005,
+            },
+            kernel: KernelLimits {
+                theta: 5,
+                y: 9,
+                x: 9,
+            },
+            sensor_floor: 0.2,
+            extract: ExtractParams::default(),
+        };
+        MarkovFilter::new(params, Box::new(CpuBackend::new(geometry).unwrap())).unwrap()
+    }
+
+    fn plane(seed: u64) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        (0..20 * 16)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                (s >> 40) as f32 / (1u64 << 24) as f32
+            })
+            .collect()
+    }
+
+    fn view(data: &[f32]) -> PlaneView<'_> {
+        PlaneView {
+            width: 20,
+            height: 16,
+            origin_x_m: 0.0,
+            origin_y_m: 0.0,
+            cell_m: 1.0,
+            data,
+        }
+    }
+
+    /// The localiser equals the plain loop it replaces: odometry pairs up to each stamp,
+    /// then the plane.
+    #[test]
+    fn matches_the_plain_loop_on_random_inputs() {
+        let odom: Vec<(u64, Pose2)> = (0..60)
+            .map(|i| {
+                let t = i as f64 * 0.02;
+                (
+                    i * 20_000_000,
+                    Pose2::new(5.0 + 2.0 * t, 6.0 + t * t, 0.3 * t),
+                )
+            })
+            .collect();
+        let planes: Vec<(u64, Vec<f32>)> =
+            (0..12).map(|k| (k * 100_000_000, plane(k + 1))).collect();
+
+        let mut reference = filter();
+        reference
+            .init_gaussian(
+                Pose2::new(5.0, 6.0, 0.0),
+                [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.03]],
+            )
+            .unwrap();
+        let mut j = 0;
+        let mut want = Vec::new();
+        for (s, p) in &planes {
+            while j + 1 < odom.len() && odom[j + 1].0 <= *s {
+                reference
+                    .predict_between(&odom[j].1, &odom[j + 1].1)
+                    .unwrap();
+                j += 1;
+            }
+            reference.correct(&view(p)).unwrap();
+            want.push(reference.extract().unwrap());
+        }
+
+        let mut loc = Localiser::new(filter());
+        loc.set_pose(
+            Pose2::new(5.0, 6.0, 0.0),
+            [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.03]],
+        )
+        .unwrap();
+        let mut next = 0;
+        for (s, p) in &planes {
+            while next < odom.len() && odom[next].0 <= *s {
+                loc.push_odometry(odom[next].0, odom[next].1).unwrap();
+                next += 1;
+            }
+            assert!(loc.odometry_covers(*s));
+            let got = loc.apply_plane(*s, &view(p)).unwrap().unwrap();
+            let w = &want[planes.iter().position(|q| q.0 == *s).unwrap()];
+            assert_eq!(got.estimate.pose_in_map, w.pose_in_map);
+            assert_eq!(got.estimate.status, w.status);
+        }
+        assert_eq!(loc.drops(), Drops::default());
+    }
+
+    #[test]
+    fn stale_and_bad_inputs_are_counted_and_leave_the_belief_alone() {
+        let mut loc = Localiser::new(filter());
+        loc.push_odometry(100, Pose2::new(1.0, 1.0, 0.0)).unwrap();
+        assert_eq!(
+            loc.push_odometry(100, Pose2::new(1.0, 1.0, 0.0)),
+            Err(Rejected::StaleOdometry)
+        );
+        assert_eq!(
+            loc.push_odometry(200, Pose2::new(f64::NAN, 1.0, 0.0)),
+            Err(Rejected::NonFiniteOdometry)
+        );
+        assert!(!loc.odometry_covers(150));
+        let p = plane(3);
+        loc.apply_plane(500, &view(&p)).unwrap().unwrap();
+        let before = loc.filter_mut().belief().unwrap();
+        assert_eq!(
+            loc.apply_plane(400, &view(&p)).unwrap().unwrap_err(),
+            Rejected::StalePlane
+        );
+        assert_eq!(loc.filter_mut().belief().unwrap(), before);
+        // A plane at the same stamp as the newest is not stale (two cameras, one instant).
+        assert!(!loc.is_stale(500));
+        let d = loc.drops();
+        assert_eq!(
+            (d.stale_planes, d.stale_odometry, d.non_finite_odometry),
+            (1, 1, 1)
+        );
+        assert_eq!(d.total(), 3);
+    }
+}

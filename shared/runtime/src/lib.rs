@@ -1,0 +1,222 @@
+//! The start-up every dmloc process shares, so the four binaries behave alike: logging to
+//! stderr filtered by `DMLOC_LOG`, the config (a file or the embedded default), an
+//! iceoryx2 node created after dead nodes' resources are reclaimed, and a refusal to run
+//! a second publisher on a topic that already has one.
+
+use std::path::Path;
+
+use dmloc_config::{Config, ConfigError};
+use dmloc_msgs::iceoryx2::node::Node;
+use dmloc_msgs::iceoryx2::prelude::ipc;
+use dmloc_msgs::{MsgError, PREFIX_ENV, Topics, cleanup_dead_nodes, create_node, default_config};
+use tracing::info;
+
+/// Environment variable with the log filter (`tracing_subscriber::EnvFilter` syntax).
+pub const LOG_ENV: &str = "DMLOC_LOG";
+
+/// Why a process could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Msg(#[from] MsgError),
+    #[error(
+        "another {process} is already publishing on {service}: stop it, or give this instance its own prefix ({PREFIX_ENV} or topics.prefix)"
+    )]
+    SecondInstance { process: String, service: String },
+}
+
+/// Logs to stderr at `info` unless `DMLOC_LOG` says otherwise. Call once, first.
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_env(LOG_ENV)
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    // A second call (tests) keeps the first subscriber.
+    // Colour only on a terminal: the supervisor reads its children's logs through a pipe.
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_ansi(ansi)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+/// The exit code for a process's outcome; a failure is logged once and printed as the
+/// last line on stderr, where a supervisor or a user sees it.
+pub fn exit_code<E: std::fmt::Display>(outcome: Result<(), E>) -> std::process::ExitCode {
+    match outcome {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e}");
+            eprintln!("error: {e}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+/// The config at `path`, or the embedded default.
+pub fn load_config(path: Option<&Path>) -> Result<Config, ConfigError> {
+    match path {
+        Some(p) => Config::load(p),
+        None => Config::embedded_default(),
+    }
+}
+
+/// The topics under the config's effective prefix and a node named `name`, after the
+/// resources of dead nodes (a SIGKILLed predecessor) are removed so that their port
+/// slots are free.
+pub fn start_node(name: &str, cfg: &Config) -> Result<(Node<ipc::Service>, Topics), StartError> {
+    let topics = Topics::new(cfg.effective_prefix())?;
+    let cleaned = cleanup_dead_nodes(&default_config())?;
+    if cleaned.cleaned > 0 {
+        info!(
+            cleaned = cleaned.cleaned,
+            "removed the shared-memory resources of dead nodes"
+        );
+    }
+    let node = create_node(name)?;
+    Ok((node, topics))
+}
+
+/// Fails when `publishers` (the count on `service` before this process adds its own) is
+/// not zero: two instances on one prefix would interleave their streams.
+pub fn refuse_second_instance(
+    process: &str,
+    service: &impl std::fmt::Display,
+    publishers: usize,
+) -> Result<(), StartError> {
+    if publishers > 0 {
+        return Err(StartError::SecondInstance {
+            process: process.to_owned(),
+            service: service.to_string(),
+        });
+    }
+    Ok(())
+}
+
+/// What a service loop does after [`wait`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    /// Something arrived, or the timeout passed: look at the subscribers.
+    Work,
+    /// SIGTERM or SIGINT: stop.
+    Stop,
+}
+
+/// Sleeps until one of `listeners` (attached to `waitset` by the caller) is notified or
+/// `timeout` passes, then drains every listener so the next wait blocks again.
+pub fn wait(
+    waitset: &dmloc_msgs::iceoryx2::waitset::WaitSet<ipc::Service>,
+    listeners: &[&dmloc_msgs::iceoryx2::port::listener::Listener<ipc::Service>],
+    timeout: std::time::Duration,
+) -> Result<Wake, WaitError> {
+    use dmloc_msgs::iceoryx2::prelude::CallbackProgression;
+    use dmloc_msgs::iceoryx2::waitset::WaitSetRunResult;
+    let result = waitset
+        .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
+        .map_err(|e| WaitError(format!("{e:?}")))?;
+    for l in listeners {
+        l.try_wait(|_| {})
+            .map_err(|e| WaitError(format!("draining a listener: {e:?}")))?;
+    }
+    Ok(match result {
+        WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Wake::Stop,
+        _ => Wake::Work,
+    })
+}
+
+/// The wait itself failed (not a signal).
+#[derive(Debug, thiserror::Error)]
+#[error("waiting for events: {0}")]
+pub struct WaitError(String);
+
+/// The last published pose, handed to a restarted markov-grid (`--warm-start`): its
+/// belief starts as a Gaussian there and its pose sequence goes on from `seq`.
+///
+/// iceoryx2 keeps a topic's history in the publisher, so the history dies with the grid;
+/// the supervisor, which subscribes to the pose stream anyway, keeps the last one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WarmStart {
+    /// `seq` of the last published pose.
+    pub seq: u64,
+    /// Its stamp, ns.
+    pub stamp_ns: u64,
+    /// `[x_m, y_m, yaw_rad]` in the map.
+    pub pose_in_map: [f64; 3],
+    /// Row-major covariance over (x, y, yaw).
+    pub covariance: [f64; 9],
+}
+
+impl WarmStart {
+    /// From a pose sample.
+    pub fn from_pose(p: &dmloc_msgs::PoseEstimate) -> Self {
+        Self {
+            seq: p.header.seq,
+            stamp_ns: p.header.stamp_ns,
+            pose_in_map: [p.pose_in_map.x_m, p.pose_in_map.y_m, p.pose_in_map.yaw_rad],
+            covariance: p.covariance,
+        }
+    }
+
+    /// The command-line form: 14 comma-separated numbers (seq, stamp, pose, covariance);
+    /// floats in Rust's shortest round-trip form, so nothing is lost.
+    pub fn to_arg(&self) -> String {
+        let mut parts = vec![self.seq.to_string(), self.stamp_ns.to_string()];
+        parts.extend(self.pose_in_map.iter().map(|v| format!("{v:?}")));
+        parts.extend(self.covariance.iter().map(|v| format!("{v:?}")));
+        parts.join(",")
+    }
+
+    /// Parses [`WarmStart::to_arg`]'s form; the error says which element is wrong.
+    pub fn parse(arg: &str) -> Result<Self, String> {
+        let parts: Vec<&str> = arg.split(',').map(str::trim).collect();
+        if parts.len() != 14 {
+            return Err(format!(
+                "expected 14 comma-separated numbers (seq, stamp_ns, x, y, yaw, 9 covariance), got {}",
+                parts.len()
+            ));
+        }
+        let int = |i: usize, name: &str| {
+            parts[i]
+                .parse::<u64>()
+                .map_err(|e| format!("{name} = {:?}: {e}", parts[i]))
+        };
+        let mut floats = [0.0f64; 12];
+        for (k, v) in floats.iter_mut().enumerate() {
+            let s = parts[k + 2];
+            *v = s
+                .parse::<f64>()
+                .map_err(|e| format!("element {} = {s:?}: {e}", k + 2))?;
+            if !v.is_finite() {
+                return Err(format!("element {} = {s:?} is not finite", k + 2));
+            }
+        }
+        let mut covariance = [0.0; 9];
+        covariance.copy_from_slice(&floats[3..]);
+        Ok(Self {
+            seq: int(0, "seq")?,
+            stamp_ns: int(1, "stamp_ns")?,
+            pose_in_map: [floats[0], floats[1], floats[2]],
+            covariance,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn warm_start_round_trips_exactly_and_names_bad_elements() {
+        let w = WarmStart {
+            seq: 41,
+            stamp_ns: 1_234_567_890_123,
+            pose_in_map: [12.345678901234567, -0.1, std::f64::consts::PI],
+            covariance: [0.1, 1e-9, 0.0, 1e-9, 0.2, 0.0, 0.0, 0.0, 0.03],
+        };
+        assert_eq!(WarmStart::parse(&w.to_arg()), Ok(w));
+        assert!(WarmStart::parse("1,2,3").unwrap_err().contains("14"));
+        let bad = w.to_arg().replacen("-0.1", "NaN", 1);
+        assert!(WarmStart::parse(&bad).unwrap_err().contains("element 3"));
+    }
+}

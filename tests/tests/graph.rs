@@ -1,0 +1,424 @@
+//! The process graph end to end: `dmloc run` and `dmloc demo` spawn the real services,
+//! which talk through iceoryx2 shared memory; each test has its own topic prefix.
+//!
+//! Fixture (built once per test binary): a tiny simulated dataset and a tiny heatmap
+//! model trained on it by `dmloc train`.
+
+use dmloc_msgs::{Health, PoseEstimate, ServiceState, Topics, create_node, open_health, open_pose};
+use dmloc_tests::{bin, dmloc, simulate_tiny, train_tiny, unique_prefix, workspace_root};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+struct Fixture {
+    _dir: tempfile::TempDir,
+    root: PathBuf,
+    model: PathBuf,
+}
+
+fn fixture() -> &'static Fixture {
+    static F: OnceLock<Fixture> = OnceLock::new();
+    F.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().to_path_buf();
+        let data = root.join("data");
+        simulate_tiny(&data, 30);
+        let model = root.join("heatmap.safetensors");
+        train_tiny(&data.join("traj1"), &model, "heatmap");
+        Fixture {
+            _dir: dir,
+            root,
+            model,
+        }
+    })
+}
+
+/// A config for this fixture: `source` is a TOML `[source]` body.
+fn write_config(dir: &Path, name: &str, source: &str, extra: &str) -> PathBuf {
+    let f = fixture();
+    let text = format!(
+        "[model]\npath = {:?}\n\n[grid]\nbackend = \"cpu\"\n{extra}\n\n[source]\n{source}\n\n\
+         [supervisor]\nready_timeout_s = 120.0\ngrace_s = 5.0\n",
+        f.model.display().to_string()
+    );
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// `dmloc run` in the background, its log in a file.
+struct Run {
+    child: Child,
+    log: PathBuf,
+}
+
+impl Run {
+    fn start(config: &Path, prefix: &str, log: PathBuf) -> Self {
+        let child = Command::new(bin("dmloc"))
+            .current_dir(workspace_root())
+            .args(["run", "--config", config.to_str().unwrap()])
+            .env("DMLOC_PREFIX", prefix)
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).unwrap())
+            .spawn()
+            .unwrap();
+        Self { child, log }
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    fn signal(&self, sig: i32) {
+        // SAFETY: the PID of a child this test spawned and has not reaped.
+        unsafe {
+            libc::kill(self.child.id() as libc::pid_t, sig);
+        }
+    }
+
+    /// SIGTERM, then the exit status (the test fails if it takes longer than a minute).
+    fn stop(mut self) -> std::process::ExitStatus {
+        self.signal(libc::SIGTERM);
+        let until = Instant::now() + Duration::from_secs(60);
+        loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                return s;
+            }
+            if Instant::now() > until {
+                let _ = self.child.kill();
+                panic!("dmloc run ignored SIGTERM:\n{}", self.log());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Run {
+    fn drop(&mut self) {
+        if self.child.try_wait().ok().flatten().is_none() {
+            self.signal(libc::SIGTERM);
+            std::thread::sleep(Duration::from_secs(2));
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// In-process subscribers to `pose` and `health`.
+struct Watch {
+    _node: dmloc_msgs::iceoryx2::node::Node<dmloc_msgs::iceoryx2::prelude::ipc::Service>,
+    pose: dmloc_msgs::iceoryx2::port::subscriber::Subscriber<
+        dmloc_msgs::iceoryx2::prelude::ipc::Service,
+        PoseEstimate,
+        (),
+    >,
+    health: dmloc_msgs::iceoryx2::port::subscriber::Subscriber<
+        dmloc_msgs::iceoryx2::prelude::ipc::Service,
+        Health,
+        (),
+    >,
+    poses: Vec<PoseEstimate>,
+    last_health: Option<Health>,
+}
+
+impl Watch {
+    fn new(prefix: &str) -> Self {
+        let topics = Topics::new(prefix).unwrap();
+        let node = create_node(&format!("watch_{}", std::process::id())).unwrap();
+        let pose = open_pose(&node, &topics).unwrap().subscriber().unwrap();
+        let health = open_health(&node, &topics).unwrap().subscriber().unwrap();
+        Self {
+            _node: node,
+            pose,
+            health,
+            poses: Vec::new(),
+            last_health: None,
+        }
+    }
+
+    fn poll(&mut self) {
+        while let Some(s) = self.pose.receive().unwrap() {
+            self.poses.push(*s.payload());
+        }
+        while let Some(s) = self.health.receive().unwrap() {
+            self.last_health = Some(*s.payload());
+        }
+    }
+
+    /// Polls until `done` holds; panics with `what` and the log after `timeout_s`.
+    fn until(
+        &mut self,
+        timeout_s: u64,
+        what: &str,
+        run: &Run,
+        mut done: impl FnMut(&Self) -> bool,
+    ) {
+        let until = Instant::now() + Duration::from_secs(timeout_s);
+        loop {
+            self.poll();
+            if done(self) {
+                return;
+            }
+            assert!(Instant::now() < until, "{what}: timed out\n{}", run.log());
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// (pid, state, restarts) of one service from the newest health report.
+    fn service(&self, name: &str) -> Option<(u32, ServiceState, u32)> {
+        let h = self.last_health.as_ref()?;
+        h.services().iter().find(|s| s.name() == name).map(|s| {
+            (
+                s.pid,
+                s.state().unwrap_or(ServiceState::Unknown),
+                s.restarts,
+            )
+        })
+    }
+}
+
+fn alive(pid: u32) -> bool {
+    // SAFETY: signal 0 only checks that the process exists.
+    pid != 0 && unsafe { libc::kill(pid as libc::pid_t, 0) } == 0
+}
+
+fn sim_source(rtf: f64) -> String {
+    format!("kind = \"sim\"\ntrajectory = 2\nreal_time_factor = {rtf}\n")
+}
+
+#[test]
+fn poses_arrive_in_order_and_sigterm_leaves_nothing_behind() {
+    let f = fixture();
+    let prefix = unique_prefix("graph_up");
+    let cfg = write_config(&f.root, "up.toml", &sim_source(1.0), "");
+    for round in 0..2 {
+        // The second round proves the first left no stale resources on the prefix.
+        let mut watch = Watch::new(&prefix);
+        let run = Run::start(&cfg, &prefix, f.root.join(format!("up{round}.log")));
+        watch.until(120, "ready", &run, |w| w.poses.len() >= 20);
+        let seqs: Vec<u64> = watch.poses.iter().map(|p| p.header.seq).collect();
+        assert!(seqs.windows(2).all(|w| w[1] > w[0]), "{seqs:?}");
+        let sources: Vec<u64> = watch.poses.iter().map(|p| p.header.source_seq).collect();
+        assert!(sources.windows(2).all(|w| w[1] > w[0]), "{sources:?}");
+        assert!(
+            run.log().contains("ready: the pose stream is live"),
+            "{}",
+            run.log()
+        );
+        let pids: Vec<u32> = ["grid", "inference", "ingest"]
+            .iter()
+            .map(|n| watch.service(n).unwrap().0)
+            .collect();
+        assert!(pids.iter().all(|&p| alive(p)), "{pids:?}");
+        let status = run.stop();
+        assert!(status.success(), "round {round}: {status}");
+        for p in pids {
+            assert!(!alive(p), "child {p} outlived dmloc run");
+        }
+    }
+}
+
+#[test]
+fn each_killed_service_is_restarted_and_the_grid_resumes_from_its_last_pose() {
+    let f = fixture();
+    let prefix = unique_prefix("graph_restart");
+    let cfg = write_config(
+        &f.root,
+        "restart.toml",
+        &sim_source(1.0),
+        "initial_pose = [70.95, 9.55, 3.14159]",
+    );
+    let mut watch = Watch::new(&prefix);
+    let run = Run::start(&cfg, &prefix, f.root.join("restart.log"));
+    watch.until(120, "ready", &run, |w| w.poses.len() >= 5);
+    for name in ["inference", "ingest"] {
+        let (pid, _, restarts) = watch.service(name).unwrap();
+        // SAFETY: a PID the supervisor reported for its own child, alive right now.
+        unsafe {
+            libc::kill(pid as libc::pid_t, libc::SIGKILL);
+        }
+        watch.until(60, &format!("{name} restarted"), &run, |w| {
+            w.service(name).is_some_and(|(p, s, r)| {
+                p != pid && s == ServiceState::Running && r == restarts + 1
+            })
+        });
+        let n = watch.poses.len();
+        watch.until(60, &format!("poses after {name} restart"), &run, |w| {
+            w.poses.len() >= n + 5
+        });
+    }
+
+    // Move the belief far from the configured start, then kill the grid: a warm restart
+    // resumes there, a cold one would go back to grid.initial_pose.
+    let (ok, out, err) = dmloc_with_prefix(&["set-pose", "30.0", "50.0", "0.0"], &prefix);
+    assert!(ok && out.contains("\"ok\":true"), "{out}{err}");
+    let n = watch.poses.len();
+    watch.until(60, "poses after set-pose", &run, |w| w.poses.len() >= n + 3);
+    let before = *watch.poses.last().unwrap();
+    assert!(
+        (before.pose_in_map.x_m - 30.0).hypot(before.pose_in_map.y_m - 50.0) < 5.0,
+        "{before:?}"
+    );
+    let (pid, _, restarts) = watch.service("grid").unwrap();
+    // SAFETY: as above.
+    unsafe {
+        libc::kill(pid as libc::pid_t, libc::SIGKILL);
+    }
+    watch.until(60, "grid restarted", &run, |w| {
+        w.service("grid")
+            .is_some_and(|(p, s, r)| p != pid && s == ServiceState::Running && r == restarts + 1)
+    });
+    let n = watch.poses.len();
+    watch.until(60, "poses after the grid restart", &run, |w| {
+        w.poses.len() > n
+    });
+    let after = watch.poses[n];
+    assert!(
+        after.header.seq > before.header.seq,
+        "{after:?} vs {before:?}"
+    );
+    let moved = (after.pose_in_map.x_m - before.pose_in_map.x_m)
+        .hypot(after.pose_in_map.y_m - before.pose_in_map.y_m);
+    eprintln!("grid restarted {moved:.2} m from its last pose");
+    assert!(
+        moved < 5.0,
+        "restarted {moved:.1} m away: {after:?} vs {before:?}"
+    );
+
+    // Global re-localisation: the grid forgets the pose.
+    let (ok, out, err) = dmloc_with_prefix(&["relocalise"], &prefix);
+    assert!(ok && out.contains("\"status\":\"unknown\""), "{out}{err}");
+    assert!(run.stop().success());
+}
+
+fn dmloc_with_prefix(args: &[&str], prefix: &str) -> (bool, String, String) {
+    let out = Command::new(bin("dmloc"))
+        .current_dir(workspace_root())
+        .args(args)
+        .env("DMLOC_PREFIX", prefix)
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn bad_config_missing_model_and_mismatched_card_stop_run_before_anything_starts() {
+    let f = fixture();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let prefix = unique_prefix("graph_bad");
+    let run_once = |cfg: &Path| {
+        let (ok, _, err) = dmloc_with_prefix(&["run", "--config", cfg.to_str().unwrap()], &prefix);
+        assert!(!ok, "{err}");
+        assert!(!err.contains("started"), "a service started:\n{err}");
+        err
+    };
+    let bad = d.join("bad.toml");
+    std::fs::write(&bad, "[grid]\nbackend = \"cpu\"\nspeed = 3\n").unwrap();
+    let err = run_once(&bad);
+    assert!(err.contains("bad.toml") && err.contains("speed"), "{err}");
+
+    let missing = d.join("missing.toml");
+    std::fs::write(&missing, "[model]\npath = \"no/such/model.safetensors\"\n").unwrap();
+    let err = run_once(&missing);
+    assert!(err.contains("no/such/model"), "{err}");
+
+    for ext in ["safetensors", "card.json"] {
+        std::fs::copy(
+            f.root.join(format!("heatmap.{ext}")),
+            d.join(format!("other.{ext}")),
+        )
+        .unwrap();
+    }
+    let card = d.join("other.card.json");
+    let text = std::fs::read_to_string(&card)
+        .unwrap()
+        .replace("80.0", "120.0");
+    std::fs::write(&card, text).unwrap();
+    let mismatched = d.join("mismatched.toml");
+    std::fs::write(
+        &mismatched,
+        format!(
+            "[model]\npath = {:?}\n",
+            d.join("other.safetensors").display().to_string()
+        ),
+    )
+    .unwrap();
+    let err = run_once(&mismatched);
+    assert!(
+        err.contains("other.card.json") && err.contains("extent"),
+        "{err}"
+    );
+}
+
+/// The online graph, run lossless, gives the offline `dmloc evaluate` H+O trajectory.
+#[test]
+fn online_graph_equals_offline_evaluation() {
+    let f = fixture();
+    let data = f.root.join("data");
+    let source = format!(
+        "kind = \"replay\"\ndataset = {:?}\nreal_time_factor = 0.0\n",
+        data.join("traj2").display().to_string()
+    );
+    let cfg = write_config(&f.root, "consistency.toml", &source, "");
+    let online = f.root.join("online");
+    let (ok, out, err) = dmloc_with_prefix(
+        &[
+            "demo",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            online.to_str().unwrap(),
+            "--json",
+        ],
+        &unique_prefix("graph_consistency"),
+    );
+    assert!(ok, "{err}");
+    let summary: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(summary["poses"], 30, "{summary}");
+    assert_eq!(summary["frames_dropped_by_inference"], 0, "{summary}");
+    assert_eq!(summary["inputs_dropped_by_grid"], 0, "{summary}");
+    assert_eq!(summary["poses_out_of_order"], 0, "{summary}");
+
+    let offline = f.root.join("offline");
+    let (ok, _, err) = dmloc(&[
+        "evaluate",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--traj",
+        "2",
+        "--heatmap",
+        f.model.to_str().unwrap(),
+        "--out",
+        offline.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let a = dmloc_eval::read_tum(online.join("estimate.tum")).unwrap();
+    let b = dmloc_eval::read_tum(offline.join("traj2_ho.tum")).unwrap();
+    assert_eq!(a.len(), b.len());
+    let mut worst = 0.0f64;
+    for (p, q) in a.iter().zip(&b) {
+        assert_eq!(p.stamp_ns(), q.stamp_ns());
+        let (px, py, pt) = p.to_planar();
+        let (qx, qy, qt) = q.to_planar();
+        worst = worst
+            .max((px - qx).abs())
+            .max((py - qy).abs())
+            .max(dmloc_grid_angle(pt - qt).abs());
+    }
+    // Same inputs, same order, same code: only float summation order in the network's
+    // batched vs single-image forward pass may differ.
+    eprintln!("online vs offline: worst difference {worst:e}");
+    assert!(worst <= 1e-3, "online and offline differ by {worst}");
+}
+
+fn dmloc_grid_angle(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI
+}

@@ -292,6 +292,49 @@ fn each_killed_service_is_restarted_and_the_grid_resumes_from_its_last_pose() {
     assert!(run.stop().success());
 }
 
+/// Watching progress, not only PIDs: a service that is alive but stops publishing while
+/// its input keeps coming is killed and restarted.
+#[test]
+fn a_stalled_service_is_restarted() {
+    let f = fixture();
+    let prefix = unique_prefix("graph_stall");
+    let cfg = write_config(
+        &f.root,
+        "stall.toml",
+        &sim_source(1.0),
+        "\n[supervisor.inference]\nprogress_deadline_s = 2.0",
+    );
+    let mut watch = Watch::new(&prefix);
+    let run = Run::start(&cfg, &prefix, f.root.join("stall.log"));
+    watch.until(120, "ready", &run, |w| w.poses.len() >= 3);
+    let (pid, _, _) = watch.service("inference").unwrap();
+    // SAFETY: the PID the supervisor reported for its own child.
+    unsafe {
+        libc::kill(pid as libc::pid_t, libc::SIGSTOP);
+    }
+    watch.until(60, "stalled inference restarted", &run, |w| {
+        w.service("inference")
+            .is_some_and(|(p, s, r)| p != pid && s == ServiceState::Running && r == 1)
+    });
+    let h = watch.last_health.unwrap();
+    let entry = h
+        .services()
+        .iter()
+        .find(|s| s.name() == "inference")
+        .unwrap();
+    assert!(
+        entry.last_error().contains("progress_deadline_s"),
+        "{}",
+        entry.last_error()
+    );
+    let n = watch.poses.len();
+    watch.until(60, "poses after the restart", &run, |w| {
+        w.poses.len() >= n + 3
+    });
+    assert!(!alive(pid));
+    assert!(run.stop().success());
+}
+
 fn dmloc_with_prefix(args: &[&str], prefix: &str) -> (bool, String, String) {
     let out = Command::new(bin("dmloc"))
         .current_dir(workspace_root())

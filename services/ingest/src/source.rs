@@ -66,7 +66,9 @@ impl Source {
                 spec.camera.height_px = height;
                 spec.frame_rate_hz = s.frame_rate_hz;
                 spec.odometry_rate_hz = s.odometry_rate_hz;
-                spec.odometry.seed = s.seed;
+                if let Some(seed) = s.seed {
+                    spec.odometry.seed = seed;
+                }
                 spec.validate().context("source")?;
                 let layout = Layout::generate(&spec.world);
                 let scene = Scene::new(&layout, &spec.day);

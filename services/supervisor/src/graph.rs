@@ -112,6 +112,32 @@ impl Service {
     }
 }
 
+/// The delay before the next restart, or `None` when the policy's budget is spent:
+/// `max_restarts` within `window_s` (restart times in `recent`, pruned here), the delay
+/// doubling from `delay_ms` per recent restart up to `max_delay_ms`.
+fn restart_delay(
+    policy: &ServicePolicy,
+    recent: &mut VecDeque<Instant>,
+    now: Instant,
+) -> Option<Duration> {
+    let window = Duration::from_secs_f64(policy.window_s);
+    while recent
+        .front()
+        .is_some_and(|t| now.duration_since(*t) > window)
+    {
+        recent.pop_front();
+    }
+    if recent.len() as u32 >= policy.max_restarts {
+        return None;
+    }
+    let n = recent.len() as u32;
+    let ms = policy
+        .delay_ms
+        .saturating_mul(1u64 << n.min(20))
+        .min(policy.max_delay_ms);
+    Some(Duration::from_millis(ms))
+}
+
 /// What one [`Graph::tick`] saw.
 #[derive(Debug, Default)]
 pub struct Tick {
@@ -524,15 +550,7 @@ impl Graph {
                 }
                 return Ok(true);
             }
-            let window = Duration::from_secs_f64(s.policy.window_s);
-            while s
-                .recent
-                .front()
-                .is_some_and(|t| now.duration_since(*t) > window)
-            {
-                s.recent.pop_front();
-            }
-            if s.recent.len() as u32 >= s.policy.max_restarts {
+            let Some(delay) = restart_delay(&s.policy, &mut s.recent, now) else {
                 s.state = ServiceState::Failed;
                 let why = format!(
                     "{} restarted {} times within {} s (supervisor.{}.max_restarts): giving up; last error: {}",
@@ -545,17 +563,14 @@ impl Graph {
                 error!("{why}");
                 tick.failed = Some(why);
                 return Ok(true);
-            }
-            // Doubling delay, capped.
-            let n = s.recent.len() as u32;
-            let delay_ms = s
-                .policy
-                .delay_ms
-                .saturating_mul(1u64 << n.min(20))
-                .min(s.policy.max_delay_ms);
+            };
             s.state = ServiceState::Restarting;
-            s.restart_at = Some(now + Duration::from_millis(delay_ms));
-            info!(service = s.role.name(), delay_ms, "restarting");
+            s.restart_at = Some(now + delay);
+            info!(
+                service = s.role.name(),
+                delay_ms = delay.as_millis() as u64,
+                "restarting"
+            );
             return Ok(true);
         }
         if s.state == ServiceState::Restarting && s.restart_at.is_some_and(|t| now >= t) {
@@ -668,5 +683,47 @@ impl Drop for Graph {
         if self.services.iter().any(|s| s.child.is_some()) {
             self.shutdown();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn policy() -> ServicePolicy {
+        ServicePolicy {
+            restart: RestartPolicy::OnFailure,
+            max_restarts: 3,
+            window_s: 10.0,
+            delay_ms: 200,
+            max_delay_ms: 500,
+            progress_deadline_s: 5.0,
+        }
+    }
+
+    #[test]
+    fn delay_doubles_up_to_the_cap_and_the_budget_is_per_window() {
+        let p = policy();
+        let t0 = Instant::now();
+        let mut recent = VecDeque::new();
+        let mut delays = Vec::new();
+        for k in 0..3 {
+            let now = t0 + Duration::from_secs(k);
+            delays.push(restart_delay(&p, &mut recent, now).unwrap().as_millis());
+            recent.push_back(now);
+        }
+        assert_eq!(delays, [200, 400, 500]);
+        // Budget spent inside the window...
+        assert_eq!(
+            restart_delay(&p, &mut recent, t0 + Duration::from_secs(3)),
+            None
+        );
+        // ...and back once the first restarts leave it.
+        let later = t0 + Duration::from_secs(12);
+        assert_eq!(
+            restart_delay(&p, &mut recent, later),
+            Some(Duration::from_millis(200 * 2))
+        );
+        assert_eq!(recent.len(), 1);
     }
 }

@@ -235,8 +235,9 @@ pub struct Source {
     pub frame_size: [u32; 2],
     pub frame_rate_hz: f64,
     pub odometry_rate_hz: f64,
-    /// Seed of the simulated odometry noise (sim only).
-    pub seed: u64,
+    /// Seed of the simulated odometry noise (sim only); absent = the trajectory's own,
+    /// so a live run reproduces `dmloc simulate`'s dataset.
+    pub seed: Option<u64>,
     /// Stop after this many frames (0 = the whole trajectory).
     pub max_frames: usize,
     /// At `real_time_factor = 0`, after each frame wait until a `likelihood` plane derived
@@ -259,7 +260,7 @@ impl Default for Source {
             frame_size: [128, 96],
             frame_rate_hz: 10.0,
             odometry_rate_hz: 50.0,
-            seed: 1,
+            seed: None,
             max_frames: 0,
             wait_for_likelihood: false,
             wait_for_pose: false,

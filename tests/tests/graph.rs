@@ -55,10 +55,15 @@ struct Run {
 
 impl Run {
     fn start(config: &Path, prefix: &str, log: PathBuf) -> Self {
+        Self::start_with_env(config, prefix, log, &[])
+    }
+
+    fn start_with_env(config: &Path, prefix: &str, log: PathBuf, env: &[(&str, &str)]) -> Self {
         let child = Command::new(bin("dmloc"))
             .current_dir(workspace_root())
             .args(["run", "--config", config.to_str().unwrap()])
             .env("DMLOC_PREFIX", prefix)
+            .envs(env.iter().copied())
             .stdout(Stdio::null())
             .stderr(std::fs::File::create(&log).unwrap())
             .spawn()
@@ -195,8 +200,59 @@ fn poses_arrive_in_order_and_sigterm_leaves_nothing_behind() {
     for round in 0..2 {
         // The second round proves the first left no stale resources on the prefix.
         let mut watch = Watch::new(&prefix);
-        let run = Run::start(&cfg, &prefix, f.root.join(format!("up{round}.log")));
+        // systemd's side of Type=notify: a datagram socket named by NOTIFY_SOCKET.
+        let sock_path = f.root.join(format!("notify{round}.sock"));
+        let _ = std::fs::remove_file(&sock_path);
+        let notify = std::os::unix::net::UnixDatagram::bind(&sock_path).unwrap();
+        notify.set_nonblocking(true).unwrap();
+        let run = Run::start_with_env(
+            &cfg,
+            &prefix,
+            f.root.join(format!("up{round}.log")),
+            &[
+                ("NOTIFY_SOCKET", sock_path.to_str().unwrap()),
+                ("WATCHDOG_USEC", "200000"),
+            ],
+        );
         watch.until(120, "ready", &run, |w| w.poses.len() >= 20);
+        let mut told = String::new();
+        let mut buf = [0u8; 256];
+        while let Ok(n) = notify.recv(&mut buf) {
+            told.push_str(&String::from_utf8_lossy(&buf[..n]));
+            told.push('\n');
+        }
+        assert!(
+            told.contains("READY=1") && told.contains("WATCHDOG=1"),
+            "{told}"
+        );
+        if round == 0 {
+            // Clients: JSON lines from the live topics, and a status request.
+            for (topic, key) in [
+                ("pose", "\"status\""),
+                ("belief", "\"width\":40"),
+                ("health", "\"services\""),
+            ] {
+                let (ok, out, err) = dmloc_with_prefix(
+                    &["echo", topic, "-n", "2", "--idle-timeout-s", "30"],
+                    &prefix,
+                );
+                assert!(
+                    ok && out.lines().count() == 2 && out.contains(key),
+                    "{topic}: {out}{err}"
+                );
+                for line in out.lines() {
+                    serde_json::from_str::<serde_json::Value>(line).unwrap();
+                }
+            }
+            let (ok, out, err) = dmloc_with_prefix(&["status"], &prefix);
+            assert!(ok && out.contains("\"ok\":true"), "{out}{err}");
+        }
+        // A second daemon on the same prefix is refused, naming the topic.
+        let (ok, _, err) = dmloc_with_prefix(&["run", "--config", cfg.to_str().unwrap()], &prefix);
+        assert!(
+            !ok && err.contains("already supervises") && err.contains("/health"),
+            "{err}"
+        );
         let seqs: Vec<u64> = watch.poses.iter().map(|p| p.header.seq).collect();
         assert!(seqs.windows(2).all(|w| w[1] > w[0]), "{seqs:?}");
         let sources: Vec<u64> = watch.poses.iter().map(|p| p.header.source_seq).collect();

@@ -390,6 +390,10 @@ impl Graph {
         cmd.arg("--config")
             .arg(&self.config_file)
             .env(PREFIX_ENV, &self.prefix)
+            // systemd talks to the supervisor only.
+            .env_remove("NOTIFY_SOCKET")
+            .env_remove("WATCHDOG_USEC")
+            .env_remove("WATCHDOG_PID")
             .stdin(Stdio::null())
             .stdout(Stdio::inherit())
             .stderr(Stdio::piped());
@@ -398,6 +402,15 @@ impl Graph {
         {
             cmd.arg("--warm-start")
                 .arg(WarmStart::from_pose(&p).to_arg());
+        }
+        // SAFETY: prctl(2) is async-signal-safe and touches only the child's own state.
+        // A child must not outlive a supervisor that was SIGKILLed (nothing would stop it).
+        unsafe {
+            use std::os::unix::process::CommandExt;
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                Ok(())
+            });
         }
         let mut child = cmd
             .spawn()

@@ -20,10 +20,47 @@ pub struct RunArgs {
     exit_when_done: bool,
 }
 
-/// Tells systemd (when it started us with `Type=notify`) how we are doing.
-fn notify(state: &[sd_notify::NotifyState]) {
-    if let Err(e) = sd_notify::notify(false, state) {
-        warn!("sd_notify: {e}");
+/// Tells systemd (when it started us with `Type=notify`) how we are doing: one datagram
+/// to `NOTIFY_SOCKET`, sent without blocking, so a full or stuck socket can never stall
+/// supervision (a failure is logged once).
+fn notify(state: &str) {
+    use std::os::unix::ffi::OsStrExt;
+    use std::os::unix::net::UnixDatagram;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    static WARNED: AtomicBool = AtomicBool::new(false);
+    let Some(path) = std::env::var_os("NOTIFY_SOCKET") else {
+        return;
+    };
+    let sent = UnixDatagram::unbound().and_then(|sock| {
+        sock.set_nonblocking(true)?;
+        let bytes = path.as_bytes();
+        match bytes.strip_prefix(b"@") {
+            // Linux abstract socket names start with '@' in the variable.
+            Some(name) => {
+                use std::os::linux::net::SocketAddrExt;
+                let addr = std::os::unix::net::SocketAddr::from_abstract_name(name)?;
+                sock.send_to_addr(state.as_bytes(), &addr)
+            }
+            None => sock.send_to(state.as_bytes(), &path),
+        }
+    });
+    if let Err(e) = sent
+        && !WARNED.swap(true, Ordering::Relaxed)
+    {
+        warn!(
+            "notifying systemd ({state}) through {}: {e}",
+            path.to_string_lossy()
+        );
+    }
+}
+
+/// Half the watchdog interval systemd asked for (`WATCHDOG_USEC`; when `WATCHDOG_PID` is
+/// set it must be this process, libsystemd's rule).
+fn watchdog_period() -> Option<Duration> {
+    let usec: u64 = std::env::var("WATCHDOG_USEC").ok()?.parse().ok()?;
+    match std::env::var("WATCHDOG_PID") {
+        Ok(pid) if pid.parse::<u32>().ok() != Some(std::process::id()) => None,
+        _ => (usec > 0).then(|| Duration::from_micros(usec / 2)),
     }
 }
 
@@ -32,10 +69,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
     info!(config = %origin, prefix = %cfg.effective_prefix(), "dmloc run starting");
     let mut graph = Graph::start(&cfg)?;
     info!("ready: the pose stream is live");
-    notify(&[sd_notify::NotifyState::Ready]);
-    let mut watchdog_usec = 0u64;
-    let watchdog = sd_notify::watchdog_enabled(false, &mut watchdog_usec)
-        .then(|| Duration::from_micros(watchdog_usec / 2));
+    notify("READY=1");
+    let watchdog = watchdog_period();
     let mut last_ping = Instant::now();
     let mut last_pose_at = Instant::now();
     let outcome = loop {
@@ -59,7 +94,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         if let Some(period) = watchdog
             && last_ping.elapsed() >= period
         {
-            notify(&[sd_notify::NotifyState::Watchdog]);
+            notify("WATCHDOG=1");
             last_ping = Instant::now();
         }
         if graph.node().wait(Duration::from_millis(50)).is_err() {
@@ -67,7 +102,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
             break Ok(());
         }
     };
-    notify(&[sd_notify::NotifyState::Stopping]);
+    notify("STOPPING=1");
     graph.shutdown();
     match outcome {
         Ok(()) => Ok(()),

@@ -250,7 +250,7 @@ fn poses_arrive_in_order_and_sigterm_leaves_nothing_behind() {
         // A second daemon on the same prefix is refused, naming the topic.
         let (ok, _, err) = dmloc_with_prefix(&["run", "--config", cfg.to_str().unwrap()], &prefix);
         assert!(
-            !ok && err.contains("already supervises") && err.contains("/health"),
+            !ok && err.contains("already publishing") && err.contains("/health"),
             "{err}"
         );
         let seqs: Vec<u64> = watch.poses.iter().map(|p| p.header.seq).collect();
@@ -303,6 +303,19 @@ fn each_killed_service_is_restarted_and_the_grid_resumes_from_its_last_pose() {
         watch.until(60, &format!("poses after {name} restart"), &run, |w| {
             w.poses.len() >= n + 5
         });
+        // The stream resumed without the grid's help: it was not restarted too, and a
+        // restarted source goes on where it stopped (frame stamps never go back; the
+        // frame in flight at the kill may come again).
+        assert_eq!(
+            watch.service("grid").unwrap().2,
+            0,
+            "{name}: the grid was restarted"
+        );
+        let stamps: Vec<u64> = watch.poses.iter().map(|p| p.header.stamp_ns).collect();
+        assert!(
+            stamps.windows(2).all(|w| w[1] >= w[0]),
+            "{name}: {stamps:?}"
+        );
     }
 
     // Move the belief far from the configured start, then kill the grid: a warm restart
@@ -461,7 +474,8 @@ fn online_graph_equals_offline_evaluation() {
     let f = fixture();
     let data = f.root.join("data");
     let source = format!(
-        "kind = \"replay\"\ndataset = {:?}\nreal_time_factor = 0.0\n",
+        // A generous ack timeout: on a loaded machine a slow pose must not be skipped.
+        "kind = \"replay\"\ndataset = {:?}\nreal_time_factor = 0.0\nack_timeout_s = 120.0\n",
         data.join("traj2").display().to_string()
     );
     let cfg = write_config(&f.root, "consistency.toml", &source, "");

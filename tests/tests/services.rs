@@ -103,10 +103,19 @@ fn inference_refuses_frames_of_the_wrong_size_or_format_and_goes_on() {
             FrameHeader::packed(Header::new(seq, seq * 100_000_000), w, h, format, 0);
         s.write_from_fn(|i| (i % 251) as u8).send().unwrap();
         frame_events.notify().unwrap();
-        std::thread::sleep(Duration::from_millis(300));
+    };
+    // Each refusal is awaited in the log before the next frame, so none is skipped as
+    // "older than the newest".
+    let refusals = || {
+        std::fs::read_to_string(&log)
+            .unwrap_or_default()
+            .matches("refusing frame")
+            .count()
     };
     send(0, 64, 48, PixelFormat::Rgb8); // wrong size
+    wait_for(30, "first refusal", &log, || refusals() == 1);
     send(1, 128, 96, PixelFormat::Gray8); // wrong format
+    wait_for(30, "second refusal", &log, || refusals() == 2);
     send(2, 128, 96, PixelFormat::Rgb8); // fine
     let mut got = Vec::new();
     wait_for(30, "a plane", &log, || {
@@ -207,15 +216,12 @@ fn grid_counts_nan_odometry_stale_and_malformed_planes_and_goes_on() {
     odom(5, 200, 0.04);
     plane(3, 200, 64 * 64);
     collect(2, &mut poses);
-    assert_eq!(
-        poses.len(),
-        2,
-        "stale and malformed planes must give no pose"
-    );
-    assert_eq!(poses[1].header.source_seq, 3);
+    // Poses come in order, so the one for plane 3 being second means planes 1 and 2
+    // gave none.
+    assert_eq!(poses[1].header.source_seq, 3, "{poses:?}");
     assert!(poses[1].header.seq > poses[0].header.seq);
-    // NaN odometry, the stale plane, the malformed plane, and the gap it leaves in seq.
-    assert!(poses[1].inputs_dropped >= 3, "{:?}", poses[1]);
+    // NaN odometry, the stale plane, the malformed plane: each counted once.
+    assert_eq!(poses[1].inputs_dropped, 3, "{:?}", poses[1]);
     assert!(stop(child).success());
     let text = std::fs::read_to_string(&log).unwrap();
     assert!(

@@ -8,7 +8,7 @@ mod convert;
 use anyhow::{Context, Result, anyhow};
 use clap::Parser;
 use dmloc_config::{Backend, Config};
-use dmloc_grid::{Localiser, MarkovFilter, PlaneView, Pose2, Rejected};
+use dmloc_grid::{GridError, Localiser, MarkovFilter, PlaneView, Pose2, Rejected};
 use dmloc_grid_wgpu::{BackendChoice, open_volume};
 use dmloc_msgs::iceoryx2::prelude::WaitSetBuilder;
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
@@ -47,6 +47,14 @@ fn main() -> std::process::ExitCode {
 
 /// Where the belief starts.
 fn initial_belief(loc: &mut Localiser, cfg: &Config, warm: Option<&WarmStart>) -> Result<bool> {
+    if let Some(w) = warm.filter(|w| !w.is_known()) {
+        loc.relocalise()?;
+        info!(
+            seq = w.seq,
+            "warm start: the last published pose was not known: global localisation"
+        );
+        return Ok(false);
+    }
     if let Some(w) = warm {
         let [x, y, yaw] = w.pose_in_map;
         // The published covariance, widened by a cell and a heading bin so that a very
@@ -66,6 +74,7 @@ fn initial_belief(loc: &mut Localiser, cfg: &Config, warm: Option<&WarmStart>) -
             y_m = y,
             yaw_rad = yaw,
             seq = w.seq,
+            stamp_ns = w.stamp_ns,
             "warm start from the last published pose"
         );
         return Ok(true);
@@ -140,12 +149,13 @@ fn run(cli: &Cli) -> Result<()> {
     }
     info!(prefix = topics.prefix(), "markov-grid ready");
 
-    let mut seq = cli.warm_start.map_or(0, |w| w.seq + 1);
+    let mut seq = cli.warm_start.map_or(0, |w| w.seq.saturating_add(1));
     // What a status request answers before the first plane.
     let mut last_estimate = estimate_now(&mut loc, known, &PoseEstimate::default())?;
     let mut last_plane_seq: Option<u64> = None;
     let mut gaps = 0u64;
     let mut held: Option<(PlaneSample, Instant)> = None;
+    let mut odom_stalled_at: Option<u64> = None;
     let odom_wait = Duration::from_millis(cfg.grid.odometry_wait_ms);
     let mut bad_odometry_logged = 0u64;
     let started = Instant::now();
@@ -169,6 +179,18 @@ fn run(cli: &Cli) -> Result<()> {
         // Odometry first: a plane needs the motion up to its stamp.
         while let Some(s) = odom_sub.receive().context("receiving odometry")? {
             let o = *s.payload();
+            // A source that started over (a replay from its beginning) is followed again.
+            if loc
+                .newest_odom_ns()
+                .is_some_and(|t| o.header.stamp_ns.saturating_add(STREAM_RESTART_NS) < t)
+            {
+                warn!(
+                    stamp_ns = o.header.stamp_ns,
+                    "odometry stamps jumped back: the source restarted, following it from here"
+                );
+                loc.restart_stream();
+                last_plane_seq = None;
+            }
             let rejected = match o.validate() {
                 Err(e) => Some(e.to_string()),
                 Ok(()) => loc
@@ -182,7 +204,7 @@ fn run(cli: &Cli) -> Result<()> {
                 }
                 bad_odometry_logged += 1;
                 if o.validate().is_err() {
-                    // validate() failures are not counted by the localiser.
+                    // Refused before the localiser saw it, so not in its counters.
                     gaps += 1;
                 }
             }
@@ -196,7 +218,16 @@ fn run(cli: &Cli) -> Result<()> {
             };
             if ok && req.kind() != Ok(ControlKind::Status) {
                 known = req.kind() == Ok(ControlKind::SetPose);
-                last_estimate = estimate_now(&mut loc, known, &last_estimate)?;
+                // Published at once, so clients (and a warm restart) see the new belief.
+                let mut est = estimate_now(&mut loc, known, &last_estimate)?;
+                est.header = Header {
+                    seq,
+                    ..last_estimate.header
+                };
+                pose_pub.send_copy(est).context("publishing the pose")?;
+                pose_events.notify().context("waking pose subscribers")?;
+                seq += 1;
+                last_estimate = est;
             }
             let response = ControlResponse::new(
                 Header::derived(req.header.seq, req.header.stamp_ns, &req.header),
@@ -222,19 +253,33 @@ fn run(cli: &Cli) -> Result<()> {
             }
             let Some((sample, since)) = &held else { break };
             let h = *sample.user_header();
+            // Wait (bounded) for the odometry up to the plane's stamp. No wait for a
+            // vehicle that has sent no odometry at all (heatmap-only), nor while the
+            // odometry is stalled (the last wait timed out and nothing came since).
+            let waiting = loc.newest_odom_ns().is_some()
+                && loc.newest_odom_ns() != odom_stalled_at
+                && !loc.odometry_covers(h.header.stamp_ns)
+                && since.elapsed() < odom_wait;
+            if waiting {
+                break;
+            }
+            odom_stalled_at = (!loc.odometry_covers(h.header.stamp_ns))
+                .then(|| loc.newest_odom_ns())
+                .flatten();
+            // Planes lost on the way show up as gaps in seq (a restarted inference
+            // starts again at 0).
+            if let Some(last) = last_plane_seq
+                && h.header.seq > last
+            {
+                gaps += h.header.seq - last - 1;
+            }
+            last_plane_seq = Some(h.header.seq);
             if let Err(e) = h.validate(sample.payload().len()) {
                 error!("refusing a likelihood plane: {e}");
                 gaps += 1;
                 held = None;
                 continue;
             }
-            if !loc.odometry_covers(h.header.stamp_ns) && since.elapsed() < odom_wait {
-                break; // wait for the odometry
-            }
-            if let Some(last) = last_plane_seq {
-                gaps += h.header.seq.saturating_sub(last + 1);
-            }
-            last_plane_seq = Some(h.header.seq);
             let t0 = Instant::now();
             let view = PlaneView {
                 width: h.width as usize,
@@ -244,7 +289,18 @@ fn run(cli: &Cli) -> Result<()> {
                 cell_m: h.cell_m,
                 data: sample.payload(),
             };
-            match loc.apply_plane(h.header.stamp_ns, &view)? {
+            let outcome = match loc.apply_plane(h.header.stamp_ns, &view) {
+                Ok(o) => o,
+                // A plane the grid cannot use is the sender's fault: refuse it and go on.
+                Err(GridError::Plane(why)) => {
+                    error!(seq = h.header.seq, "refusing a likelihood plane: {why}");
+                    gaps += 1;
+                    held = None;
+                    continue;
+                }
+                Err(e) => return Err(e.into()),
+            };
+            match outcome {
                 Err(Rejected::StalePlane) => {
                     warn!(
                         seq = h.header.seq,
@@ -384,6 +440,9 @@ fn publish_belief(
     sample.send().context("publishing the belief")?;
     Ok(())
 }
+
+/// Odometry stamps going back by more than this mean the source started over.
+const STREAM_RESTART_NS: u64 = 1_000_000_000;
 
 type PlaneSample = dmloc_msgs::iceoryx2::sample::Sample<
     dmloc_msgs::iceoryx2::prelude::ipc::Service,

@@ -58,20 +58,15 @@ fn run(cli: &Cli) -> Result<()> {
     };
     let mut model = SensorModel::load(&cfg.model.path, Some(&map))
         .with_context(|| format!("model.path = {}", cfg.model.path.display()))?;
-    model.card.model.top_bands = cfg.model.top_bands;
-    model.card.model.validate().map_err(|e| {
-        anyhow::anyhow!(
-            "model.top_bands = {} does not fit {}: {e}",
-            cfg.model.top_bands,
-            cfg.model.path.display()
-        )
-    })?;
+    model
+        .set_top_bands(cfg.model.top_bands)
+        .with_context(|| format!("model.top_bands for {}", cfg.model.path.display()))?;
     let m = model.heatmap_size();
     let cell_m = w_m / m as f64;
 
     let (node, topics) = start_node("dmloc-inference", &cfg)?;
     let [fw, fh] = cfg.source.frame_size;
-    let frames = open_frames_for(&node, &topics, fw, fh)?;
+    let frames = dmloc_msgs::open_frames(&node, &topics, cfg.source.frame_bytes())?;
     let planes = dmloc_msgs::open_likelihood(&node, &topics, m * m)?;
     refuse_second_instance(
         "heatmap-inference",
@@ -108,18 +103,21 @@ fn run(cli: &Cli) -> Result<()> {
         }
         // Newest frame wins: drain the queue, keep the last.
         let mut newest = None;
+        let mut skipped = 0u64;
         while let Some(sample) = frame_sub.receive().context("receiving a frame")? {
             if newest.is_some() {
-                dropped += 1;
+                skipped += 1;
             }
             newest = Some(sample);
         }
         let Some(frame) = newest else { continue };
         let fhdr = *frame.user_header();
-        // Frames lost to the queue's overflow show up as gaps in seq.
-        if let Some(last) = last_frame_seq {
-            dropped += fhdr.header.seq.saturating_sub(last + 1);
-        }
+        // Frames skipped here and frames lost to the queue's overflow both show up as the
+        // gap in seq since the last frame taken (a restarted source starts again at 0).
+        dropped += match last_frame_seq {
+            Some(last) if fhdr.header.seq > last => fhdr.header.seq - last - 1,
+            _ => skipped,
+        };
         last_frame_seq = Some(fhdr.header.seq);
         if let Err(e) = check_frame(&fhdr, frame.payload().len(), [fw, fh]) {
             dropped += 1;
@@ -184,15 +182,4 @@ fn run(cli: &Cli) -> Result<()> {
         "heatmap-inference done"
     );
     Ok(())
-}
-
-/// `frames`, sized for the configured camera.
-fn open_frames_for(
-    node: &dmloc_msgs::iceoryx2::node::Node<dmloc_msgs::iceoryx2::prelude::ipc::Service>,
-    topics: &dmloc_msgs::Topics,
-    width: u32,
-    height: u32,
-) -> Result<dmloc_msgs::FramesService> {
-    let bytes = width as usize * height as usize * 3;
-    Ok(dmloc_msgs::open_frames(node, topics, bytes)?)
 }

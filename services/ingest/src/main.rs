@@ -7,6 +7,7 @@ mod source;
 use anyhow::{Context, Result};
 use clap::Parser;
 use dmloc_config::{Config, SourceKind};
+use dmloc_msgs::iceoryx2::node::Node;
 use dmloc_msgs::iceoryx2::port::subscriber::Subscriber;
 use dmloc_msgs::iceoryx2::prelude::ipc;
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
@@ -50,6 +51,10 @@ struct Cli {
     /// Set source.wait_for_pose: at --rtf 0, wait for the pose derived from each frame.
     #[arg(long)]
     wait_for_pose: bool,
+    /// Resume: publish only what is stamped after this (ns). The supervisor passes the
+    /// last frame it saw when it restarts a crashed ingest, so the stream goes on.
+    #[arg(long)]
+    start_after_ns: Option<u64>,
 }
 
 /// Whose output paces a lossless run.
@@ -66,10 +71,15 @@ impl Acks {
         }
     }
 
-    /// The newest source frame seq acknowledged since the last call.
-    fn drain(&self) -> Result<Option<u64>> {
+    /// The newest source frame seq, at most `upto`, acknowledged since the last call.
+    /// Larger ones are a previous incarnation's (pose history), not acks of ours.
+    fn drain(&self, upto: u64) -> Result<Option<u64>> {
         let mut newest: Option<u64> = None;
-        let mut see = |src: u64| newest = Some(newest.map_or(src, |n| n.max(src)));
+        let mut see = |src: u64| {
+            if src <= upto {
+                newest = Some(newest.map_or(src, |n| n.max(src)));
+            }
+        };
         match self {
             Acks::Likelihood(sub) => {
                 while let Some(s) = sub.receive().context("reading likelihood acks")? {
@@ -86,11 +96,38 @@ impl Acks {
     }
 }
 
+/// Waits until `frame` is acknowledged (or `timeout` passes, with a warning); false on
+/// SIGTERM/SIGINT.
+fn wait_for_ack(
+    node: &Node<ipc::Service>,
+    sub: &Acks,
+    frame: u64,
+    acked: &mut Option<u64>,
+    timeout: Duration,
+) -> Result<bool> {
+    let since = Instant::now();
+    loop {
+        if let Some(src) = sub.drain(frame)? {
+            *acked = Some(acked.map_or(src, |a| a.max(src)));
+        }
+        if acked.is_some_and(|a| a >= frame) {
+            return Ok(true);
+        }
+        if since.elapsed() > timeout {
+            warn!(
+                "no {} for frame {frame} within {timeout:?}: going on",
+                sub.what()
+            );
+            return Ok(true);
+        }
+        if node.wait(Duration::from_millis(1)).is_err() {
+            return Ok(false);
+        }
+    }
+}
+
 fn load_config(cli: &Cli) -> Result<Config> {
-    let mut cfg = match &cli.config {
-        Some(p) => Config::load(p)?,
-        None => Config::embedded_default()?,
-    };
+    let mut cfg = dmloc_runtime::load_config(cli.config.as_deref())?;
     if let Some(s) = &cli.source {
         cfg.source.kind = if s == "replay" {
             SourceKind::Replay
@@ -170,10 +207,20 @@ fn run(cli: &Cli) -> Result<()> {
         size = %format!("{} × {}", source.width, source.height), rtf, prefix = topics.prefix(),
         "camera-ingest starting"
     );
-    let events = source.events();
+    let mut events = source.events();
+    if let Some(after) = cli.start_after_ns {
+        events.retain(|e| e.0 > after);
+        info!(
+            start_after_ns = after,
+            remaining = events.len(),
+            "resuming after the last published frame"
+        );
+    }
     let t0 = events.first().map_or(0, |e| e.0);
     let start = Instant::now();
     let mut n = Counters::default();
+    let mut owed: Option<(u64, u64)> = None;
+    let mut last_odom_ns: Option<u64> = None;
     for (k, &(stamp_ns, event)) in events.iter().enumerate() {
         // Pacing, and SIGTERM/SIGINT: the node's wait returns an error on either.
         let wait = if rtf > 0.0 {
@@ -185,6 +232,20 @@ fn run(cli: &Cli) -> Result<()> {
         if (!wait.is_zero() || k % 64 == 0) && node.wait(wait).is_err() {
             info!("termination requested: stopping");
             break;
+        }
+        // Lossless pacing: a frame's ack is awaited once the odometry up to its stamp is
+        // out (the grid needs it to apply the plane), at the latest before the next frame.
+        if let (Some(sub), Some((frame, frame_ns))) = (&acks, owed) {
+            let odometry_out = last_odom_ns.is_some_and(|t| t >= frame_ns);
+            if (odometry_out || matches!(event, Event::Frame(_)))
+                && !wait_for_ack(&node, sub, frame, &mut acked, ack_timeout)?
+            {
+                info!("termination requested: stopping");
+                break;
+            }
+            if odometry_out || matches!(event, Event::Frame(_)) {
+                owed = None;
+            }
         }
         match event {
             Event::Odometry(i) => {
@@ -198,6 +259,7 @@ fn run(cli: &Cli) -> Result<()> {
                     .notify()
                     .context("waking odometry subscribers")?;
                 n.odometry += 1;
+                last_odom_ns = Some(o.stamp_ns);
             }
             Event::GroundTruth(i) => {
                 let g = &source.ground_truth[i];
@@ -229,32 +291,8 @@ fn run(cli: &Cli) -> Result<()> {
                 sample.send().context("publishing a frame")?;
                 frame_events.notify().context("waking frame subscribers")?;
                 n.frames += 1;
-                if let Some(sub) = &acks {
-                    let since = Instant::now();
-                    let mut stop = false;
-                    while acked.is_none_or(|a| a < i as u64) {
-                        if let Some(src) = sub.drain()? {
-                            acked = Some(acked.map_or(src, |a| a.max(src)));
-                        }
-                        if acked.is_some_and(|a| a >= i as u64) {
-                            break;
-                        }
-                        if since.elapsed() > ack_timeout {
-                            warn!(
-                                "no {} for frame {i} within {ack_timeout:?}: going on",
-                                sub.what()
-                            );
-                            break;
-                        }
-                        if node.wait(Duration::from_millis(1)).is_err() {
-                            stop = true;
-                            break;
-                        }
-                    }
-                    if stop {
-                        info!("termination requested: stopping");
-                        break;
-                    }
+                if acks.is_some() {
+                    owed = Some((i as u64, stamp_ns));
                 }
                 if n.frames % 100 == 0 {
                     info!(
@@ -266,6 +304,9 @@ fn run(cli: &Cli) -> Result<()> {
                 }
             }
         }
+    }
+    if let (Some(sub), Some((frame, _))) = (&acks, owed) {
+        wait_for_ack(&node, sub, frame, &mut acked, ack_timeout)?;
     }
     info!(
         frames = n.frames,

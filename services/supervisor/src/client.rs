@@ -259,6 +259,8 @@ fn response_json(r: &ControlResponse) -> Value {
 
 /// Sends one request to the grid and prints its answer as JSON.
 fn request(args: &ControlArgs, make: impl FnOnce(Header, &Config) -> ControlRequest) -> Result<()> {
+    let wait = Duration::try_from_secs_f64(args.timeout_s)
+        .map_err(|e| anyhow!("--timeout-s {}: {e}", args.timeout_s))?;
     let (cfg, topics) = topics_of(&args.config)?;
     let node = create_node(&node_name("control"))?;
     let control = open_control(&node, &topics)?;
@@ -279,7 +281,7 @@ fn request(args: &ControlArgs, make: impl FnOnce(Header, &Config) -> ControlRequ
         .send_copy(req)
         .map_err(|e| anyhow!("sending to {}: {e:?}", control.name()))?;
     wake.notify().context("waking the grid")?;
-    let until = Instant::now() + Duration::from_secs_f64(args.timeout_s);
+    let until = Instant::now() + wait;
     loop {
         if let Some(r) = pending
             .receive()

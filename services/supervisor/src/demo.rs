@@ -152,8 +152,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let topics = Topics::new(cfg.effective_prefix())?;
     let node = create_node(&format!("dmloc-demo-{}", std::process::id()))?;
     let g = cfg.geometry();
-    let [fw, fh] = cfg.source.frame_size;
-    let frame_sub = open_frames(&node, &topics, (fw * fh * 3) as usize)?.subscriber()?;
+    let frame_sub = open_frames(&node, &topics, cfg.source.frame_bytes())?.subscriber()?;
     let plane_sub = open_likelihood(&node, &topics, g.plane_len())?.subscriber()?;
     let pose_sub = open_pose(&node, &topics)?.subscriber()?;
     let gt_sub = open_ground_truth(&node, &topics)?.subscriber()?;
@@ -244,6 +243,11 @@ pub fn run(args: &DemoArgs) -> Result<()> {
             last_seq = Some(p.header.seq);
             grid_dropped = p.inputs_dropped;
             let src = p.header.source_seq;
+            // Frames that never gave a pose (dropped on the way) are forgotten.
+            if frame_at.len() > 256 {
+                frame_at.retain(|&k, _| k + 256 > src);
+                plane_at.retain(|&k, _| k + 256 > src);
+            }
             if let Some(tf) = frame_at.remove(&src) {
                 e2e.push(now.duration_since(tf).as_secs_f64() * 1e3);
                 if let Some(tp) = plane_at.remove(&src) {

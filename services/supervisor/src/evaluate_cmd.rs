@@ -196,7 +196,9 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         extent_m: [w_m, h_m],
     };
     let mut heatmap = SensorModel::load(&args.heatmap, Some(&map))?;
-    heatmap.card.model.top_bands = cfg.model.top_bands;
+    heatmap
+        .set_top_bands(cfg.model.top_bands)
+        .context("model.top_bands")?;
     let posenet = PoseRegressor::load(&args.posenet, Some(&map))?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;

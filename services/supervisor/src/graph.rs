@@ -12,10 +12,10 @@ use dmloc_msgs::iceoryx2::prelude::ipc;
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
 use dmloc_msgs::{
     FrameHeader, FramesService, Header, Health, LikelihoodHeader, LikelihoodService, PREFIX_ENV,
-    PoseEstimate, PoseService, ServiceHealth, ServiceState, Topic, Topics, cleanup_dead_nodes,
+    PoseEstimate, PoseService, ServiceHealth, ServiceState, Topic, cleanup_dead_nodes,
     default_config, open_events, open_frames, open_health, open_likelihood, open_pose,
 };
-use dmloc_runtime::WarmStart;
+use dmloc_runtime::{WarmStart, refuse_second_instance, start_node};
 use std::collections::VecDeque;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -166,6 +166,8 @@ pub struct Graph {
     health_seq: u64,
     last_health: Instant,
     last_pose: Option<PoseEstimate>,
+    /// Stamp of the newest frame seen: where a restarted source resumes.
+    last_frame_ns: Option<u64>,
 }
 
 /// Checks that would otherwise fail inside a child, after it started: the model file, its
@@ -177,8 +179,11 @@ pub fn preflight(cfg: &Config) -> Result<PathBuf> {
         origin_m: [geom.origin_x_m, geom.origin_y_m],
         extent_m: [w_m, h_m],
     };
-    SensorModel::load(&cfg.model.path, Some(&map))
+    let mut model = SensorModel::load(&cfg.model.path, Some(&map))
         .with_context(|| format!("model.path = {}", cfg.model.path.display()))?;
+    model
+        .set_top_bands(cfg.model.top_bands)
+        .with_context(|| format!("model.top_bands for {}", cfg.model.path.display()))?;
     let bin_dir = match std::env::var_os(BIN_DIR_ENV) {
         Some(d) => PathBuf::from(d),
         None => std::env::current_exe()
@@ -212,37 +217,26 @@ impl Graph {
     pub fn start(cfg: &Config) -> Result<Self> {
         let bin_dir = preflight(cfg)?;
         let prefix = cfg.effective_prefix();
-        let topics = Topics::new(prefix.clone())?;
-        let cleaned = cleanup_dead_nodes(&default_config())?;
-        if cleaned.cleaned > 0 {
-            info!(
-                cleaned = cleaned.cleaned,
-                "removed the shared-memory resources of dead nodes"
-            );
-        }
-        let node = dmloc_msgs::create_node("dmloc-supervisor")?;
+        let (node, topics) = start_node("dmloc-supervisor", cfg)?;
         let health = open_health(&node, &topics)?;
-        if health.service().dynamic_config().number_of_publishers() > 0 {
-            bail!(
-                "another dmloc run already supervises prefix {prefix:?} ({} has a publisher): stop it, or set {PREFIX_ENV} / topics.prefix",
-                health.name()
-            );
-        }
+        refuse_second_instance(
+            "dmloc run",
+            health.name(),
+            health.service().dynamic_config().number_of_publishers(),
+        )?;
         let pose = open_pose(&node, &topics)?;
-        if pose.service().dynamic_config().number_of_publishers() > 0 {
-            bail!(
-                "a markov-grid already publishes on {}: stop it, or set {PREFIX_ENV} / topics.prefix",
-                pose.name()
-            );
-        }
+        refuse_second_instance(
+            "markov-grid",
+            pose.name(),
+            pose.service().dynamic_config().number_of_publishers(),
+        )?;
         let health_pub = health.publisher()?;
         let health_events = open_events(&node, &topics, Topic::Health)?.notifier()?;
         let pose_sub = pose.subscriber()?;
         let g = cfg.geometry();
         let plane_service = open_likelihood(&node, &topics, g.plane_len())?;
         let plane_sub = plane_service.subscriber()?;
-        let [fw, fh] = cfg.source.frame_size;
-        let frame_service = open_frames(&node, &topics, (fw * fh * 3) as usize)?;
+        let frame_service = open_frames(&node, &topics, cfg.source.frame_bytes())?;
         let frame_sub = frame_service.subscriber()?;
 
         let config_file = std::env::temp_dir().join(format!(
@@ -292,6 +286,7 @@ impl Graph {
             health_seq: 0,
             last_health: Instant::now(),
             last_pose: None,
+            last_frame_ns: None,
         };
         if let Err(e) = graph.bring_up() {
             graph.shutdown();
@@ -360,6 +355,15 @@ impl Graph {
         Ok(())
     }
 
+    fn service_mut(&mut self, role: Role) -> &mut Service {
+        // Every role has exactly one entry (built from START_ORDER).
+        let k = Role::START_ORDER
+            .iter()
+            .position(|r| *r == role)
+            .unwrap_or(0);
+        &mut self.services[k]
+    }
+
     /// Whether a role's ports are in place (its output topic has a publisher).
     fn is_up(&self, role: Role) -> bool {
         let publishers = match role {
@@ -384,6 +388,12 @@ impl Graph {
 
     fn spawn(&mut self, k: usize) -> Result<()> {
         let warm = self.last_pose;
+        // The newest frame seen, or the pose's if that is newer (the supervisor may not
+        // have read the last frames before the source died).
+        let resume_after_ns = match (self.last_frame_ns, self.last_pose) {
+            (Some(f), Some(p)) => Some(f.max(p.header.source_stamp_ns)),
+            (f, p) => f.or(p.map(|p| p.header.source_stamp_ns)),
+        };
         let s = &mut self.services[k];
         let bin = self.bin_dir.join(s.role.binary());
         let mut cmd = Command::new(&bin);
@@ -403,12 +413,22 @@ impl Graph {
             cmd.arg("--warm-start")
                 .arg(WarmStart::from_pose(&p).to_arg());
         }
+        if s.role == Role::Ingest
+            && let Some(t) = resume_after_ns
+        {
+            cmd.arg("--start-after-ns").arg(t.to_string());
+        }
         // SAFETY: prctl(2) is async-signal-safe and touches only the child's own state.
         // A child must not outlive a supervisor that was SIGKILLed (nothing would stop it).
         unsafe {
             use std::os::unix::process::CommandExt;
-            cmd.pre_exec(|| {
+            let parent = libc::getpid();
+            cmd.pre_exec(move || {
                 libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                // The supervisor may have died between fork and prctl.
+                if libc::getppid() != parent {
+                    libc::_exit(1);
+                }
                 Ok(())
             });
         }
@@ -450,32 +470,33 @@ impl Graph {
         let now = Instant::now();
         // Progress: frames (ingest's output, inference's input), planes, poses.
         let mut frames = 0;
-        while self
-            .frame_sub
-            .receive()
-            .context("watching frames")?
-            .is_some()
-        {
+        while let Some(f) = self.frame_sub.receive().context("watching frames")? {
+            let stamp_ns = f.user_header().header.stamp_ns;
+            self.last_frame_ns = Some(self.last_frame_ns.map_or(stamp_ns, |t| t.max(stamp_ns)));
             frames += 1;
         }
         let mut planes = 0;
         while let Some(s) = self.plane_sub.receive().context("watching planes")? {
-            self.services[1].drops_now = s.user_header().frames_dropped;
+            self.service_mut(Role::Inference).drops_now = s.user_header().frames_dropped;
             planes += 1;
         }
         while let Some(s) = self.pose_sub.receive().context("watching poses")? {
             let p = *s.payload();
-            self.services[0].drops_now = p.inputs_dropped;
+            self.service_mut(Role::Grid).drops_now = p.inputs_dropped;
             tick.poses.push(p);
             self.last_pose = Some(p);
         }
-        let outputs = [!tick.poses.is_empty(), planes > 0, frames > 0];
-        let inputs = [planes > 0, frames > 0, false];
-        for (k, s) in self.services.iter_mut().enumerate() {
-            if outputs[k] {
+        for s in &mut self.services {
+            let (output, input) = match s.role {
+                Role::Grid => (!tick.poses.is_empty(), planes > 0),
+                Role::Inference => (planes > 0, frames > 0),
+                Role::Ingest => (frames > 0, false),
+            };
+            if output {
                 s.last_output = Some(now);
                 s.owed_since = None;
-            } else if inputs[k] && s.owed_since.is_none() {
+            } else if input && s.state == ServiceState::Running && s.owed_since.is_none() {
+                // Owed from the first input it has not answered, once it is up.
                 s.owed_since = Some(now);
             }
         }
@@ -498,11 +519,26 @@ impl Graph {
         };
         if state == ServiceState::Starting && has_child {
             let up = self.is_up(role);
+            let ready_timeout = Duration::from_secs_f64(self.cfg.supervisor.ready_timeout_s);
             let s = &mut self.services[k];
             if up {
                 s.state = ServiceState::Running;
+                // Progress is owed from now on, not from the spawn (start-up is not a stall).
+                s.last_output = Some(now);
+                s.owed_since = None;
                 info!(service = s.role.name(), pid = s.pid(), "running again");
                 return Ok(true);
+            }
+            if now.duration_since(s.spawned_at) > ready_timeout
+                && let Some(child) = s.child.as_mut()
+            {
+                let msg = format!(
+                    "not up within supervisor.ready_timeout_s = {} s: killed",
+                    ready_timeout.as_secs_f64()
+                );
+                warn!(service = s.role.name(), pid = child.id(), "{msg}");
+                let _ = child.kill();
+                s.set_error(&msg);
             }
         }
         let s = &mut self.services[k];
@@ -535,7 +571,11 @@ impl Graph {
         };
         if let Some(status) = exited {
             s.child = None;
-            let failed = !status.success();
+            // Only the source may finish: grid and inference serve until told to stop.
+            let failed = !status.success() || s.role != Role::Ingest;
+            if status.success() && failed {
+                s.set_error("exited while the graph was running");
+            }
             let restart = match s.policy.restart {
                 RestartPolicy::Never => false,
                 RestartPolicy::OnFailure => failed,

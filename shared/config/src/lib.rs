@@ -8,6 +8,9 @@ use dmloc_grid::{ExtractParams, FilterParams, GridGeometry, KernelLimits, Motion
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+/// Longest duration any `*_s` key accepts: a day.
+const MAX_DURATION_S: f64 = 86_400.0;
+
 /// The embedded demo configuration (`config/default.toml`).
 pub const DEFAULT_TOML: &str = include_str!("../../../config/default.toml");
 
@@ -248,6 +251,13 @@ pub struct Source {
     pub wait_for_pose: bool,
     /// Longest wait for that plane before going on (with a warning), seconds.
     pub ack_timeout_s: f64,
+}
+
+impl Source {
+    /// Bytes of one RGB8 camera frame of `frame_size`.
+    pub fn frame_bytes(&self) -> usize {
+        self.frame_size[0] as usize * self.frame_size[1] as usize * 3
+    }
 }
 
 impl Default for Source {
@@ -569,18 +579,21 @@ impl Config {
                 "must be ≥ 0 (0 = as fast as possible)",
             ));
         }
-        if !(s.ack_timeout_s.is_finite() && s.ack_timeout_s > 0.0) {
+        if !(s.ack_timeout_s.is_finite()
+            && s.ack_timeout_s > 0.0
+            && s.ack_timeout_s <= MAX_DURATION_S)
+        {
             return Err(invalid(
                 "source.ack_timeout_s",
                 s.ack_timeout_s,
-                "must be > 0",
+                "must be > 0 and at most a day (86400)",
             ));
         }
-        if s.frame_size.contains(&0) {
+        if s.frame_size.contains(&0) || s.frame_size.iter().any(|&v| v > 8192) {
             return Err(invalid(
                 "source.frame_size",
                 format!("{:?}", s.frame_size),
-                "both sizes must be ≥ 1",
+                "both sizes must be in 1..=8192",
             ));
         }
         for (key, v) in [
@@ -599,8 +612,8 @@ impl Config {
             ("supervisor.grace_s", sup.grace_s),
             ("supervisor.ready_timeout_s", sup.ready_timeout_s),
         ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(invalid(key, v, "must be > 0"));
+            if !(v.is_finite() && v > 0.0 && v <= MAX_DURATION_S) {
+                return Err(invalid(key, v, "must be > 0 and at most a day (86400)"));
             }
         }
         for (name, pol) in [
@@ -608,18 +621,21 @@ impl Config {
             ("inference", &sup.inference),
             ("grid", &sup.grid),
         ] {
-            if !(pol.window_s.is_finite() && pol.window_s > 0.0) {
+            if !(pol.window_s.is_finite() && pol.window_s > 0.0 && pol.window_s <= MAX_DURATION_S) {
                 return Err(invalid(
                     &format!("supervisor.{name}.window_s"),
                     pol.window_s,
-                    "must be > 0",
+                    "must be > 0 and at most a day (86400)",
                 ));
             }
-            if !(pol.progress_deadline_s.is_finite() && pol.progress_deadline_s > 0.0) {
+            if !(pol.progress_deadline_s.is_finite()
+                && pol.progress_deadline_s > 0.0
+                && pol.progress_deadline_s <= MAX_DURATION_S)
+            {
                 return Err(invalid(
                     &format!("supervisor.{name}.progress_deadline_s"),
                     pol.progress_deadline_s,
-                    "must be > 0",
+                    "must be > 0 and at most a day (86400)",
                 ));
             }
             if pol.max_delay_ms < pol.delay_ms {

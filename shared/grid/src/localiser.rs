@@ -10,6 +10,9 @@ use std::collections::VecDeque;
 
 use crate::{GridError, MarkovFilter, PlaneView, Pose2, PoseEstimate};
 
+/// Most odometry readings kept waiting for a plane (≈ 80 s at 50 Hz).
+pub const MAX_PENDING_ODOMETRY: usize = 4096;
+
 /// Why an input was not used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Rejected {
@@ -91,7 +94,9 @@ impl Localiser {
     }
 
     /// Queues one odometry reading (pose of the vehicle in `odom`). Readings must come in
-    /// stamp order; a stale or non-finite one is counted and refused.
+    /// stamp order; a stale or non-finite one is counted and refused. At most
+    /// [`MAX_PENDING_ODOMETRY`] wait for a plane: older ones are folded into the filter's
+    /// pending motion, so a long gap in planes costs no memory.
     pub fn push_odometry(&mut self, stamp_ns: u64, pose_in_odom: Pose2) -> Result<(), Rejected> {
         let finite = pose_in_odom.x_m.is_finite()
             && pose_in_odom.y_m.is_finite()
@@ -106,7 +111,26 @@ impl Localiser {
         }
         self.newest_odom_ns = Some(stamp_ns);
         self.pending.push_back((stamp_ns, pose_in_odom));
+        if self.pending.len() > MAX_PENDING_ODOMETRY
+            && let Some((t, pose)) = self.pending.pop_front()
+        {
+            // Composing odometry cannot fail for finite poses; a failure would only lose
+            // this one increment.
+            if let Some((_, from)) = self.last_applied_odom {
+                let _ = self.filter.predict_between(&from, &pose);
+            }
+            self.last_applied_odom = Some((t, pose));
+        }
         Ok(())
+    }
+
+    /// The source started over (its stamps jumped back, e.g. a replay restarted): the
+    /// belief stays, the stream's bookkeeping starts again from the next reading.
+    pub fn restart_stream(&mut self) {
+        self.last_applied_odom = None;
+        self.pending.clear();
+        self.newest_odom_ns = None;
+        self.newest_plane_ns = None;
     }
 
     /// Whether every odometry reading up to `stamp_ns` has arrived (one at or after it
@@ -156,21 +180,33 @@ impl Localiser {
         Ok(())
     }
 
-    /// Resets the belief to a Gaussian; queued odometry stays (it is motion after now).
+    /// Resets the belief to a Gaussian: the vehicle is there now, so motion received so
+    /// far is not applied on top (the newest reading becomes the base of the next motion).
     pub fn set_pose(
         &mut self,
         pose_in_map: Pose2,
         covariance: [[f64; 3]; 3],
     ) -> Result<(), GridError> {
-        self.filter.init_gaussian(pose_in_map, covariance)
+        self.filter.init_gaussian(pose_in_map, covariance)?;
+        self.rebase_odometry();
+        Ok(())
     }
 
-    /// Global re-localisation: a uniform belief.
+    /// Global re-localisation: a uniform belief (motion so far dropped, as for `set_pose`).
     pub fn relocalise(&mut self) -> Result<(), GridError> {
-        self.filter.init_uniform()
+        self.filter.init_uniform()?;
+        self.rebase_odometry();
+        Ok(())
     }
 
-    /// The current estimate, with odometry applied up to the newest reading.
+    fn rebase_odometry(&mut self) {
+        if let Some(newest) = self.pending.pop_back() {
+            self.last_applied_odom = Some(newest);
+        }
+        self.pending.clear();
+    }
+
+    /// The current estimate (motion applied up to the last plane; queued readings wait).
     pub fn estimate(&mut self) -> Result<PoseEstimate, GridError> {
         self.filter.extract()
     }
@@ -287,6 +323,29 @@ mod tests {
             assert_eq!(got.estimate.status, w.status);
         }
         assert_eq!(loc.drops(), Drops::default());
+    }
+
+    #[test]
+    fn set_pose_drops_motion_received_before_it_and_the_backlog_is_bounded() {
+        let mut loc = Localiser::new(filter());
+        loc.push_odometry(0, Pose2::new(0.0, 0.0, 0.0)).unwrap();
+        loc.push_odometry(10, Pose2::new(5.0, 0.0, 0.0)).unwrap();
+        let cov = [[0.25, 0.0, 0.0], [0.0, 0.25, 0.0], [0.0, 0.0, 0.03]];
+        loc.set_pose(Pose2::new(10.0, 8.0, 0.0), cov).unwrap();
+        let p = plane(5);
+        let flat = vec![1.0f32; p.len()];
+        let got = loc.apply_plane(20, &view(&flat)).unwrap().unwrap();
+        // The 5 m of motion before the request is not applied on top of it.
+        assert!((got.estimate.pose_in_map.x_m - 10.0).abs() < 0.5, "{got:?}");
+        for k in 0..(MAX_PENDING_ODOMETRY as u64 + 10) {
+            loc.push_odometry(100 + k, Pose2::new(10.0, 8.0, 0.0))
+                .unwrap();
+        }
+        assert_eq!(loc.pending.len(), MAX_PENDING_ODOMETRY);
+        // A source that starts over is followed again from its next reading.
+        loc.restart_stream();
+        loc.push_odometry(0, Pose2::new(1.0, 1.0, 0.0)).unwrap();
+        assert!(loc.apply_plane(0, &view(&flat)).unwrap().is_ok());
     }
 
     #[test]

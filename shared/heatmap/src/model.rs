@@ -220,6 +220,17 @@ impl SensorModel {
         self.card.model.heatmap_size()
     }
 
+    /// Sums the top `n` bands into the plane instead of the card's default; `n` must be
+    /// below the model's band count.
+    pub fn set_top_bands(&mut self, n: usize) -> Result<(), HeatmapError> {
+        let mut m = self.card.model.clone();
+        m.top_bands = n;
+        m.validate()
+            .map_err(|e| HeatmapError::Config(format!("top_bands = {n}: {e}")))?;
+        self.card.model = m;
+        Ok(())
+    }
+
     /// Planes (row-major, row 0 at the map origin's y) for CHW frames already at input size.
     pub fn planes_from_input(&self, input: &Tensor) -> Result<Vec<Vec<f32>>, HeatmapError> {
         let heads = self.net.forward(input, false)?;

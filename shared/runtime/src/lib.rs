@@ -141,6 +141,8 @@ pub struct WarmStart {
     pub seq: u64,
     /// Its stamp, ns.
     pub stamp_ns: u64,
+    /// Its `PoseStatus` code: only an `ok` or `ambiguous` pose is worth resuming from.
+    pub status: u32,
     /// `[x_m, y_m, yaw_rad]` in the map.
     pub pose_in_map: [f64; 3],
     /// Row-major covariance over (x, y, yaw).
@@ -153,15 +155,28 @@ impl WarmStart {
         Self {
             seq: p.header.seq,
             stamp_ns: p.header.stamp_ns,
+            status: p.status,
             pose_in_map: [p.pose_in_map.x_m, p.pose_in_map.y_m, p.pose_in_map.yaw_rad],
             covariance: p.covariance,
         }
     }
 
-    /// The command-line form: 14 comma-separated numbers (seq, stamp, pose, covariance);
-    /// floats in Rust's shortest round-trip form, so nothing is lost.
+    /// Whether the pose was known (status `ok` or `ambiguous`) rather than lost/unknown.
+    pub fn is_known(&self) -> bool {
+        matches!(
+            dmloc_msgs::PoseStatus::try_from(self.status),
+            Ok(dmloc_msgs::PoseStatus::Ok | dmloc_msgs::PoseStatus::Ambiguous)
+        )
+    }
+
+    /// The command-line form: 15 comma-separated numbers (seq, stamp, status, pose,
+    /// covariance); floats in Rust's shortest round-trip form, so nothing is lost.
     pub fn to_arg(&self) -> String {
-        let mut parts = vec![self.seq.to_string(), self.stamp_ns.to_string()];
+        let mut parts = vec![
+            self.seq.to_string(),
+            self.stamp_ns.to_string(),
+            self.status.to_string(),
+        ];
         parts.extend(self.pose_in_map.iter().map(|v| format!("{v:?}")));
         parts.extend(self.covariance.iter().map(|v| format!("{v:?}")));
         parts.join(",")
@@ -170,9 +185,9 @@ impl WarmStart {
     /// Parses [`WarmStart::to_arg`]'s form; the error says which element is wrong.
     pub fn parse(arg: &str) -> Result<Self, String> {
         let parts: Vec<&str> = arg.split(',').map(str::trim).collect();
-        if parts.len() != 14 {
+        if parts.len() != 15 {
             return Err(format!(
-                "expected 14 comma-separated numbers (seq, stamp_ns, x, y, yaw, 9 covariance), got {}",
+                "expected 15 comma-separated numbers (seq, stamp_ns, status, x, y, yaw, 9 covariance), got {}",
                 parts.len()
             ));
         }
@@ -183,19 +198,21 @@ impl WarmStart {
         };
         let mut floats = [0.0f64; 12];
         for (k, v) in floats.iter_mut().enumerate() {
-            let s = parts[k + 2];
+            let s = parts[k + 3];
             *v = s
                 .parse::<f64>()
-                .map_err(|e| format!("element {} = {s:?}: {e}", k + 2))?;
+                .map_err(|e| format!("element {} = {s:?}: {e}", k + 3))?;
             if !v.is_finite() {
-                return Err(format!("element {} = {s:?} is not finite", k + 2));
+                return Err(format!("element {} = {s:?} is not finite", k + 3));
             }
         }
         let mut covariance = [0.0; 9];
         covariance.copy_from_slice(&floats[3..]);
+        let status = u32::try_from(int(2, "status")?).map_err(|e| format!("status: {e}"))?;
         Ok(Self {
             seq: int(0, "seq")?,
             stamp_ns: int(1, "stamp_ns")?,
+            status,
             pose_in_map: [floats[0], floats[1], floats[2]],
             covariance,
         })
@@ -211,12 +228,14 @@ mod tests {
         let w = WarmStart {
             seq: 41,
             stamp_ns: 1_234_567_890_123,
+            status: dmloc_msgs::PoseStatus::Ambiguous.code(),
             pose_in_map: [12.345678901234567, -0.1, std::f64::consts::PI],
             covariance: [0.1, 1e-9, 0.0, 1e-9, 0.2, 0.0, 0.0, 0.0, 0.03],
         };
         assert_eq!(WarmStart::parse(&w.to_arg()), Ok(w));
-        assert!(WarmStart::parse("1,2,3").unwrap_err().contains("14"));
+        assert!(w.is_known());
+        assert!(WarmStart::parse("1,2,3").unwrap_err().contains("15"));
         let bad = w.to_arg().replacen("-0.1", "NaN", 1);
-        assert!(WarmStart::parse(&bad).unwrap_err().contains("element 3"));
+        assert!(WarmStart::parse(&bad).unwrap_err().contains("element 4"));
     }
 }

@@ -468,6 +468,44 @@ fn bad_config_missing_model_and_mismatched_card_stop_run_before_anything_starts(
     );
 }
 
+/// A recorded run: `--exit-when-done` stops the daemon cleanly once the replay has
+/// finished and its last pose is out.
+#[test]
+fn run_exits_by_itself_when_a_replay_is_done() {
+    let f = fixture();
+    let source = format!(
+        "kind = \"replay\"\ndataset = {:?}\nreal_time_factor = 0.0\nwait_for_pose = true\n",
+        f.root.join("data").join("traj3").display().to_string()
+    );
+    let cfg = write_config(&f.root, "replay_done.toml", &source, "");
+    let prefix = unique_prefix("graph_done");
+    let mut watch = Watch::new(&prefix);
+    let mut child = Command::new(bin("dmloc"))
+        .current_dir(workspace_root())
+        .args(["run", "--config", cfg.to_str().unwrap(), "--exit-when-done"])
+        .env("DMLOC_PREFIX", &prefix)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(f.root.join("done.log")).unwrap())
+        .spawn()
+        .unwrap();
+    let until = Instant::now() + Duration::from_secs(120);
+    let status = loop {
+        watch.poll();
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if Instant::now() > until {
+            let _ = child.kill();
+            panic!("did not exit by itself");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let err = std::fs::read_to_string(f.root.join("done.log")).unwrap();
+    assert!(status.success(), "{err}");
+    assert!(err.contains("the source has finished"), "{err}");
+    assert_eq!(watch.poses.len(), 30, "every frame gave a pose");
+}
+
 /// The online graph, run lossless, gives the offline `dmloc evaluate` H+O trajectory.
 #[test]
 fn online_graph_equals_offline_evaluation() {

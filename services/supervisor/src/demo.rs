@@ -8,11 +8,11 @@ use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use dmloc_config::SourceKind;
 use dmloc_eval::plot::{PALETTE, Rgb, plot_trajectories};
-use dmloc_eval::{EvalOptions, TumPose, evaluate, write_tum};
+use dmloc_eval::{EvalOptions, TumPose, evaluate, nearest, write_tum};
 use dmloc_msgs::iceoryx2::prelude::WaitSetBuilder;
 use dmloc_msgs::{
     PREFIX_ENV, Topic, Topics, create_node, open_events, open_frames, open_ground_truth,
-    open_likelihood, open_odometry, open_pose,
+    open_likelihood, open_odometry,
 };
 use dmloc_runtime::Wake;
 use dmloc_world::dataset::{Dataset, DatasetSpec};
@@ -24,7 +24,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use crate::ConfigArg;
-use crate::evaluate_cmd::{Row, at_stamps, nearest, row};
+use crate::evaluate_cmd::{Row, at_stamps, row};
 use crate::graph::Graph;
 
 #[derive(Args, Debug)]
@@ -154,7 +154,6 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let g = cfg.geometry();
     let frame_sub = open_frames(&node, &topics, cfg.source.frame_bytes())?.subscriber()?;
     let plane_sub = open_likelihood(&node, &topics, g.plane_len())?.subscriber()?;
-    let pose_sub = open_pose(&node, &topics)?.subscriber()?;
     let gt_sub = open_ground_truth(&node, &topics)?.subscriber()?;
     let odom_sub = open_odometry(&node, &topics)?.subscriber()?;
     let listeners = [
@@ -234,8 +233,14 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         while let Some(s) = odom_sub.receive()? {
             odom.push(tum(s.payload().header.stamp_ns, &s.payload().pose_in_odom));
         }
-        while let Some(s) = pose_sub.receive()? {
-            let p = *s.payload();
+        // The supervisor reads the pose stream anyway: its tick hands over the new poses.
+        let tick = graph.tick()?;
+        if let Some(why) = tick.failed {
+            bar.abandon();
+            graph.shutdown();
+            bail!("{why}");
+        }
+        for p in tick.poses {
             last_pose_at = now;
             if last_seq.is_some_and(|q| p.header.seq <= q) {
                 out_of_order += 1;
@@ -272,12 +277,6 @@ pub fn run(args: &DemoArgs) -> Result<()> {
                     .map_or_else(|e| e.to_string(), |s| format!("{s:?}").to_lowercase()),
                 frames_dropped + grid_dropped,
             ));
-        }
-        let tick = graph.tick()?;
-        if let Some(why) = tick.failed {
-            bar.abandon();
-            graph.shutdown();
-            bail!("{why}");
         }
         if graph.source_finished() && last_pose_at.elapsed() > Duration::from_millis(1500) {
             break;

@@ -7,7 +7,7 @@ use anyhow::{Context, Result, bail};
 use candle_core::{Device, Tensor};
 use clap::Args;
 use dmloc_eval::plot::{PALETTE, Rgb, plot_trajectories};
-use dmloc_eval::{ErrorStats, EvalOptions, TumPose, evaluate, write_tum};
+use dmloc_eval::{ErrorStats, EvalOptions, TumPose, evaluate, nearest, write_tum};
 use dmloc_grid::{CpuBackend, Localiser, MarkovFilter, PlaneView, Pose2};
 use dmloc_heatmap::data::Frames;
 use dmloc_heatmap::target::gaussian_target;
@@ -69,15 +69,6 @@ pub(crate) fn row(name: &str, s: &ErrorStats) -> Row {
         max_m: s.max,
         frames: s.count,
     }
-}
-
-/// The pose nearest `stamp_ns` in a stamp-sorted list.
-pub(crate) fn nearest(poses: &[TumPose], stamp_ns: u64) -> Option<&TumPose> {
-    let i = poses.partition_point(|p| p.stamp_ns() < stamp_ns);
-    [i.saturating_sub(1), i.min(poses.len().saturating_sub(1))]
-        .into_iter()
-        .filter_map(|k| poses.get(k))
-        .min_by_key(|p| p.stamp_ns().abs_diff(stamp_ns))
 }
 
 /// The pose list nearest each stamp (both sorted), re-stamped; empty if `poses` is.

@@ -168,6 +168,8 @@ pub struct Graph {
     last_pose: Option<PoseEstimate>,
     /// Stamp of the newest frame seen: where a restarted source resumes.
     last_frame_ns: Option<u64>,
+    /// Poses read while starting, handed out by the first tick.
+    early_poses: Vec<PoseEstimate>,
 }
 
 /// Checks that would otherwise fail inside a child, after it started: the model file, its
@@ -287,6 +289,7 @@ impl Graph {
             last_health: Instant::now(),
             last_pose: None,
             last_frame_ns: None,
+            early_poses: Vec::new(),
         };
         if let Err(e) = graph.bring_up() {
             graph.shutdown();
@@ -336,6 +339,7 @@ impl Graph {
         // Ready means the pose stream is live: the whole pipeline works.
         while self.last_pose.is_none() {
             let tick = self.tick()?;
+            self.early_poses.extend(tick.poses);
             if let Some(why) = tick.failed {
                 bail!("{why}");
             }
@@ -466,7 +470,10 @@ impl Graph {
     /// One supervision step, without blocking: reads the output topics, reaps and
     /// restarts children, enforces progress deadlines, publishes health once a second.
     pub fn tick(&mut self) -> Result<Tick> {
-        let mut tick = Tick::default();
+        let mut tick = Tick {
+            poses: std::mem::take(&mut self.early_poses),
+            ..Tick::default()
+        };
         let now = Instant::now();
         // Progress: frames (ingest's output, inference's input), planes, poses.
         let mut frames = 0;

@@ -32,4 +32,4 @@ pub use plot::{
     plot_trajectories_sized,
 };
 pub use stats::ErrorStats;
-pub use tum::{TumPose, format_tum, parse_tum, read_tum, write_tum};
+pub use tum::{TumPose, format_tum, nearest, parse_tum, read_tum, write_tum};

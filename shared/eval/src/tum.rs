@@ -90,6 +90,15 @@ fn ns_to_s(ns: u64) -> f64 {
 
 /// Reads a TUM file. Blank lines and `#` comments are skipped; any other malformed line
 /// is an error that names the file, the 1-based line and what is wrong with it.
+/// The pose nearest in time to `stamp_ns` in a stamp-sorted list (`None` if empty).
+pub fn nearest(poses: &[TumPose], stamp_ns: u64) -> Option<&TumPose> {
+    let i = poses.partition_point(|p| p.stamp_ns() < stamp_ns);
+    [i.saturating_sub(1), i.min(poses.len().saturating_sub(1))]
+        .into_iter()
+        .filter_map(|k| poses.get(k))
+        .min_by_key(|p| p.stamp_ns().abs_diff(stamp_ns))
+}
+
 pub fn read_tum(path: impl AsRef<Path>) -> Result<Vec<TumPose>, EvalError> {
     let path = path.as_ref();
     let text = std::fs::read_to_string(path).map_err(|source| EvalError::Io {

@@ -45,13 +45,7 @@ pub fn to_input(rgb: &[u8], src_w: usize, src_h: usize, w: usize, h: usize, out:
 
 /// The ground-truth pose nearest in time to `stamp_ns`.
 fn pose_at(ds: &Dataset, stamp_ns: u64) -> (f64, f64, f64) {
-    let gt = &ds.ground_truth;
-    let i = gt.partition_point(|p| p.stamp_ns() < stamp_ns);
-    let best = [i.saturating_sub(1), i.min(gt.len().saturating_sub(1))]
-        .into_iter()
-        .min_by_key(|&k| gt[k].stamp_ns().abs_diff(stamp_ns))
-        .unwrap_or(0);
-    gt.get(best)
+    dmloc_eval::nearest(&ds.ground_truth, stamp_ns)
         .map_or((f64::NAN, f64::NAN, f64::NAN), |p| p.to_planar())
 }
 

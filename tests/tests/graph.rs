@@ -361,6 +361,52 @@ fn each_killed_service_is_restarted_and_the_grid_resumes_from_its_last_pose() {
     assert!(run.stop().success());
 }
 
+/// Restart policy as data: with `restart = "never"` a killed service is not restarted
+/// and the daemon stops with an error naming it (systemd then decides).
+#[test]
+fn a_service_that_must_not_restart_stops_the_daemon() {
+    let f = fixture();
+    let prefix = unique_prefix("graph_never");
+    let cfg = write_config(
+        &f.root,
+        "never.toml",
+        &sim_source(1.0),
+        "\n[supervisor.inference]\nrestart = \"never\"",
+    );
+    let mut watch = Watch::new(&prefix);
+    let mut run = Run::start(&cfg, &prefix, f.root.join("never.log"));
+    watch.until(120, "ready", &run, |w| w.poses.len() >= 3);
+    let pids: Vec<u32> = ["grid", "inference", "ingest"]
+        .iter()
+        .map(|n| watch.service(n).unwrap().0)
+        .collect();
+    // SAFETY: the PID the supervisor reported for its own child.
+    unsafe {
+        libc::kill(pids[1] as libc::pid_t, libc::SIGKILL);
+    }
+    let until = Instant::now() + Duration::from_secs(60);
+    let status = loop {
+        if let Some(s) = run.child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            Instant::now() < until,
+            "dmloc run kept going:\n{}",
+            run.log()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(!status.success());
+    let log = run.log();
+    assert!(
+        log.contains("inference failed") && log.contains("supervisor.inference.restart"),
+        "{log}"
+    );
+    for p in pids {
+        assert!(!alive(p), "child {p} outlived dmloc run");
+    }
+}
+
 /// Watching progress, not only PIDs: a service that is alive but stops publishing while
 /// its input keeps coming is killed and restarted.
 #[test]

@@ -361,6 +361,48 @@ fn each_killed_service_is_restarted_and_the_grid_resumes_from_its_last_pose() {
     assert!(run.stop().success());
 }
 
+/// `grid.pose_file`: a restart of the whole daemon resumes from the last known pose
+/// (here one set by a client), not from `grid.initial_pose`.
+#[test]
+fn the_next_start_resumes_from_the_saved_pose() {
+    let f = fixture();
+    let dir = tempfile::tempdir().unwrap();
+    let pose_file = dir.path().join("last_pose");
+    let prefix = unique_prefix("graph_saved");
+    let cfg = write_config(
+        dir.path(),
+        "saved.toml",
+        &sim_source(1.0),
+        &format!(
+            "initial_pose = [70.95, 9.55, 3.14159]\npose_file = {:?}",
+            pose_file.display().to_string()
+        ),
+    );
+    {
+        let mut watch = Watch::new(&prefix);
+        let run = Run::start(&cfg, &prefix, dir.path().join("saved1.log"));
+        watch.until(120, "ready", &run, |w| w.poses.len() >= 3);
+        let (ok, out, err) = dmloc_with_prefix(&["set-pose", "30.0", "50.0", "0.0"], &prefix);
+        assert!(ok, "{out}{err}");
+        let n = watch.poses.len();
+        watch.until(60, "poses after set-pose", &run, |w| {
+            w.poses.len() >= n + 15
+        });
+        assert!(run.stop().success());
+    }
+    assert!(pose_file.is_file());
+    let mut watch = Watch::new(&prefix);
+    let run = Run::start(&cfg, &prefix, dir.path().join("saved2.log"));
+    watch.until(120, "ready", &run, |w| !w.poses.is_empty());
+    let p = watch.poses[0].pose_in_map;
+    assert!(
+        (p.x_m - 30.0).hypot(p.y_m - 50.0) < 5.0,
+        "started at {p:?}, not the saved pose\n{}",
+        run.log()
+    );
+    assert!(run.stop().success());
+}
+
 /// Restart policy as data: with `restart = "never"` a killed service is not restarted
 /// and the daemon stops with an error naming it (systemd then decides).
 #[test]

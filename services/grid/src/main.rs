@@ -46,6 +46,40 @@ fn main() -> std::process::ExitCode {
 }
 
 /// Where the belief starts.
+/// The pose saved in `grid.pose_file` by an earlier run, if any and readable.
+fn saved_pose(cfg: &Config) -> Option<WarmStart> {
+    let path = cfg.grid.pose_file.as_ref()?;
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return None,
+        Err(e) => {
+            warn!(
+                "grid.pose_file {}: {e}: not resuming from it",
+                path.display()
+            );
+            return None;
+        }
+    };
+    match WarmStart::parse(text.trim()) {
+        Ok(w) => Some(w),
+        Err(e) => {
+            warn!(
+                "grid.pose_file {}: {e}: not resuming from it",
+                path.display()
+            );
+            None
+        }
+    }
+}
+
+/// Saves the pose for the next start: written beside the file, then renamed over it, so
+/// a crash mid-write leaves the previous pose.
+fn save_pose(path: &std::path::Path, pose: &PoseEstimate) -> std::io::Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, WarmStart::from_pose(pose).to_arg())?;
+    std::fs::rename(&tmp, path)
+}
+
 fn initial_belief(loc: &mut Localiser, cfg: &Config, warm: Option<&WarmStart>) -> Result<bool> {
     if let Some(w) = warm.filter(|w| !w.is_known()) {
         loc.relocalise()?;
@@ -75,7 +109,7 @@ fn initial_belief(loc: &mut Localiser, cfg: &Config, warm: Option<&WarmStart>) -
             yaw_rad = yaw,
             seq = w.seq,
             stamp_ns = w.stamp_ns,
-            "warm start from the last published pose"
+            "resuming from the last published pose"
         );
         return Ok(true);
     }
@@ -111,7 +145,9 @@ fn run(cli: &Cli) -> Result<()> {
         "belief volume {} × {} × {}", geom.ntheta, geom.ny, geom.nx
     );
     let mut loc = Localiser::new(filter);
-    let mut known = initial_belief(&mut loc, &cfg, cli.warm_start.as_ref())?;
+    // A supervisor's hand-over first, else what the last run saved.
+    let warm = cli.warm_start.or_else(|| saved_pose(&cfg));
+    let mut known = initial_belief(&mut loc, &cfg, warm.as_ref())?;
 
     let (node, topics) = start_node("dmloc-markov-grid", &cfg)?;
     let pose_service = open_pose(&node, &topics)?;
@@ -150,6 +186,7 @@ fn run(cli: &Cli) -> Result<()> {
     info!(prefix = topics.prefix(), "markov-grid ready");
 
     let mut seq = cli.warm_start.map_or(0, |w| w.seq.saturating_add(1));
+    let mut saved_at: Option<Instant> = None;
     // What a status request answers before the first plane.
     let mut last_estimate = estimate_now(&mut loc, known, &PoseEstimate::default())?;
     let mut last_plane_seq: Option<u64> = None;
@@ -324,6 +361,15 @@ fn run(cli: &Cli) -> Result<()> {
                     pose_events.notify().context("waking pose subscribers")?;
                     last_estimate = est;
                     seq += 1;
+                    if let Some(path) = &cfg.grid.pose_file
+                        && known
+                        && saved_at.is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
+                    {
+                        if let Err(e) = save_pose(path, &est) {
+                            warn!("grid.pose_file {}: {e}", path.display());
+                        }
+                        saved_at = Some(Instant::now());
+                    }
                     if belief_service
                         .service()
                         .dynamic_config()
@@ -346,6 +392,12 @@ fn run(cli: &Cli) -> Result<()> {
             }
             held = None;
         }
+    }
+    if let Some(path) = &cfg.grid.pose_file
+        && saved_at.is_some()
+        && let Err(e) = save_pose(path, &last_estimate)
+    {
+        warn!("grid.pose_file {}: {e}", path.display());
     }
     info!(
         poses = seq,

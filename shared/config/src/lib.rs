@@ -191,6 +191,10 @@ pub struct Grid {
     /// A plane waits at most this long for the odometry up to its stamp, ms; then it is
     /// applied with the odometry there is (and `odom_age_ns` says how old it is).
     pub odometry_wait_ms: u64,
+    /// Where the grid keeps its last known pose (rewritten once a second and on stop), so
+    /// that the next start of the daemon resumes there; it takes precedence over
+    /// `initial_pose`. Absent: nothing is saved.
+    pub pose_file: Option<PathBuf>,
 }
 
 impl Default for Grid {
@@ -203,6 +207,7 @@ impl Default for Grid {
             initial_sigma_yaw_rad: 0.173_205_080_756_887_72, // variance 0.03 rad²
             belief_downsample: 4,
             odometry_wait_ms: 200,
+            pose_file: None,
         }
     }
 }

@@ -365,7 +365,6 @@ fn each_killed_service_is_restarted_and_the_grid_resumes_from_its_last_pose() {
 /// (here one set by a client), not from `grid.initial_pose`.
 #[test]
 fn the_next_start_resumes_from_the_saved_pose() {
-    let f = fixture();
     let dir = tempfile::tempdir().unwrap();
     let pose_file = dir.path().join("last_pose");
     let prefix = unique_prefix("graph_saved");

@@ -7,7 +7,7 @@ use dmloc_config::Config;
 use dmloc_msgs::iceoryx2::prelude::WaitSetBuilder;
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
 use dmloc_msgs::{
-    ControlRequest, ControlResponse, GroundTruth, Header, Health, LikelihoodHeader, Odometry,
+    ControlRequest, ControlResponse, GroundTruth, Header, Health, Odometry, PlaneGeometry,
     PoseEstimate, Topic, Topics, create_node, open_belief, open_control, open_events,
     open_ground_truth, open_health, open_likelihood, open_odometry, open_pose,
 };
@@ -105,23 +105,19 @@ fn ground_truth_json(g: &GroundTruth) -> Value {
 }
 
 /// A plane summarised: its geometry and where its maximum is.
-fn plane_json(h: &LikelihoodHeader, data: &[f32]) -> Value {
+fn plane_json(header: &Header, g: &PlaneGeometry, data: &[f32]) -> Value {
     let (k, max) = data
         .iter()
         .enumerate()
         .fold((0, f32::MIN), |b, (i, &v)| if v > b.1 { (i, v) } else { b });
-    let w = h.width.max(1) as usize;
+    let (x, y) = g.cell_centre_m(k);
     json!({
-        "seq": h.header.seq, "stamp_ns": h.header.stamp_ns,
-        "source_seq": h.header.source_seq,
-        "width": h.width, "height": h.height, "cell_m": h.cell_m,
-        "origin_m": [h.origin_x_m, h.origin_y_m],
+        "seq": header.seq, "stamp_ns": header.stamp_ns,
+        "source_seq": header.source_seq,
+        "width": g.width, "height": g.height, "cell_m": g.cell_m,
+        "origin_m": [g.origin_x_m, g.origin_y_m],
         "max": max,
-        "max_at_m": [
-            h.origin_x_m + ((k % w) as f64 + 0.5) * h.cell_m,
-            h.origin_y_m + ((k / w) as f64 + 0.5) * h.cell_m
-        ],
-        "frames_dropped": h.frames_dropped,
+        "max_at_m": [x, y],
     })
 }
 
@@ -166,9 +162,12 @@ pub fn echo(args: &EchoArgs) -> Result<()> {
         Topic::Likelihood => {
             let sub = open_likelihood(&node, &topics, g.plane_len())?.subscriber()?;
             Box::new(move || {
-                Ok(sub
-                    .receive()?
-                    .map(|s| plane_json(s.user_header(), s.payload())))
+                Ok(sub.receive()?.map(|s| {
+                    let h = s.user_header();
+                    let mut v = plane_json(&h.header, &h.geometry(), s.payload());
+                    v["frames_dropped"] = json!(h.frames_dropped);
+                    v
+                }))
             })
         }
         _ => {
@@ -176,16 +175,7 @@ pub fn echo(args: &EchoArgs) -> Result<()> {
             Box::new(move || {
                 Ok(sub.receive()?.map(|s| {
                     let h = s.user_header();
-                    let as_plane = LikelihoodHeader {
-                        header: h.header,
-                        width: h.width,
-                        height: h.height,
-                        origin_x_m: h.origin_x_m,
-                        origin_y_m: h.origin_y_m,
-                        cell_m: h.cell_m,
-                        frames_dropped: 0,
-                    };
-                    plane_json(&as_plane, s.payload())
+                    plane_json(&h.header, &h.geometry(), s.payload())
                 }))
             })
         }

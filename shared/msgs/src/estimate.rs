@@ -6,6 +6,33 @@ use crate::geometry::Covariance3;
 use crate::header::{code_enum, impl_stamped};
 use crate::{Header, Mode, MsgError, Pose2, Stamped, Topic};
 
+/// Where a plane lies in the map: the part [`LikelihoodHeader`] and [`BeliefHeader`]
+/// share (a plain value, not a payload).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlaneGeometry {
+    /// Columns.
+    pub width: u32,
+    /// Rows.
+    pub height: u32,
+    /// Map x of the plane's corner, m.
+    pub origin_x_m: f64,
+    /// Map y of the plane's corner, m.
+    pub origin_y_m: f64,
+    /// Cell edge length, m.
+    pub cell_m: f64,
+}
+
+impl PlaneGeometry {
+    /// Map position of the centre of cell `index` (row-major).
+    pub fn cell_centre_m(&self, index: usize) -> (f64, f64) {
+        let w = self.width.max(1) as usize;
+        (
+            self.origin_x_m + ((index % w) as f64 + 0.5) * self.cell_m,
+            self.origin_y_m + ((index / w) as f64 + 0.5) * self.cell_m,
+        )
+    }
+}
+
 /// Checks a row-major plane header against its `[f32]` payload.
 fn validate_plane(
     topic: Topic,
@@ -66,6 +93,17 @@ const _: () = assert!(size_of::<LikelihoodHeader>() == 80);
 impl_stamped!(LikelihoodHeader => Topic::Likelihood);
 
 impl LikelihoodHeader {
+    /// The plane's geometry.
+    pub fn geometry(&self) -> PlaneGeometry {
+        PlaneGeometry {
+            width: self.width,
+            height: self.height,
+            origin_x_m: self.origin_x_m,
+            origin_y_m: self.origin_y_m,
+            cell_m: self.cell_m,
+        }
+    }
+
     /// Number of cells (payload elements) the header describes.
     pub const fn cell_count(&self) -> usize {
         self.width as usize * self.height as usize
@@ -110,6 +148,17 @@ const _: () = assert!(size_of::<BeliefHeader>() == 72);
 impl_stamped!(BeliefHeader => Topic::Belief);
 
 impl BeliefHeader {
+    /// The plane's geometry.
+    pub fn geometry(&self) -> PlaneGeometry {
+        PlaneGeometry {
+            width: self.width,
+            height: self.height,
+            origin_x_m: self.origin_x_m,
+            origin_y_m: self.origin_y_m,
+            cell_m: self.cell_m,
+        }
+    }
+
     /// Number of cells (payload elements) the header describes.
     pub const fn cell_count(&self) -> usize {
         self.width as usize * self.height as usize

@@ -46,7 +46,9 @@ mod topics;
 
 pub use control::{CONTROL_MESSAGE_BYTES, ControlKind, ControlRequest, ControlResponse};
 pub use error::MsgError;
-pub use estimate::{BeliefHeader, LikelihoodHeader, MAX_MODES, PoseEstimate, PoseStatus};
+pub use estimate::{
+    BeliefHeader, LikelihoodHeader, MAX_MODES, PlaneGeometry, PoseEstimate, PoseStatus,
+};
 pub use fixed_str::{read_fixed_str, write_fixed_str};
 pub use geometry::{Covariance3, Mode, Pose2};
 pub use header::{Header, LAYOUT_VERSION, Stamped};

@@ -88,6 +88,9 @@ impl Run {
         let until = Instant::now() + Duration::from_secs(60);
         loop {
             if let Some(s) = self.child.try_wait().unwrap() {
+                if !s.success() {
+                    eprintln!("dmloc run exited with {s}:\n{}", self.log());
+                }
                 return s;
             }
             if Instant::now() > until {

@@ -4,7 +4,6 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use dmloc_heatmap::{MapFrame, SensorModel};
 use dmloc_msgs::iceoryx2::prelude::WaitSetBuilder;
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
 use dmloc_msgs::{FrameHeader, Header, LikelihoodHeader, PixelFormat, Topic};
@@ -50,19 +49,10 @@ fn check_frame(h: &FrameHeader, payload_len: usize, want: [u32; 2]) -> Result<()
 
 fn run(cli: &Cli) -> Result<()> {
     let cfg = load_config(cli.config.as_deref())?;
-    let geom = cfg.geometry();
-    let (w_m, h_m) = geom.extent_m();
-    let map = MapFrame {
-        origin_m: [geom.origin_x_m, geom.origin_y_m],
-        extent_m: [w_m, h_m],
-    };
-    let mut model = SensorModel::load(&cfg.model.path, Some(&map))
-        .with_context(|| format!("model.path = {}", cfg.model.path.display()))?;
-    model
-        .set_top_bands(cfg.model.top_bands)
-        .with_context(|| format!("model.top_bands for {}", cfg.model.path.display()))?;
+    let map = dmloc_inference::map_frame(&cfg);
+    let model = dmloc_inference::load_model(&cfg)?;
     let m = model.heatmap_size();
-    let cell_m = w_m / m as f64;
+    let cell_m = map.extent_m[0] / m as f64;
 
     let (node, topics) = start_node("dmloc-inference", &cfg)?;
     let [fw, fh] = cfg.source.frame_size;

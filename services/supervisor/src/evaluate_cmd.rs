@@ -11,7 +11,7 @@ use dmloc_eval::{ErrorStats, EvalOptions, TumPose, evaluate, nearest, write_tum}
 use dmloc_grid::{CpuBackend, Localiser, MarkovFilter, PlaneView, Pose2};
 use dmloc_heatmap::data::Frames;
 use dmloc_heatmap::target::gaussian_target;
-use dmloc_heatmap::{MapFrame, PoseRegressor, SensorModel};
+use dmloc_heatmap::{PoseRegressor, SensorModel};
 use dmloc_world::dataset::Dataset;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -180,16 +180,11 @@ fn stats(gt: &[TumPose], est: &[TumPose]) -> Result<ErrorStats> {
 
 pub fn run(args: &EvaluateArgs) -> Result<()> {
     let (cfg, _) = args.config.load()?;
-    let geom = cfg.geometry();
-    let (w_m, h_m) = geom.extent_m();
-    let map = MapFrame {
-        origin_m: [geom.origin_x_m, geom.origin_y_m],
-        extent_m: [w_m, h_m],
-    };
-    let mut heatmap = SensorModel::load(&args.heatmap, Some(&map))?;
-    heatmap
-        .set_top_bands(cfg.model.top_bands)
-        .context("model.top_bands")?;
+    let map = dmloc_inference::map_frame(&cfg);
+    // The heatmap model as the inference process loads it, from --heatmap.
+    let mut model_cfg = cfg.clone();
+    model_cfg.model.path = args.heatmap.clone();
+    let heatmap = dmloc_inference::load_model(&model_cfg)?;
     let posenet = PoseRegressor::load(&args.posenet, Some(&map))?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;

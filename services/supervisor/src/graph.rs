@@ -4,7 +4,6 @@
 
 use anyhow::{Context, Result, anyhow, bail};
 use dmloc_config::{Config, RestartPolicy, ServicePolicy};
-use dmloc_heatmap::{MapFrame, SensorModel};
 use dmloc_msgs::iceoryx2::node::Node;
 use dmloc_msgs::iceoryx2::port::publisher::Publisher;
 use dmloc_msgs::iceoryx2::port::subscriber::Subscriber;
@@ -138,6 +137,12 @@ fn restart_delay(
     Some(Duration::from_millis(ms))
 }
 
+/// SIGTERM or SIGINT arrived while the graph was starting: a requested stop, not a
+/// failure.
+#[derive(Debug, thiserror::Error)]
+#[error("termination requested while starting")]
+pub struct Interrupted;
+
 /// What one [`Graph::tick`] saw.
 #[derive(Debug, Default)]
 pub struct Tick {
@@ -175,17 +180,7 @@ pub struct Graph {
 /// Checks that would otherwise fail inside a child, after it started: the model file, its
 /// card against the map, the service binaries.
 pub fn preflight(cfg: &Config) -> Result<PathBuf> {
-    let geom = cfg.geometry();
-    let (w_m, h_m) = geom.extent_m();
-    let map = MapFrame {
-        origin_m: [geom.origin_x_m, geom.origin_y_m],
-        extent_m: [w_m, h_m],
-    };
-    let mut model = SensorModel::load(&cfg.model.path, Some(&map))
-        .with_context(|| format!("model.path = {}", cfg.model.path.display()))?;
-    model
-        .set_top_bands(cfg.model.top_bands)
-        .with_context(|| format!("model.top_bands for {}", cfg.model.path.display()))?;
+    dmloc_inference::load_model(cfg)?;
     let bin_dir = match std::env::var_os(BIN_DIR_ENV) {
         Some(d) => PathBuf::from(d),
         None => std::env::current_exe()
@@ -325,7 +320,7 @@ impl Graph {
                     );
                 }
                 if self.node.wait(Duration::from_millis(20)).is_err() {
-                    bail!("termination requested while starting");
+                    return Err(Interrupted.into());
                 }
             }
             self.services[k].state = ServiceState::Running;
@@ -353,7 +348,7 @@ impl Graph {
                 );
             }
             if self.node.wait(Duration::from_millis(20)).is_err() {
-                bail!("termination requested while starting");
+                return Err(Interrupted.into());
             }
         }
         Ok(())

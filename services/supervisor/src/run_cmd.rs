@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use tracing::{info, warn};
 
 use crate::ConfigArg;
-use crate::graph::Graph;
+use crate::graph::{Graph, Interrupted};
 
 #[derive(Args, Debug)]
 pub struct RunArgs {
@@ -67,7 +67,14 @@ fn watchdog_period() -> Option<Duration> {
 pub fn run(args: &RunArgs) -> Result<()> {
     let (cfg, origin) = args.config.load()?;
     info!(config = %origin, prefix = %cfg.effective_prefix(), "dmloc run starting");
-    let mut graph = Graph::start(&cfg)?;
+    let mut graph = match Graph::start(&cfg) {
+        Ok(g) => g,
+        Err(e) if e.is::<Interrupted>() => {
+            info!("stopped while starting, as requested");
+            return Ok(());
+        }
+        Err(e) => return Err(e),
+    };
     info!("ready: the pose stream is live");
     notify("READY=1");
     let watchdog = watchdog_period();

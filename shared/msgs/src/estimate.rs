@@ -61,6 +61,43 @@ fn validate_plane(
     Ok(())
 }
 
+/// The methods every plane header has (its fields have the same names): geometry, cell
+/// count and validation against the payload.
+macro_rules! plane_header {
+    ($($ty:ty => $topic:expr),* $(,)?) => {
+        $(impl $ty {
+            /// The plane's geometry.
+            pub fn geometry(&self) -> PlaneGeometry {
+                PlaneGeometry {
+                    width: self.width,
+                    height: self.height,
+                    origin_x_m: self.origin_x_m,
+                    origin_y_m: self.origin_y_m,
+                    cell_m: self.cell_m,
+                }
+            }
+
+            /// Number of cells (payload elements) the header describes.
+            pub const fn cell_count(&self) -> usize {
+                self.width as usize * self.height as usize
+            }
+
+            /// Checks version, geometry and that the payload has `width × height` cells.
+            pub fn validate(&self, payload_len: usize) -> Result<(), MsgError> {
+                self.check_version()?;
+                validate_plane(
+                    $topic,
+                    self.width,
+                    self.height,
+                    (self.origin_x_m, self.origin_y_m),
+                    self.cell_m,
+                    payload_len,
+                )
+            }
+        })*
+    };
+}
+
 /// User header of a `likelihood` sample: one M×M plane of f32 likelihoods over a map
 /// region, row-major (`index = row × width + col`).
 ///
@@ -92,37 +129,6 @@ const _: () = assert!(size_of::<LikelihoodHeader>() == 80);
 
 impl_stamped!(LikelihoodHeader => Topic::Likelihood);
 
-impl LikelihoodHeader {
-    /// The plane's geometry.
-    pub fn geometry(&self) -> PlaneGeometry {
-        PlaneGeometry {
-            width: self.width,
-            height: self.height,
-            origin_x_m: self.origin_x_m,
-            origin_y_m: self.origin_y_m,
-            cell_m: self.cell_m,
-        }
-    }
-
-    /// Number of cells (payload elements) the header describes.
-    pub const fn cell_count(&self) -> usize {
-        self.width as usize * self.height as usize
-    }
-
-    /// Checks version, geometry and that the payload has `width × height` cells.
-    pub fn validate(&self, payload_len: usize) -> Result<(), MsgError> {
-        self.check_version()?;
-        validate_plane(
-            Topic::Likelihood,
-            self.width,
-            self.height,
-            (self.origin_x_m, self.origin_y_m),
-            self.cell_m,
-            payload_len,
-        )
-    }
-}
-
 /// User header of a `belief` sample: the belief's xy marginal, downsampled, with the
 /// same cell convention as [`LikelihoodHeader`].
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
@@ -147,36 +153,7 @@ const _: () = assert!(size_of::<BeliefHeader>() == 72);
 
 impl_stamped!(BeliefHeader => Topic::Belief);
 
-impl BeliefHeader {
-    /// The plane's geometry.
-    pub fn geometry(&self) -> PlaneGeometry {
-        PlaneGeometry {
-            width: self.width,
-            height: self.height,
-            origin_x_m: self.origin_x_m,
-            origin_y_m: self.origin_y_m,
-            cell_m: self.cell_m,
-        }
-    }
-
-    /// Number of cells (payload elements) the header describes.
-    pub const fn cell_count(&self) -> usize {
-        self.width as usize * self.height as usize
-    }
-
-    /// Checks version, geometry and that the payload has `width × height` cells.
-    pub fn validate(&self, payload_len: usize) -> Result<(), MsgError> {
-        self.check_version()?;
-        validate_plane(
-            Topic::Belief,
-            self.width,
-            self.height,
-            (self.origin_x_m, self.origin_y_m),
-            self.cell_m,
-            payload_len,
-        )
-    }
-}
+plane_header!(LikelihoodHeader => Topic::Likelihood, BeliefHeader => Topic::Belief);
 
 code_enum! {
     /// Filter state, stored as `PoseEstimate::status`.

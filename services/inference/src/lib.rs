@@ -1,0 +1,49 @@
+//! What the heatmap-inference process needs from its config, as a library so that the
+//! supervisor's preflight loads the model exactly as the process will.
+
+use dmloc_config::Config;
+use dmloc_heatmap::{HeatmapError, MapFrame, SensorModel};
+
+/// Why the configured model cannot be used; names the key and the file.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("model.path = {path}: {source}")]
+    Load {
+        path: String,
+        #[source]
+        source: HeatmapError,
+    },
+    #[error("model.top_bands for {path}: {source}")]
+    TopBands {
+        path: String,
+        #[source]
+        source: HeatmapError,
+    },
+}
+
+/// The map region the config's grid covers, as the model card states it.
+pub fn map_frame(cfg: &Config) -> MapFrame {
+    let geom = cfg.geometry();
+    let (w_m, h_m) = geom.extent_m();
+    MapFrame {
+        origin_m: [geom.origin_x_m, geom.origin_y_m],
+        extent_m: [w_m, h_m],
+    }
+}
+
+/// The sensor model at `model.path`, checked against the config's map, summing
+/// `model.top_bands` bands.
+pub fn load_model(cfg: &Config) -> Result<SensorModel, ModelError> {
+    let path = cfg.model.path.display().to_string();
+    let mut model =
+        SensorModel::load(&cfg.model.path, Some(&map_frame(cfg))).map_err(|source| {
+            ModelError::Load {
+                path: path.clone(),
+                source,
+            }
+        })?;
+    model
+        .set_top_bands(cfg.model.top_bands)
+        .map_err(|source| ModelError::TopBands { path, source })?;
+    Ok(model)
+}

@@ -24,7 +24,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use crate::ConfigArg;
-use crate::evaluate_cmd::{Row, at_stamps, row};
+use crate::evaluate_cmd::{Row, at_stamps, print_rows, row};
 use crate::graph::Graph;
 
 #[derive(Args, Debug)]
@@ -376,16 +376,7 @@ fn print_summary(s: &Summary) {
         s.inputs_dropped_by_grid
     );
     println!("position error (m), per frame, not aligned");
-    println!(
-        "{:<28} {:>8} {:>8} {:>8} {:>8} {:>8}",
-        "method", "RMSE", "mean", "median", "std", "max"
-    );
-    for r in &s.rows {
-        println!(
-            "{:<28} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2}",
-            r.method, r.rmse_m, r.mean_m, r.median_m, r.std_m, r.max_m
-        );
-    }
+    print_rows(&s.rows);
     let l = &s.latency;
     println!(
         "latency, frame seen → pose seen (ms): p50 {:.2}, p99 {:.2}; of it inference p50 {:.2}, grid p50 {:.2}",

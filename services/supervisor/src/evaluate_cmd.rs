@@ -59,6 +59,20 @@ struct TrajReport {
     plot: String,
 }
 
+/// The table as the paper prints it: one line per method.
+pub(crate) fn print_rows(rows: &[Row]) {
+    println!(
+        "{:<28} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "method", "RMSE", "mean", "median", "std", "max"
+    );
+    for r in rows {
+        println!(
+            "{:<28} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2}",
+            r.method, r.rmse_m, r.mean_m, r.median_m, r.std_m, r.max_m
+        );
+    }
+}
+
 pub(crate) fn row(name: &str, s: &ErrorStats) -> Row {
     Row {
         method: name.into(),
@@ -344,16 +358,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
                 "\ntrajectory {} — position error (m), per frame, not aligned",
                 r.trajectory
             );
-            println!(
-                "{:<28} {:>8} {:>8} {:>8} {:>8} {:>8}",
-                "method", "RMSE", "mean", "median", "std", "max"
-            );
-            for row in &r.rows {
-                println!(
-                    "{:<28} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2}",
-                    row.method, row.rmse_m, row.mean_m, row.median_m, row.std_m, row.max_m
-                );
-            }
+            print_rows(&r.rows);
             println!("plot: {}", r.plot);
         }
         println!(

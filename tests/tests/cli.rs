@@ -48,21 +48,7 @@ fn grid_bench_reports_every_row_as_json() {
         "--json",
     ]);
     assert!(ok, "{err}");
-    let v: serde_json::Value =
-        serde_json::from_str(&out).expect("bench --json prints one JSON object");
-    let names: Vec<&str> = v["rows"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|r| r["name"].as_str().unwrap())
-        .collect();
-    assert_eq!(
-        names,
-        ["predict (separable)", "correct", "extract", "full cycle"]
-    );
-    for r in v["rows"].as_array().unwrap() {
-        assert!(r["median_ms"].as_f64().unwrap() > 0.0);
-    }
+    let v = bench_rows(&out);
     let d = &v["dense_vs_separable"];
     assert!(d["ratio"].as_f64().unwrap() > 1.0, "{d}");
     assert!(d["max_abs_diff"].as_f64().unwrap() < 1e-4, "{d}");

@@ -22,20 +22,28 @@ fn simulate_train_evaluate_end_to_end() {
         );
     }
     let res = d.join("results");
-    let (ok, json, err) = dmloc(&[
-        "evaluate",
-        "--data",
-        data.to_str().unwrap(),
-        "--traj",
-        "2,3",
-        "--heatmap",
-        d.join("heatmap.safetensors").to_str().unwrap(),
-        "--posenet",
-        d.join("posenet.safetensors").to_str().unwrap(),
-        "--out",
-        res.to_str().unwrap(),
-        "--json",
-    ]);
+    // `dmloc evaluate` on this dataset with the models trained above.
+    let evaluate = |traj: &str, json: bool| {
+        let (heatmap, posenet) = (d.join("heatmap.safetensors"), d.join("posenet.safetensors"));
+        let mut args = vec![
+            "evaluate",
+            "--data",
+            data.to_str().unwrap(),
+            "--traj",
+            traj,
+            "--heatmap",
+            heatmap.to_str().unwrap(),
+            "--posenet",
+            posenet.to_str().unwrap(),
+            "--out",
+            res.to_str().unwrap(),
+        ];
+        if json {
+            args.push("--json");
+        }
+        dmloc(&args)
+    };
+    let (ok, json, err) = evaluate("2,3", true);
     assert!(ok, "{err}");
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     let trajs = v["trajectories"].as_array().unwrap();
@@ -76,19 +84,7 @@ fn simulate_train_evaluate_end_to_end() {
         .unwrap()
         .replace("80.0", "120.0");
     std::fs::write(&card_path, card).unwrap();
-    let (ok, _, err) = dmloc(&[
-        "evaluate",
-        "--data",
-        data.to_str().unwrap(),
-        "--traj",
-        "2",
-        "--heatmap",
-        d.join("heatmap.safetensors").to_str().unwrap(),
-        "--posenet",
-        d.join("posenet.safetensors").to_str().unwrap(),
-        "--out",
-        res.to_str().unwrap(),
-    ]);
+    let (ok, _, err) = evaluate("2", false);
     assert!(
         !ok && err.contains("heatmap.card.json") && err.contains("extent"),
         "{err}"

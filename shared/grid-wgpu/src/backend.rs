@@ -471,9 +471,8 @@ impl WgpuBackend {
         pipeline: &wgpu::ComputePipeline,
         group: &wgpu::BindGroup,
     ) {
-        pass.set_pipeline(pipeline);
-        pass.set_bind_group(0, group, &[]);
-        pass.dispatch_workgroups(self.groups[0], self.groups[1], self.geom.ntheta as u32);
+        let [x, y] = self.groups;
+        dispatch(pass, pipeline, group, [x, y, self.geom.ntheta as u32]);
     }
 
     /// One invocation grid over an X × Y plane (kernels that loop over θ themselves).
@@ -483,9 +482,8 @@ impl WgpuBackend {
         pipeline: &wgpu::ComputePipeline,
         group: &wgpu::BindGroup,
     ) {
-        pass.set_pipeline(pipeline);
-        pass.set_bind_group(0, group, &[]);
-        pass.dispatch_workgroups(self.groups[0], self.groups[1], 1);
+        let [x, y] = self.groups;
+        dispatch(pass, pipeline, group, [x, y, 1]);
     }
 
     /// A single workgroup: the finishing step of a reduction, or a scalar update.
@@ -494,9 +492,7 @@ impl WgpuBackend {
         pipeline: &wgpu::ComputePipeline,
         group: &wgpu::BindGroup,
     ) {
-        pass.set_pipeline(pipeline);
-        pass.set_bind_group(0, group, &[]);
-        pass.dispatch_workgroups(1, 1, 1);
+        dispatch(pass, pipeline, group, [1, 1, 1]);
     }
 
     fn validate_step(&self, step: &MotionStep) -> Result<(), GridError> {
@@ -954,6 +950,18 @@ impl VolumeBackend for WgpuBackend {
         };
         Ok(self.marg_host.iter().map(|&v| v * s).collect())
     }
+}
+
+/// Binds `group` to `pipeline` and dispatches `workgroups`.
+fn dispatch(
+    pass: &mut wgpu::ComputePass<'_>,
+    pipeline: &wgpu::ComputePipeline,
+    group: &wgpu::BindGroup,
+    [x, y, z]: [u32; 3],
+) {
+    pass.set_pipeline(pipeline);
+    pass.set_bind_group(0, group, &[]);
+    pass.dispatch_workgroups(x, y, z);
 }
 
 #[cfg(test)]

@@ -62,6 +62,9 @@ impl Source {
                     .into_iter()
                     .find(|d| d.trajectory_id == s.trajectory)
                     .with_context(|| format!("source.trajectory = {}: the simulated car park has trajectories 1, 2 and 3", s.trajectory))?;
+                // Live, trajectory 1 is rendered under its planning day only (the training
+                // set's many days are for the network, not for a drive).
+                spec.day_pool = None;
                 spec.camera.width_px = width;
                 spec.camera.height_px = height;
                 spec.frame_rate_hz = s.frame_rate_hz;

@@ -305,7 +305,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         ("Raw odometry", &odom_at),
         ("H+O online (dmloc demo)", &est),
     ] {
-        rows.push(row(name, &evaluate(&gt, series, &opts)?.ape));
+        rows.push(row(name, &evaluate(&gt, series, &opts)?));
     }
     let est_path = args.out.join("estimate.tum");
     write_tum(&est_path, &est)?;

@@ -6,9 +6,10 @@ use crate::ConfigArg;
 use anyhow::{Context, Result, bail};
 use candle_core::{Device, Tensor};
 use clap::Args;
-use dmloc_eval::plot::{PALETTE, Rgb, plot_trajectories};
-use dmloc_eval::{ErrorStats, EvalOptions, TumPose, evaluate, nearest, write_tum};
-use dmloc_grid::{CpuBackend, Localiser, MarkovFilter, PlaneView, Pose2};
+use dmloc_config::Config;
+use dmloc_eval::plot::{PALETTE, Rgb, plot_status_errors, plot_trajectories};
+use dmloc_eval::{EvalOptions, Evaluation, TumPose, evaluate, nearest, write_tum};
+use dmloc_grid::{CpuBackend, Localiser, MarkovFilter, PlaneView, Pose2, PoseStatus, wrap_angle};
 use dmloc_heatmap::data::Frames;
 use dmloc_heatmap::target::gaussian_target;
 use dmloc_heatmap::{PoseRegressor, SensorModel};
@@ -21,9 +22,10 @@ pub struct EvaluateArgs {
     /// The dataset root written by `dmloc simulate` (holds traj1, traj2, …).
     #[arg(long, default_value = "data")]
     data: PathBuf,
-    /// Trajectories to evaluate, comma separated.
+    /// Trajectories to evaluate, comma separated: numbers are `trajN`, other names are
+    /// directories under --data (e.g. `val`, the held-out drive for tuning).
     #[arg(long, default_value = "2,3", value_delimiter = ',')]
-    traj: Vec<u32>,
+    traj: Vec<String>,
     #[arg(long, default_value = "models/heatmap.safetensors")]
     heatmap: PathBuf,
     #[arg(long, default_value = "models/posenet.safetensors")]
@@ -38,10 +40,16 @@ pub struct EvaluateArgs {
     frames: usize,
     #[arg(long)]
     json: bool,
+    /// Kidnapping trials per trajectory: teleports spliced from it, odometry continuous.
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(0..=1000))]
+    kidnap: u64,
+    /// Seed of the kidnapping trials.
+    #[arg(long, default_value_t = 1)]
+    kidnap_seed: u64,
 }
 
 /// One method's row of the comparison table (also `dmloc demo`'s).
-#[derive(Serialize)]
+#[derive(Serialize, Clone)]
 pub(crate) struct Row {
     pub method: String,
     pub rmse_m: f64,
@@ -49,31 +57,45 @@ pub(crate) struct Row {
     pub median_m: f64,
     pub std_m: f64,
     pub max_m: f64,
+    /// Share of frames with a position error below 1, 3 and 5 m.
+    pub recall_1m: f64,
+    pub recall_3m: f64,
+    pub recall_5m: f64,
     pub frames: usize,
 }
 
-#[derive(Serialize)]
-struct TrajReport {
-    trajectory: u32,
-    rows: Vec<Row>,
-    plot: String,
-}
-
-/// The table as the paper prints it: one line per method.
+/// The table as the paper prints it, with recall: one line per method.
 pub(crate) fn print_rows(rows: &[Row]) {
     println!(
-        "{:<28} {:>8} {:>8} {:>8} {:>8} {:>8}",
-        "method", "RMSE", "mean", "median", "std", "max"
+        "{:<28} {:>8} {:>8} {:>8} {:>8} {:>8} {:>6} {:>6} {:>6}",
+        "method", "RMSE", "mean", "median", "std", "max", "<1m", "<3m", "<5m"
     );
     for r in rows {
         println!(
-            "{:<28} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2}",
-            r.method, r.rmse_m, r.mean_m, r.median_m, r.std_m, r.max_m
+            "{:<28} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>5.1}% {:>5.1}% {:>5.1}%",
+            r.method,
+            r.rmse_m,
+            r.mean_m,
+            r.median_m,
+            r.std_m,
+            r.max_m,
+            100.0 * r.recall_1m,
+            100.0 * r.recall_3m,
+            100.0 * r.recall_5m
         );
     }
 }
 
-pub(crate) fn row(name: &str, s: &ErrorStats) -> Row {
+fn share(errors: &[f64], below_m: f64) -> f64 {
+    if errors.is_empty() {
+        return f64::NAN;
+    }
+    errors.iter().filter(|&&e| e < below_m).count() as f64 / errors.len() as f64
+}
+
+pub(crate) fn row(name: &str, e: &Evaluation) -> Row {
+    let s = &e.ape;
+    let errors: Vec<f64> = e.per_pose.iter().map(|p| p.translation_m).collect();
     Row {
         method: name.into(),
         rmse_m: s.rmse,
@@ -81,6 +103,9 @@ pub(crate) fn row(name: &str, s: &ErrorStats) -> Row {
         median_m: s.median,
         std_m: s.std,
         max_m: s.max,
+        recall_1m: share(&errors, 1.0),
+        recall_3m: share(&errors, 3.0),
+        recall_5m: share(&errors, 5.0),
         frames: s.count,
     }
 }
@@ -180,7 +205,7 @@ fn heatmap_examples(
     Ok(())
 }
 
-fn stats(gt: &[TumPose], est: &[TumPose]) -> Result<ErrorStats> {
+fn stats(gt: &[TumPose], est: &[TumPose]) -> Result<Evaluation> {
     Ok(evaluate(
         gt,
         est,
@@ -188,8 +213,346 @@ fn stats(gt: &[TumPose], est: &[TumPose]) -> Result<ErrorStats> {
             max_diff_s: 0.001,
             ..EvalOptions::default()
         },
-    )?
-    .ape)
+    )?)
+}
+
+/// One filter output per frame.
+#[derive(Clone)]
+struct Step {
+    pose: Pose2,
+    covariance: [[f64; 3]; 3],
+    status: PoseStatus,
+}
+
+/// The frames and odometry one filter run is fed: per frame (stamp, plane index), and the
+/// odometry readings (stamp, pose in `odom`), both in stamp order.
+struct Feed {
+    frames: Vec<(u64, usize)>,
+    odometry: Vec<(u64, Pose2)>,
+}
+
+/// H+O: the Markov filter fed with every odometry reading and every plane, through the same
+/// sequencing the markov-grid process uses (`Localiser`).
+fn run_filter(
+    cfg: &Config,
+    planes: &[Vec<f32>],
+    plane_geom: (usize, [f64; 2], f64),
+    feed: &Feed,
+    start: Option<Pose2>,
+) -> Result<Vec<Step>> {
+    let params = cfg.filter_params();
+    let f = MarkovFilter::new(params, Box::new(CpuBackend::new(params.geometry)?))?;
+    let mut loc = Localiser::new(f);
+    match start {
+        Some(p) => loc.set_pose(p, cfg.grid.initial_covariance())?,
+        None => loc.relocalise()?,
+    }
+    let (m, origin, cell_m) = plane_geom;
+    let mut out = Vec::with_capacity(feed.frames.len());
+    let mut j = 0usize;
+    for (k, &(s, pi)) in feed.frames.iter().enumerate() {
+        while j < feed.odometry.len() && feed.odometry[j].0 <= s {
+            let (st, pose) = feed.odometry[j];
+            if let Err(r) = loc.push_odometry(st, pose) {
+                bail!("odometry reading {j}: {r:?}");
+            }
+            j += 1;
+        }
+        let plane = PlaneView {
+            width: m,
+            height: m,
+            origin_x_m: origin[0],
+            origin_y_m: origin[1],
+            cell_m,
+            data: &planes[pi],
+        };
+        let e = match loc.apply_plane(s, &plane)? {
+            Ok(applied) => applied.estimate,
+            Err(r) => bail!("frame {k}: {r:?}"),
+        };
+        out.push(Step {
+            pose: e.pose_in_map,
+            covariance: e.covariance,
+            status: e.status,
+        });
+    }
+    Ok(out)
+}
+
+fn to_tum(stamps: &[u64], steps: &[Step]) -> Vec<TumPose> {
+    stamps
+        .iter()
+        .zip(steps)
+        .map(|(&s, st)| TumPose::from_planar(s, st.pose.x_m, st.pose.y_m, st.pose.yaw_rad))
+        .collect()
+}
+
+/// Position error of each step against ground truth (x, y, yaw per step).
+fn errors(gt: &[(f64, f64, f64)], steps: &[Step]) -> Vec<f64> {
+    gt.iter()
+        .zip(steps)
+        .map(|(g, s)| (s.pose.x_m - g.0).hypot(s.pose.y_m - g.1))
+        .collect()
+}
+
+/// Normalised estimation error squared over (x, y, yaw): eᵀ Σ⁻¹ e (None if Σ is singular).
+fn nees(g: &(f64, f64, f64), s: &Step) -> Option<f64> {
+    let e = [
+        s.pose.x_m - g.0,
+        s.pose.y_m - g.1,
+        wrap_angle(s.pose.yaw_rad - g.2),
+    ];
+    let m = &s.covariance;
+    let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
+    if !(det.is_finite() && det > 0.0) {
+        return None;
+    }
+    // Cofactor inverse of the symmetric 3 × 3 covariance.
+    let mut q = 0.0;
+    for i in 0..3 {
+        for j in 0..3 {
+            let (a, b) = ((j + 1) % 3, (j + 2) % 3);
+            let (c, d) = ((i + 1) % 3, (i + 2) % 3);
+            let inv_ij = (m[a][c] * m[b][d] - m[a][d] * m[b][c]) / det;
+            q += e[i] * inv_ij * e[j];
+        }
+    }
+    (q.is_finite() && q >= 0.0).then_some(q)
+}
+
+/// First frame from which the error stays below `below_m` for `hold` frames.
+fn converged_at(errors: &[f64], below_m: f64, hold: usize) -> Option<usize> {
+    let mut run = 0usize;
+    for (k, &e) in errors.iter().enumerate() {
+        if e < below_m {
+            run += 1;
+            if run >= hold {
+                return Some(k + 1 - hold);
+            }
+        } else {
+            run = 0;
+        }
+    }
+    None
+}
+
+fn median_of(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// How honest the filter's status and covariance are on one run.
+#[derive(Serialize, Clone)]
+struct Honesty {
+    frames: usize,
+    share_ok: f64,
+    share_ambiguous: f64,
+    share_lost: f64,
+    /// Of the `ok` poses, the share more than 3 m off, and their count.
+    ok_wrong_share: f64,
+    ok_wrong: usize,
+    /// NEES over (x, y, yaw) of the `ok` poses: χ²₃ has mean 3 and 90 % below 7.81.
+    nees_mean: f64,
+    nees_median: f64,
+    nees_below_7_81: f64,
+}
+
+fn honesty(gt: &[(f64, f64, f64)], steps: &[Step]) -> Honesty {
+    let n = steps.len().max(1) as f64;
+    let count = |st: PoseStatus| steps.iter().filter(|s| s.status == st).count();
+    let ok: Vec<(&(f64, f64, f64), &Step)> =
+        gt.iter().zip(steps).filter(|(_, s)| s.status == PoseStatus::Ok).collect();
+    let ok_wrong = ok
+        .iter()
+        .filter(|(g, s)| (s.pose.x_m - g.0).hypot(s.pose.y_m - g.1) > 3.0)
+        .count();
+    let mut q: Vec<f64> = ok.iter().filter_map(|(g, s)| nees(g, s)).collect();
+    let below = q.iter().filter(|&&v| v < 7.81).count() as f64 / q.len().max(1) as f64;
+    let mean = q.iter().sum::<f64>() / q.len().max(1) as f64;
+    Honesty {
+        frames: steps.len(),
+        share_ok: count(PoseStatus::Ok) as f64 / n,
+        share_ambiguous: count(PoseStatus::Ambiguous) as f64 / n,
+        share_lost: count(PoseStatus::Lost) as f64 / n,
+        ok_wrong_share: ok_wrong as f64 / ok.len().max(1) as f64,
+        ok_wrong,
+        nees_mean: if q.is_empty() { f64::NAN } else { mean },
+        nees_median: median_of(&mut q),
+        nees_below_7_81: if ok.is_empty() { f64::NAN } else { below },
+    }
+}
+
+/// Kidnapping trials of one trajectory.
+#[derive(Serialize, Clone)]
+struct Kidnap {
+    trials: usize,
+    /// Frames after the jump until the error stays < 2 m for 10 frames (None: not within
+    /// the frames after the jump).
+    recovery_frames: Vec<Option<usize>>,
+    recovered_within_20: f64,
+    recovered: f64,
+    median_frames: f64,
+    max_frames: Option<usize>,
+    /// Of the frames after each jump, the share reported `ok` while more than 3 m off.
+    ok_wrong_share_after: f64,
+}
+
+/// Frames before and after each teleport.
+const KIDNAP_BEFORE: usize = 100;
+const KIDNAP_AFTER: usize = 150;
+
+/// `trials` teleports spliced from one trajectory: drive frames `a .. a + 100` from a known
+/// start, then continue from frame `b`, at least 15 m away, for 150 frames; odometry stays
+/// continuous across the jump (the readings after it are moved onto the last pose before
+/// it), as when a vehicle is towed or a wheel slips for good.
+#[allow(clippy::too_many_arguments)]
+fn kidnap(
+    cfg: &Config,
+    planes: &[Vec<f32>],
+    plane_geom: (usize, [f64; 2], f64),
+    stamps: &[u64],
+    gt: &[(f64, f64, f64)],
+    odom_all: &[TumPose],
+    trials: usize,
+    seed: u64,
+) -> Result<(Kidnap, Vec<Vec<(f64, f64, usize)>>)> {
+    let n = stamps.len();
+    let mut rec = Vec::new();
+    let mut curves = Vec::new();
+    let (mut after_ok, mut after_ok_wrong) = (0usize, 0usize);
+    if n < KIDNAP_BEFORE + KIDNAP_AFTER + 2 || trials == 0 {
+        return Ok((
+            Kidnap {
+                trials: 0,
+                recovery_frames: Vec::new(),
+                recovered_within_20: f64::NAN,
+                recovered: f64::NAN,
+                median_frames: f64::NAN,
+                max_frames: None,
+                ok_wrong_share_after: f64::NAN,
+            },
+            curves,
+        ));
+    }
+    let odom_pose = |p: &TumPose| {
+        let (x, y, yaw) = p.to_planar();
+        Pose2::new(x, y, yaw)
+    };
+    let mut rng = dmloc_world::rng::Rng::derive(seed, 0x41D);
+    for _ in 0..trials {
+        let a = rng.below(n - KIDNAP_BEFORE - KIDNAP_AFTER);
+        let jump = a + KIDNAP_BEFORE;
+        let last = gt[jump - 1];
+        let mut b = 1 + rng.below(n - KIDNAP_AFTER - 1);
+        for _ in 0..1000 {
+            if (gt[b].0 - last.0).hypot(gt[b].1 - last.1) > 15.0 {
+                break;
+            }
+            b = 1 + rng.below(n - KIDNAP_AFTER - 1);
+        }
+        // Odometry: as recorded up to the jump, then the readings after frame b − 1 moved
+        // (in time and space) onto the reading at the last frame before the jump.
+        let o_last = nearest(odom_all, stamps[jump - 1]).map(odom_pose).unwrap_or_default();
+        let o_anchor = nearest(odom_all, stamps[b - 1]).map(odom_pose).unwrap_or_default();
+        let dt = stamps[jump - 1] as i128 - stamps[b - 1] as i128;
+        let mut odometry: Vec<(u64, Pose2)> = odom_all
+            .iter()
+            .filter(|o| o.stamp_ns() > stamps[a].saturating_sub(1) && o.stamp_ns() <= stamps[jump - 1])
+            .map(|o| (o.stamp_ns(), odom_pose(o)))
+            .collect();
+        let end = stamps[b + KIDNAP_AFTER - 1];
+        odometry.extend(
+            odom_all
+                .iter()
+                .filter(|o| o.stamp_ns() > stamps[b - 1] && o.stamp_ns() <= end)
+                .map(|o| {
+                    let moved = o_last.compose(&o_anchor.between(&odom_pose(o)));
+                    ((o.stamp_ns() as i128 + dt) as u64, moved)
+                }),
+        );
+        let mut frames: Vec<(u64, usize)> = (a..jump).map(|k| (stamps[k], k)).collect();
+        frames.extend((b..b + KIDNAP_AFTER).map(|k| ((stamps[k] as i128 + dt) as u64, k)));
+        let truth: Vec<(f64, f64, f64)> =
+            (a..jump).chain(b..b + KIDNAP_AFTER).map(|k| gt[k]).collect();
+        let start = Pose2::new(gt[a].0, gt[a].1, gt[a].2);
+        let steps = run_filter(cfg, planes, plane_geom, &Feed { frames, odometry }, Some(start))?;
+        let err = errors(&truth, &steps);
+        let after = &err[KIDNAP_BEFORE..];
+        rec.push(converged_at(after, 2.0, 10));
+        for (e, s) in after.iter().zip(&steps[KIDNAP_BEFORE..]) {
+            if s.status == PoseStatus::Ok {
+                after_ok += 1;
+                if *e > 3.0 {
+                    after_ok_wrong += 1;
+                }
+            }
+        }
+        curves.push(
+            after
+                .iter()
+                .zip(&steps[KIDNAP_BEFORE..])
+                .enumerate()
+                .map(|(k, (&e, s))| (k as f64 / 10.0, e, status_class(s.status)))
+                .collect(),
+        );
+    }
+    let mut got: Vec<f64> = rec.iter().flatten().map(|&k| k as f64).collect();
+    let t = rec.len() as f64;
+    Ok((
+        Kidnap {
+            trials: rec.len(),
+            recovered_within_20: rec.iter().filter(|r| r.is_some_and(|k| k <= 20)).count() as f64 / t,
+            recovered: got.len() as f64 / t,
+            median_frames: median_of(&mut got),
+            max_frames: rec.iter().flatten().copied().max(),
+            recovery_frames: rec,
+            ok_wrong_share_after: after_ok_wrong as f64 / after_ok.max(1) as f64,
+        },
+        curves,
+    ))
+}
+
+fn status_class(s: PoseStatus) -> usize {
+    match s {
+        PoseStatus::Ok => 0,
+        PoseStatus::Ambiguous => 1,
+        PoseStatus::Lost => 2,
+    }
+}
+
+const STATUS_CLASSES: [(&str, Rgb); 3] = [
+    ("ok", Rgb(44, 160, 44)),
+    ("ambiguous", Rgb(255, 127, 14)),
+    ("lost", Rgb(214, 39, 40)),
+];
+
+#[derive(Serialize)]
+struct TrajReport {
+    trajectory: String,
+    rows: Vec<Row>,
+    /// H+O from the known first pose, and from an unknown start.
+    honesty: Honesty,
+    honesty_unknown_start: Honesty,
+    /// Unknown start: first frame from which the error stays < 2 m for 10 frames.
+    unknown_start_converged_frame: Option<usize>,
+    kidnap: Kidnap,
+    plot: String,
+    error_plot: String,
+    kidnap_plot: Option<String>,
+}
+
+/// `2` → `traj2`; any other name is a directory under --data (e.g. `val`).
+fn set_dir(data: &Path, name: &str) -> PathBuf {
+    if name.chars().all(|c| c.is_ascii_digit()) {
+        data.join(format!("traj{name}"))
+    } else {
+        data.join(name)
+    }
 }
 
 pub fn run(args: &EvaluateArgs) -> Result<()> {
@@ -203,15 +566,19 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let m = heatmap.heatmap_size();
+    let plane_geom = (m, map.origin_m, map.extent_m[0] / m as f64);
     let mut reports = Vec::new();
-    for &t in &args.traj {
-        let dir = args.data.join(format!("traj{t}"));
+    for (ti, t) in args.traj.iter().enumerate() {
+        let dir = set_dir(&args.data, t);
+        let label = dir
+            .file_name()
+            .map_or_else(|| t.clone(), |n| n.to_string_lossy().into_owned());
         let ds = Dataset::open(&dir).with_context(|| format!("trajectory {t}"))?;
         let frames = Frames::load(&dir, heatmap.card.model.input, args.frames)?;
         if frames.is_empty() {
             bail!("{}: no frames", dir.display());
         }
-        eprintln!("trajectory {t}: {} frames", frames.len());
+        eprintln!("{label}: {} frames", frames.len());
         let stamps = &frames.stamps_ns;
         let gt: Vec<TumPose> = stamps
             .iter()
@@ -224,7 +591,9 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         let mut planes = Vec::with_capacity(frames.len());
         for x in batches(&frames, 32) {
             planes.extend(heatmap.planes_from_input(&x?)?);
+            eprint!("\r{label}: heatmaps {} / {}", planes.len(), frames.len());
         }
+        eprintln!();
         let pn_frames;
         let pn_src = if posenet.card.model.input == heatmap.card.model.input {
             &frames
@@ -255,52 +624,22 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
                 TumPose::from_planar(s, x, y, 0.0)
             })
             .collect();
-        // H+O: the Markov filter fed with every odometry reading and every plane, through
-        // the same sequencing the markov-grid process uses.
-        let run_filter = |known_start: bool| -> Result<Vec<TumPose>> {
-            let params = cfg.filter_params();
-            let f = MarkovFilter::new(params, Box::new(CpuBackend::new(params.geometry)?))?;
-            let mut loc = Localiser::new(f);
-            if known_start {
-                let (x, y, yaw) = gt[0].to_planar();
-                loc.set_pose(Pose2::new(x, y, yaw), cfg.grid.initial_covariance())?;
-            } else {
-                loc.relocalise()?;
-            }
-            let mut out = Vec::with_capacity(stamps.len());
-            let mut j = 0usize;
-            for (k, &s) in stamps.iter().enumerate() {
-                while j < odom_all.len() && odom_all[j].stamp_ns() <= s {
-                    let (x, y, yaw) = odom_all[j].to_planar();
-                    if let Err(r) = loc.push_odometry(odom_all[j].stamp_ns(), Pose2::new(x, y, yaw))
-                    {
-                        bail!("odometry reading {j} of trajectory {t}: {r:?}");
-                    }
-                    j += 1;
-                }
-                let plane = PlaneView {
-                    width: m,
-                    height: m,
-                    origin_x_m: map.origin_m[0],
-                    origin_y_m: map.origin_m[1],
-                    cell_m: map.extent_m[0] / m as f64,
-                    data: &planes[k],
-                };
-                let e = match loc.apply_plane(s, &plane)? {
-                    Ok(applied) => applied.estimate,
-                    Err(r) => bail!("frame {k} of trajectory {t}: {r:?}"),
-                };
-                out.push(TumPose::from_planar(
-                    s,
-                    e.pose_in_map.x_m,
-                    e.pose_in_map.y_m,
-                    e.pose_in_map.yaw_rad,
-                ));
-            }
-            Ok(out)
+        let feed = Feed {
+            frames: stamps.iter().enumerate().map(|(k, &s)| (s, k)).collect(),
+            odometry: odom_all
+                .iter()
+                .map(|o| {
+                    let (x, y, yaw) = o.to_planar();
+                    (o.stamp_ns(), Pose2::new(x, y, yaw))
+                })
+                .collect(),
         };
-        let ho = run_filter(true)?;
-        let ho_global = run_filter(false)?;
+        let (x0, y0, yaw0) = gt[0].to_planar();
+        eprintln!("{label}: H+O from the known start and from an unknown start");
+        let ho_steps = run_filter(&cfg, &planes, plane_geom, &feed, Some(Pose2::new(x0, y0, yaw0)))?;
+        let global_steps = run_filter(&cfg, &planes, plane_geom, &feed, None)?;
+        let ho = to_tum(stamps, &ho_steps);
+        let ho_global = to_tum(stamps, &global_steps);
         for (name, series) in [
             ("odometry", &odom),
             ("posenet", &posenet_est),
@@ -308,7 +647,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             ("ho", &ho),
             ("ho_unknown_start", &ho_global),
         ] {
-            write_tum(args.out.join(format!("traj{t}_{name}.tum")), series)?;
+            write_tum(args.out.join(format!("{label}_{name}.tum")), series)?;
         }
         let rows = vec![
             row("Raw odometry", &stats(&gt, &odom)?),
@@ -317,7 +656,21 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             row("Heatmap + odometry (H+O)", &stats(&gt, &ho)?),
             row("H+O, unknown start", &stats(&gt, &ho_global)?),
         ];
-        let plot = args.out.join(format!("traj{t}_trajectories.png"));
+        let truth = &frames.poses;
+        let ho_err = errors(truth, &ho_steps);
+        let global_err = errors(truth, &global_steps);
+        eprintln!("{label}: {} kidnappings", args.kidnap);
+        let (kid, curves) = kidnap(
+            &cfg,
+            &planes,
+            plane_geom,
+            stamps,
+            truth,
+            &odom_all,
+            args.kidnap as usize,
+            args.kidnap_seed.wrapping_add(ti as u64),
+        )?;
+        let plot = args.out.join(format!("{label}_trajectories.png"));
         plot_trajectories(
             &plot,
             &[
@@ -327,8 +680,36 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
                 ("H", &h_est, PALETTE[3]),
                 ("H+O", &ho, PALETTE[0]),
             ],
-            &format!("trajectory {t}: estimates over ground truth"),
+            &format!("{label}: estimates over ground truth"),
         )?;
+        let series = |err: &[f64], steps: &[Step]| -> Vec<(f64, f64, usize)> {
+            stamps
+                .iter()
+                .zip(err)
+                .zip(steps)
+                .map(|((&s, &e), st)| ((s - stamps[0]) as f64 * 1e-9, e, status_class(st.status)))
+                .collect()
+        };
+        let (known_pts, global_pts) = (series(&ho_err, &ho_steps), series(&global_err, &global_steps));
+        let error_plot = args.out.join(format!("{label}_errors.png"));
+        let t1 = format!("{label}: H+O from the known start — error by status");
+        let t2 = format!("{label}: H+O from an unknown start");
+        plot_status_errors(
+            &error_plot,
+            &[(t1.as_str(), known_pts.as_slice()), (t2.as_str(), global_pts.as_slice())],
+            &STATUS_CLASSES,
+            "position error [m]",
+            10.0,
+        )?;
+        let kidnap_plot = if curves.is_empty() {
+            None
+        } else {
+            let p = args.out.join(format!("{label}_kidnap.png"));
+            let all: Vec<(f64, f64, usize)> = curves.into_iter().flatten().collect();
+            let title = format!("{label}: {} kidnappings — error after the jump, by status", kid.trials);
+            plot_status_errors(&p, &[(title.as_str(), all.as_slice())], &STATUS_CLASSES, "position error [m]", 20.0)?;
+            Some(p.display().to_string())
+        };
         if reports.is_empty() {
             let n = frames.len();
             let picks: Vec<usize> = (0..4).map(|k| (k * n / 4 + n / 8).min(n - 1)).collect();
@@ -342,9 +723,15 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             )?;
         }
         reports.push(TrajReport {
-            trajectory: t,
+            trajectory: label,
             rows,
+            honesty: honesty(truth, &ho_steps),
+            honesty_unknown_start: honesty(truth, &global_steps),
+            unknown_start_converged_frame: converged_at(&global_err, 2.0, 10),
+            kidnap: kid,
             plot: plot.display().to_string(),
+            error_plot: error_plot.display().to_string(),
+            kidnap_plot,
         });
     }
     if args.json {
@@ -354,12 +741,39 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         );
     } else {
         for r in &reports {
-            println!(
-                "\ntrajectory {} — position error (m), per frame, not aligned",
-                r.trajectory
-            );
+            println!("\n{} — position error (m), per frame, not aligned", r.trajectory);
             print_rows(&r.rows);
-            println!("plot: {}", r.plot);
+            for (name, h) in [("H+O", &r.honesty), ("H+O, unknown start", &r.honesty_unknown_start)] {
+                println!(
+                    "{name}: status ok {:.1} % / ambiguous {:.1} % / lost {:.1} %; ok but > 3 m off {:.2} % ({} poses); NEES of ok poses mean {:.2}, median {:.2}, {:.1} % below 7.81",
+                    100.0 * h.share_ok,
+                    100.0 * h.share_ambiguous,
+                    100.0 * h.share_lost,
+                    100.0 * h.ok_wrong_share,
+                    h.ok_wrong,
+                    h.nees_mean,
+                    h.nees_median,
+                    100.0 * h.nees_below_7_81
+                );
+            }
+            println!(
+                "unknown start: error < 2 m (for 10 frames) from frame {}",
+                r.unknown_start_converged_frame
+                    .map_or("never".to_string(), |k| k.to_string())
+            );
+            let k = &r.kidnap;
+            if k.trials > 0 {
+                println!(
+                    "kidnapping: {} trials; recovered (< 2 m for 10 frames) within 20 frames {:.0} %, at all {:.0} %; median {:.0} frames, max {}; ok but > 3 m off after the jump {:.2} %",
+                    k.trials,
+                    100.0 * k.recovered_within_20,
+                    100.0 * k.recovered,
+                    k.median_frames,
+                    k.max_frames.map_or("-".to_string(), |v| v.to_string()),
+                    100.0 * k.ok_wrong_share_after
+                );
+            }
+            println!("plots: {}, {}{}", r.plot, r.error_plot, r.kidnap_plot.as_ref().map_or(String::new(), |p| format!(", {p}")));
         }
         println!(
             "heatmap examples: {}",

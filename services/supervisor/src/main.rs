@@ -4,6 +4,7 @@ mod bench;
 mod bench_model;
 mod bench_render;
 mod bench_transport;
+mod calibrate_cmd;
 mod client;
 mod demo;
 mod eval_cmd;
@@ -61,6 +62,8 @@ enum Command {
     Evaluate(evaluate_cmd::EvaluateArgs),
     /// Train the heatmap regressor (or the PoseNet baseline) on a dataset.
     Train(train_cmd::TrainArgs),
+    /// Fit the heatmap model's likelihood calibration on held-out days (into its card).
+    Calibrate(calibrate_cmd::CalibrateArgs),
 }
 
 #[derive(Subcommand)]
@@ -163,5 +166,6 @@ fn run(cli: Cli) -> Result<()> {
         Command::Simulate(args) => simulate::run(&args),
         Command::Evaluate(args) => evaluate_cmd::run(&args),
         Command::Train(args) => train_cmd::run(&args),
+        Command::Calibrate(args) => calibrate_cmd::run(&args),
     }
 }

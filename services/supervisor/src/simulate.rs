@@ -21,6 +21,12 @@ pub struct SimArgs {
     /// At most this many frames per trajectory (0 = all): quick sets.
     #[arg(long, default_value_t = 0)]
     frames: usize,
+    /// Random days the training set (trajectory 1) is rendered under, one per frame.
+    #[arg(long, default_value_t = 32, value_parser = clap::value_parser!(u32).range(1..=1024))]
+    days: u32,
+    /// Skip the validation set (`val`: trajectory 1's path at 2 Hz on held-out days).
+    #[arg(long)]
+    no_val: bool,
 }
 
 fn bar(total: usize, label: &str) -> ProgressBar {
@@ -72,10 +78,19 @@ pub fn run(args: &SimArgs) -> Result<()> {
         spec.route = Route::File(path.clone());
         vec![(args.out.clone(), spec)]
     } else {
-        DatasetSpec::default_set()
+        let mut set: Vec<(PathBuf, DatasetSpec)> = DatasetSpec::default_set()
             .into_iter()
-            .map(|s| (args.out.join(format!("traj{}", s.trajectory_id)), s))
-            .collect()
+            .map(|mut s| {
+                if let Some(pool) = s.day_pool.as_mut() {
+                    pool.days = args.days;
+                }
+                (args.out.join(format!("traj{}", s.trajectory_id)), s)
+            })
+            .collect();
+        if !args.no_val {
+            set.insert(1, (args.out.join("val"), DatasetSpec::validation()));
+        }
+        set
     };
     let mut drawn = Vec::new();
     let mut sheet = Vec::new();
@@ -83,7 +98,9 @@ pub fn run(args: &SimArgs) -> Result<()> {
         if args.frames > 0 {
             spec.max_frames = args.frames;
         }
-        let label = format!("traj{}", spec.trajectory_id);
+        let label = dir
+            .file_name()
+            .map_or_else(|| format!("traj{}", spec.trajectory_id), |n| n.to_string_lossy().into_owned());
         let w = write_one(&dir, &spec, &label)?;
         println!(
             "{}: {} frames, {:.0} s, {:.0} m driven → {}",
@@ -96,6 +113,9 @@ pub fn run(args: &SimArgs) -> Result<()> {
                 .sum::<f64>(),
             dir.display()
         );
+        if label == "val" {
+            continue; // the pictures show the three trajectories
+        }
         // Four frames spread over each trajectory for the contact sheet.
         let ds = dmloc_world::dataset::Dataset::open(&dir)?;
         let n = ds.frames.len();

@@ -21,6 +21,9 @@ pub struct TrainArgs {
     /// tiny (for tests of the pipeline).
     #[arg(long, value_parser = ["small", "paper", "tiny"], default_value = "small")]
     preset: String,
+    /// The network's shape as JSON (a model card's "model" object), instead of --preset.
+    #[arg(long, conflicts_with = "preset")]
+    model: Option<PathBuf>,
     #[arg(long, default_value_t = 8)]
     epochs: usize,
     #[arg(long, default_value_t = 32)]
@@ -41,6 +44,12 @@ pub struct TrainArgs {
     /// Train on every N-th frame (validation uses all held-out frames).
     #[arg(long, default_value_t = 1)]
     stride: usize,
+    /// Validation set (held-out days, e.g. data/val); absent: blocks of --data are held out.
+    #[arg(long)]
+    val_data: Option<PathBuf>,
+    /// Validate on every N-th frame of --val-data.
+    #[arg(long, default_value_t = 5)]
+    val_stride: usize,
     /// Continue from the checkpoint at --out (its card says how many epochs are done).
     #[arg(long)]
     resume: bool,
@@ -52,10 +61,20 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     } else {
         Arch::Heatmap
     };
-    let model = match args.preset.as_str() {
-        "paper" => ModelConfig::paper(arch),
-        "tiny" => ModelConfig::tiny(arch),
-        _ => ModelConfig::small(arch),
+    let model = match (&args.model, args.preset.as_str()) {
+        (Some(p), _) => {
+            let text = dmloc_config::read_limited(p, 1 << 20)
+                .with_context(|| format!("reading {}", p.display()))?;
+            let m: ModelConfig = serde_json::from_str(&text)
+                .with_context(|| format!("parsing {}", p.display()))?;
+            if m.arch != arch {
+                anyhow::bail!("{}: arch is {:?}, --arch is {}", p.display(), m.arch, args.arch);
+            }
+            m
+        }
+        (None, "paper") => ModelConfig::paper(arch),
+        (None, "tiny") => ModelConfig::tiny(arch),
+        (None, _) => ModelConfig::small(arch),
     };
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -81,6 +100,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         format!(" --stride {}", args.stride)
     } else {
         String::new()
+    } + &if let Some(v) = &args.val_data {
+        format!(" --val-data {} --val-stride {}", v.display(), args.val_stride)
+    } else {
+        String::new()
     };
     let opts = TrainOptions {
         data: args.data.clone(),
@@ -94,6 +117,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         seed: args.seed,
         max_frames: args.max_frames,
         stride: args.stride,
+        val_data: args.val_data.clone(),
+        val_stride: args.val_stride,
         resume: args.resume,
         command,
     };

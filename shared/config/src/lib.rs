@@ -4,7 +4,9 @@
 //! Every table has defaults and refuses unknown keys; [`Config::validate`] names the key
 //! and the bad value of the first problem it finds.
 
-use dmloc_grid::{ExtractParams, FilterParams, GridGeometry, KernelLimits, MotionNoise};
+use dmloc_grid::{
+    ExtractParams, FilterParams, GridGeometry, KernelLimits, MotionNoise, RecoveryParams,
+};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -13,6 +15,9 @@ const MAX_DURATION_S: f64 = 86_400.0;
 
 /// The embedded demo configuration (`config/default.toml`).
 pub const DEFAULT_TOML: &str = include_str!("../../../config/default.toml");
+
+pub mod files;
+pub use files::{read_bytes_limited, read_limited};
 
 /// Environment variable that overrides `topics.prefix`.
 pub const PREFIX_ENV: &str = "DMLOC_PREFIX";
@@ -52,6 +57,7 @@ pub struct Config {
     pub motion: Motion,
     pub sensor: Sensor,
     pub extract: Extract,
+    pub recovery: Recovery,
     pub grid: Grid,
     pub source: Source,
     pub model: Model,
@@ -139,6 +145,8 @@ pub struct Extract {
     pub top_k: usize,
     pub lost_mass: f64,
     pub ambiguous_ratio: f64,
+    pub ok_mass: f64,
+    pub covariance_scale: f64,
 }
 
 impl Default for Extract {
@@ -150,6 +158,33 @@ impl Default for Extract {
             top_k: d.top_k,
             lost_mass: d.lost_mass,
             ambiguous_ratio: d.ambiguous_ratio,
+            ok_mass: d.ok_mass,
+            covariance_scale: d.covariance_scale,
+        }
+    }
+}
+
+/// Recovery from a wrong belief: see `dmloc_grid::RecoveryParams`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Recovery {
+    /// Uniform mass mixed in before every sensor update (the chance of being anywhere).
+    pub base_weight: f64,
+    /// Up to this much more when the observations stop agreeing with the belief.
+    pub max_weight: f64,
+    /// Smoothing of the slow and the fast agreement average, per update.
+    pub alpha_slow: f64,
+    pub alpha_fast: f64,
+}
+
+impl Default for Recovery {
+    fn default() -> Self {
+        let d = RecoveryParams::default();
+        Self {
+            base_weight: d.base_weight,
+            max_weight: d.max_weight,
+            alpha_slow: d.alpha_slow,
+            alpha_fast: d.alpha_fast,
         }
     }
 }
@@ -389,7 +424,7 @@ impl Config {
     }
 
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        let text = read_limited(path, files::CONFIG_MAX_BYTES).map_err(|source| ConfigError::Read {
             path: path.into(),
             source,
         })?;
@@ -440,6 +475,14 @@ impl Config {
                 top_k: e.top_k,
                 lost_mass: e.lost_mass,
                 ambiguous_ratio: e.ambiguous_ratio,
+                ok_mass: e.ok_mass,
+                covariance_scale: e.covariance_scale,
+            },
+            recovery: RecoveryParams {
+                base_weight: self.recovery.base_weight,
+                max_weight: self.recovery.max_weight,
+                alpha_slow: self.recovery.alpha_slow,
+                alpha_fast: self.recovery.alpha_fast,
             },
         }
     }
@@ -523,10 +566,41 @@ impl Config {
         for (key, v) in [
             ("extract.lost_mass", e.lost_mass),
             ("extract.ambiguous_ratio", e.ambiguous_ratio),
+            ("extract.ok_mass", e.ok_mass),
         ] {
             if !(0.0..=1.0).contains(&v) {
                 return Err(invalid(key, v, "must be in [0, 1]"));
             }
+        }
+        if e.ok_mass < e.lost_mass {
+            return Err(invalid(
+                "extract.ok_mass",
+                e.ok_mass,
+                format!("must be ≥ extract.lost_mass ({})", e.lost_mass),
+            ));
+        }
+        if !(e.covariance_scale.is_finite() && (0.01..=1e4).contains(&e.covariance_scale)) {
+            return Err(invalid(
+                "extract.covariance_scale",
+                e.covariance_scale,
+                "must be in [0.01, 10000]",
+            ));
+        }
+        let r = &self.recovery;
+        for (key, v) in [
+            ("recovery.base_weight", r.base_weight),
+            ("recovery.max_weight", r.max_weight),
+        ] {
+            if !(0.0..=0.5).contains(&v) {
+                return Err(invalid(key, v, "must be in [0, 0.5]"));
+            }
+        }
+        if !(r.alpha_slow > 0.0 && r.alpha_slow < r.alpha_fast && r.alpha_fast <= 1.0) {
+            return Err(invalid(
+                "recovery.alpha_slow",
+                format!("{} (alpha_fast {})", r.alpha_slow, r.alpha_fast),
+                "need 0 < alpha_slow < alpha_fast ≤ 1",
+            ));
         }
         let geom = self.geometry();
         let need_mib = (2 * geom.volume_bytes()).div_ceil(1 << 20);

@@ -28,8 +28,8 @@ pub use metrics::{
     rpe_translation_errors, translation_errors,
 };
 pub use plot::{
-    ErrorSeries, PALETTE, Rgb, TrajectorySeries, plot_errors, plot_trajectories,
-    plot_trajectories_sized,
+    ErrorSeries, PALETTE, Rgb, StatusSeries, TrajectorySeries, plot_errors, plot_status_errors,
+    plot_trajectories, plot_trajectories_sized,
 };
 pub use stats::ErrorStats;
 pub use tum::{TumPose, format_tum, nearest, parse_tum, read_tum, write_tum};

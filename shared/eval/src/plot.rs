@@ -174,6 +174,71 @@ pub fn plot_errors(
     })
 }
 
+/// One panel of [`plot_status_errors`]: (title, per frame (seconds, error, class)).
+pub type StatusSeries<'a> = (&'a str, &'a [(f64, f64, usize)]);
+
+/// Errors over time as dots coloured by a class (e.g. the pose status), one panel per
+/// series stacked vertically, with a legend of the classes (name, colour). Errors above
+/// `clip` are drawn at `clip`, so one wild frame does not flatten the rest.
+pub fn plot_status_errors(
+    path: &Path,
+    panels: &[StatusSeries<'_>],
+    classes: &[(&str, Rgb)],
+    y_label: &str,
+    clip: f64,
+) -> Result<(), EvalError> {
+    if panels.is_empty() {
+        return Err(plot_error(path, "no panels to plot"));
+    }
+    if !(clip.is_finite() && clip > 0.0) {
+        return Err(plot_error(path, format!("clip {clip} must be finite and > 0")));
+    }
+    let height = (300 * panels.len() as u32).clamp(300, 2400);
+    render(path, (1000, height), |root| {
+        let areas = root.split_evenly((panels.len(), 1));
+        for ((title, pts), area) in panels.iter().zip(areas) {
+            let finite: Vec<(f64, f64, usize)> = pts
+                .iter()
+                .copied()
+                .filter(|p| p.0.is_finite() && p.1.is_finite())
+                .collect();
+            let (t0, t1) = finite
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.0), b.max(p.0)));
+            let (t0, t1) = if t1 > t0 { (t0, t1) } else { (0.0, 1.0) };
+            let mut chart = ChartBuilder::on(&area)
+                .caption(*title, ("sans-serif", 20))
+                .margin(10)
+                .x_label_area_size(40)
+                .y_label_area_size(60)
+                .build_cartesian_2d(t0..t1, 0.0..clip * 1.02)?;
+            chart
+                .configure_mesh()
+                .x_desc("time [s]")
+                .y_desc(y_label)
+                .label_style(("sans-serif", 14))
+                .axis_desc_style(("sans-serif", 16))
+                .light_line_style(RGBColor(243, 243, 243))
+                .bold_line_style(RGBColor(205, 205, 205))
+                .draw()?;
+            for (k, (name, colour)) in classes.iter().enumerate() {
+                let c = colour.color();
+                chart
+                    .draw_series(
+                        finite
+                            .iter()
+                            .filter(|p| p.2 == k)
+                            .map(|p| Circle::new((p.0, p.1.min(clip)), 2, c.filled())),
+                    )?
+                    .label(*name)
+                    .legend(move |(x, y)| Circle::new((x + 10, y), 4, c.filled()));
+            }
+            legend(&mut chart)?;
+        }
+        Ok(())
+    })
+}
+
 /// Positions of one series on the plot.
 type Points = Vec<(f64, f64)>;
 type Root<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;

@@ -292,7 +292,7 @@ impl WgpuBackend {
             U::COPY_DST,
         );
         let taps = storage(device, "motion taps", (taps_cap * 4) as u64, U::COPY_DST);
-        let state = storage(device, "state", 16, U::COPY_SRC | U::COPY_DST);
+        let state = storage(device, "state", 32, U::COPY_SRC | U::COPY_DST);
         let lik = storage(device, "likelihood", (plane * 4) as u64, U::COPY_DST);
         // Two sums per workgroup (the marginal's mass and Σ v·ln v).
         let n_partials = 2 * uniform.plane_partials as u64;
@@ -353,7 +353,11 @@ impl WgpuBackend {
         let queue = &ctx.queue;
         queue.write_buffer(&geom_buf, 0, bytemuck::bytes_of(&uniform));
         queue.write_buffer(&vols[0], 0, bytemuck::cast_slice(&vec![1.0 / n as f32; n]));
-        queue.write_buffer(&state, 0, bytemuck::cast_slice(&[1.0f32, 0.0, 0.0, 0.0]));
+        queue.write_buffer(
+            &state,
+            0,
+            bytemuck::cast_slice(&[1.0f32, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]),
+        );
         let backend = Self {
             ctx: ctx.clone(),
             geom,
@@ -808,7 +812,7 @@ impl VolumeBackend for WgpuBackend {
         Ok(())
     }
 
-    fn correct(&mut self, likelihood_xy: &[f32]) -> Result<f64, GridError> {
+    fn correct(&mut self, likelihood_xy: &[f32], uniform_weight: f32) -> Result<f64, GridError> {
         self.ctx.check()?;
         let p = self.geom.plane_len();
         if likelihood_xy.len() != p {
@@ -820,6 +824,11 @@ impl VolumeBackend for WgpuBackend {
         self.ctx
             .queue
             .write_buffer(&self.lik, 0, bytemuck::cast_slice(likelihood_xy));
+        let w = uniform_weight.clamp(0.0, 1.0);
+        let mix = [1.0 - w, w / self.geom.len() as f32];
+        self.ctx
+            .queue
+            .write_buffer(&self.state, 16, bytemuck::cast_slice(&mix));
         let mut enc = self.encoder();
         {
             let mut pass = enc.begin_compute_pass(&Default::default());

@@ -12,7 +12,7 @@ mod common;
 use common::*;
 use dmloc_grid::{
     CpuBackend, ExtractParams, FilterParams, GridGeometry, KernelLimits, MarkovFilter, MotionNoise,
-    OdometryDelta, PlaneView, Pose2, wrap_angle,
+    OdometryDelta, PlaneView, Pose2, RecoveryParams, wrap_angle,
 };
 use dmloc_grid_wgpu::WgpuBackend;
 
@@ -59,6 +59,10 @@ fn fifty_random_cycles_give_the_same_poses() {
         },
         sensor_floor: 0.2,
         extract: ExtractParams::default(),
+        recovery: RecoveryParams {
+            base_weight: 0.01,
+            ..RecoveryParams::default()
+        },
     };
     let gpu_backend = WgpuBackend::new(&ctx, geometry, params.kernel).unwrap();
     let mut fg = MarkovFilter::new(params, Box::new(gpu_backend)).unwrap();

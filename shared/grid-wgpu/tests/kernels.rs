@@ -109,8 +109,8 @@ fn correct_matches_cpu() {
                 gpu.motion(&step).unwrap();
                 cpu.motion(&step).unwrap();
             }
-            let mg = gpu.correct(&lik).unwrap();
-            let mc = cpu.correct(&lik).unwrap();
+            let mg = gpu.correct(&lik, 0.0).unwrap();
+            let mc = cpu.correct(&lik, 0.0).unwrap();
             assert!(
                 rel_diff(mg, mc) < 1e-5,
                 "round {round} step {k}: mass {mg} vs {mc}"
@@ -119,7 +119,7 @@ fn correct_matches_cpu() {
             assert_close(&gpu.read().unwrap(), &cpu.read().unwrap(), 1e-6, &what);
         }
         assert!(
-            gpu.correct(&[1.0; 3]).is_err(),
+            gpu.correct(&[1.0; 3], 0.0).is_err(),
             "a wrong-size plane is refused"
         );
     }
@@ -254,8 +254,8 @@ fn empty_and_collapsed_beliefs_behave_like_the_cpu() {
     assert_eq!(eg.status, ec.status);
     assert!(eg.modes.is_empty() && ec.modes.is_empty());
     let (mg, mc) = (
-        gpu.correct(&vec![0.5; g.plane_len()]).unwrap(),
-        cpu.correct(&vec![0.5; g.plane_len()]).unwrap(),
+        gpu.correct(&vec![0.5; g.plane_len()], 0.0).unwrap(),
+        cpu.correct(&vec![0.5; g.plane_len()], 0.0).unwrap(),
     );
     assert_eq!((mg, mc), (0.0, 0.0));
     assert!(gpu.read().unwrap().iter().all(|&v| v == 0.0));
@@ -299,7 +299,7 @@ fn device_errors_surface_on_the_next_call() {
                 | dmloc_grid_wgpu::wgpu::BufferUsages::MAP_WRITE,
             mapped_at_creation: false,
         });
-    let e = gpu.correct(&vec![0.5; g.plane_len()]).unwrap_err();
+    let e = gpu.correct(&vec![0.5; g.plane_len()], 0.0).unwrap_err();
     assert!(
         matches!(
             &e,
@@ -375,8 +375,8 @@ fn subnormal_flush_matches_cpu() {
     assert_eq!(zeros(&a), zeros(&b));
     assert!(zeros(&b) > 0, "load flushes");
     let lik = vec![0.05f32; g.plane_len()];
-    gpu.correct(&lik).unwrap();
-    cpu.correct(&lik).unwrap();
+    gpu.correct(&lik, 0.0).unwrap();
+    cpu.correct(&lik, 0.0).unwrap();
     let (a, b) = (gpu.read().unwrap(), cpu.read().unwrap());
     for (i, (x, y)) in a.iter().zip(&b).enumerate() {
         assert_eq!(*x == 0.0, *y == 0.0, "cell {i}: {x:e} vs {y:e}");

@@ -72,7 +72,7 @@ impl VolumeBackend for CpuBackend {
         Ok(())
     }
 
-    fn correct(&mut self, likelihood_xy: &[f32]) -> Result<f64, GridError> {
+    fn correct(&mut self, likelihood_xy: &[f32], uniform_weight: f32) -> Result<f64, GridError> {
         let p = self.geom.plane_len();
         if likelihood_xy.len() != p {
             return Err(GridError::Plane(format!(
@@ -81,10 +81,12 @@ impl VolumeBackend for CpuBackend {
             )));
         }
         let scale = self.scale;
+        let w = uniform_weight.clamp(0.0, 1.0);
+        let (keep, add) = (1.0 - w, w / self.vol.len() as f32);
         let mass: f64 = self
             .vol
             .par_chunks_mut(p)
-            .map(|plane| multiply_plane(plane, likelihood_xy, scale))
+            .map(|plane| multiply_plane(plane, likelihood_xy, scale, keep, add))
             .sum();
         if mass.is_finite() && mass > 0.0 {
             self.scale = (1.0 / mass) as f32;
@@ -117,9 +119,10 @@ impl VolumeBackend for CpuBackend {
     }
 }
 
-/// `plane *= lik · scale`; returns the plane's new sum. Not dispatched to AVX2: measured
-/// 5× slower there than the baseline build of the same loop (0.5 ms vs 2.8 ms at 72 × 256²).
-fn multiply_plane(plane: &mut [f32], likelihood_xy: &[f32], scale: f32) -> f64 {
+/// `plane = (plane · scale · keep + add) · lik`, written as `v·l·scale·keep + add·l` in the
+/// GPU kernel's order; returns the plane's new sum. Not dispatched to AVX2: measured 5×
+/// slower there than the baseline build of the same loop (0.5 ms vs 2.8 ms at 72 × 256²).
+fn multiply_plane(plane: &mut [f32], likelihood_xy: &[f32], scale: f32, keep: f32, add: f32) -> f64 {
     let mut total = 0.0f64;
     for (row, lik) in plane.chunks_mut(1024).zip(likelihood_xy.chunks(1024)) {
         // Eight lanes so the sum vectorises (see extract); fixed-size arrays so the
@@ -131,13 +134,13 @@ fn multiply_plane(plane: &mut [f32], likelihood_xy: &[f32], scale: f32) -> f64 {
             let v8: &mut [f32; 8] = v8.try_into().expect("chunks of 8");
             let l8: &[f32; 8] = l8.try_into().expect("chunks of 8");
             for k in 0..8 {
-                let v = v8[k] * l8[k] * scale;
+                let v = v8[k] * l8[k] * scale * keep + add * l8[k];
                 v8[k] = if v < FLUSH_BELOW { 0.0 } else { v };
                 lanes[k] += v8[k];
             }
         }
         for (v, &l) in rc.into_remainder().iter_mut().zip(lc.remainder()) {
-            let p = *v * l * scale;
+            let p = *v * l * scale * keep + add * l;
             *v = if p < FLUSH_BELOW { 0.0 } else { p };
             lanes[0] += *v;
         }

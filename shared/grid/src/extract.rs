@@ -38,6 +38,13 @@ pub struct ExtractParams {
     pub lost_mass: f64,
     /// Second-to-first mode mass ratio at or above which the status is `ambiguous`.
     pub ambiguous_ratio: f64,
+    /// Dominant-mode mass needed for `ok`: the belief's own probability that the pose is
+    /// within `fit_radius_m`. Between `lost_mass` and this the status is `ambiguous`.
+    pub ok_mass: f64,
+    /// The fitted covariance is multiplied by this: successive camera frames see nearly
+    /// the same view, so the filter multiplies in evidence that is not independent and
+    /// its belief is narrower than its errors; calibrated on held-out data.
+    pub covariance_scale: f64,
 }
 
 impl Default for ExtractParams {
@@ -48,6 +55,8 @@ impl Default for ExtractParams {
             top_k: 4,
             lost_mass: 0.25,
             ambiguous_ratio: 0.3,
+            ok_mass: 0.5,
+            covariance_scale: 1.0,
         }
     }
 }
@@ -364,17 +373,20 @@ pub fn estimate_from_moments(
         .collect();
     // The dominant mode is the one with the most mass, not the highest peak.
     found.sort_by(|a, b| b.0.mass.total_cmp(&a.0.mass));
-    let (pose_in_map, covariance) = found
+    let (pose_in_map, mut covariance) = found
         .first()
         .map_or((Pose2::default(), [[0.0; 3]; 3]), |(m, c)| {
             (m.pose_in_map, *c)
         });
+    for v in covariance.iter_mut().flatten() {
+        *v *= params.covariance_scale;
+    }
     let modes: Vec<Mode> = found.into_iter().map(|(m, _)| m).collect();
     let m1 = modes.first().map_or(0.0, |m| m.mass);
     let m2 = modes.get(1).map_or(0.0, |m| m.mass);
     let status = if m1 < params.lost_mass {
         PoseStatus::Lost
-    } else if m2 >= params.ambiguous_ratio * m1 {
+    } else if m2 >= params.ambiguous_ratio * m1 || m1 < params.ok_mass {
         PoseStatus::Ambiguous
     } else {
         PoseStatus::Ok

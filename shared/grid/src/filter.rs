@@ -16,9 +16,12 @@ pub trait VolumeBackend: Send {
     fn load(&mut self, values: &[f32]) -> Result<(), GridError>;
     /// Applies one motion step (shift + blur, circular in θ).
     fn motion(&mut self, step: &MotionStep) -> Result<(), GridError>;
-    /// Multiplies every θ plane by the floored `X × Y` likelihood and renormalises; returns
-    /// the mass the product had, relative to the belief before it.
-    fn correct(&mut self, likelihood_xy: &[f32]) -> Result<f64, GridError>;
+    /// Mixes `uniform_weight` of a uniform belief into the normalised belief (the chance
+    /// that the vehicle is anywhere: recovery from a kidnapping), then multiplies every θ
+    /// plane by the floored `X × Y` likelihood and renormalises, in one pass: per cell
+    /// `v · l · scale · (1 − w) + (w / N) · l`. Returns the mass the product had, relative
+    /// to the (mixed) belief before it.
+    fn correct(&mut self, likelihood_xy: &[f32], uniform_weight: f32) -> Result<f64, GridError>;
     fn extract(&mut self, params: &ExtractParams) -> Result<PoseEstimate, GridError>;
     /// The normalised volume (copied off the backend: for tests, viewers and checkpoints).
     fn read(&mut self) -> Result<Vec<f32>, GridError>;
@@ -36,6 +39,61 @@ pub struct FilterParams {
     /// and lets a kidnapped vehicle recover.
     pub sensor_floor: f32,
     pub extract: ExtractParams,
+    pub recovery: RecoveryParams,
+}
+
+/// Recovery from a wrong belief (a kidnapping, a bad stretch): before each sensor update a
+/// share of uniform mass is mixed in — always `base_weight` (the prior chance of being
+/// anywhere, so the true pose is never quite zero), and up to `max_weight` more when the
+/// observations stop agreeing with the belief. Agreement is the sensor update's normaliser
+/// relative to what a uniform belief would get from the same plane; as AMCL does with
+/// w_slow / w_fast, a fast running average falling below a slow one means the belief no
+/// longer explains what the camera sees, and the injected share is
+/// `max_weight · (1 − w_fast / w_slow)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RecoveryParams {
+    pub base_weight: f64,
+    pub max_weight: f64,
+    /// Per-update smoothing of the slow and the fast average (0 < slow < fast ≤ 1).
+    pub alpha_slow: f64,
+    pub alpha_fast: f64,
+}
+
+impl Default for RecoveryParams {
+    fn default() -> Self {
+        Self {
+            base_weight: 1e-3,
+            max_weight: 0.1,
+            alpha_slow: 0.01,
+            alpha_fast: 0.2,
+        }
+    }
+}
+
+impl RecoveryParams {
+    /// No uniform mass ever: the plain Markov filter (a belief that is wrong stays wrong
+    /// as long as the floor allows).
+    pub const OFF: Self = Self {
+        base_weight: 0.0,
+        max_weight: 0.0,
+        alpha_slow: 0.01,
+        alpha_fast: 0.2,
+    };
+
+    pub fn validate(&self) -> Result<(), GridError> {
+        let ok = (0.0..=0.5).contains(&self.base_weight)
+            && (0.0..=0.5).contains(&self.max_weight)
+            && self.alpha_slow > 0.0
+            && self.alpha_slow < self.alpha_fast
+            && self.alpha_fast <= 1.0;
+        if ok {
+            Ok(())
+        } else {
+            Err(GridError::Recovery(format!(
+                "need base_weight and max_weight in [0, 0.5] and 0 < alpha_slow < alpha_fast ≤ 1, got {self:?}"
+            )))
+        }
+    }
 }
 
 impl FilterParams {
@@ -43,6 +101,7 @@ impl FilterParams {
         self.geometry.validate()?;
         self.noise.validate()?;
         self.kernel.validate(&self.geometry)?;
+        self.recovery.validate()?;
         if !(self.sensor_floor > 0.0 && self.sensor_floor <= 1.0) {
             return Err(GridError::Floor(self.sensor_floor));
         }
@@ -69,6 +128,17 @@ pub struct CorrectReport {
     pub agreement: f64,
     /// The product vanished (all mass underflowed): the belief was reset to uniform.
     pub reset_to_uniform: bool,
+    /// Agreement relative to a uniform belief's (1 = no better than knowing nothing).
+    pub agreement_ratio: f64,
+    /// Share of uniform mass mixed in before this update.
+    pub injected: f64,
+}
+
+/// The running averages of recovery (absent until the first update after a reset).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct Agreement {
+    slow: f64,
+    fast: f64,
 }
 
 /// Grid-based Markov localisation over a backend.
@@ -85,6 +155,7 @@ pub struct MarkovFilter {
     has_pending: bool,
     lik: Vec<f32>,
     resets: u64,
+    agreement: Option<Agreement>,
 }
 
 impl MarkovFilter {
@@ -104,6 +175,7 @@ impl MarkovFilter {
             pending: Pose2::default(),
             has_pending: false,
             resets: 0,
+            agreement: None,
         };
         f.init_uniform()?;
         Ok(f)
@@ -142,6 +214,7 @@ impl MarkovFilter {
     }
 
     fn clear_motion(&mut self) {
+        self.agreement = None;
         self.acc.reset();
         self.pending = Pose2::default();
         self.has_pending = false;
@@ -189,16 +262,44 @@ impl MarkovFilter {
             &mut self.lik,
         )?;
         self.apply_motion()?;
-        let agreement = self.backend.correct(&self.lik)?;
+        let r = self.params.recovery;
+        let injected = match self.agreement {
+            Some(a) if a.slow > 0.0 => {
+                r.base_weight + r.max_weight * (1.0 - a.fast / a.slow).max(0.0)
+            }
+            _ => r.base_weight,
+        }
+        .min(1.0);
+        let agreement = self.backend.correct(&self.lik, injected as f32)?;
         let reset = !(agreement.is_finite() && agreement > 0.0);
+        let uniform_agreement =
+            self.lik.iter().map(|&l| l as f64).sum::<f64>() / self.lik.len().max(1) as f64;
+        let ratio = if uniform_agreement > 0.0 {
+            agreement / uniform_agreement
+        } else {
+            1.0
+        };
         if reset {
             self.resets += 1;
             self.init_uniform()?;
+        } else if ratio.is_finite() {
+            self.agreement = Some(match self.agreement {
+                None => Agreement {
+                    slow: ratio,
+                    fast: ratio,
+                },
+                Some(a) => Agreement {
+                    slow: a.slow + r.alpha_slow * (ratio - a.slow),
+                    fast: a.fast + r.alpha_fast * (ratio - a.fast),
+                },
+            });
         }
         Ok(CorrectReport {
             resample,
             agreement,
             reset_to_uniform: reset,
+            agreement_ratio: ratio,
+            injected,
         })
     }
 

@@ -25,7 +25,7 @@ mod simd;
 
 pub use cpu::CpuBackend;
 pub use extract::{ExtractParams, Mode, PoseEstimate, PoseStatus};
-pub use filter::{CorrectReport, FilterParams, MarkovFilter, VolumeBackend};
+pub use filter::{CorrectReport, FilterParams, MarkovFilter, RecoveryParams, VolumeBackend};
 pub use geometry::{GridGeometry, Pose2, wrap_angle};
 pub use localiser::{Applied, Drops, Localiser, Rejected};
 pub use odometry::{
@@ -59,6 +59,8 @@ pub enum GridError {
     BeliefSize { got: usize, want: usize },
     #[error("extraction: {0}")]
     Extract(String),
+    #[error("recovery: {0}")]
+    Recovery(String),
     #[error("backend {backend}: {message}")]
     Backend {
         backend: &'static str,

@@ -241,6 +241,7 @@ mod tests {
             },
             sensor_floor: 0.2,
             extract: ExtractParams::default(),
+            recovery: crate::RecoveryParams::OFF,
         };
         MarkovFilter::new(params, Box::new(CpuBackend::new(geometry).unwrap())).unwrap()
     }

@@ -28,6 +28,7 @@ fn params(g: GridGeometry) -> FilterParams {
         },
         sensor_floor: 0.05,
         extract: ExtractParams::default(),
+        recovery: RecoveryParams::OFF,
     }
 }
 

@@ -96,16 +96,18 @@ impl VolumeBackend for ReferenceBackend {
         self.vol = apply_dense(&self.geom, step, &self.vol, 1.0);
         Ok(())
     }
-    fn correct(&mut self, lik: &[f32]) -> Result<f64, GridError> {
+    fn correct(&mut self, lik: &[f32], uniform_weight: f32) -> Result<f64, GridError> {
         let p = self.geom.plane_len();
+        let before: f64 = self.vol.iter().map(|&v| v as f64).sum();
+        let (w, n) = (uniform_weight as f64, self.vol.len() as f64);
         let prod: Vec<f64> = self
             .vol
             .iter()
             .enumerate()
-            .map(|(i, &v)| v as f64 * lik[i % p] as f64)
+            .map(|(i, &v)| ((1.0 - w) * v as f64 / before + w / n) * lik[i % p] as f64)
             .collect();
         let s: f64 = prod.iter().sum();
-        let before: f64 = self.vol.iter().map(|&v| v as f64).sum();
+        let before = 1.0;
         self.vol = prod.iter().map(|&v| (v / s) as f32).collect();
         Ok(s / before)
     }
@@ -137,6 +139,8 @@ proptest! {
             kernel: KernelLimits { theta: 3, y: 7, x: 7 },
             sensor_floor: 0.05,
             extract: ExtractParams { fit_radius_m: 2.0, mode_separation_m: 3.0, ..ExtractParams::default() },
+            // Strong enough that the uniform mix shows in every cell.
+            recovery: RecoveryParams { base_weight: 0.05, ..RecoveryParams::default() },
         };
         let mut fast = MarkovFilter::new(params, Box::new(CpuBackend::new(g).unwrap())).unwrap();
         let mut reference = MarkovFilter::new(params, Box::new(ReferenceBackend { geom: g, vol: vec![] })).unwrap();

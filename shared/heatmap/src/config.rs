@@ -46,23 +46,30 @@ pub struct ModelConfig {
     pub top_bands: usize,
     /// σ of the target Gaussian around the true position, metres.
     pub target_sigma_m: f64,
+    /// The last head predicts each band at 2 × 2 sub-cells (a 1 × 1 convolution to 4N
+    /// channels, then a pixel shuffle), so the finest heatmap has twice the last block's
+    /// resolution at a fraction of the cost of another upsampling block.
+    #[serde(default)]
+    pub subpixel_head: bool,
 }
 
 impl ModelConfig {
-    /// The CPU default: 64 × 48 input, encoder widths 12–96, a 64 × 64 heatmap (1.25 m per
-    /// cell over the 80 m car park) with heads at 8, 16, 32 and 64.
+    /// The CPU default: the camera's full 128 × 96, a five-stage encoder (widths 16–128,
+    /// down to 4 × 3), a bridge to 5 × 5, four decoder blocks to 80 × 80 and a sub-pixel
+    /// last head: heatmaps at 20, 40, 80 and 160 (0.5 m per cell over the 80 m car park).
     pub fn small(arch: Arch) -> Self {
         Self {
             arch,
-            input: [64, 48],
-            encoder_widths: vec![12, 24, 48, 96],
+            input: [128, 96],
+            encoder_widths: vec![16, 24, 48, 96, 128],
             blocks_per_stage: 1,
-            bridge_size: 2,
-            decoder_widths: vec![96, 64, 48, 32, 16],
+            bridge_size: 5,
+            decoder_widths: vec![64, 48, 32, 16],
             base_blocks: 1,
             bands: 8,
             top_bands: 2,
-            target_sigma_m: 3.0,
+            target_sigma_m: 2.0,
+            subpixel_head: true,
         }
     }
 
@@ -79,6 +86,7 @@ impl ModelConfig {
             bands: 4,
             top_bands: 1,
             target_sigma_m: 4.0,
+            subpixel_head: false,
         }
     }
 
@@ -95,18 +103,27 @@ impl ModelConfig {
             bands: 8,
             top_bands: 2,
             target_sigma_m: 1.0,
+            subpixel_head: false,
         }
     }
 
     /// Heatmap side M of the final output.
     pub fn heatmap_size(&self) -> usize {
-        self.bridge_size << self.decoder_widths.len()
+        (self.bridge_size << self.decoder_widths.len()) << usize::from(self.subpixel_head)
     }
 
     /// Sides of the supervised heatmaps, coarse to fine.
     pub fn head_sizes(&self) -> Vec<usize> {
-        (self.base_blocks..self.decoder_widths.len())
-            .map(|k| self.bridge_size << (k + 1))
+        let n = self.decoder_widths.len();
+        (self.base_blocks..n)
+            .map(|k| {
+                let s = self.bridge_size << (k + 1);
+                if k + 1 == n && self.subpixel_head {
+                    2 * s
+                } else {
+                    s
+                }
+            })
             .collect()
     }
 

@@ -27,6 +27,9 @@ pub struct ModelCard {
     pub world_seed: Option<u64>,
     pub training: TrainingInfo,
     pub metrics: Metrics,
+    /// The plane's calibration (`dmloc calibrate`); absent: the raw top-band probability.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<crate::calibrate::Calibration>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -83,6 +86,10 @@ impl ModelCard {
                 p.display(),
                 card.format
             )));
+        }
+        if let Some(c) = &card.calibration {
+            c.validate()
+                .map_err(|e| HeatmapError::Model(format!("model card {}: {e}", p.display())))?;
         }
         Ok(card)
     }
@@ -239,13 +246,19 @@ impl SensorModel {
             .ok_or_else(|| HeatmapError::Config("the network has no output head".into()))?;
         let planes = plane_from_logits(last, self.card.model.top_bands)?;
         let b = planes.dim(0)?;
-        Ok((0..b)
+        let mut out: Vec<Vec<f32>> = (0..b)
             .map(|i| {
                 planes
                     .get(i)
                     .and_then(|p| p.flatten_all()?.to_vec1::<f32>())
             })
-            .collect::<Result<_, _>>()?)
+            .collect::<Result<_, _>>()?;
+        if let Some(c) = &self.card.calibration {
+            for p in &mut out {
+                c.apply(p);
+            }
+        }
+        Ok(out)
     }
 
     /// One RGB8 image (any size; it is resampled to the input) → its plane.

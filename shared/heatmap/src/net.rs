@@ -173,10 +173,15 @@ impl HeatmapNet {
                 },
                 vbk.pp("up"),
             )?;
+            let last = k + 1 == dw.len();
             let head = if k >= cfg.base_blocks {
                 Some(conv2d(
                     cout,
-                    cfg.bands,
+                    if last && cfg.subpixel_head {
+                        4 * cfg.bands
+                    } else {
+                        cfg.bands
+                    },
                     1,
                     Default::default(),
                     vbk.pp("head"),
@@ -212,15 +217,30 @@ impl HeatmapNet {
             b,
         ))?;
         let mut heads = Vec::new();
-        for blk in &self.blocks {
+        let n = self.blocks.len();
+        for (k, blk) in self.blocks.iter().enumerate() {
             let (next, h) = blk.forward(&y, train)?;
             if let Some(h) = h {
-                heads.push(h);
+                heads.push(if k + 1 == n && self.cfg.subpixel_head {
+                    pixel_shuffle2(&h, self.cfg.bands)?
+                } else {
+                    h
+                });
             }
             y = next;
         }
         Ok(heads)
     }
+}
+
+/// `[B, 4N, S, S]` → `[B, N, 2S, 2S]`: channel `4n + 2i + j` becomes sub-cell (i, j) of band
+/// n (row offset i, column offset j).
+fn pixel_shuffle2(h: &Tensor, bands: usize) -> Result<Tensor> {
+    let (b, _, s, _) = h.dims4()?;
+    h.reshape((b, bands, 2, 2, s, s))?
+        .permute((0, 1, 4, 2, 5, 3))?
+        .contiguous()?
+        .reshape((b, bands, 2 * s, 2 * s))
 }
 
 /// PoseNet: the same encoder, global average pooling, two fully connected layers to

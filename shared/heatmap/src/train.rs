@@ -27,8 +27,14 @@ pub struct TrainOptions {
     pub seed: u64,
     /// Use only the first this many frames (0 = all).
     pub max_frames: usize,
-    /// Train on every this-many-th frame (consecutive frames at 10 Hz are near copies).
+    /// Train on every this-many-th frame per epoch (consecutive frames at 10 Hz are near
+    /// copies); the offset turns with the epoch, so every frame is used over `stride` epochs.
     pub stride: usize,
+    /// Validation set: a dataset of days the training set does not have (`dmloc simulate`'s
+    /// `val`). Absent: every 10th block of 50 frames of `data` is held out.
+    pub val_data: Option<PathBuf>,
+    /// Validate on every this-many-th frame of `val_data`.
+    pub val_stride: usize,
     pub resume: bool,
     /// Recorded in the card.
     pub command: String,
@@ -172,9 +178,28 @@ pub fn train(
         extent_m: ds.map.extent_m,
     };
     let frames = Frames::load(&opts.data, cfg.input, opts.max_frames)?;
-    let (train_idx, val_idx) = split(frames.len());
+    let (train_idx, val_idx, val_frames) = match &opts.val_data {
+        Some(dir) => {
+            let vds = Dataset::open(dir).map_err(|e| HeatmapError::Data(e.to_string()))?;
+            if vds.map.origin_m != ds.map.origin_m || vds.map.extent_m != ds.map.extent_m {
+                return Err(HeatmapError::Data(format!(
+                    "{}: the validation set covers another map than {}",
+                    dir.display(),
+                    opts.data.display()
+                )));
+            }
+            let vf = Frames::load(dir, cfg.input, 0)?;
+            let step = opts.val_stride.max(1);
+            let vi: Vec<usize> = (0..vf.len()).step_by(step).collect();
+            ((0..frames.len()).collect(), vi, Some(vf))
+        }
+        None => {
+            let (t, v) = split(frames.len());
+            (t, v, None)
+        }
+    };
+    let val_set = val_frames.as_ref().unwrap_or(&frames);
     let stride = opts.stride.max(1);
-    let train_idx: Vec<usize> = train_idx.into_iter().filter(|i| i % stride == 0).collect();
     if train_idx.is_empty() {
         return Err(HeatmapError::Data(format!(
             "{}: no training frames",
@@ -223,7 +248,7 @@ pub fn train(
         },
     )?;
     let heads = cfg.head_sizes();
-    let steps = train_idx.len().div_ceil(opts.batch.max(1));
+    let steps = train_idx.len().div_ceil(stride).div_ceil(opts.batch.max(1));
     let started = Instant::now();
     let mut card = ModelCard {
         format: CARD_FORMAT,
@@ -239,14 +264,19 @@ pub fn train(
             lr: opts.lr,
             lr_step_epochs: opts.lr_step_epochs,
             gamma: opts.gamma,
-            frames_train: train_idx.len(),
+            frames_train: train_idx.len().div_ceil(stride),
             frames_val: val_idx.len(),
         },
         metrics: Metrics::default(),
+        calibration: None,
     };
     for epoch in start_epoch..opts.epochs {
         opt.set_learning_rate(lr_at(epoch));
-        let mut order = train_idx.clone();
+        let mut order: Vec<usize> = train_idx
+            .iter()
+            .copied()
+            .filter(|i| (i + epoch) % stride == 0)
+            .collect();
         let mut rng = Rng::derive(opts.seed, 1000 + epoch as u64);
         for i in (1..order.len()).rev() {
             order.swap(i, rng.below(i + 1));
@@ -300,7 +330,7 @@ pub fn train(
                 val_median_m: None,
             });
         }
-        let errs = position_errors(&net, cfg, &map, &frames, &val_idx)?;
+        let errs = position_errors(&net, cfg, &map, val_set, &val_idx)?;
         let med = (!errs.is_empty()).then(|| median(&errs));
         let rmse = (!errs.is_empty())
             .then(|| (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt());

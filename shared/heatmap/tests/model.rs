@@ -45,10 +45,10 @@ fn output_shapes_at_every_scale() {
     .unwrap();
     assert_eq!(pn.forward(&images(2, 1), false).unwrap().dims(), &[2, 4]);
     // The default and the paper's preset have the sizes they claim.
-    assert_eq!(ModelConfig::small(Arch::Heatmap).heatmap_size(), 64);
+    assert_eq!(ModelConfig::small(Arch::Heatmap).heatmap_size(), 160);
     assert_eq!(
         ModelConfig::small(Arch::Heatmap).head_sizes(),
-        vec![8, 16, 32, 64]
+        vec![20, 40, 80, 160]
     );
     assert_eq!(ModelConfig::paper(Arch::Heatmap).heatmap_size(), 256);
     assert_eq!(

@@ -59,6 +59,52 @@ impl Default for OdometrySim {
     }
 }
 
+/// Many days for one drive: each frame is rendered under one of `days` random days
+/// ([`DayParams::random`]) with its own camera mounting jitter, so a network trained on
+/// the set sees the same path under many cars, lights and mountings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DayPool {
+    /// Number of random days (1 ..= 1024).
+    pub days: u32,
+    /// Seed of the days and of which frame gets which day.
+    pub seed: u64,
+    /// Camera height jitter per day, ± metres.
+    pub height_jitter_m: f64,
+    /// Camera pitch jitter per day, ± degrees.
+    pub pitch_jitter_deg: f64,
+}
+
+impl Default for DayPool {
+    fn default() -> Self {
+        Self {
+            days: 32,
+            seed: 100,
+            height_jitter_m: 0.08,
+            pitch_jitter_deg: 2.0,
+        }
+    }
+}
+
+impl DayPool {
+    /// The most days a pool may have (each is a scene in memory).
+    pub const MAX_DAYS: u32 = 1024;
+
+    /// Day `k` of the pool and its camera.
+    pub fn day(&self, k: u32, camera: &CameraParams) -> (DayParams, CameraParams) {
+        let seed = self.seed.wrapping_mul(1_000_003).wrapping_add(k as u64);
+        (
+            DayParams::random(seed),
+            camera.jittered(seed, self.height_jitter_m, self.pitch_jitter_deg),
+        )
+    }
+
+    /// Which day frame `seq` is rendered under.
+    pub fn pick(&self, seq: usize) -> u32 {
+        crate::rng::Rng::derive(self.seed ^ 0xDA75, seq as u64).below(self.days as usize) as u32
+    }
+}
+
 /// `world.toml`: everything that defines a simulated dataset.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -81,11 +127,31 @@ pub struct DatasetSpec {
     /// Keep only the first this many frames (0 = all): small sets for tests.
     #[serde(default)]
     pub max_frames: usize,
+    /// Render every frame under one of many random days instead of `day` (training sets);
+    /// the drive itself is planned in `day`'s scene.
+    #[serde(default)]
+    pub day_pool: Option<DayPool>,
 }
 
 impl DatasetSpec {
-    /// The default set: 1 trains, 2 and 3 test; 2 has other parked cars, 3 is another day
-    /// (other cars, dimmer and warmer light, more lights off).
+    /// Validation: trajectory 1's path under one held-out random day (a pool of one day
+    /// with its own seed) and its own odometry noise, so a model is selected, and the
+    /// filter tuned, on a day and a drive nothing was trained on.
+    pub fn validation() -> DatasetSpec {
+        let mut spec = Self::default_set().remove(0);
+        spec.trajectory_id = 4;
+        spec.odometry.seed = 14;
+        spec.day_pool = Some(DayPool {
+            days: 1,
+            seed: 900,
+            ..DayPool::default()
+        });
+        spec
+    }
+
+    /// The default set: 1 trains (every frame under one of 32 random days), 2 and 3 test,
+    /// each on a day of its own: 2 has other parked cars, 3 is another day (other cars,
+    /// dimmer and warmer light, more lights off).
     pub fn default_set() -> Vec<DatasetSpec> {
         let base = DatasetSpec {
             trajectory_id: 1,
@@ -101,9 +167,13 @@ impl DatasetSpec {
                 ..OdometrySim::default()
             },
             max_frames: 0,
+            day_pool: None,
         };
         vec![
-            base.clone(),
+            DatasetSpec {
+                day_pool: Some(DayPool::default()),
+                ..base.clone()
+            },
             DatasetSpec {
                 trajectory_id: 2,
                 route: Route::TestA,
@@ -155,6 +225,22 @@ impl DatasetSpec {
         }
         if self.camera.width_px == 0 || self.camera.height_px == 0 {
             return Err(WorldError::Invalid("camera size must be ≥ 1 × 1".into()));
+        }
+        if let Some(pool) = &self.day_pool {
+            if pool.days == 0 || pool.days > DayPool::MAX_DAYS {
+                return Err(WorldError::Invalid(format!(
+                    "day_pool.days must be in 1 ..= {}, got {}",
+                    DayPool::MAX_DAYS,
+                    pool.days
+                )));
+            }
+            let ok = |v: f64, hi: f64| v.is_finite() && (0.0..=hi).contains(&v);
+            if !ok(pool.height_jitter_m, 0.5) || !ok(pool.pitch_jitter_deg, 10.0) {
+                return Err(WorldError::Invalid(format!(
+                    "day_pool jitter out of range (height 0 ..= 0.5 m, pitch 0 ..= 10°): {} m, {}°",
+                    pool.height_jitter_m, pool.pitch_jitter_deg
+                )));
+            }
         }
         Ok(())
     }
@@ -310,12 +396,38 @@ pub fn write_dataset(
     let total = frame_idx.len();
     let done = std::sync::atomic::AtomicUsize::new(0);
     let cam = &spec.camera;
+    // The pool's days: one scene and one camera mounting each.
+    let pool: Vec<(Scene, CameraParams)> = match &spec.day_pool {
+        Some(p) => (0..p.days)
+            .into_par_iter()
+            .map(|k| {
+                let (day, c) = p.day(k, cam);
+                (Scene::new(&layout, &day), c)
+            })
+            .collect(),
+        None => Vec::new(),
+    };
     frame_idx
         .par_iter()
         .enumerate()
         .try_for_each_init(Vec::new, |buf, (seq, &i)| {
             let s = &gt_used[i];
-            scene.render(cam, s.x_m, s.y_m, s.yaw_rad, seq as u64, buf);
+            // A pool day whose cars stand where the drive goes (it parks in a bay that is
+            // free on the planning day) falls back to the planning day for that frame.
+            let (sc, c) = match &spec.day_pool {
+                Some(p) => {
+                    let (sc, c) = &pool[p.pick(seq) as usize];
+                    let (sy, cy) = s.yaw_rad.sin_cos();
+                    let (camx, camy) = (s.x_m + c.forward_m * cy, s.y_m + c.forward_m * sy);
+                    if sc.collides(s.x_m, s.y_m, 1.0) || sc.collides(camx, camy, 0.3) {
+                        (&scene, cam)
+                    } else {
+                        (sc, c)
+                    }
+                }
+                None => (&scene, cam),
+            };
+            sc.render(c, s.x_m, s.y_m, s.yaw_rad, seq as u64, buf);
             let path = frames_dir.join(format!("{seq:06}.png"));
             image::save_buffer(
                 &path,

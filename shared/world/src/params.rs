@@ -1,6 +1,7 @@
 //! Everything that defines a car park, a day in it, and the camera: serde, with defaults,
 //! so `world.toml` next to a dataset regenerates it exactly.
 
+use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
 
 /// The building: fixed between days.
@@ -53,6 +54,27 @@ pub struct DayParams {
     pub tint: [f64; 3],
 }
 
+impl DayParams {
+    /// A random day for training: parked-car occupancy, light level, tint and the share of
+    /// lights off drawn from ranges wider than the test days', so a network trained on many
+    /// such days cannot learn one day's cars or light. Seeds from `seed` never coincide with
+    /// the small seeds of the default test days.
+    pub fn random(seed: u64) -> Self {
+        let mut rng = Rng::derive(seed, 0xDA7);
+        Self {
+            seed: 0x1000_0000 | (rng.next_u64() >> 8),
+            occupancy: rng.range(0.3, 0.95),
+            light_gain: rng.range(0.55, 1.35),
+            lights_off: rng.range(0.0, 0.4),
+            tint: [
+                rng.range(0.8, 1.15),
+                rng.range(0.8, 1.1),
+                rng.range(0.7, 1.15),
+            ],
+        }
+    }
+}
+
 impl Default for DayParams {
     fn default() -> Self {
         Self {
@@ -81,6 +103,21 @@ pub struct CameraParams {
     pub noise_std: f64,
     /// Beyond this distance the view is dark (car parks are dim), metres.
     pub max_range_m: f64,
+    /// Camera pitch, degrees, positive up (small angles: the horizon moves in the image).
+    pub pitch_deg: f64,
+}
+
+impl CameraParams {
+    /// This camera with its mounting jittered (height ± `height_m`, pitch ± `pitch_deg`),
+    /// as a fleet of vehicles or a loaded suspension would vary it.
+    pub fn jittered(&self, seed: u64, height_m: f64, pitch_deg: f64) -> Self {
+        let mut rng = Rng::derive(seed, 0xCA3);
+        Self {
+            height_m: self.height_m + rng.range(-height_m, height_m),
+            pitch_deg: self.pitch_deg + rng.range(-pitch_deg, pitch_deg),
+            ..self.clone()
+        }
+    }
 }
 
 impl Default for CameraParams {
@@ -93,6 +130,7 @@ impl Default for CameraParams {
             forward_m: 1.5,
             noise_std: 2.0,
             max_range_m: 45.0,
+            pitch_deg: 0.0,
         }
     }
 }

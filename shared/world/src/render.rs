@@ -258,6 +258,7 @@ impl Scene {
         let (cx_px, cy_px) = (w as f64 / 2.0, h as f64 / 2.0);
         let gain = self.day.light_gain;
         let tint = self.day.tint;
+        let pitch_rise = cam.pitch_deg.to_radians().tan();
         let mut hits = Vec::with_capacity(16);
         // Floor and ceiling lighting is smooth: sample it once per (column, row) lazily.
         for col in 0..w {
@@ -267,7 +268,8 @@ impl Scene {
             let (dx, dy) = ((cy - sy * yl) / norm, (sy + cy * yl) / norm);
             self.cast(ox, oy, dx, dy, cam.max_range_m, &mut hits);
             for row in 0..h {
-                let zv = -((row as f64 + 0.5) - cy_px) / f; // rise per unit forward
+                // Rise per unit forward; a small pitch shifts the horizon.
+                let zv = -((row as f64 + 0.5) - cy_px) / f + pitch_rise;
                 let (_, _, c) = self.pixel(cam, &hits, zv / norm, (ox, oy), (dx, dy));
                 let i = (row * w + col) * 3;
                 for k in 0..3 {
@@ -348,7 +350,7 @@ impl Scene {
         let (dx, dy) = ((cy - sy * yl) / norm, (sy + cy * yl) / norm);
         let mut hits = Vec::new();
         self.cast(ox, oy, dx, dy, cam.max_range_m, &mut hits);
-        let zv = -((row as f64 + 0.5) - h / 2.0) / f;
+        let zv = -((row as f64 + 0.5) - h / 2.0) / f + cam.pitch_deg.to_radians().tan();
         let (s, dist, _) = self.pixel(cam, &hits, zv / norm, (ox, oy), (dx, dy));
         (s, dist)
     }

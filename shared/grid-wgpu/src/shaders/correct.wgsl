@@ -5,7 +5,8 @@
 @group(0) @binding(0) var<uniform> g: Geom;
 @group(0) @binding(1) var<storage, read_write> vol: array<f32>;
 @group(0) @binding(2) var<storage, read> lik: array<f32>;
-// [0] pending normalisation, [1] mass of the last product.
+// [0] pending normalisation, [1] mass of the last product, [2..3] extraction's,
+// [4] 1 − w and [5] w / N of the uniform mix (recovery) for the next product.
 @group(0) @binding(3) var<storage, read_write> state: array<f32>;
 @group(0) @binding(4) var<storage, read_write> partials: array<f32>;
 
@@ -22,9 +23,11 @@ fn multiply(
         let j = id.y * g.nx + id.x;
         let l = lik[j];
         let scale = state[0];
+        let keep = state[4];
+        let add = state[5];
         for (var c = 0u; c < g.ntheta; c++) {
             let k = c * g.plane + j;
-            let v = flush(vol[k] * l * scale);
+            let v = flush(vol[k] * l * scale * keep + add * l);
             vol[k] = v;
             sum += v;
         }

@@ -1,0 +1,85 @@
+//! `dmloc calibrate`: fits the sensor plane's calibration on held-out days and writes it
+//! into the model card, so inference publishes a likelihood rather than a score.
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use dmloc_heatmap::calibrate::{Calibration, fit};
+use dmloc_heatmap::data::Frames;
+use dmloc_heatmap::{ModelCard, SensorModel};
+use std::path::PathBuf;
+
+#[derive(Args, Debug)]
+pub struct CalibrateArgs {
+    /// The heatmap model (safetensors; its card beside it is updated).
+    #[arg(long, default_value = "models/heatmap.safetensors")]
+    model: PathBuf,
+    /// Held-out data: days the model was not trained on (e.g. data/val).
+    #[arg(long)]
+    data: PathBuf,
+    /// Use every N-th frame.
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    stride: u64,
+}
+
+pub fn run(args: &CalibrateArgs) -> Result<()> {
+    let mut model = SensorModel::load(&args.model, None)?;
+    // Fit on the raw score, whatever the card held before.
+    model.card.calibration = None;
+    let m = model.heatmap_size();
+    let frames = Frames::load(&args.data, model.card.model.input, 0)
+        .with_context(|| format!("loading {}", args.data.display()))?;
+    let idx: Vec<usize> = (0..frames.len()).step_by(args.stride as usize).collect();
+    if idx.is_empty() {
+        bail!("{}: no frames", args.data.display());
+    }
+    let [w, h] = frames.input;
+    let per = 3 * w * h;
+    let mut planes = Vec::with_capacity(idx.len());
+    let mut cells = Vec::with_capacity(idx.len());
+    let map = model.card.map;
+    for chunk in idx.chunks(32) {
+        let mut data = Vec::with_capacity(chunk.len() * per);
+        for &i in chunk {
+            data.extend_from_slice(frames.frame(i));
+        }
+        let x = candle_core::Tensor::from_vec(data, (chunk.len(), 3, h, w), &candle_core::Device::Cpu)?;
+        planes.extend(model.planes_from_input(&x)?);
+        for &i in chunk {
+            let (px, py, _) = frames.poses[i];
+            let (u, v) = map.to_cell(m, px, py);
+            let (u, v) = (u.round(), v.round());
+            cells.push(if u >= 0.0 && v >= 0.0 && (u as usize) < m && (v as usize) < m {
+                v as usize * m + u as usize
+            } else {
+                usize::MAX
+            });
+        }
+        eprint!("\rcalibrate: {} / {} frames", planes.len(), idx.len());
+    }
+    eprintln!();
+    let (exponent, epsilon, raw, gain) = fit(&planes, &cells);
+    let calibration = Calibration {
+        exponent,
+        epsilon,
+        raw_gain_nats: raw,
+        gain_nats: gain,
+        data: args.data.display().to_string(),
+        frames: idx.len(),
+        command: format!(
+            "dmloc calibrate --model {} --data {} --stride {}",
+            args.model.display(),
+            args.data.display(),
+            args.stride
+        ),
+    };
+    let mut card = ModelCard::load(&args.model)?;
+    card.calibration = Some(calibration);
+    card.save(&args.model)?;
+    println!(
+        "{}: l = (p + {epsilon})^{exponent}; log-likelihood of the true cell over a uniform plane {raw:.2} → {gain:.2} nats ({} frames of {})",
+        args.model.display(),
+        idx.len(),
+        args.data.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,124 @@
+//! Calibration of the sensor plane: the network's top-band probability is a score, not a
+//! likelihood. A power and an offset, `l = (p + ε)^γ`, fitted on held-out days by maximum
+//! likelihood of the true cell under the normalised plane, make `l / Σ l` the probability
+//! that the vehicle is in each cell — the sensor model the filter's Bayes update assumes.
+
+use serde::{Deserialize, Serialize};
+
+/// `l = (p + epsilon)^exponent`, rescaled so the plane's peak is 1.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Calibration {
+    pub exponent: f64,
+    pub epsilon: f64,
+    /// Mean log-likelihood of the true cell, nats above a uniform plane, on the
+    /// calibration frames: raw (the normalised score) and calibrated.
+    pub raw_gain_nats: f64,
+    pub gain_nats: f64,
+    /// Dataset and frames it was fitted on, and the command that did it.
+    pub data: String,
+    pub frames: usize,
+    pub command: String,
+}
+
+/// The candidates searched (log-spaced, wide enough for over- and under-confident nets).
+const EXPONENTS: [f64; 14] = [
+    0.05, 0.08, 0.12, 0.17, 0.25, 0.35, 0.5, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0, 5.6,
+];
+const EPSILONS: [f64; 9] = [0.0, 1e-4, 3e-4, 1e-3, 3e-3, 0.01, 0.03, 0.1, 0.3];
+
+impl Calibration {
+    /// Bounds a card may carry (checked on load, before use).
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.exponent.is_finite() && (0.01..=10.0).contains(&self.exponent)) {
+            return Err(format!("calibration.exponent {} not in [0.01, 10]", self.exponent));
+        }
+        if !(self.epsilon.is_finite() && (0.0..=1.0).contains(&self.epsilon)) {
+            return Err(format!("calibration.epsilon {} not in [0, 1]", self.epsilon));
+        }
+        Ok(())
+    }
+
+    /// Calibrates one plane in place: values in (0, 1], peak 1.
+    pub fn apply(&self, plane: &mut [f32]) {
+        apply(plane, self.exponent, self.epsilon);
+    }
+}
+
+fn apply(plane: &mut [f32], exponent: f64, epsilon: f64) {
+    let mut max = 0.0f32;
+    for v in plane.iter_mut() {
+        let p = if v.is_finite() { v.max(0.0) } else { 0.0 };
+        *v = ((p as f64 + epsilon).powf(exponent)) as f32;
+        max = max.max(*v);
+    }
+    let s = if max > 0.0 && max.is_finite() { 1.0 / max } else { 1.0 };
+    for v in plane.iter_mut() {
+        *v = (*v * s).max(f32::MIN_POSITIVE);
+    }
+}
+
+/// Mean over frames of ln(M² · l(true) / Σ l): nats gained over a uniform plane.
+pub fn gain_nats(planes: &[Vec<f32>], true_cells: &[usize], exponent: f64, epsilon: f64) -> f64 {
+    let mut total = 0.0;
+    let mut n = 0usize;
+    let mut buf = Vec::new();
+    for (p, &c) in planes.iter().zip(true_cells) {
+        if c >= p.len() {
+            continue;
+        }
+        buf.clear();
+        buf.extend_from_slice(p);
+        apply(&mut buf, exponent, epsilon);
+        let sum: f64 = buf.iter().map(|&v| v as f64).sum();
+        total += (buf.len() as f64 * buf[c] as f64 / sum).ln();
+        n += 1;
+    }
+    if n == 0 { f64::NEG_INFINITY } else { total / n as f64 }
+}
+
+/// The (exponent, epsilon) that maximise [`gain_nats`], with the gains raw and calibrated.
+pub fn fit(planes: &[Vec<f32>], true_cells: &[usize]) -> (f64, f64, f64, f64) {
+    let raw = gain_nats(planes, true_cells, 1.0, 0.0);
+    let mut best = (1.0, 0.0, raw);
+    for &g in &EXPONENTS {
+        for &e in &EPSILONS {
+            let s = gain_nats(planes, true_cells, g, e);
+            if s > best.2 {
+                best = (g, e, s);
+            }
+        }
+    }
+    (best.0, best.1, raw, best.2)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Planes whose peak is right half the time and elsewhere otherwise: the raw score is
+    /// overconfident, and the fit must flatten it (exponent < 1 or epsilon > 0) and gain.
+    #[test]
+    fn flattens_an_overconfident_plane() {
+        let m = 400;
+        let mut planes = Vec::new();
+        let mut cells = Vec::new();
+        for k in 0..200usize {
+            let truth = (k * 37) % m;
+            let peak = if k % 2 == 0 { truth } else { (truth + 150) % m };
+            let mut p = vec![1e-6f32; m];
+            p[peak] = 1.0;
+            planes.push(p);
+            cells.push(truth);
+        }
+        let (g, e, raw, cal) = fit(&planes, &cells);
+        assert!(cal > raw + 1.0, "raw {raw}, calibrated {cal}");
+        assert!(g < 1.0 || e > 0.0, "γ {g}, ε {e}");
+        // Half the frames put the truth at the peak: the best is near ln(m/2) / 2 + ….
+        assert!(cal > 0.0 && cal < (m as f64).ln(), "{cal}");
+        let mut p = planes[0].clone();
+        apply(&mut p, g, e);
+        assert!(p.iter().all(|v| *v > 0.0 && *v <= 1.0));
+        assert_eq!(p.iter().cloned().fold(0.0, f32::max), 1.0);
+    }
+}

@@ -231,6 +231,7 @@ fn at_rtf_0_it_waits_for_each_frames_likelihood_and_drops_nothing() {
                 origin_y_m: 0.0,
                 cell_m: 40.0,
                 frames_dropped: 0,
+                frames_rejected: 0,
             };
             plane.write_from_fn(|_| 0.5).send().unwrap();
         } else {

@@ -8,7 +8,7 @@ mod convert;
 use anyhow::{Context, Result, anyhow};
 use clap::Parser;
 use dmloc_config::{Backend, Config};
-use dmloc_grid::{GridError, Localiser, MarkovFilter, PlaneView, Pose2, Rejected};
+use dmloc_grid::{GridError, Localiser, MarkovFilter, OdometryLimits, PlaneView, Pose2, Rejected};
 use dmloc_grid_wgpu::{BackendChoice, open_volume};
 use dmloc_msgs::iceoryx2::prelude::WaitSetBuilder;
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
@@ -18,11 +18,11 @@ use dmloc_msgs::{
     open_odometry, open_pose,
 };
 use dmloc_runtime::{
-    Wake, WarmStart, init_logging, load_config, refuse_second_instance, start_node,
+    LogLimiter, Wake, WarmStart, init_logging, load_config, refuse_second_instance, start_node,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-use tracing::{error, info, warn};
+use tracing::{info, warn};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -40,16 +40,40 @@ struct Cli {
 }
 
 fn main() -> std::process::ExitCode {
+    quiet_display_probe();
     init_logging();
     // `{:#}` keeps anyhow's chain of causes on one line.
     dmloc_runtime::exit_code(run(&Cli::parse()).map_err(|e| format!("{e:#}")))
 }
 
-/// Where the belief starts.
-/// The pose saved in `grid.pose_file` by an earlier run, if any and readable.
+/// The GPU probe (wgpu's instance) asks libwayland for a display, and libwayland prints
+/// "error: XDG_RUNTIME_DIR is invalid or not set in the environment." when there is no
+/// runtime directory (root shells, containers, a system unit) although the grid needs no
+/// display. A random absolute path that does not exist makes that probe fail quietly;
+/// nothing else in the grid uses the variable.
+fn quiet_display_probe() {
+    let set =
+        std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|d| std::path::Path::new(&d).is_absolute());
+    if !set {
+        let none = std::env::temp_dir().join(format!(
+            "dmloc-no-runtime-dir-{:016x}",
+            dmloc_config::random_u64()
+        ));
+        // SAFETY: the first thing main does, while the process has a single thread, so
+        // nothing reads the environment concurrently.
+        unsafe { std::env::set_var("XDG_RUNTIME_DIR", none) };
+    }
+}
+
+/// The largest pose file read (one line of 15 numbers).
+const POSE_FILE_MAX_BYTES: u64 = 4096;
+
+/// The pose saved in `grid.pose_file` by an earlier run, if any, readable and inside
+/// the map.
 fn saved_pose(cfg: &Config) -> Option<WarmStart> {
     let path = cfg.grid.pose_file.as_ref()?;
-    let text = match std::fs::read_to_string(path) {
+    // Size-limited, regular files only: a FIFO or a device there cannot hang the start.
+    let text = match dmloc_config::read_limited(path, POSE_FILE_MAX_BYTES) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return None,
         Err(e) => {
@@ -60,7 +84,7 @@ fn saved_pose(cfg: &Config) -> Option<WarmStart> {
             return None;
         }
     };
-    match WarmStart::parse(text.trim()) {
+    match WarmStart::parse(text.trim()).and_then(|w| w.check(cfg).map(|()| w)) {
         Ok(w) => Some(w),
         Err(e) => {
             warn!(
@@ -72,12 +96,23 @@ fn saved_pose(cfg: &Config) -> Option<WarmStart> {
     }
 }
 
-/// Saves the pose for the next start: written beside the file, then renamed over it, so
-/// a crash mid-write leaves the previous pose.
+/// Saves the pose for the next start: a new file beside it renamed over it, so a crash
+/// mid-write leaves the previous pose; only ever replaces a regular file.
 fn save_pose(path: &std::path::Path, pose: &PoseEstimate) -> std::io::Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, WarmStart::from_pose(pose).to_arg())?;
-    std::fs::rename(&tmp, path)
+    dmloc_config::write_replacing(path, WarmStart::from_pose(pose).to_arg().as_bytes())
+}
+
+/// [`save_pose`], failures logged: the first of a run, then one a minute at most (the
+/// grid goes on without saving).
+fn save_pose_logged(path: &std::path::Path, pose: &PoseEstimate, log: &mut LogLimiter) {
+    if let Err(e) = save_pose(path, pose)
+        && let Some(more) = log.allow()
+    {
+        warn!(
+            "grid.pose_file {}: {e}: the pose is not saved ({more} more failures since the last report)",
+            path.display()
+        );
+    }
 }
 
 fn initial_belief(loc: &mut Localiser, cfg: &Config, warm: Option<&WarmStart>) -> Result<bool> {
@@ -144,9 +179,20 @@ fn run(cli: &Cli) -> Result<()> {
         backend = filter.backend_name(),
         "belief volume {} × {} × {}", geom.ntheta, geom.ny, geom.nx
     );
-    let mut loc = Localiser::new(filter);
-    // A supervisor's hand-over first, else what the last run saved.
-    let warm = cli.warm_start.or_else(|| saved_pose(&cfg));
+    let mut loc = Localiser::with_limits(
+        filter,
+        OdometryLimits::new(cfg.grid.max_speed_mps, cfg.grid.max_yaw_rate_radps),
+    );
+    // A supervisor's hand-over first, else what the last run saved; either only if it
+    // lies in the map.
+    let handed = cli.warm_start.filter(|w| match w.check(&cfg) {
+        Ok(()) => true,
+        Err(e) => {
+            warn!("--warm-start: {e}: not resuming from it");
+            false
+        }
+    });
+    let warm = handed.or_else(|| saved_pose(&cfg));
     let mut known = initial_belief(&mut loc, &cfg, warm.as_ref())?;
 
     let (node, topics) = start_node("dmloc-markov-grid", &cfg)?;
@@ -185,7 +231,7 @@ fn run(cli: &Cli) -> Result<()> {
     }
     info!(prefix = topics.prefix(), "markov-grid ready");
 
-    let mut seq = cli.warm_start.map_or(0, |w| w.seq.saturating_add(1));
+    let mut seq = handed.map_or(0, |w| w.seq.saturating_add(1));
     let mut saved_at: Option<Instant> = None;
     // What a status request answers before the first plane.
     let mut last_estimate = estimate_now(&mut loc, known, &PoseEstimate::default())?;
@@ -194,7 +240,11 @@ fn run(cli: &Cli) -> Result<()> {
     let mut held: Option<(PlaneSample, Instant)> = None;
     let mut odom_stalled_at: Option<u64> = None;
     let odom_wait = Duration::from_millis(cfg.grid.odometry_wait_ms);
-    let mut bad_odometry_logged = 0u64;
+    let mut odometry_log = LogLimiter::default();
+    let mut plane_log = LogLimiter::default();
+    let mut pose_file_log = LogLimiter::new(Duration::from_secs(60));
+    // Inputs refused before the localiser saw them (its own counters hold the rest).
+    let mut rejected = 0u64;
     let started = Instant::now();
     let mut grid_busy = Duration::ZERO;
     loop {
@@ -228,21 +278,24 @@ fn run(cli: &Cli) -> Result<()> {
                 loc.restart_stream();
                 last_plane_seq = None;
             }
-            let rejected = match o.validate() {
+            let rejected_why = match o.validate() {
                 Err(e) => Some(e.to_string()),
                 Ok(()) => loc
                     .push_odometry(o.header.stamp_ns, convert::pose(&o.pose_in_odom))
                     .err()
                     .map(|r| format!("{r:?} at stamp {} ns", o.header.stamp_ns)),
             };
-            if let Some(why) = rejected {
-                if bad_odometry_logged < 10 {
-                    warn!(seq = o.header.seq, "odometry refused: {why}");
+            if let Some(why) = rejected_why {
+                if let Some(more) = odometry_log.allow() {
+                    warn!(
+                        seq = o.header.seq,
+                        "odometry refused: {why} ({more} more refused since the last report)"
+                    );
                 }
-                bad_odometry_logged += 1;
                 if o.validate().is_err() {
                     // Refused before the localiser saw it, so not in its counters.
-                    gaps += 1;
+                    gaps = gaps.saturating_add(1);
+                    rejected = rejected.saturating_add(1);
                 }
             }
         }
@@ -263,7 +316,7 @@ fn run(cli: &Cli) -> Result<()> {
                 };
                 pose_pub.send_copy(est).context("publishing the pose")?;
                 pose_events.notify().context("waking pose subscribers")?;
-                seq += 1;
+                seq = seq.saturating_add(1);
                 last_estimate = est;
             }
             let response = ControlResponse::new(
@@ -308,14 +361,38 @@ fn run(cli: &Cli) -> Result<()> {
             if let Some(last) = last_plane_seq
                 && h.header.seq > last
             {
-                gaps += h.header.seq - last - 1;
+                gaps = gaps.saturating_add(h.header.seq - last - 1);
             }
             last_plane_seq = Some(h.header.seq);
-            if let Err(e) = h.validate(sample.payload().len()) {
-                error!("refusing a likelihood plane: {e}");
-                gaps += 1;
+            // Shared memory is input: geometry and every likelihood are checked before
+            // the plane is used.
+            if let Err(e) = h
+                .validate(sample.payload().len())
+                .and_then(|()| dmloc_msgs::check_likelihoods(sample.payload()))
+            {
+                if let Some(more) = plane_log.allow() {
+                    warn!(
+                        seq = h.header.seq,
+                        "refusing a likelihood plane: {e} ({more} more refused since the last report)"
+                    );
+                }
+                gaps = gaps.saturating_add(1);
+                rejected = rejected.saturating_add(1);
                 held = None;
                 continue;
+            }
+            // Far older than the newest applied plane: the source started over, or that
+            // newest one was stamped in the future. Either way, follow the stream from
+            // here rather than drop every plane from now on.
+            if loc
+                .newest_plane_ns()
+                .is_some_and(|t| h.header.stamp_ns.saturating_add(STREAM_RESTART_NS) < t)
+            {
+                warn!(
+                    stamp_ns = h.header.stamp_ns,
+                    "likelihood stamps jumped back: following the planes from here"
+                );
+                loc.restart_planes();
             }
             let t0 = Instant::now();
             let view = PlaneView {
@@ -330,8 +407,14 @@ fn run(cli: &Cli) -> Result<()> {
                 Ok(o) => o,
                 // A plane the grid cannot use is the sender's fault: refuse it and go on.
                 Err(GridError::Plane(why)) => {
-                    error!(seq = h.header.seq, "refusing a likelihood plane: {why}");
-                    gaps += 1;
+                    if let Some(more) = plane_log.allow() {
+                        warn!(
+                            seq = h.header.seq,
+                            "refusing a likelihood plane: {why} ({more} more refused since the last report)"
+                        );
+                    }
+                    gaps = gaps.saturating_add(1);
+                    rejected = rejected.saturating_add(1);
                     held = None;
                     continue;
                 }
@@ -347,7 +430,7 @@ fn run(cli: &Cli) -> Result<()> {
                 Err(other) => warn!("plane not applied: {other:?}"),
                 Ok(applied) => {
                     known = true;
-                    let drops = loc.drops().total() + gaps;
+                    let drops = loc.drops().total().saturating_add(gaps);
                     let mut est = convert::estimate(&applied.estimate, known);
                     est.header = Header::derived(seq, h.header.stamp_ns, &h.header);
                     if let Some((odom_ns, odom_pose)) = applied.odom {
@@ -357,17 +440,16 @@ fn run(cli: &Cli) -> Result<()> {
                         est.map_to_odom = dmloc_msgs::Pose2::new(m2o.x_m, m2o.y_m, m2o.yaw_rad);
                     }
                     est.inputs_dropped = drops;
+                    est.inputs_rejected = loc.drops().rejected().saturating_add(rejected);
                     pose_pub.send_copy(est).context("publishing the pose")?;
                     pose_events.notify().context("waking pose subscribers")?;
                     last_estimate = est;
-                    seq += 1;
+                    seq = seq.saturating_add(1);
                     if let Some(path) = &cfg.grid.pose_file
                         && known
                         && saved_at.is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
                     {
-                        if let Err(e) = save_pose(path, &est) {
-                            warn!("grid.pose_file {}: {e}", path.display());
-                        }
+                        save_pose_logged(path, &est, &mut pose_file_log);
                         saved_at = Some(Instant::now());
                     }
                     if belief_service
@@ -395,13 +477,13 @@ fn run(cli: &Cli) -> Result<()> {
     }
     if let Some(path) = &cfg.grid.pose_file
         && saved_at.is_some()
-        && let Err(e) = save_pose(path, &last_estimate)
     {
-        warn!("grid.pose_file {}: {e}", path.display());
+        save_pose_logged(path, &last_estimate, &mut pose_file_log);
     }
     info!(
         poses = seq,
-        dropped = loc.drops().total() + gaps,
+        dropped = loc.drops().total().saturating_add(gaps),
+        rejected = loc.drops().rejected().saturating_add(rejected),
         wall_s = started.elapsed().as_secs_f64(),
         "markov-grid done"
     );

@@ -7,10 +7,12 @@ use clap::Parser;
 use dmloc_msgs::iceoryx2::prelude::WaitSetBuilder;
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
 use dmloc_msgs::{FrameHeader, Header, LikelihoodHeader, PixelFormat, Topic};
-use dmloc_runtime::{Wake, init_logging, load_config, refuse_second_instance, start_node};
+use dmloc_runtime::{
+    LogLimiter, Wake, init_logging, load_config, refuse_second_instance, start_node,
+};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-use tracing::{error, info, warn};
+use tracing::{info, warn};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -80,6 +82,8 @@ fn run(cli: &Cli) -> Result<()> {
 
     let mut seq = 0u64;
     let mut dropped = 0u64;
+    let mut rejected = 0u64;
+    let mut frame_log = LogLimiter::default();
     let mut last_frame_seq: Option<u64> = None;
     let mut busy = Duration::ZERO;
     let started = Instant::now();
@@ -104,14 +108,20 @@ fn run(cli: &Cli) -> Result<()> {
         let fhdr = *frame.user_header();
         // Frames skipped here and frames lost to the queue's overflow both show up as the
         // gap in seq since the last frame taken (a restarted source starts again at 0).
-        dropped += match last_frame_seq {
+        dropped = dropped.saturating_add(match last_frame_seq {
             Some(last) if fhdr.header.seq > last => fhdr.header.seq - last - 1,
             _ => skipped,
-        };
+        });
         last_frame_seq = Some(fhdr.header.seq);
         if let Err(e) = check_frame(&fhdr, frame.payload().len(), [fw, fh]) {
-            dropped += 1;
-            error!(seq = fhdr.header.seq, "refusing frame: {e:#}");
+            dropped = dropped.saturating_add(1);
+            rejected = rejected.saturating_add(1);
+            if let Some(more) = frame_log.allow() {
+                warn!(
+                    seq = fhdr.header.seq,
+                    "refusing frame: {e:#} ({more} more refused since the last report)"
+                );
+            }
             continue;
         }
         let t0 = Instant::now();
@@ -129,8 +139,13 @@ fn run(cli: &Cli) -> Result<()> {
         let plane = match model.plane(rgb, fhdr.width as usize, fhdr.height as usize) {
             Ok(p) => p,
             Err(e) => {
-                dropped += 1;
-                warn!(seq = fhdr.header.seq, "inference failed: {e:#}");
+                dropped = dropped.saturating_add(1);
+                if let Some(more) = frame_log.allow() {
+                    warn!(
+                        seq = fhdr.header.seq,
+                        "inference failed: {e:#} ({more} more since the last report)"
+                    );
+                }
                 continue;
             }
         };
@@ -146,6 +161,7 @@ fn run(cli: &Cli) -> Result<()> {
             origin_y_m: map.origin_m[1],
             cell_m,
             frames_dropped: dropped,
+            frames_rejected: rejected,
         };
         sample
             .write_from_slice(&plane)
@@ -155,7 +171,7 @@ fn run(cli: &Cli) -> Result<()> {
             .notify()
             .context("waking likelihood subscribers")?;
         busy += t0.elapsed();
-        seq += 1;
+        seq = seq.saturating_add(1);
         if seq.is_multiple_of(100) {
             info!(
                 planes = seq,

@@ -143,6 +143,7 @@ fn load_config(cli: &Cli) -> Result<Config> {
         cfg.source.trajectory = t;
     }
     if let Some(r) = cli.rtf {
+        dmloc_config::check_real_time_factor("--rtf", r)?;
         cfg.source.real_time_factor = r;
     }
     if let Some(n) = cli.frames {

@@ -72,6 +72,7 @@ pub fn pose_json(p: &PoseEstimate) -> Value {
         },
         "odom_age_ns": p.odom_age_ns,
         "inputs_dropped": p.inputs_dropped,
+        "inputs_rejected": p.inputs_rejected,
     })
 }
 
@@ -84,6 +85,7 @@ pub fn health_json(h: &Health) -> Value {
             "state": s.state().map_or_else(|e| e.to_string(), |v| format!("{v:?}").to_lowercase()),
             "restarts": s.restarts,
             "drops": s.drops,
+            "rejected": s.rejected,
             "pid": s.pid,
             "last_error": s.last_error(),
         })).collect::<Vec<_>>(),
@@ -123,6 +125,7 @@ fn plane_json(header: &Header, g: &PlaneGeometry, data: &[f32]) -> Value {
 
 /// Subscribes to one topic and prints each sample as a JSON line on stdout.
 pub fn echo(args: &EchoArgs) -> Result<()> {
+    let idle_timeout = dmloc_config::duration_s("--idle-timeout-s", args.idle_timeout_s)?;
     let (cfg, topics) = topics_of(&args.config)?;
     let node = create_node(&node_name("echo"))?;
     let topic = match args.topic {
@@ -183,7 +186,14 @@ pub fn echo(args: &EchoArgs) -> Result<()> {
     let mut printed = 0u64;
     let mut last = Instant::now();
     loop {
-        while let Some(v) = next()? {
+        while let Some(mut v) = next()? {
+            // When this client got it (wall clock, ns): gaps in a stream are measured
+            // from this, not from the stamps, which a resumed source keeps continuous.
+            v["received_ns"] = json!(
+                SystemTime::now()
+                    .duration_since(UNIX_EPOCH)
+                    .map_or(0, |d| d.as_nanos() as u64)
+            );
             println!("{v}");
             printed += 1;
             last = Instant::now();
@@ -191,7 +201,7 @@ pub fn echo(args: &EchoArgs) -> Result<()> {
                 return Ok(());
             }
         }
-        if args.idle_timeout_s > 0.0 && last.elapsed().as_secs_f64() > args.idle_timeout_s {
+        if !idle_timeout.is_zero() && last.elapsed() > idle_timeout {
             bail!(
                 "no sample on {} for {} s",
                 topics.service_name(topic),
@@ -249,8 +259,7 @@ fn response_json(r: &ControlResponse) -> Value {
 
 /// Sends one request to the grid and prints its answer as JSON.
 fn request(args: &ControlArgs, make: impl FnOnce(Header, &Config) -> ControlRequest) -> Result<()> {
-    let wait = Duration::try_from_secs_f64(args.timeout_s)
-        .map_err(|e| anyhow!("--timeout-s {}: {e}", args.timeout_s))?;
+    let wait = dmloc_config::duration_s("--timeout-s", args.timeout_s)?;
     let (cfg, topics) = topics_of(&args.config)?;
     let node = create_node(&node_name("control"))?;
     let control = open_control(&node, &topics)?;

@@ -53,6 +53,7 @@ impl From<AlignArg> for Alignment {
 }
 
 pub fn run(args: &EvalArgs) -> Result<()> {
+    dmloc_config::duration_s("--max-diff-s", args.max_diff_s)?;
     let gt = dmloc_eval::read_tum(&args.gt).context("reading the ground truth")?;
     let est = dmloc_eval::read_tum(&args.est).context("reading the estimate")?;
     let options = EvalOptions {

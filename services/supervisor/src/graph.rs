@@ -4,22 +4,27 @@
 
 use anyhow::{Context, Result, anyhow, bail};
 use dmloc_config::{Config, RestartPolicy, ServicePolicy};
+use dmloc_msgs::Stamped;
+use dmloc_msgs::iceoryx2::identifiers::UniquePublisherId;
 use dmloc_msgs::iceoryx2::node::Node;
 use dmloc_msgs::iceoryx2::port::publisher::Publisher;
 use dmloc_msgs::iceoryx2::port::subscriber::Subscriber;
+use dmloc_msgs::iceoryx2::prelude::CallbackProgression;
 use dmloc_msgs::iceoryx2::prelude::ipc;
+use dmloc_msgs::iceoryx2::service::dynamic_config::publish_subscribe::PublisherDetails;
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
 use dmloc_msgs::{
     FrameHeader, FramesService, Header, Health, LikelihoodHeader, LikelihoodService, PREFIX_ENV,
     PoseEstimate, PoseService, ServiceHealth, ServiceState, Topic, cleanup_dead_nodes,
     default_config, open_events, open_frames, open_health, open_likelihood, open_pose,
 };
-use dmloc_runtime::{WarmStart, refuse_second_instance, start_node};
+use dmloc_runtime::{LogLimiter, WarmStart, refuse_second_instance, start_node};
 use std::collections::VecDeque;
-use std::io::{BufRead, BufReader};
+use std::io::{BufRead, BufReader, Write};
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tracing::{error, info, warn};
 
@@ -71,17 +76,38 @@ struct Service {
     child: Option<Child>,
     state: ServiceState,
     restarts: u32,
-    /// Restart times inside the policy's window.
-    recent: VecDeque<Instant>,
+    /// Crash-loop restarts and the backoff.
+    budget: RestartBudget,
     restart_at: Option<Instant>,
     spawned_at: Instant,
     last_output: Option<Instant>,
+    /// The current incarnation's first output: how long it has been healthy.
+    first_output: Option<Instant>,
+    /// The supervisor killed the current incarnation (a stall, or not up in time): its
+    /// death is a failure of the service, whatever it published before.
+    killed: bool,
     /// The first input since the last output: the service owes an output from then on.
     owed_since: Option<Instant>,
     /// Drops reported by earlier incarnations, and by the current one.
     drops_base: u64,
     drops_now: u64,
-    last_error: Arc<Mutex<String>>,
+    /// Inputs refused as malformed, likewise; and samples the supervisor refused on the
+    /// service's output topic (foreign publishers, unusable poses).
+    rejected_base: u64,
+    rejected_now: u64,
+    refused: u64,
+    refuse_log: LogLimiter,
+    /// The current child's publisher on its output topic, once seen, and the previous
+    /// child's.
+    publisher: Option<UniquePublisherId>,
+    previous_publisher: Option<UniquePublisherId>,
+    /// Why the last incarnation ended (or what the supervisor did to it).
+    last_error: String,
+    /// The current incarnation's stderr, as the forwarding thread sees it.
+    tail: Arc<Mutex<StderrTail>>,
+    /// Closed (or sent to) when the forwarding thread has read the child's stderr to the
+    /// end.
+    stderr_done: Option<mpsc::Receiver<()>>,
 }
 
 impl Service {
@@ -89,52 +115,206 @@ impl Service {
         self.child.as_ref().map_or(0, Child::id)
     }
 
-    fn set_error(&self, message: &str) {
-        let mut e = self.last_error.lock().unwrap_or_else(|p| p.into_inner());
-        *e = message.to_owned();
+    fn set_error(&mut self, message: &str) {
+        message.clone_into(&mut self.last_error);
     }
 
     fn error(&self) -> String {
-        self.last_error
+        self.last_error.clone()
+    }
+
+    /// Records why the child ended once its stderr is read to the end (bounded: a
+    /// grandchild holding the pipe must not stall supervision): the supervisor's own
+    /// reason when it killed it, else the exit status and what the child said last (its
+    /// panic, its error, or its last lines).
+    fn record_exit(&mut self, status: ExitStatus) {
+        if let Some(done) = self.stderr_done.take() {
+            let _ = done.recv_timeout(STDERR_DRAIN);
+        }
+        if self.killed {
+            return;
+        }
+        let said = self
+            .tail
             .lock()
             .unwrap_or_else(|p| p.into_inner())
-            .clone()
+            .summary();
+        self.last_error = match said {
+            Some(s) => format!("{status}: {s}"),
+            None => status.to_string(),
+        };
+    }
+
+    /// Whether the current incarnation, dying at `now`, had been healthy.
+    fn was_healthy(&self, now: Instant) -> bool {
+        !self.killed
+            && was_healthy(
+                self.first_output,
+                now,
+                Duration::from_secs_f64(self.policy.healthy_after_s),
+            )
     }
 
     fn health(&self) -> ServiceHealth {
         let mut h = ServiceHealth::new(self.role.name(), self.state);
         h.restarts = self.restarts;
-        h.drops = self.drops_base + self.drops_now;
+        h.drops = self.drops_base.saturating_add(self.drops_now);
+        h.rejected = self
+            .rejected_base
+            .saturating_add(self.rejected_now)
+            .saturating_add(self.refused);
         h.pid = self.pid();
         h.set_last_error(&self.error());
         h
     }
 }
 
-/// The delay before the next restart, or `None` when the policy's budget is spent:
-/// `max_restarts` within `window_s` (restart times in `recent`, pruned here), the delay
-/// doubling from `delay_ms` per recent restart up to `max_delay_ms`.
-fn restart_delay(
-    policy: &ServicePolicy,
-    recent: &mut VecDeque<Instant>,
-    now: Instant,
-) -> Option<Duration> {
-    let window = Duration::from_secs_f64(policy.window_s);
-    while recent
-        .front()
-        .is_some_and(|t| now.duration_since(*t) > window)
-    {
-        recent.pop_front();
+/// How long an exit waits for the rest of the child's stderr.
+const STDERR_DRAIN: Duration = Duration::from_millis(500);
+
+/// What the supervisor does about a death.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Decision {
+    /// Start it again after this delay (zero: at once).
+    Restart(Duration),
+    /// The crash-loop budget is spent: the service is failed.
+    GiveUp,
+}
+
+/// The restart policy's state for one service, as a pure type.
+///
+/// A death after the service had been healthy (publishing for `healthy_after_s`) is an
+/// independent failure: restart at once, the backoff starts over and the budget is
+/// untouched. Any other death is part of a crash loop: at most `max_restarts` of them
+/// within `window_s`, each delayed by `delay_ms` doubled per earlier one in the window,
+/// up to `max_delay_ms`.
+#[derive(Debug, Default)]
+struct RestartBudget {
+    /// Crash-loop restarts inside the policy's window, oldest first.
+    recent: VecDeque<Instant>,
+}
+
+impl RestartBudget {
+    fn on_death(&mut self, policy: &ServicePolicy, now: Instant, healthy: bool) -> Decision {
+        if healthy {
+            self.recent.clear();
+            return Decision::Restart(Duration::ZERO);
+        }
+        let window = Duration::from_secs_f64(policy.window_s);
+        while self
+            .recent
+            .front()
+            .is_some_and(|t| now.saturating_duration_since(*t) > window)
+        {
+            self.recent.pop_front();
+        }
+        let n = u32::try_from(self.recent.len()).unwrap_or(u32::MAX);
+        if n >= policy.max_restarts {
+            return Decision::GiveUp;
+        }
+        let ms = policy
+            .delay_ms
+            .saturating_mul(1u64 << n.min(20))
+            .min(policy.max_delay_ms);
+        self.recent.push_back(now);
+        Decision::Restart(Duration::from_millis(ms))
     }
-    if recent.len() as u32 >= policy.max_restarts {
-        return None;
+
+    /// Crash-loop restarts in the window.
+    fn crash_loop(&self) -> usize {
+        self.recent.len()
     }
-    let n = recent.len() as u32;
-    let ms = policy
-        .delay_ms
-        .saturating_mul(1u64 << n.min(20))
-        .min(policy.max_delay_ms);
-    Some(Duration::from_millis(ms))
+}
+
+/// A service that first published at `first_output` and died at `now` was healthy when
+/// it had been publishing for at least `healthy_after`.
+fn was_healthy(first_output: Option<Instant>, now: Instant, healthy_after: Duration) -> bool {
+    first_output.is_some_and(|t| now.saturating_duration_since(t) >= healthy_after)
+}
+
+/// What a child wrote on stderr, kept to explain its death: a panic (the line after
+/// "panicked at" holds the message), the last error it logged (`ERROR` through tracing,
+/// `error:` from the exit path or the command-line parser), and its last lines.
+#[derive(Debug, Default)]
+struct StderrTail {
+    lines: VecDeque<String>,
+    panic: Option<String>,
+    /// A panic header was seen; its message is on the next line.
+    panic_pending: bool,
+    error: Option<String>,
+}
+
+impl StderrTail {
+    const LINES: usize = 4;
+
+    fn push(&mut self, line: &str) {
+        let line = line.trim_end();
+        if self.panic_pending {
+            self.panic_pending = false;
+            if let Some(p) = &mut self.panic {
+                p.push_str(": ");
+                p.push_str(line.trim());
+            }
+        }
+        if let Some(k) = line.find("' panicked at ")
+            && line.starts_with("thread '")
+        {
+            let at = line[k + "' panicked at ".len()..].trim();
+            // Since Rust 1.73 the message follows on its own line.
+            self.panic_pending = at.ends_with(':');
+            self.panic = Some(format!("panicked at {}", at.trim_end_matches(':')));
+        } else if let Some((_, msg)) = line.split_once(" ERROR ") {
+            self.error = Some(msg.trim().to_owned());
+        } else if let Some(msg) = line.strip_prefix("error: ")
+            && self.error.is_none()
+        {
+            self.error = Some(msg.trim().to_owned());
+        }
+        if line.trim().is_empty() || line.starts_with("note: run with `RUST_BACKTRACE") {
+            return;
+        }
+        if self.lines.len() == Self::LINES {
+            self.lines.pop_front();
+        }
+        self.lines.push_back(line.to_owned());
+    }
+
+    /// The best explanation the child gave, if any.
+    fn summary(&self) -> Option<String> {
+        self.panic
+            .clone()
+            .or_else(|| self.error.clone())
+            .or_else(|| {
+                (!self.lines.is_empty())
+                    .then(|| self.lines.iter().cloned().collect::<Vec<_>>().join(" | "))
+            })
+    }
+}
+
+/// The effective config for the children in a sealed memfd: nothing on disk to read,
+/// change or leave behind; a child reads it through `/proc/self/fd/N`, which it
+/// inherits (the descriptor is close-on-exec in the supervisor and cleared only in a
+/// child between fork and exec).
+fn config_memfd(text: &str) -> Result<OwnedFd> {
+    let name = c"dmloc-config";
+    // SAFETY: a valid NUL-terminated name; the flags are plain bits.
+    let raw =
+        unsafe { libc::memfd_create(name.as_ptr(), libc::MFD_CLOEXEC | libc::MFD_ALLOW_SEALING) };
+    if raw < 0 {
+        return Err(std::io::Error::last_os_error())
+            .context("memfd_create for the children's config");
+    }
+    // SAFETY: memfd_create returned a new descriptor that nothing else owns.
+    let fd = unsafe { OwnedFd::from_raw_fd(raw) };
+    let mut file = std::fs::File::from(fd);
+    file.write_all(text.as_bytes())
+        .context("writing the children's config")?;
+    let seals = libc::F_SEAL_SEAL | libc::F_SEAL_SHRINK | libc::F_SEAL_GROW | libc::F_SEAL_WRITE;
+    // SAFETY: fcntl on a descriptor this function owns.
+    if unsafe { libc::fcntl(file.as_raw_fd(), libc::F_ADD_SEALS, seals) } < 0 {
+        return Err(std::io::Error::last_os_error()).context("sealing the children's config");
+    }
+    Ok(OwnedFd::from(file))
 }
 
 /// SIGTERM or SIGINT arrived while the graph was starting: a requested stop, not a
@@ -155,7 +335,8 @@ pub struct Tick {
 /// The running graph.
 pub struct Graph {
     cfg: Config,
-    config_file: PathBuf,
+    /// The effective config, handed to every child (see [`config_memfd`]).
+    config_fd: OwnedFd,
     bin_dir: PathBuf,
     prefix: String,
     services: Vec<Service>,
@@ -180,6 +361,8 @@ pub struct Graph {
 /// Checks that would otherwise fail inside a child, after it started: the model file, its
 /// card against the map, the service binaries.
 pub fn preflight(cfg: &Config) -> Result<PathBuf> {
+    // A caller's overrides (`dmloc demo --rtf`) pass the same checks as a file.
+    cfg.validate()?;
     dmloc_inference::load_model(cfg)?;
     let bin_dir = match std::env::var_os(BIN_DIR_ENV) {
         Some(d) => PathBuf::from(d),
@@ -236,16 +419,9 @@ impl Graph {
         let frame_service = open_frames(&node, &topics, cfg.source.frame_bytes())?;
         let frame_sub = frame_service.subscriber()?;
 
-        let config_file = std::env::temp_dir().join(format!(
-            "dmloc-{}-{}.toml",
-            std::process::id(),
-            prefix.replace(|c: char| !c.is_ascii_alphanumeric(), "_")
-        ));
-        std::fs::write(
-            &config_file,
-            toml::to_string_pretty(cfg).context("serialising the effective config")?,
-        )
-        .with_context(|| format!("writing {}", config_file.display()))?;
+        let config_fd = config_memfd(
+            &toml::to_string_pretty(cfg).context("serialising the effective config")?,
+        )?;
 
         let services = Role::START_ORDER
             .iter()
@@ -255,19 +431,29 @@ impl Graph {
                 child: None,
                 state: ServiceState::Unknown,
                 restarts: 0,
-                recent: VecDeque::new(),
+                budget: RestartBudget::default(),
                 restart_at: None,
                 spawned_at: Instant::now(),
                 last_output: None,
+                first_output: None,
+                killed: false,
                 owed_since: None,
                 drops_base: 0,
                 drops_now: 0,
-                last_error: Arc::new(Mutex::new(String::new())),
+                rejected_base: 0,
+                rejected_now: 0,
+                refused: 0,
+                refuse_log: LogLimiter::default(),
+                publisher: None,
+                previous_publisher: None,
+                last_error: String::new(),
+                tail: Arc::default(),
+                stderr_done: None,
             })
             .collect();
         let mut graph = Self {
             cfg: cfg.clone(),
-            config_file,
+            config_fd,
             bin_dir,
             prefix,
             services,
@@ -305,7 +491,9 @@ impl Graph {
                     .as_mut()
                     .and_then(|c| c.try_wait().ok().flatten())
                 {
-                    let s = &self.services[k];
+                    let s = &mut self.services[k];
+                    s.child = None;
+                    s.record_exit(status);
                     bail!(
                         "{} exited while starting ({status}): {}",
                         s.role.name(),
@@ -385,6 +573,74 @@ impl Graph {
         publishers > 0
     }
 
+    /// Whether `id` is the publisher of `role`'s current child (or of the one before it,
+    /// whose last samples may still be queued), looked up by the child's PID.
+    fn is_own(&mut self, role: Role, id: UniquePublisherId) -> bool {
+        let s = self.service_mut(role);
+        if s.publisher == Some(id) || s.previous_publisher == Some(id) {
+            return true;
+        }
+        let pid = s.pid();
+        if pid == 0 {
+            return false;
+        }
+        let find =
+            |list: &mut dyn FnMut(&mut dyn FnMut(&PublisherDetails) -> CallbackProgression)| {
+                let mut found = None;
+                list(&mut |d: &PublisherDetails| {
+                    let theirs = d
+                        .node_id
+                        .pid::<ipc::Service>()
+                        .is_ok_and(|p| u32::try_from(p.value()).is_ok_and(|p| p == pid));
+                    if theirs {
+                        found = Some(d.publisher_id);
+                        CallbackProgression::Stop
+                    } else {
+                        CallbackProgression::Continue
+                    }
+                });
+                found
+            };
+        let found = match role {
+            Role::Grid => find(&mut |f| {
+                self.pose_service
+                    .service()
+                    .dynamic_config()
+                    .list_publishers(f)
+            }),
+            Role::Inference => find(&mut |f| {
+                self.plane_service
+                    .service()
+                    .dynamic_config()
+                    .list_publishers(f)
+            }),
+            Role::Ingest => find(&mut |f| {
+                self.frame_service
+                    .service()
+                    .dynamic_config()
+                    .list_publishers(f)
+            }),
+        };
+        let s = self.service_mut(role);
+        if found.is_some() {
+            s.publisher = found;
+        }
+        found == Some(id)
+    }
+
+    /// Counts and logs (at a limited rate) an input the supervisor refused on `role`'s
+    /// output topic.
+    fn refuse(&mut self, role: Role, what: &str) {
+        let s = self.service_mut(role);
+        s.refused = s.refused.saturating_add(1);
+        if let Some(more) = s.refuse_log.allow() {
+            warn!(
+                service = role.name(),
+                "refused {what} ({more} more refused since the last report)"
+            );
+        }
+    }
+
     fn spawn(&mut self, k: usize) -> Result<()> {
         let warm = self.last_pose;
         // The newest frame seen, or the pose's if that is newer (the supervisor may not
@@ -393,11 +649,12 @@ impl Graph {
             (Some(f), Some(p)) => Some(f.max(p.header.source_stamp_ns)),
             (f, p) => f.or(p.map(|p| p.header.source_stamp_ns)),
         };
+        let config_fd = self.config_fd.as_raw_fd();
         let s = &mut self.services[k];
         let bin = self.bin_dir.join(s.role.binary());
         let mut cmd = Command::new(&bin);
         cmd.arg("--config")
-            .arg(&self.config_file)
+            .arg(format!("/proc/self/fd/{config_fd}"))
             .env(PREFIX_ENV, &self.prefix)
             // systemd talks to the supervisor only.
             .env_remove("NOTIFY_SOCKET")
@@ -428,34 +685,54 @@ impl Graph {
                 if libc::getppid() != parent {
                     libc::_exit(1);
                 }
+                // The config descriptor survives the exec in this child only.
+                if libc::fcntl(config_fd, libc::F_SETFD, 0) < 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
                 Ok(())
             });
         }
         let mut child = cmd
             .spawn()
             .with_context(|| format!("starting {}", bin.display()))?;
-        // Forward the child's log, keeping its last error for the health topic.
+        // Forward the child's log, keeping what explains its death for the health topic.
+        // The thread starts before the child can write much, and the exit handling waits
+        // for it to reach the end of the pipe, so a child that dies while starting is
+        // still explained.
+        let tail = Arc::new(Mutex::new(StderrTail::default()));
+        s.stderr_done = None;
         if let Some(stderr) = child.stderr.take() {
             let name = s.role.name();
-            let last_error = Arc::clone(&s.last_error);
+            let tail = Arc::clone(&tail);
+            let (done, done_rx) = mpsc::channel();
+            s.stderr_done = Some(done_rx);
             std::thread::spawn(move || {
-                for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                let mut reader = BufReader::new(stderr);
+                let mut buf = Vec::new();
+                // Lines are read as bytes: a child's non-UTF-8 output must not end the
+                // forwarding early.
+                while reader.read_until(b'\n', &mut buf).is_ok_and(|n| n > 0) {
+                    let line = String::from_utf8_lossy(&buf);
+                    let line = line.trim_end_matches(['\n', '\r']);
                     eprintln!("[{name}] {line}");
-                    // The services log their fatal error through tracing before exiting;
-                    // other stderr lines (driver probes) are not errors of the service.
-                    if let Some((_, msg)) = line.split_once(" ERROR ") {
-                        let msg = msg.trim().to_owned();
-                        *last_error.lock().unwrap_or_else(|p| p.into_inner()) = msg;
-                    }
+                    tail.lock().unwrap_or_else(|p| p.into_inner()).push(line);
+                    buf.clear();
                 }
+                let _ = done.send(());
             });
         }
+        s.tail = tail;
         s.child = Some(child);
         s.state = ServiceState::Starting;
         s.spawned_at = Instant::now();
         s.last_output = None;
+        s.first_output = None;
+        s.killed = false;
         s.owed_since = None;
-        s.drops_base += s.drops_now;
+        s.drops_base = s.drops_base.saturating_add(s.drops_now);
+        s.rejected_base = s.rejected_base.saturating_add(s.rejected_now);
+        s.rejected_now = 0;
+        s.previous_publisher = s.publisher.take().or(s.previous_publisher);
         s.drops_now = 0;
         s.restart_at = None;
         info!(service = s.role.name(), pid = s.pid(), "started");
@@ -472,21 +749,64 @@ impl Graph {
         let now = Instant::now();
         // Progress: frames (ingest's output, inference's input), planes, poses.
         let mut frames = 0;
+        // Only the supervisor's own children count: a sample from any other publisher on
+        // the prefix is refused (counted against the topic's service), so it can neither
+        // stand in for a stalled child nor become a restarted child's starting point.
         while let Some(f) = self.frame_sub.receive().context("watching frames")? {
-            let stamp_ns = f.user_header().header.stamp_ns;
+            let h = *f.user_header();
+            if !self.is_own(Role::Ingest, f.header().publisher_id()) {
+                self.refuse(
+                    Role::Ingest,
+                    "a frame from a publisher that is not camera-ingest",
+                );
+                continue;
+            }
+            if let Err(e) = h.check_version() {
+                self.refuse(Role::Ingest, &format!("a frame: {e}"));
+                continue;
+            }
+            let stamp_ns = h.header.stamp_ns;
             self.last_frame_ns = Some(self.last_frame_ns.map_or(stamp_ns, |t| t.max(stamp_ns)));
             frames += 1;
         }
         let mut planes = 0;
         while let Some(s) = self.plane_sub.receive().context("watching planes")? {
-            self.service_mut(Role::Inference).drops_now = s.user_header().frames_dropped;
+            let h = *s.user_header();
+            if !self.is_own(Role::Inference, s.header().publisher_id()) {
+                self.refuse(
+                    Role::Inference,
+                    "a likelihood plane from a publisher that is not heatmap-inference",
+                );
+                continue;
+            }
+            let inference = self.service_mut(Role::Inference);
+            inference.drops_now = h.frames_dropped;
+            inference.rejected_now = h.frames_rejected;
             planes += 1;
         }
         while let Some(s) = self.pose_sub.receive().context("watching poses")? {
             let p = *s.payload();
-            self.service_mut(Role::Grid).drops_now = p.inputs_dropped;
+            if !self.is_own(Role::Grid, s.header().publisher_id()) {
+                self.refuse(
+                    Role::Grid,
+                    "a pose from a publisher that is not markov-grid",
+                );
+                continue;
+            }
+            let grid = self.service_mut(Role::Grid);
+            grid.drops_now = p.inputs_dropped;
+            grid.rejected_now = p.inputs_rejected;
             tick.poses.push(p);
-            self.last_pose = Some(p);
+            // What a restarted grid resumes from must be a pose it can take.
+            let warm = WarmStart::from_pose(&p);
+            match p
+                .check_version()
+                .map_err(|e| e.to_string())
+                .and_then(|()| warm.check(&self.cfg))
+            {
+                Ok(()) => self.last_pose = Some(p),
+                Err(e) => self.refuse(Role::Grid, &format!("a pose as the warm start: {e}")),
+            }
         }
         for s in &mut self.services {
             let (output, input) = match s.role {
@@ -496,6 +816,9 @@ impl Graph {
             };
             if output {
                 s.last_output = Some(now);
+                if s.state == ServiceState::Running && s.first_output.is_none() {
+                    s.first_output = Some(now);
+                }
                 s.owed_since = None;
             } else if input && s.state == ServiceState::Running && s.owed_since.is_none() {
                 // Owed from the first input it has not answered, once it is up.
@@ -541,6 +864,7 @@ impl Graph {
                 warn!(service = s.role.name(), pid = child.id(), "{msg}");
                 let _ = child.kill();
                 s.set_error(&msg);
+                s.killed = true;
             }
         }
         let s = &mut self.services[k];
@@ -563,6 +887,7 @@ impl Graph {
                 warn!(service = s.role.name(), pid = child.id(), "{msg}");
                 let _ = child.kill();
                 s.set_error(&msg);
+                s.killed = true;
                 s.owed_since = None;
             }
         }
@@ -573,6 +898,8 @@ impl Graph {
         };
         if let Some(status) = exited {
             s.child = None;
+            s.record_exit(status);
+            let healthy = s.was_healthy(now);
             // Only the source may finish: grid and inference serve until told to stop.
             let failed = !status.success() || s.role != Role::Ingest;
             if status.success() && failed {
@@ -605,28 +932,36 @@ impl Graph {
                 }
                 return Ok(true);
             }
-            let Some(delay) = restart_delay(&s.policy, &mut s.recent, now) else {
-                s.state = ServiceState::Failed;
-                let why = format!(
-                    "{} restarted {} times within {} s (supervisor.{}.max_restarts): giving up; last error: {}",
-                    s.role.name(),
-                    s.recent.len(),
-                    s.policy.window_s,
-                    s.role.name(),
-                    s.error()
-                );
-                error!("{why}");
-                tick.failed = Some(why);
-                return Ok(true);
+            let delay = match s.budget.on_death(&s.policy, now, healthy) {
+                Decision::Restart(d) => d,
+                Decision::GiveUp => {
+                    s.state = ServiceState::Failed;
+                    let why = format!(
+                        "{} crashed {} times within {} s, each time less than {} s after its start (supervisor.{}.max_restarts): giving up; last error: {}",
+                        s.role.name(),
+                        s.budget.crash_loop() + 1,
+                        s.policy.window_s,
+                        s.policy.healthy_after_s,
+                        s.role.name(),
+                        s.error()
+                    );
+                    error!("{why}");
+                    tick.failed = Some(why);
+                    return Ok(true);
+                }
             };
             s.state = ServiceState::Restarting;
             s.restart_at = Some(now + delay);
             info!(
                 service = s.role.name(),
                 delay_ms = delay.as_millis() as u64,
+                healthy,
+                crash_loop = s.budget.crash_loop(),
                 "restarting"
             );
-            return Ok(true);
+            if !delay.is_zero() {
+                return Ok(true);
+            }
         }
         if s.state == ServiceState::Restarting && s.restart_at.is_some_and(|t| now >= t) {
             // The dead process's shared-memory resources go before its successor starts.
@@ -638,8 +973,7 @@ impl Graph {
                 Err(e) => warn!("cleaning dead nodes: {e}"),
             }
             let s = &mut self.services[k];
-            s.recent.push_back(now);
-            s.restarts += 1;
+            s.restarts = s.restarts.saturating_add(1);
             self.spawn(k)?;
             return Ok(true);
         }
@@ -728,7 +1062,6 @@ impl Graph {
         if let Err(e) = cleanup_dead_nodes(&default_config()) {
             warn!("cleaning dead nodes: {e}");
         }
-        let _ = std::fs::remove_file(&self.config_file);
         info!("all services stopped");
     }
 }
@@ -753,32 +1086,134 @@ mod tests {
             delay_ms: 200,
             max_delay_ms: 500,
             progress_deadline_s: 5.0,
+            healthy_after_s: 3.0,
         }
     }
 
+    fn ms(n: u64) -> Decision {
+        Decision::Restart(Duration::from_millis(n))
+    }
+
     #[test]
-    fn delay_doubles_up_to_the_cap_and_the_budget_is_per_window() {
+    fn a_crash_loop_backs_off_and_spends_the_budget_per_window() {
         let p = policy();
         let t0 = Instant::now();
-        let mut recent = VecDeque::new();
-        let mut delays = Vec::new();
-        for k in 0..3 {
-            let now = t0 + Duration::from_secs(k);
-            delays.push(restart_delay(&p, &mut recent, now).unwrap().as_millis());
-            recent.push_back(now);
-        }
-        assert_eq!(delays, [200, 400, 500]);
+        let mut b = RestartBudget::default();
+        let at = |s: u64| t0 + Duration::from_secs(s);
+        assert_eq!(b.on_death(&p, at(0), false), ms(200));
+        assert_eq!(b.on_death(&p, at(1), false), ms(400));
+        assert_eq!(b.on_death(&p, at(2), false), ms(500));
         // Budget spent inside the window...
-        assert_eq!(
-            restart_delay(&p, &mut recent, t0 + Duration::from_secs(3)),
-            None
-        );
+        assert_eq!(b.on_death(&p, at(3), false), Decision::GiveUp);
         // ...and back once the first restarts leave it.
-        let later = t0 + Duration::from_secs(12);
+        assert_eq!(b.on_death(&p, at(12), false), ms(400));
+        assert_eq!(b.crash_loop(), 2);
+    }
+
+    #[test]
+    fn a_healthy_service_is_restarted_at_once_forever() {
+        let p = policy();
+        let t0 = Instant::now();
+        let mut b = RestartBudget::default();
+        // Two quick crashes, then a death after a healthy run: at once, backoff reset.
+        assert_eq!(b.on_death(&p, t0, false), ms(200));
+        assert_eq!(b.on_death(&p, t0 + Duration::from_secs(1), false), ms(400));
         assert_eq!(
-            restart_delay(&p, &mut recent, later),
-            Some(Duration::from_millis(200 * 2))
+            b.on_death(&p, t0 + Duration::from_secs(2), true),
+            Decision::Restart(Duration::ZERO)
         );
-        assert_eq!(recent.len(), 1);
+        assert_eq!(b.crash_loop(), 0);
+        // The next quick crash starts the backoff from the first delay.
+        assert_eq!(b.on_death(&p, t0 + Duration::from_secs(3), false), ms(200));
+        // A kill every 5 s of a service that comes up in well under 2 s never gives up,
+        // however many there are inside one window.
+        let mut b = RestartBudget::default();
+        let mut t = t0;
+        for _ in 0..1000 {
+            let up = t + Duration::from_millis(300);
+            t += Duration::from_secs(5);
+            let healthy = was_healthy(Some(up), t, Duration::from_secs_f64(p.healthy_after_s));
+            assert_eq!(
+                b.on_death(&p, t, healthy),
+                Decision::Restart(Duration::ZERO)
+            );
+        }
+        // Even with no budget at all for crash loops.
+        let none = ServicePolicy {
+            max_restarts: 0,
+            ..policy()
+        };
+        assert_eq!(
+            b.on_death(&none, t, true),
+            Decision::Restart(Duration::ZERO)
+        );
+        assert_eq!(b.on_death(&none, t, false), Decision::GiveUp);
+    }
+
+    #[test]
+    fn healthy_means_publishing_for_long_enough() {
+        let t0 = Instant::now();
+        let after = Duration::from_secs(3);
+        assert!(!was_healthy(None, t0 + Duration::from_secs(100), after));
+        assert!(!was_healthy(Some(t0), t0 + Duration::from_secs(2), after));
+        assert!(was_healthy(Some(t0), t0 + Duration::from_secs(3), after));
+        // A clock oddity (output "after" the death) is not healthy and does not panic.
+        assert!(!was_healthy(Some(t0 + Duration::from_secs(5)), t0, after));
+    }
+
+    #[test]
+    fn the_last_error_is_the_panic_or_the_error_or_the_last_lines() {
+        let mut t = StderrTail::default();
+        assert_eq!(t.summary(), None);
+        t.push("2026-01-01T00:00:00.000000Z  INFO dmloc_markov_grid: markov-grid ready");
+        t.push("thread 'main' panicked at services/grid/src/main.rs:10:5:");
+        t.push("attempt to add with overflow");
+        t.push("note: run with `RUST_BACKTRACE=1` environment variable to display a backtrace");
+        assert_eq!(
+            t.summary().as_deref(),
+            Some("panicked at services/grid/src/main.rs:10:5: attempt to add with overflow")
+        );
+
+        let mut t = StderrTail::default();
+        t.push("2026-01-01T00:00:00.000000Z ERROR dmloc_runtime: config file x: bad");
+        t.push("error: config file x: bad");
+        assert_eq!(
+            t.summary().as_deref(),
+            Some("dmloc_runtime: config file x: bad")
+        );
+
+        // A command-line error from clap.
+        let mut t = StderrTail::default();
+        t.push("error: unexpected argument '--bogus' found");
+        t.push("");
+        t.push("Usage: dmloc-markov-grid [OPTIONS]");
+        assert_eq!(
+            t.summary().as_deref(),
+            Some("unexpected argument '--bogus' found")
+        );
+
+        // Nothing recognisable: the last lines.
+        let mut t = StderrTail::default();
+        for k in 0..10 {
+            t.push(&format!("line {k}"));
+        }
+        assert_eq!(
+            t.summary().as_deref(),
+            Some("line 6 | line 7 | line 8 | line 9")
+        );
+    }
+
+    #[test]
+    fn the_children_config_is_a_sealed_memfd() {
+        let fd = config_memfd("[map]\ncell_m = 0.5\n").unwrap();
+        let path = format!("/proc/self/fd/{}", fd.as_raw_fd());
+        let text = dmloc_config::read_limited(Path::new(&path), 1 << 20).unwrap();
+        assert_eq!(text, "[map]\ncell_m = 0.5\n");
+        // Sealed: no one (not a child either) can change it.
+        let mut f = std::fs::OpenOptions::new().write(true).open(&path).unwrap();
+        assert!(f.write_all(b"x").is_err());
+        // SAFETY: fcntl on a descriptor this test owns.
+        let flags = unsafe { libc::fcntl(fd.as_raw_fd(), libc::F_GETFD) };
+        assert_eq!(flags & libc::FD_CLOEXEC, libc::FD_CLOEXEC);
     }
 }

@@ -12,12 +12,92 @@ use std::path::{Path, PathBuf};
 
 /// Longest duration any `*_s` key accepts: a day.
 const MAX_DURATION_S: f64 = 86_400.0;
+/// The same, for `*_ms` keys.
+const MAX_DURATION_MS: u64 = 86_400_000;
+/// Bounds of the map: a cell from a millimetre to 100 m, at most 65536 cells a side,
+/// 720 heading bins, corners within ±10 000 km.
+const MIN_CELL_M: f64 = 1e-3;
+const MAX_CELL_M: f64 = 100.0;
+const MAX_SIZE_CELLS: usize = 1 << 16;
+const MAX_THETA_BINS: usize = 720;
+const MAX_COORDINATE_M: f64 = 1e7;
+/// Largest motion kernel side, and largest odometry noise coefficient.
+const MAX_KERNEL: usize = 255;
+const MAX_ALPHA: f64 = 100.0;
+/// Most modes extracted, and most likelihood bands summed.
+const MAX_TOP_K: usize = 64;
+const MAX_TOP_BANDS: usize = 64;
+/// 1 TiB.
+const MAX_MEMORY_BUDGET_MIB: usize = 1 << 20;
+/// Sensor rates, and the plausibility limits' own upper bounds.
+const MAX_RATE_HZ: f64 = 1000.0;
+const MAX_SPEED_MPS: f64 = 1000.0;
+const MAX_YAW_RATE_RADPS: f64 = 100.0;
+/// A real-time factor other than 0 (as fast as possible) lies in this range.
+pub const REAL_TIME_FACTOR_RANGE: (f64, f64) = (1e-3, 1e3);
+
+/// `v` is finite and in `[lo, hi]`.
+fn in_range(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err(invalid(key, v, format!("must be in [{lo}, {hi}]")))
+    }
+}
+
+/// A topic prefix as the topics code takes it: printable ASCII without spaces, ≤ 200
+/// bytes, no leading, trailing or doubled '/', not iceoryx2's reserved `iox2://`.
+pub fn check_prefix(key: &str, p: &str) -> Result<(), ConfigError> {
+    let bad = |reason: &str| Err(invalid(key, format!("{p:?}"), reason.to_owned()));
+    if p.is_empty() || p.len() > 200 {
+        return bad("must be 1 to 200 bytes long");
+    }
+    if !p.chars().all(|c| c.is_ascii_graphic()) {
+        return bad("must be printable ASCII without spaces");
+    }
+    if p.starts_with('/') || p.ends_with('/') || p.contains("//") {
+        return bad("must not start or end with '/' nor contain '//'");
+    }
+    if p.starts_with("iox2://") {
+        return bad("the 'iox2://' prefix is reserved by iceoryx2");
+    }
+    Ok(())
+}
+
+/// A real-time factor (a config key or a command-line flag, named by `key`): 0 (as fast
+/// as possible) or within [`REAL_TIME_FACTOR_RANGE`].
+pub fn check_real_time_factor(key: &str, v: f64) -> Result<(), ConfigError> {
+    let (lo, hi) = REAL_TIME_FACTOR_RANGE;
+    if v == 0.0 || (v.is_finite() && (lo..=hi).contains(&v)) {
+        Ok(())
+    } else {
+        Err(invalid(
+            key,
+            v,
+            format!("must be 0 (as fast as possible) or in [{lo}, {hi}]"),
+        ))
+    }
+}
+
+/// A duration in seconds from a command line or a file, named by `key`: finite, ≥ 0 and
+/// at most a day, so that it converts to a `Duration` and adds to an `Instant` safely.
+pub fn duration_s(key: &str, v: f64) -> Result<std::time::Duration, ConfigError> {
+    if v.is_finite() && (0.0..=MAX_DURATION_S).contains(&v) {
+        Ok(std::time::Duration::from_secs_f64(v))
+    } else {
+        Err(invalid(
+            key,
+            v,
+            "must be a number of seconds in [0, 86400] (a day)",
+        ))
+    }
+}
 
 /// The embedded demo configuration (`config/default.toml`).
 pub const DEFAULT_TOML: &str = include_str!("../../../config/default.toml");
 
 pub mod files;
-pub use files::{read_bytes_limited, read_limited};
+pub use files::{random_u64, read_bytes_limited, read_limited, write_replacing};
 
 /// Environment variable that overrides `topics.prefix`.
 pub const PREFIX_ENV: &str = "DMLOC_PREFIX";
@@ -230,6 +310,11 @@ pub struct Grid {
     /// that the next start of the daemon resumes there; it takes precedence over
     /// `initial_pose`. Absent: nothing is saved.
     pub pose_file: Option<PathBuf>,
+    /// Fastest plausible vehicle, m/s: an odometry reading that moves faster than this
+    /// since the previous one is refused (counted, never fatal).
+    pub max_speed_mps: f64,
+    /// Fastest plausible turn, rad/s, likewise.
+    pub max_yaw_rate_radps: f64,
 }
 
 impl Default for Grid {
@@ -243,6 +328,8 @@ impl Default for Grid {
             belief_downsample: 4,
             odometry_wait_ms: 200,
             pose_file: None,
+            max_speed_mps: 30.0,
+            max_yaw_rate_radps: 3.0,
         }
     }
 }
@@ -358,6 +445,11 @@ pub struct ServicePolicy {
     pub max_delay_ms: u64,
     /// A running service that publishes nothing for this long is restarted.
     pub progress_deadline_s: f64,
+    /// A service that had been publishing for this long before it died was healthy: it
+    /// is restarted at once, its delay starts again from `delay_ms`, and the death does
+    /// not count toward `max_restarts` (which limits crash loops, not independent
+    /// failures).
+    pub healthy_after_s: f64,
 }
 
 impl Default for ServicePolicy {
@@ -369,6 +461,7 @@ impl Default for ServicePolicy {
             delay_ms: 200,
             max_delay_ms: 5000,
             progress_deadline_s: 10.0,
+            healthy_after_s: 3.0,
         }
     }
 }
@@ -424,10 +517,11 @@ impl Config {
     }
 
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = read_limited(path, files::CONFIG_MAX_BYTES).map_err(|source| ConfigError::Read {
-            path: path.into(),
-            source,
-        })?;
+        let text =
+            read_limited(path, files::CONFIG_MAX_BYTES).map_err(|source| ConfigError::Read {
+                path: path.into(),
+                source,
+            })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
@@ -489,24 +583,24 @@ impl Config {
 
     /// Checks every value a parse cannot; the error names the key.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let p = &self.topics.prefix;
-        if p.is_empty() || !p.is_ascii() || p.starts_with('/') || p.ends_with('/') || p.len() > 200
-        {
-            return Err(invalid(
-                "topics.prefix",
-                format!("{p:?}"),
-                "must be non-empty ASCII, ≤ 200 bytes, without a leading or trailing '/'",
-            ));
-        }
+        check_prefix("topics.prefix", &self.topics.prefix)?;
         let m = &self.map;
         if !(m.cell_m.is_finite() && m.cell_m > 0.0) {
             return Err(invalid("map.cell_m", m.cell_m, "must be > 0"));
         }
+        in_range("map.cell_m", m.cell_m, MIN_CELL_M, MAX_CELL_M)?;
         if m.origin_m.iter().any(|v| !v.is_finite()) {
             return Err(invalid(
                 "map.origin_m",
                 format!("{:?}", m.origin_m),
                 "must be finite",
+            ));
+        }
+        if m.origin_m.iter().any(|v| v.abs() > MAX_COORDINATE_M) {
+            return Err(invalid(
+                "map.origin_m",
+                format!("{:?}", m.origin_m),
+                format!("must be within ±{MAX_COORDINATE_M} m"),
             ));
         }
         if m.size_cells.contains(&0) {
@@ -516,9 +610,46 @@ impl Config {
                 "both sizes must be ≥ 1",
             ));
         }
+        if m.size_cells.iter().any(|&n| n > MAX_SIZE_CELLS) {
+            return Err(invalid(
+                "map.size_cells",
+                format!("{:?}", m.size_cells),
+                format!("both sizes must be at most {MAX_SIZE_CELLS}"),
+            ));
+        }
         if m.theta_bins < 4 {
             return Err(invalid("map.theta_bins", m.theta_bins, "must be ≥ 4"));
         }
+        if m.theta_bins > MAX_THETA_BINS {
+            return Err(invalid(
+                "map.theta_bins",
+                m.theta_bins,
+                format!("must be at most {MAX_THETA_BINS}"),
+            ));
+        }
+        // The belief and its scratch copy, with checked arithmetic (a product that
+        // overflows is as refused as one over the budget).
+        let need_bytes = m.size_cells[0]
+            .checked_mul(m.size_cells[1])
+            .and_then(|n| n.checked_mul(m.theta_bins))
+            .and_then(|n| n.checked_mul(2 * std::mem::size_of::<f32>()));
+        let budget_bytes = self.grid.memory_budget_mib.saturating_mul(1 << 20);
+        if need_bytes.is_none_or(|b| b > budget_bytes) {
+            let need = need_bytes.map_or_else(
+                || "more than the address space".to_owned(),
+                |b| format!("{} MiB", b.div_ceil(1 << 20)),
+            );
+            return Err(invalid(
+                "map.size_cells",
+                format!("{:?} × {} bins", m.size_cells, m.theta_bins),
+                format!(
+                    "the belief and its scratch copy need {need}, over grid.memory_budget_mib = {}",
+                    self.grid.memory_budget_mib
+                ),
+            ));
+        }
+        // The map's larger side: no radius or spread may exceed it.
+        let map_m = m.size_cells[0].max(m.size_cells[1]) as f64 * m.cell_m;
         for (i, a) in self.motion.alpha.iter().enumerate() {
             if !(a.is_finite() && *a >= 0.0) {
                 return Err(invalid(
@@ -527,6 +658,7 @@ impl Config {
                     "must be finite and ≥ 0",
                 ));
             }
+            in_range(&format!("motion.alpha[{i}]"), *a, 0.0, MAX_ALPHA)?;
         }
         for (k, name) in self.motion.kernel.iter().zip(["theta", "y", "x"]) {
             if k % 2 == 0 {
@@ -534,6 +666,22 @@ impl Config {
                     "motion.kernel",
                     format!("{:?}", self.motion.kernel),
                     format!("the {name} size must be odd"),
+                ));
+            }
+        }
+        for (k, (name, cells)) in self.motion.kernel.iter().zip([
+            ("theta", m.theta_bins),
+            ("y", m.size_cells[1]),
+            ("x", m.size_cells[0]),
+        ]) {
+            // A kernel wider than twice the map (plus the centre) only blurs outside it.
+            if *k > MAX_KERNEL || *k > 2 * cells + 1 {
+                return Err(invalid(
+                    "motion.kernel",
+                    format!("{:?}", self.motion.kernel),
+                    format!(
+                        "the {name} size must be at most {MAX_KERNEL} and at most 2 × the map's {cells} cells + 1"
+                    ),
                 ));
             }
         }
@@ -559,9 +707,23 @@ impl Config {
             if !(v.is_finite() && v > 0.0) {
                 return Err(invalid(key, v, "must be > 0"));
             }
+            if v > map_m {
+                return Err(invalid(
+                    key,
+                    v,
+                    format!("must be no larger than the map ({map_m} m)"),
+                ));
+            }
         }
         if e.top_k == 0 {
             return Err(invalid("extract.top_k", 0, "must be ≥ 1"));
+        }
+        if e.top_k > MAX_TOP_K {
+            return Err(invalid(
+                "extract.top_k",
+                e.top_k,
+                format!("must be at most {MAX_TOP_K}"),
+            ));
         }
         for (key, v) in [
             ("extract.lost_mass", e.lost_mass),
@@ -603,17 +765,6 @@ impl Config {
             ));
         }
         let geom = self.geometry();
-        let need_mib = (2 * geom.volume_bytes()).div_ceil(1 << 20);
-        if need_mib > self.grid.memory_budget_mib {
-            return Err(invalid(
-                "map.size_cells",
-                format!("{:?} × {} bins", m.size_cells, m.theta_bins),
-                format!(
-                    "the belief and its scratch copy need {need_mib} MiB, over grid.memory_budget_mib = {}",
-                    self.grid.memory_budget_mib
-                ),
-            ));
-        }
         let g = &self.grid;
         for (key, v) in [
             ("grid.initial_sigma_m", g.initial_sigma_m),
@@ -621,6 +772,39 @@ impl Config {
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(invalid(key, v, "must be > 0"));
+            }
+        }
+        in_range("grid.initial_sigma_m", g.initial_sigma_m, 0.0, map_m)?;
+        in_range(
+            "grid.initial_sigma_yaw_rad",
+            g.initial_sigma_yaw_rad,
+            0.0,
+            std::f64::consts::TAU,
+        )?;
+        if g.memory_budget_mib > MAX_MEMORY_BUDGET_MIB {
+            return Err(invalid(
+                "grid.memory_budget_mib",
+                g.memory_budget_mib,
+                format!("must be at most {MAX_MEMORY_BUDGET_MIB}"),
+            ));
+        }
+        if g.odometry_wait_ms > MAX_DURATION_MS {
+            return Err(invalid(
+                "grid.odometry_wait_ms",
+                g.odometry_wait_ms,
+                "must be at most a day (86400000)",
+            ));
+        }
+        for (key, v, hi) in [
+            ("grid.max_speed_mps", g.max_speed_mps, MAX_SPEED_MPS),
+            (
+                "grid.max_yaw_rate_radps",
+                g.max_yaw_rate_radps,
+                MAX_YAW_RATE_RADPS,
+            ),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= hi) {
+                return Err(invalid(key, v, format!("must be > 0 and at most {hi}")));
             }
         }
         if let Some(p) = g.initial_pose {
@@ -651,13 +835,7 @@ impl Config {
                 "required when source.kind = \"replay\"",
             ));
         }
-        if !(s.real_time_factor.is_finite() && s.real_time_factor >= 0.0) {
-            return Err(invalid(
-                "source.real_time_factor",
-                s.real_time_factor,
-                "must be ≥ 0 (0 = as fast as possible)",
-            ));
-        }
+        check_real_time_factor("source.real_time_factor", s.real_time_factor)?;
         if !(s.ack_timeout_s.is_finite()
             && s.ack_timeout_s > 0.0
             && s.ack_timeout_s <= MAX_DURATION_S)
@@ -679,12 +857,23 @@ impl Config {
             ("source.frame_rate_hz", s.frame_rate_hz),
             ("source.odometry_rate_hz", s.odometry_rate_hz),
         ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(invalid(key, v, "must be > 0"));
+            if !(v.is_finite() && v > 0.0 && v <= MAX_RATE_HZ) {
+                return Err(invalid(
+                    key,
+                    v,
+                    format!("must be > 0 and at most {MAX_RATE_HZ} Hz"),
+                ));
             }
         }
         if self.model.top_bands == 0 {
             return Err(invalid("model.top_bands", 0, "must be ≥ 1"));
+        }
+        if self.model.top_bands > MAX_TOP_BANDS {
+            return Err(invalid(
+                "model.top_bands",
+                self.model.top_bands,
+                format!("must be at most {MAX_TOP_BANDS}"),
+            ));
         }
         let sup = &self.supervisor;
         for (key, v) in [
@@ -715,6 +904,23 @@ impl Config {
                     &format!("supervisor.{name}.progress_deadline_s"),
                     pol.progress_deadline_s,
                     "must be > 0 and at most a day (86400)",
+                ));
+            }
+            if !(pol.healthy_after_s.is_finite()
+                && pol.healthy_after_s > 0.0
+                && pol.healthy_after_s <= MAX_DURATION_S)
+            {
+                return Err(invalid(
+                    &format!("supervisor.{name}.healthy_after_s"),
+                    pol.healthy_after_s,
+                    "must be > 0 and at most a day (86400)",
+                ));
+            }
+            if pol.max_delay_ms > MAX_DURATION_MS {
+                return Err(invalid(
+                    &format!("supervisor.{name}.max_delay_ms"),
+                    pol.max_delay_ms,
+                    "must be at most a day (86400000)",
                 ));
             }
             if pol.max_delay_ms < pol.delay_ms {
@@ -793,6 +999,122 @@ mod tests {
         assert!(e.contains("supervisor.grid.max_delay_ms"), "{e}");
         let e = err_of("[topics]\nprefix = \"/bad\"\n");
         assert!(e.contains("topics.prefix"), "{e}");
+    }
+
+    #[test]
+    fn every_size_rate_and_duration_is_bounded() {
+        for (text, key) in [
+            (
+                "[map]\nsize_cells = [2147483648, 2147483648]\n",
+                "map.size_cells",
+            ),
+            (
+                "[map]\nsize_cells = [65536, 65536]\ntheta_bins = 720\n[grid]\nmemory_budget_mib = 1048576\n",
+                "map.size_cells",
+            ),
+            ("[map]\ncell_m = 1e-300\n", "map.cell_m"),
+            ("[map]\ntheta_bins = 100000\n", "map.theta_bins"),
+            ("[map]\norigin_m = [1.7e308, 0.0]\n", "map.origin_m"),
+            ("[motion]\nkernel = [7, 15, 1001]\n", "motion.kernel"),
+            (
+                "[motion]\nalpha = [1e300, 0.0, 0.0, 0.0]\n",
+                "motion.alpha[0]",
+            ),
+            ("[extract]\ntop_k = 9223372036854775807\n", "extract.top_k"),
+            ("[extract]\ntop_k = 65\n", "extract.top_k"),
+            ("[extract]\nfit_radius_m = 1e5\n", "extract.fit_radius_m"),
+            (
+                "[extract]\nmode_separation_m = 81.0\n",
+                "extract.mode_separation_m",
+            ),
+            ("[source]\nframe_rate_hz = 1e9\n", "source.frame_rate_hz"),
+            (
+                "[source]\nodometry_rate_hz = 1001.0\n",
+                "source.odometry_rate_hz",
+            ),
+            (
+                "[source]\nreal_time_factor = 1e-300\n",
+                "source.real_time_factor",
+            ),
+            (
+                "[source]\nreal_time_factor = 1e4\n",
+                "source.real_time_factor",
+            ),
+            (
+                "[source]\nreal_time_factor = -1.0\n",
+                "source.real_time_factor",
+            ),
+            (
+                "[source]\nreal_time_factor = nan\n",
+                "source.real_time_factor",
+            ),
+            ("[source]\nack_timeout_s = inf\n", "source.ack_timeout_s"),
+            ("[supervisor]\ngrace_s = 1e10\n", "supervisor.grace_s"),
+            (
+                "[supervisor]\nready_timeout_s = nan\n",
+                "supervisor.ready_timeout_s",
+            ),
+            (
+                "[supervisor.grid]\nmax_delay_ms = 18446744073709551615\n",
+                "supervisor.grid.max_delay_ms",
+            ),
+            (
+                "[supervisor.ingest]\nhealthy_after_s = 0.0\n",
+                "supervisor.ingest.healthy_after_s",
+            ),
+            (
+                "[supervisor.inference]\nwindow_s = 1e30\n",
+                "supervisor.inference.window_s",
+            ),
+            (
+                "[grid]\nodometry_wait_ms = 18446744073709551615\n",
+                "grid.odometry_wait_ms",
+            ),
+            (
+                "[grid]\nmemory_budget_mib = 18446744073709551615\n",
+                "grid.memory_budget_mib",
+            ),
+            ("[grid]\nmax_speed_mps = 1e308\n", "grid.max_speed_mps"),
+            (
+                "[grid]\nmax_yaw_rate_radps = 0.0\n",
+                "grid.max_yaw_rate_radps",
+            ),
+            ("[grid]\ninitial_sigma_m = 1e9\n", "grid.initial_sigma_m"),
+            ("[model]\ntop_bands = 1000000\n", "model.top_bands"),
+            ("[topics]\nprefix = \"a b\"\n", "topics.prefix"),
+            ("[topics]\nprefix = \"a//b\"\n", "topics.prefix"),
+            ("[topics]\nprefix = \"iox2://x\"\n", "topics.prefix"),
+        ] {
+            let e = err_of(text);
+            assert!(e.contains(&format!("`{key}`")), "{text}: {e}");
+        }
+        // The edges themselves are accepted.
+        for text in [
+            "[source]\nreal_time_factor = 0.0\n",
+            "[source]\nreal_time_factor = 0.001\n",
+            "[source]\nreal_time_factor = 1000.0\nframe_rate_hz = 1000.0\n",
+            "[extract]\ntop_k = 64\nfit_radius_m = 80.0\n",
+        ] {
+            Config::from_toml_str(text, "edge.toml").unwrap_or_else(|e| panic!("{text}: {e}"));
+        }
+    }
+
+    #[test]
+    fn command_line_values_are_checked_by_the_same_rules() {
+        for v in [1.8e19, f64::NAN, f64::INFINITY, -1.0, 86_400.5] {
+            let e = duration_s("--timeout-s", v).unwrap_err().to_string();
+            assert!(e.contains("`--timeout-s`"), "{v}: {e}");
+        }
+        assert_eq!(
+            duration_s("--timeout-s", 1.5).unwrap(),
+            std::time::Duration::from_millis(1500)
+        );
+        assert!(duration_s("--timeout-s", 0.0).is_ok());
+        let e = check_real_time_factor("--rtf", 1e-300)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`--rtf`") && e.contains("[0.001, 1000]"), "{e}");
+        assert!(check_real_time_factor("--rtf", 0.0).is_ok());
     }
 
     #[test]

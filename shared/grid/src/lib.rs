@@ -27,7 +27,9 @@ pub use cpu::CpuBackend;
 pub use extract::{ExtractParams, Mode, PoseEstimate, PoseStatus};
 pub use filter::{CorrectReport, FilterParams, MarkovFilter, RecoveryParams, VolumeBackend};
 pub use geometry::{GridGeometry, Pose2, wrap_angle};
-pub use localiser::{Applied, Drops, Localiser, Rejected};
+pub use localiser::{
+    Applied, Drops, Localiser, MAX_ODOMETRY_COORDINATE_M, OdometryLimits, Rejected,
+};
 pub use odometry::{
     Kernel1d, KernelLimits, MotionAccumulator, MotionNoise, MotionStep, OdometryDelta,
 };

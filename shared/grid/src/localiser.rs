@@ -8,7 +8,7 @@
 
 use std::collections::VecDeque;
 
-use crate::{GridError, MarkovFilter, PlaneView, Pose2, PoseEstimate};
+use crate::{GridError, MarkovFilter, PlaneView, Pose2, PoseEstimate, wrap_angle};
 
 /// Most odometry readings kept waiting for a plane (≈ 80 s at 50 Hz).
 pub const MAX_PENDING_ODOMETRY: usize = 4096;
@@ -20,21 +20,76 @@ pub enum Rejected {
     StalePlane,
     /// An odometry reading stamped at or before the previous one.
     StaleOdometry,
-    /// An odometry reading with a NaN or infinite pose.
+    /// An odometry reading with a NaN, infinite or huge pose.
     NonFiniteOdometry,
+    /// An odometry reading that moves faster than [`OdometryLimits`] allow since the
+    /// previous accepted one.
+    ImplausibleOdometry,
 }
 
-/// Counters of inputs that were not used.
+/// Counters of inputs that were not used (saturating).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Drops {
     pub stale_planes: u64,
     pub stale_odometry: u64,
     pub non_finite_odometry: u64,
+    pub implausible_odometry: u64,
 }
 
 impl Drops {
     pub fn total(&self) -> u64 {
-        self.stale_planes + self.stale_odometry + self.non_finite_odometry
+        self.stale_planes
+            .saturating_add(self.stale_odometry)
+            .saturating_add(self.non_finite_odometry)
+            .saturating_add(self.implausible_odometry)
+    }
+
+    /// The inputs refused for their values (not for arriving late).
+    pub fn rejected(&self) -> u64 {
+        self.non_finite_odometry
+            .saturating_add(self.implausible_odometry)
+    }
+}
+
+/// Odometry positions beyond this are not a vehicle's (and would overflow the motion).
+pub const MAX_ODOMETRY_COORDINATE_M: f64 = 1e7;
+
+/// How fast a vehicle can plausibly move between two odometry readings; a reading that
+/// implies more is refused. The slack absorbs stamp jitter between close readings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OdometryLimits {
+    pub max_speed_mps: f64,
+    pub max_yaw_rate_radps: f64,
+    pub slack_m: f64,
+    pub slack_rad: f64,
+}
+
+impl OdometryLimits {
+    /// No limit on speed (coordinates are still bounded).
+    pub const NONE: Self = Self {
+        max_speed_mps: f64::INFINITY,
+        max_yaw_rate_radps: f64::INFINITY,
+        slack_m: 0.0,
+        slack_rad: 0.0,
+    };
+
+    /// `max_speed_mps` and `max_yaw_rate_radps` with a slack of 0.5 m and 0.2 rad.
+    pub fn new(max_speed_mps: f64, max_yaw_rate_radps: f64) -> Self {
+        Self {
+            max_speed_mps,
+            max_yaw_rate_radps,
+            slack_m: 0.5,
+            slack_rad: 0.2,
+        }
+    }
+
+    /// Whether moving from `from` to `to` in `dt_ns` is plausible.
+    pub fn allows(&self, from: &Pose2, to: &Pose2, dt_ns: u64) -> bool {
+        let dt_s = dt_ns as f64 * 1e-9;
+        let dist = (to.x_m - from.x_m).hypot(to.y_m - from.y_m);
+        let turn = wrap_angle(to.yaw_rad - from.yaw_rad).abs();
+        dist <= self.max_speed_mps * dt_s + self.slack_m
+            && turn <= self.max_yaw_rate_radps * dt_s + self.slack_rad
     }
 }
 
@@ -57,10 +112,17 @@ pub struct Localiser {
     newest_odom_ns: Option<u64>,
     newest_plane_ns: Option<u64>,
     drops: Drops,
+    limits: OdometryLimits,
 }
 
 impl Localiser {
+    /// A localiser without a speed limit on odometry (see [`Localiser::with_limits`]).
     pub fn new(filter: MarkovFilter) -> Self {
+        Self::with_limits(filter, OdometryLimits::NONE)
+    }
+
+    /// A localiser that refuses odometry moving faster than `limits`.
+    pub fn with_limits(filter: MarkovFilter, limits: OdometryLimits) -> Self {
         Self {
             filter,
             last_applied_odom: None,
@@ -68,6 +130,7 @@ impl Localiser {
             newest_odom_ns: None,
             newest_plane_ns: None,
             drops: Drops::default(),
+            limits,
         }
     }
 
@@ -100,14 +163,27 @@ impl Localiser {
     pub fn push_odometry(&mut self, stamp_ns: u64, pose_in_odom: Pose2) -> Result<(), Rejected> {
         let finite = pose_in_odom.x_m.is_finite()
             && pose_in_odom.y_m.is_finite()
-            && pose_in_odom.yaw_rad.is_finite();
+            && pose_in_odom.yaw_rad.is_finite()
+            && pose_in_odom.x_m.abs() <= MAX_ODOMETRY_COORDINATE_M
+            && pose_in_odom.y_m.abs() <= MAX_ODOMETRY_COORDINATE_M
+            && pose_in_odom.yaw_rad.abs() <= 1e6;
         if !finite {
-            self.drops.non_finite_odometry += 1;
+            self.drops.non_finite_odometry = self.drops.non_finite_odometry.saturating_add(1);
             return Err(Rejected::NonFiniteOdometry);
         }
         if self.newest_odom_ns.is_some_and(|t| stamp_ns <= t) {
-            self.drops.stale_odometry += 1;
+            self.drops.stale_odometry = self.drops.stale_odometry.saturating_add(1);
             return Err(Rejected::StaleOdometry);
+        }
+        // Against the newest accepted reading (a refused one is never a reference).
+        let previous = self.pending.back().or(self.last_applied_odom.as_ref());
+        if let Some(&(t, from)) = previous
+            && !self
+                .limits
+                .allows(&from, &pose_in_odom, stamp_ns.saturating_sub(t))
+        {
+            self.drops.implausible_odometry = self.drops.implausible_odometry.saturating_add(1);
+            return Err(Rejected::ImplausibleOdometry);
         }
         self.newest_odom_ns = Some(stamp_ns);
         self.pending.push_back((stamp_ns, pose_in_odom));
@@ -133,6 +209,12 @@ impl Localiser {
         self.newest_plane_ns = None;
     }
 
+    /// The plane stream started over, or the newest plane's stamp was bogus (far in the
+    /// future): planes are taken again from the next one; odometry is kept.
+    pub fn restart_planes(&mut self) {
+        self.newest_plane_ns = None;
+    }
+
     /// Whether every odometry reading up to `stamp_ns` has arrived (one at or after it
     /// has), so a plane at that stamp can be applied without missing motion.
     pub fn odometry_covers(&self, stamp_ns: u64) -> bool {
@@ -152,7 +234,7 @@ impl Localiser {
         plane: &PlaneView<'_>,
     ) -> Result<Result<Applied, Rejected>, GridError> {
         if self.is_stale(stamp_ns) {
-            self.drops.stale_planes += 1;
+            self.drops.stale_planes = self.drops.stale_planes.saturating_add(1);
             return Ok(Err(Rejected::StalePlane));
         }
         self.advance_odometry(stamp_ns)?;
@@ -378,5 +460,48 @@ mod tests {
             (1, 1, 1)
         );
         assert_eq!(d.total(), 3);
+    }
+
+    #[test]
+    fn huge_and_impossible_odometry_is_refused_and_never_a_reference() {
+        let mut loc = Localiser::with_limits(filter(), OdometryLimits::new(30.0, 3.0));
+        let s = 1_000_000_000u64;
+        loc.push_odometry(s, Pose2::new(1.0, 1.0, 0.0)).unwrap();
+        // Finite but huge: refused before any arithmetic can overflow.
+        for v in [1.7e308, -1.7e308, 1e8] {
+            assert_eq!(
+                loc.push_odometry(2 * s, Pose2::new(v, 1.0, 0.0)),
+                Err(Rejected::NonFiniteOdometry)
+            );
+        }
+        // 100 m in 20 ms, and a half turn in 20 ms.
+        let step = 20_000_000;
+        assert_eq!(
+            loc.push_odometry(s + step, Pose2::new(101.0, 1.0, 0.0)),
+            Err(Rejected::ImplausibleOdometry)
+        );
+        assert_eq!(
+            loc.push_odometry(s + 2 * step, Pose2::new(1.0, 1.0, 3.0)),
+            Err(Rejected::ImplausibleOdometry)
+        );
+        // The next real reading is compared with the last accepted one, not the refused.
+        loc.push_odometry(s + 3 * step, Pose2::new(1.5, 1.0, 0.05))
+            .unwrap();
+        let p = plane(5);
+        let applied = loc.apply_plane(s + 3 * step, &view(&p)).unwrap().unwrap();
+        assert!(applied.estimate.pose_in_map.x_m.is_finite());
+        let d = loc.drops();
+        assert_eq!((d.non_finite_odometry, d.implausible_odometry), (3, 2));
+        assert_eq!(d.rejected(), 5);
+        // A long pause makes a long way plausible.
+        loc.push_odometry(s + 3 * step + 10 * s, Pose2::new(200.0, 1.0, 0.0))
+            .unwrap();
+        // Counters saturate.
+        let mut d = Drops {
+            stale_planes: u64::MAX,
+            ..Drops::default()
+        };
+        d.stale_odometry = 5;
+        assert_eq!(d.total(), u64::MAX);
     }
 }

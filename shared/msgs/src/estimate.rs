@@ -33,6 +33,36 @@ impl PlaneGeometry {
     }
 }
 
+/// Largest plane side, cells.
+pub const MAX_PLANE_SIDE: u32 = 4096;
+/// The smallest plane cell, m (cell sizes outside [MIN_PLANE_CELL_M, MAX_PLANE_CELL_M] are not a map's).
+pub const MIN_PLANE_CELL_M: f64 = 1e-3;
+/// The largest plane cell, m.
+pub const MAX_PLANE_CELL_M: f64 = 1e3;
+/// Coordinates (plane origins, odometry positions) beyond this are not a vehicle's, m.
+pub const MAX_COORDINATE_M: f64 = 1e7;
+/// Largest likelihood value a plane may hold (the model's outputs are probabilities,
+/// calibrated likelihoods a little above 1 at most).
+pub const MAX_LIKELIHOOD: f32 = 1e6;
+
+/// Checks every likelihood of a plane: finite and in `[0, MAX_LIKELIHOOD]`; the error
+/// names the first bad cell.
+pub fn check_likelihoods(values: &[f32]) -> Result<(), MsgError> {
+    match values
+        .iter()
+        .position(|v| !(v.is_finite() && (0.0..=MAX_LIKELIHOOD).contains(v)))
+    {
+        None => Ok(()),
+        Some(k) => Err(MsgError::Malformed {
+            topic: Topic::Likelihood,
+            reason: format!(
+                "likelihood {} at cell {k} is not in [0, {MAX_LIKELIHOOD}]",
+                values[k]
+            ),
+        }),
+    }
+}
+
 /// Checks a row-major plane header against its `[f32]` payload.
 fn validate_plane(
     topic: Topic,
@@ -46,11 +76,26 @@ fn validate_plane(
     if width == 0 || height == 0 {
         return Err(malformed(format!("empty plane {width}x{height}")));
     }
+    if width > MAX_PLANE_SIDE || height > MAX_PLANE_SIDE {
+        return Err(malformed(format!(
+            "plane {width}x{height} is larger than {MAX_PLANE_SIDE} cells a side"
+        )));
+    }
     if !(cell_m.is_finite() && cell_m > 0.0) {
         return Err(malformed(format!("cell size {cell_m} m is not positive")));
     }
+    if !(MIN_PLANE_CELL_M..=MAX_PLANE_CELL_M).contains(&cell_m) {
+        return Err(malformed(format!(
+            "cell size {cell_m} m is outside [{MIN_PLANE_CELL_M}, {MAX_PLANE_CELL_M}] m"
+        )));
+    }
     if !(origin.0.is_finite() && origin.1.is_finite()) {
         return Err(malformed(format!("origin {origin:?} is not finite")));
+    }
+    if origin.0.abs() > MAX_COORDINATE_M || origin.1.abs() > MAX_COORDINATE_M {
+        return Err(malformed(format!(
+            "origin {origin:?} is beyond ±{MAX_COORDINATE_M} m"
+        )));
     }
     let cells = width as usize * height as usize;
     if payload_len != cells {
@@ -123,9 +168,11 @@ pub struct LikelihoodHeader {
     /// Frames the inference skipped so far (newer ones arrived first, or the frame was
     /// malformed), cumulative since the process started.
     pub frames_dropped: u64,
+    /// Of those, the frames refused as malformed, cumulative.
+    pub frames_rejected: u64,
 }
 
-const _: () = assert!(size_of::<LikelihoodHeader>() == 80);
+const _: () = assert!(size_of::<LikelihoodHeader>() == 88);
 
 impl_stamped!(LikelihoodHeader => Topic::Likelihood);
 
@@ -198,9 +245,12 @@ pub struct PoseEstimate {
     /// Inputs the grid did not use so far (stale planes, stale or non-finite odometry,
     /// gaps in the planes' sequence), cumulative since the process started.
     pub inputs_dropped: u64,
+    /// Of those, the inputs refused as malformed or implausible (non-finite or huge
+    /// values, impossible motion, bad plane geometry or likelihoods), cumulative.
+    pub inputs_rejected: u64,
 }
 
-const _: () = assert!(size_of::<PoseEstimate>() == 320);
+const _: () = assert!(size_of::<PoseEstimate>() == 328);
 
 impl_stamped!(PoseEstimate => Topic::Pose);
 

@@ -44,6 +44,8 @@ pub struct ServiceHealth {
     pub restarts: u32,
     /// Inputs the process dropped (e.g. frames skipped for newer ones), cumulative.
     pub drops: u64,
+    /// Inputs refused as malformed or implausible (NaN, out of range, foreign), cumulative.
+    pub rejected: u64,
     /// Last error message, UTF-8, NUL-padded; empty if none.
     pub last_error: [u8; LAST_ERROR_BYTES],
     /// OS process id, 0 while not running.
@@ -52,7 +54,7 @@ pub struct ServiceHealth {
     pub _pad: u32,
 }
 
-const _: () = assert!(size_of::<ServiceHealth>() == 184);
+const _: () = assert!(size_of::<ServiceHealth>() == 192);
 
 impl Default for ServiceHealth {
     fn default() -> Self {
@@ -61,6 +63,7 @@ impl Default for ServiceHealth {
             state: ServiceState::Unknown.code(),
             restarts: 0,
             drops: 0,
+            rejected: 0,
             last_error: [0; LAST_ERROR_BYTES],
             pid: 0,
             _pad: 0,
@@ -120,7 +123,7 @@ pub struct Health {
     pub services: [ServiceHealth; MAX_SERVICES],
 }
 
-const _: () = assert!(size_of::<Health>() == 1520);
+const _: () = assert!(size_of::<Health>() == 1584);
 
 impl_stamped!(Health => Topic::Health);
 

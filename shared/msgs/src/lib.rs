@@ -47,7 +47,8 @@ mod topics;
 pub use control::{CONTROL_MESSAGE_BYTES, ControlKind, ControlRequest, ControlResponse};
 pub use error::MsgError;
 pub use estimate::{
-    BeliefHeader, LikelihoodHeader, MAX_MODES, PlaneGeometry, PoseEstimate, PoseStatus,
+    BeliefHeader, LikelihoodHeader, MAX_COORDINATE_M, MAX_LIKELIHOOD, MAX_MODES, MAX_PLANE_CELL_M,
+    MAX_PLANE_SIDE, MIN_PLANE_CELL_M, PlaneGeometry, PoseEstimate, PoseStatus, check_likelihoods,
 };
 pub use fixed_str::{read_fixed_str, write_fixed_str};
 pub use geometry::{Covariance3, Mode, Pose2};

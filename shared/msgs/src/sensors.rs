@@ -207,11 +207,16 @@ impl Odometry {
         }
     }
 
-    /// Checks version and that the pose (and flagged velocities) are finite, so NaN
-    /// odometry is rejected before it reaches the filter.
+    /// Checks version and that the pose (and flagged velocities) are finite and of a
+    /// vehicle's size (positions within ±`MAX_COORDINATE_M`, heading within ±1e6 rad), so
+    /// NaN or overflowing odometry is rejected before it reaches the filter.
     pub fn validate(&self) -> Result<(), MsgError> {
         self.check_version()?;
-        let finite = self.pose_in_odom.is_finite()
+        let p = &self.pose_in_odom;
+        let finite = p.is_finite()
+            && p.x_m.abs() <= crate::MAX_COORDINATE_M
+            && p.y_m.abs() <= crate::MAX_COORDINATE_M
+            && p.yaw_rad.abs() <= 1e6
             && self.linear_velocity_mps().is_none_or(f64::is_finite)
             && self.angular_velocity_radps().is_none_or(f64::is_finite);
         if finite {
@@ -219,7 +224,7 @@ impl Odometry {
         } else {
             Err(MsgError::Malformed {
                 topic: Topic::Odometry,
-                reason: format!("non-finite value in {self:?}"),
+                reason: format!("non-finite or out-of-range value in {self:?}"),
             })
         }
     }

@@ -135,6 +135,7 @@ fn likelihood_plane_round_trip() {
         origin_y_m: 5.0,
         cell_m: 1.25,
         frames_dropped: 0,
+        frames_rejected: 0,
     };
     let cells = header.cell_count();
 
@@ -425,6 +426,7 @@ fn malformed_values_are_rejected() {
         origin_y_m: 0.0,
         cell_m: 0.0,
         frames_dropped: 0,
+        frames_rejected: 0,
     };
     assert!(plane.validate(16).is_err());
 
@@ -784,4 +786,60 @@ fn dead_nodes_are_cleaned() {
             .seq,
         9
     );
+}
+
+#[test]
+fn hostile_planes_and_odometry_are_refused_by_their_checks() {
+    let good = LikelihoodHeader {
+        header: Header::new(1, 2),
+        width: 4,
+        height: 4,
+        origin_x_m: 0.0,
+        origin_y_m: 0.0,
+        cell_m: 0.5,
+        frames_dropped: 0,
+        frames_rejected: 0,
+    };
+    assert!(good.validate(16).is_ok());
+    for bad in [
+        LikelihoodHeader {
+            cell_m: 1e-300,
+            ..good
+        },
+        LikelihoodHeader {
+            cell_m: 1e300,
+            ..good
+        },
+        LikelihoodHeader {
+            origin_x_m: 1.7e308,
+            ..good
+        },
+        LikelihoodHeader {
+            width: 100_000,
+            height: 1,
+            ..good
+        },
+    ] {
+        let cells = bad.cell_count();
+        assert!(
+            matches!(bad.validate(cells), Err(MsgError::Malformed { .. })),
+            "{bad:?}"
+        );
+    }
+    assert!(check_likelihoods(&[0.0, 1.0, MAX_LIKELIHOOD]).is_ok());
+    for v in [f32::NAN, f32::INFINITY, -0.5, 3e38] {
+        let e = check_likelihoods(&[0.5, v]).unwrap_err().to_string();
+        assert!(e.contains("cell 1"), "{v}: {e}");
+    }
+    let ok = Odometry::new(Header::new(1, 2), Pose2::new(10.0, -3.0, 0.2));
+    assert!(ok.validate().is_ok());
+    for p in [
+        Pose2::new(1.7e308, 0.0, 0.0),
+        Pose2::new(0.0, -1.7e308, 0.0),
+        Pose2::new(0.0, 0.0, 1e300),
+        Pose2::new(f64::NAN, 0.0, 0.0),
+    ] {
+        let o = Odometry::new(Header::new(1, 2), p);
+        assert!(o.validate().is_err(), "{p:?}");
+    }
 }

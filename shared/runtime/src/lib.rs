@@ -130,6 +130,51 @@ pub fn wait(
 #[error("waiting for events: {0}")]
 pub struct WaitError(String);
 
+/// Logging of bad inputs at a limited rate: a hostile or broken publisher must not fill
+/// the log (or the disk). [`LogLimiter::allow`] says whether to log this one, and how
+/// many were left unlogged since the last that was.
+#[derive(Debug, Clone)]
+pub struct LogLimiter {
+    period: std::time::Duration,
+    last: Option<std::time::Instant>,
+    suppressed: u64,
+}
+
+impl LogLimiter {
+    /// At most one line per `period`.
+    pub const fn new(period: std::time::Duration) -> Self {
+        Self {
+            period,
+            last: None,
+            suppressed: 0,
+        }
+    }
+
+    /// `Some(suppressed)` when this event may be logged, `None` when it must not.
+    pub fn allow(&mut self) -> Option<u64> {
+        self.allow_at(std::time::Instant::now())
+    }
+
+    fn allow_at(&mut self, now: std::time::Instant) -> Option<u64> {
+        if self
+            .last
+            .is_some_and(|t| now.saturating_duration_since(t) < self.period)
+        {
+            self.suppressed = self.suppressed.saturating_add(1);
+            return None;
+        }
+        self.last = Some(now);
+        Some(std::mem::take(&mut self.suppressed))
+    }
+}
+
+impl Default for LogLimiter {
+    /// One line a second.
+    fn default() -> Self {
+        Self::new(std::time::Duration::from_secs(1))
+    }
+}
+
 /// The last published pose, handed to a restarted markov-grid (`--warm-start`): its
 /// belief starts as a Gaussian there and its pose sequence goes on from `seq`.
 ///
@@ -159,6 +204,27 @@ impl WarmStart {
             pose_in_map: [p.pose_in_map.x_m, p.pose_in_map.y_m, p.pose_in_map.yaw_rad],
             covariance: p.covariance,
         }
+    }
+
+    /// Whether this can seed a belief over `cfg`'s map: a finite pose inside it, a
+    /// finite covariance and a known status code; the error says what is wrong.
+    pub fn check(&self, cfg: &Config) -> Result<(), String> {
+        let geometry = cfg.geometry();
+        let [x, y, yaw] = self.pose_in_map;
+        if !(self.pose_in_map.iter().all(|v| v.is_finite()) && yaw.abs() <= 1e3) {
+            return Err(format!("pose {:?} is not finite", self.pose_in_map));
+        }
+        let (w, h) = geometry.extent_m();
+        let inside = (geometry.origin_x_m..=geometry.origin_x_m + w).contains(&x)
+            && (geometry.origin_y_m..=geometry.origin_y_m + h).contains(&y);
+        if !inside {
+            return Err(format!("({x}, {y}) is outside the map"));
+        }
+        if !self.covariance.iter().all(|v| v.is_finite()) {
+            return Err(format!("covariance {:?} is not finite", self.covariance));
+        }
+        dmloc_msgs::PoseStatus::try_from(self.status).map_err(|e| e.to_string())?;
+        Ok(())
     }
 
     /// Whether the pose was known (status `ok` or `ambiguous`) rather than lost/unknown.
@@ -222,6 +288,42 @@ impl WarmStart {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn bad_inputs_are_logged_at_a_limited_rate() {
+        let mut l = LogLimiter::new(std::time::Duration::from_secs(1));
+        let t0 = std::time::Instant::now();
+        assert_eq!(l.allow_at(t0), Some(0));
+        for k in 1..=99 {
+            assert_eq!(l.allow_at(t0 + std::time::Duration::from_millis(k)), None);
+        }
+        assert_eq!(l.allow_at(t0 + std::time::Duration::from_secs(1)), Some(99));
+    }
+
+    #[test]
+    fn a_warm_start_must_lie_in_the_map() {
+        let g = Config::default();
+        let ok = WarmStart {
+            seq: 1,
+            stamp_ns: 2,
+            status: dmloc_msgs::PoseStatus::Ok.code(),
+            pose_in_map: [10.0, 20.0, 0.5],
+            covariance: [0.1, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 0.01],
+        };
+        assert_eq!(ok.check(&g), Ok(()));
+        let outside = WarmStart {
+            pose_in_map: [1e300, 20.0, 0.5],
+            ..ok
+        };
+        assert!(outside.check(&g).unwrap_err().contains("outside the map"));
+        let nan = WarmStart {
+            pose_in_map: [f64::NAN, 20.0, 0.5],
+            ..ok
+        };
+        assert!(nan.check(&g).unwrap_err().contains("not finite"));
+        let status = WarmStart { status: 77, ..ok };
+        assert!(status.check(&g).is_err());
+    }
 
     #[test]
     fn warm_start_round_trips_exactly_and_names_bad_elements() {

@@ -69,11 +69,53 @@ fn simulate_train_evaluate_end_to_end() {
                 r["rmse_m"].as_f64().unwrap().is_finite() && r["frames"].as_u64().unwrap() == 30,
                 "{r}"
             );
+            let recall: Vec<f64> = ["recall_1m", "recall_3m", "recall_5m"]
+                .iter()
+                .map(|k| r[k].as_f64().unwrap())
+                .collect();
+            assert!(
+                (0.0..=1.0).contains(&recall[0]) && recall[0] <= recall[1] && recall[1] <= recall[2],
+                "{r}"
+            );
+            assert!(r["max_m"].as_f64().unwrap() >= r["median_m"].as_f64().unwrap(), "{r}");
         }
+        // The status shares of every filter run add up to one frame each.
+        for h in [&t["honesty"], &t["honesty_unknown_start"]] {
+            let total: f64 = ["share_ok", "share_ambiguous", "share_lost"]
+                .iter()
+                .map(|k| h[k].as_f64().unwrap())
+                .sum();
+            assert!((total - 1.0).abs() < 1e-9, "{h}");
+            assert_eq!(h["frames"], 30, "{h}");
+        }
+        // 30 frames are too few for a kidnapping trial (100 before and 150 after a jump).
+        assert_eq!(t["kidnap"]["trials"], 0, "{t}");
     }
+    // The raw-odometry row is what `dmloc eval` says of the same files.
+    let odo = res.join("traj2_odometry.tum");
+    let gt = data.join("traj2/groundtruth.tum");
+    let (ok, eval_json, err) = dmloc(&[
+        "eval",
+        "--gt",
+        gt.to_str().unwrap(),
+        "--est",
+        odo.to_str().unwrap(),
+        "--max-diff-s",
+        "0.001",
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let e: serde_json::Value = serde_json::from_str(&eval_json).unwrap();
+    let row = &trajs[0]["rows"][0];
+    let (a, b) = (
+        row["rmse_m"].as_f64().unwrap(),
+        e["ape_m"]["rmse"].as_f64().unwrap(),
+    );
+    assert!((a - b).abs() < 1e-9, "evaluate {a} vs eval {b}");
     for png in [
         "traj2_trajectories.png",
         "traj3_trajectories.png",
+        "traj2_errors.png",
         "heatmap_examples.png",
     ] {
         assert!(image::open(res.join(png)).is_ok(), "{png}");

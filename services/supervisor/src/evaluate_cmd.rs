@@ -46,6 +46,54 @@ pub struct EvaluateArgs {
     /// Seed of the kidnapping trials.
     #[arg(long, default_value_t = 1)]
     kidnap_seed: u64,
+    /// Keep the heatmaps of each trajectory here and reuse them while the model's weights
+    /// and card are unchanged (for tuning the filter: the network is the slow part).
+    #[arg(long)]
+    plane_cache: Option<PathBuf>,
+}
+
+/// What identifies a model's planes on a set: weights and card sizes and times, frames.
+fn cache_key(heatmap: &Path, frames: usize) -> String {
+    let stamp = |p: &Path| {
+        std::fs::metadata(p).ok().map_or((0, 0), |m| {
+            let t = m
+                .modified()
+                .ok()
+                .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+                .map_or(0, |d| d.as_nanos());
+            (m.len(), t)
+        })
+    };
+    format!(
+        "{:?} {:?} {frames}",
+        stamp(heatmap),
+        stamp(&dmloc_heatmap::card_path(heatmap))
+    )
+}
+
+fn load_cached(path: &Path, key: &str, n: usize, m: usize) -> Option<Vec<Vec<f32>>> {
+    let bytes = std::fs::read(path).ok()?;
+    let (head, rest) = bytes.split_at(bytes.iter().position(|&b| b == b'\n')? + 1);
+    if std::str::from_utf8(head).ok()?.trim_end() != key || rest.len() != n * m * m * 4 {
+        return None;
+    }
+    let v: Vec<f32> = rest
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
+    Some(v.chunks(m * m).map(<[f32]>::to_vec).collect())
+}
+
+fn store_cached(path: &Path, key: &str, planes: &[Vec<f32>]) -> Result<()> {
+    let mut out = Vec::with_capacity(key.len() + 1 + planes.len() * planes.first().map_or(0, Vec::len) * 4);
+    out.extend_from_slice(key.as_bytes());
+    out.push(b'\n');
+    for p in planes {
+        for v in p {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    std::fs::write(path, out).with_context(|| format!("writing {}", path.display()))
 }
 
 /// One method's row of the comparison table (also `dmloc demo`'s).
@@ -587,13 +635,26 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             .collect();
         let odom_all: Vec<TumPose> = ds.odometry.clone();
         let odom = at_stamps(&odom_all, stamps);
-        // The sensor model, in batches.
-        let mut planes = Vec::with_capacity(frames.len());
-        for x in batches(&frames, 32) {
-            planes.extend(heatmap.planes_from_input(&x?)?);
-            eprint!("\r{label}: heatmaps {} / {}", planes.len(), frames.len());
+        // The sensor model, in batches (or from the cache).
+        let key = cache_key(&args.heatmap, frames.len());
+        let cached = args.plane_cache.as_ref().map(|d| d.join(format!("{label}.planes")));
+        let mut planes = cached
+            .as_ref()
+            .and_then(|p| load_cached(p, &key, frames.len(), m))
+            .unwrap_or_default();
+        if planes.is_empty() {
+            for x in batches(&frames, 32) {
+                planes.extend(heatmap.planes_from_input(&x?)?);
+                eprint!("\r{label}: heatmaps {} / {}", planes.len(), frames.len());
+            }
+            eprintln!();
+            if let Some(p) = &cached {
+                if let Some(d) = p.parent() {
+                    std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+                }
+                store_cached(p, &key, &planes)?;
+            }
         }
-        eprintln!();
         let pn_frames;
         let pn_src = if posenet.card.model.input == heatmap.card.model.input {
             &frames
@@ -781,4 +842,74 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A drive around a circle with exact odometry and a perfect sensor (a plane peaked at
+    /// the true position), 128 × 128 over the 80 m map.
+    fn circle(n: usize) -> (Vec<u64>, Vec<(f64, f64, f64)>, Vec<TumPose>, Vec<Vec<f32>>) {
+        let m = 128usize;
+        let mut stamps = Vec::new();
+        let mut gt = Vec::new();
+        let mut odom = Vec::new();
+        let mut planes = Vec::new();
+        for k in 0..n {
+            let a = k as f64 * 0.3 / 25.0; // 3 m/s on a 25 m circle, 10 Hz
+            let (x, y, yaw) = (40.0 + 25.0 * a.cos(), 40.0 + 25.0 * a.sin(), wrap_angle(a + FRAC_PI_2));
+            let s = 1_000_000_000 + k as u64 * 100_000_000;
+            stamps.push(s);
+            gt.push((x, y, yaw));
+            odom.push(TumPose::from_planar(s, x, y, yaw));
+            let mut p = vec![0.0f32; m * m];
+            let cell = 80.0 / m as f64;
+            for j in 0..m {
+                for i in 0..m {
+                    let d2 = ((i as f64 + 0.5) * cell - x).powi(2) + ((j as f64 + 0.5) * cell - y).powi(2);
+                    p[j * m + i] = (-0.5 * d2 / 4.0).exp() as f32;
+                }
+            }
+            planes.push(p);
+        }
+        (stamps, gt, odom, planes)
+    }
+    use std::f64::consts::FRAC_PI_2;
+
+    #[test]
+    fn kidnapping_trials_splice_continuous_odometry_and_recovery_shows() {
+        let (stamps, gt, odom, planes) = circle(400);
+        let geom = (128usize, [0.0, 0.0], 80.0 / 128.0);
+        let cfg = Config::embedded_default().unwrap();
+        let (k, curves) = kidnap(&cfg, &planes, geom, &stamps, &gt, &odom, 4, 3).unwrap();
+        assert_eq!(k.trials, 4);
+        assert_eq!(curves.len(), 4);
+        assert!(curves.iter().all(|c| c.len() == KIDNAP_AFTER));
+        // Every jump is at least 15 m: the first frame after it is far off.
+        assert!(curves.iter().all(|c| c[0].1 > 10.0), "{:?}", curves.iter().map(|c| c[0].1).collect::<Vec<_>>());
+        // With a perfect sensor and recovery the filter finds the new pose quickly…
+        assert_eq!(k.recovered, 1.0, "{:?}", k.recovery_frames);
+        assert!(k.max_frames.unwrap() <= 20, "{:?}", k.recovery_frames);
+        // …and without recovery it cannot (far cells underflowed to zero).
+        let mut off = cfg.clone();
+        off.recovery.base_weight = 0.0;
+        off.recovery.max_weight = 0.0;
+        let (k_off, _) = kidnap(&off, &planes, geom, &stamps, &gt, &odom, 4, 3).unwrap();
+        assert!(k_off.recovered < 1.0, "{:?}", k_off.recovery_frames);
+    }
+
+    #[test]
+    fn convergence_and_nees_are_what_they_say() {
+        assert_eq!(converged_at(&[5.0, 1.0, 1.0, 3.0, 1.0, 1.0, 1.0], 2.0, 3), Some(4));
+        assert_eq!(converged_at(&[5.0, 1.0, 1.0], 2.0, 3), None);
+        let s = Step {
+            pose: Pose2::new(1.0, 2.0, 0.1),
+            covariance: [[4.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.01]],
+            status: PoseStatus::Ok,
+        };
+        // (2/2)² + (1/1)² + (0.1/0.1)² = 3
+        let q = nees(&(-1.0, 1.0, 0.0), &s).unwrap();
+        assert!((q - 3.0).abs() < 1e-9, "{q}");
+    }
 }

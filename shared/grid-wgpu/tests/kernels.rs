@@ -109,8 +109,10 @@ fn correct_matches_cpu() {
                 gpu.motion(&step).unwrap();
                 cpu.motion(&step).unwrap();
             }
-            let mg = gpu.correct(&lik, 0.0).unwrap();
-            let mc = cpu.correct(&lik, 0.0).unwrap();
+            // Steps 1 and 2 also mix in uniform mass (recovery), as the filter does.
+            let w = [0.0, 0.01, 0.3][k];
+            let mg = gpu.correct(&lik, w).unwrap();
+            let mc = cpu.correct(&lik, w).unwrap();
             assert!(
                 rel_diff(mg, mc) < 1e-5,
                 "round {round} step {k}: mass {mg} vs {mc}"

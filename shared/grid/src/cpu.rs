@@ -122,7 +122,13 @@ impl VolumeBackend for CpuBackend {
 /// `plane = (plane · scale · keep + add) · lik`, written as `v·l·scale·keep + add·l` in the
 /// GPU kernel's order; returns the plane's new sum. Not dispatched to AVX2: measured 5×
 /// slower there than the baseline build of the same loop (0.5 ms vs 2.8 ms at 72 × 256²).
-fn multiply_plane(plane: &mut [f32], likelihood_xy: &[f32], scale: f32, keep: f32, add: f32) -> f64 {
+fn multiply_plane(
+    plane: &mut [f32],
+    likelihood_xy: &[f32],
+    scale: f32,
+    keep: f32,
+    add: f32,
+) -> f64 {
     let mut total = 0.0f64;
     for (row, lik) in plane.chunks_mut(1024).zip(likelihood_xy.chunks(1024)) {
         // Eight lanes so the sum vectorises (see extract); fixed-size arrays so the

@@ -341,3 +341,138 @@ fn gaussian_init_rejects_bad_covariance() {
     );
     assert!(e.unwrap_err().to_string().contains("positive definite"));
 }
+
+/// A plane (16 × 16, 2 m cells over the grid) with one peak at (x, y).
+fn peak_plane(g: &GridGeometry, x: f64, y: f64) -> Vec<f32> {
+    let (m, cell) = (16usize, 2.0);
+    let (px, py) = ((x - g.origin_x_m) / cell, (y - g.origin_y_m) / cell);
+    let mut data = vec![0.0f32; m * m];
+    for j in 0..m {
+        for i in 0..m {
+            let d2 = (i as f64 + 0.5 - px).powi(2) + (j as f64 + 0.5 - py).powi(2);
+            data[j * m + i] = (-0.5 * d2).exp() as f32;
+        }
+    }
+    data
+}
+
+fn view<'a>(g: &GridGeometry, data: &'a [f32]) -> PlaneView<'a> {
+    PlaneView {
+        width: 16,
+        height: 16,
+        origin_x_m: g.origin_x_m,
+        origin_y_m: g.origin_y_m,
+        cell_m: 2.0,
+        data,
+    }
+}
+
+/// Frames until the estimate is within 1.5 m of (x, y) under planes peaked there, from a
+/// sharp belief 15 m away (a kidnapping); None if not within `max`.
+fn frames_to_recover(recovery: RecoveryParams, max: usize) -> Option<usize> {
+    let g = geom(64, 64, 8, 0.5);
+    let p = FilterParams {
+        recovery,
+        ..params(g)
+    };
+    let mut f = MarkovFilter::new(p, Box::new(CpuBackend::new(g).unwrap())).unwrap();
+    let sharp = [[0.05, 0.0, 0.0], [0.0, 0.05, 0.0], [0.0, 0.0, 0.05]];
+    f.init_gaussian(Pose2::new(0.0, 10.0, 0.0), sharp).unwrap();
+    let (tx, ty) = (15.0, 22.0);
+    let data = peak_plane(&g, tx, ty);
+    for k in 1..=max {
+        f.correct(&view(&g, &data)).unwrap();
+        let e = f.extract().unwrap();
+        if (e.pose_in_map.x_m - tx).hypot(e.pose_in_map.y_m - ty) < 1.5 {
+            return Some(k);
+        }
+    }
+    None
+}
+
+#[test]
+fn a_kidnapped_belief_recovers_only_with_recovery() {
+    // Without any uniform mass the far-off cells underflowed to zero: no plane brings the
+    // belief back. With the default recovery it follows the planes within a few frames.
+    assert_eq!(frames_to_recover(RecoveryParams::OFF, 40), None);
+    let k = frames_to_recover(RecoveryParams::default(), 40).expect("recovers");
+    assert!(k <= 15, "took {k} frames");
+    // The adaptive share matters: the base weight alone is slower.
+    let base_only = RecoveryParams {
+        max_weight: 0.0,
+        ..RecoveryParams::default()
+    };
+    let k0 = frames_to_recover(base_only, 40).expect("recovers slowly");
+    assert!(k0 >= k, "base only {k0}, adaptive {k}");
+}
+
+#[test]
+fn recovery_costs_nothing_while_tracking() {
+    // Planes that agree with the belief: the estimate with recovery is the one without,
+    // to a millimetre, and no more than the base weight is ever injected.
+    let g = geom(64, 64, 8, 0.5);
+    let run = |recovery: RecoveryParams| {
+        let p = FilterParams {
+            recovery,
+            ..params(g)
+        };
+        let mut f = MarkovFilter::new(p, Box::new(CpuBackend::new(g).unwrap())).unwrap();
+        let cov = [[0.5, 0.0, 0.0], [0.0, 0.5, 0.0], [0.0, 0.0, 0.05]];
+        f.init_gaussian(Pose2::new(2.0, 12.0, 0.0), cov).unwrap();
+        let mut injected: f64 = 0.0;
+        let mut last = None;
+        for k in 0..20 {
+            let (x, y) = (2.0 + 0.5 * k as f64, 12.0);
+            f.predict(&OdometryDelta {
+                rot1_rad: 0.0,
+                trans_m: if k == 0 { 0.0 } else { 0.5 },
+                rot2_rad: 0.0,
+            })
+            .unwrap();
+            let data = peak_plane(&g, x, y);
+            let r = f.correct(&view(&g, &data)).unwrap();
+            injected = injected.max(r.injected);
+            last = Some(f.extract().unwrap());
+        }
+        (last.unwrap(), injected)
+    };
+    let (on, injected) = run(RecoveryParams::default());
+    let (off, _) = run(RecoveryParams::OFF);
+    let d = (on.pose_in_map.x_m - off.pose_in_map.x_m).hypot(on.pose_in_map.y_m - off.pose_in_map.y_m);
+    assert!(d < 1e-3, "moved {d} m");
+    assert!(injected < 0.02, "injected up to {injected}");
+}
+
+#[test]
+fn ok_needs_the_dominant_mode_to_hold_ok_mass() {
+    let g = geom(80, 80, 16, 0.25);
+    let sharp = [[0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1]];
+    let a = dmloc_grid::filter::gaussian_volume(&g, Pose2::new(-1.0, 7.0, 0.0), sharp).unwrap();
+    // 40 % of the mass in the blob, 60 % spread uniformly: one clear mode but not a sure one.
+    let sa: f32 = a.iter().sum();
+    let n = g.len() as f32;
+    let mixed: Vec<f32> = a.iter().map(|v| 0.4 * v / sa + 0.6 / n).collect();
+    let mut backend = CpuBackend::new(g).unwrap();
+    backend.load(&mixed).unwrap();
+    let lenient = ExtractParams {
+        ok_mass: 0.3,
+        ..ExtractParams::default()
+    };
+    let strict = ExtractParams {
+        ok_mass: 0.6,
+        ..ExtractParams::default()
+    };
+    assert_eq!(backend.extract(&lenient).unwrap().status, PoseStatus::Ok);
+    assert_eq!(backend.extract(&strict).unwrap().status, PoseStatus::Ambiguous);
+    // The covariance scale multiplies the fitted covariance.
+    let e1 = backend.extract(&lenient).unwrap();
+    let e2 = backend
+        .extract(&ExtractParams {
+            covariance_scale: 4.0,
+            ..lenient
+        })
+        .unwrap();
+    for i in 0..3 {
+        assert!((e2.covariance[i][i] - 4.0 * e1.covariance[i][i]).abs() < 1e-12);
+    }
+}

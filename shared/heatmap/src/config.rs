@@ -54,21 +54,21 @@ pub struct ModelConfig {
 }
 
 impl ModelConfig {
-    /// The CPU default: the camera's full 128 × 96, a five-stage encoder (widths 16–128,
-    /// down to 4 × 3), a bridge to 5 × 5, four decoder blocks to 80 × 80 and a sub-pixel
-    /// last head: heatmaps at 20, 40, 80 and 160 (0.5 m per cell over the 80 m car park).
+    /// The CPU default: 64 × 48 input, encoder widths 12–96, a bridge to 2 × 2, five
+    /// decoder blocks to 64 × 64 and a sub-pixel last head: heatmaps at 8, 16, 32 and 128
+    /// (0.625 m per cell over the 80 m car park).
     pub fn small(arch: Arch) -> Self {
         Self {
             arch,
-            input: [128, 96],
-            encoder_widths: vec![16, 24, 48, 96, 128],
+            input: [64, 48],
+            encoder_widths: vec![12, 24, 48, 96],
             blocks_per_stage: 1,
-            bridge_size: 5,
-            decoder_widths: vec![64, 48, 32, 16],
+            bridge_size: 2,
+            decoder_widths: vec![96, 64, 48, 32, 16],
             base_blocks: 1,
             bands: 8,
             top_bands: 2,
-            target_sigma_m: 2.0,
+            target_sigma_m: 3.0,
             subpixel_head: true,
         }
     }

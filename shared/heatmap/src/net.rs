@@ -267,3 +267,39 @@ impl PoseNet {
         self.fc2.forward(&self.fc1.forward(&f)?.relu()?)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    #[test]
+    fn pixel_shuffle_puts_each_channel_in_its_sub_cell() {
+        // 2 bands, 4 sub-channels each, on a 3 × 3 grid: value = 1000·band + 100·i + 10·j
+        // + cell, so every output cell says where it came from.
+        let (bands, s) = (2usize, 3usize);
+        let mut v = Vec::new();
+        for n in 0..bands {
+            for i in 0..2 {
+                for j in 0..2 {
+                    for cell in 0..s * s {
+                        v.push((1000 * n + 100 * i + 10 * j + cell) as f32);
+                    }
+                }
+            }
+        }
+        let h = Tensor::from_vec(v, (1, 4 * bands, s, s), &Device::Cpu).unwrap();
+        let out = pixel_shuffle2(&h, bands).unwrap();
+        assert_eq!(out.dims(), &[1, bands, 2 * s, 2 * s]);
+        let out = out.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        for n in 0..bands {
+            for y in 0..2 * s {
+                for x in 0..2 * s {
+                    let (r, i, c, j) = (y / 2, y % 2, x / 2, x % 2);
+                    let want = (1000 * n + 100 * i + 10 * j + r * s + c) as f32;
+                    assert_eq!(out[(n * 2 * s + y) * 2 * s + x], want, "band {n} at ({x}, {y})");
+                }
+            }
+        }
+    }
+}

@@ -38,6 +38,19 @@ fn output_shapes_at_every_scale() {
     assert_eq!(heads.len(), 2);
     assert_eq!(heads[0].dims(), &[3, 4, 8, 8]);
     assert_eq!(heads[1].dims(), &[3, 4, 16, 16]);
+    // A sub-pixel last head doubles the finest heatmap, not the others.
+    let sub = ModelConfig {
+        subpixel_head: true,
+        ..cfg.clone()
+    };
+    assert_eq!(sub.heatmap_size(), 32);
+    assert_eq!(sub.head_sizes(), vec![8, 32]);
+    let vm = VarMap::new();
+    let net =
+        HeatmapNet::new(&sub, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+    let heads = net.forward(&images(2, 1), false).unwrap();
+    assert_eq!(heads[0].dims(), &[2, 4, 8, 8]);
+    assert_eq!(heads[1].dims(), &[2, 4, 32, 32]);
     let pn = PoseNet::new(
         &tiny(Arch::Posenet),
         VarBuilder::from_varmap(&VarMap::new(), DType::F32, &Device::Cpu),
@@ -45,10 +58,10 @@ fn output_shapes_at_every_scale() {
     .unwrap();
     assert_eq!(pn.forward(&images(2, 1), false).unwrap().dims(), &[2, 4]);
     // The default and the paper's preset have the sizes they claim.
-    assert_eq!(ModelConfig::small(Arch::Heatmap).heatmap_size(), 160);
+    assert_eq!(ModelConfig::small(Arch::Heatmap).heatmap_size(), 128);
     assert_eq!(
         ModelConfig::small(Arch::Heatmap).head_sizes(),
-        vec![20, 40, 80, 160]
+        vec![8, 16, 32, 128]
     );
     assert_eq!(ModelConfig::paper(Arch::Heatmap).heatmap_size(), 256);
     assert_eq!(
@@ -118,6 +131,7 @@ fn card(cfg: &ModelConfig) -> ModelCard {
             frames_val: 0,
         },
         metrics: Metrics::default(),
+        calibration: None,
     }
 }
 

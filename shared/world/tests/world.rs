@@ -247,3 +247,75 @@ fn an_external_tum_path_is_resampled_and_rendered() {
         toml::from_str(&std::fs::read_to_string(out.join("world.toml")).unwrap()).unwrap();
     assert_eq!(again.route, Route::File("path.tum".into()));
 }
+
+#[test]
+fn a_day_pool_renders_each_frame_under_its_own_day_and_regenerates() {
+    use dmloc_world::dataset::DayPool;
+    let pool = DayPool {
+        days: 6,
+        ..DayPool::default()
+    };
+    // Deterministic, and the days really differ (cars, light, mounting).
+    assert_eq!(pool.pick(17), pool.pick(17));
+    let picks: std::collections::BTreeSet<u32> = (0..200).map(|s| pool.pick(s)).collect();
+    assert_eq!(picks.len(), 6, "every day is used: {picks:?}");
+    let cam = CameraParams::default();
+    let (d0, c0) = pool.day(0, &cam);
+    let (d1, c1) = pool.day(1, &cam);
+    assert_ne!(d0, d1);
+    assert_ne!(c0.pitch_deg, c1.pitch_deg);
+    assert!(c0.pitch_deg.abs() <= pool.pitch_jitter_deg);
+    assert!((c0.height_m - cam.height_m).abs() <= pool.height_jitter_m);
+    // Random days stay away from the test days' seeds and within their ranges.
+    for k in 0..50 {
+        let d = DayParams::random(k);
+        assert!(d.seed >= 0x1000_0000);
+        assert!((0.3..=0.95).contains(&d.occupancy) && (0.55..=1.35).contains(&d.light_gain));
+    }
+    let a = tempfile::tempdir().unwrap();
+    let mut spec = small_spec(Route::Training, 8);
+    spec.day_pool = Some(pool);
+    write_dataset(a.path(), &spec, &|_, _| {}).unwrap();
+    let text = std::fs::read_to_string(a.path().join("world.toml")).unwrap();
+    let again: DatasetSpec = toml::from_str(&text).unwrap();
+    assert_eq!(again, spec);
+    // The same drive on its planning day alone gives other pictures.
+    let b = tempfile::tempdir().unwrap();
+    let mut plain = spec.clone();
+    plain.day_pool = None;
+    write_dataset(b.path(), &plain, &|_, _| {}).unwrap();
+    let (ta, tb) = (read_tree(a.path()), read_tree(b.path()));
+    let differ = (0..8)
+        .filter(|k| ta[&format!("frames/{k:06}.png")] != tb[&format!("frames/{k:06}.png")])
+        .count();
+    assert!(differ >= 6, "{differ} of 8 frames differ");
+    // Bounds are checked.
+    let mut bad = spec.clone();
+    bad.day_pool = Some(DayPool {
+        days: 0,
+        ..DayPool::default()
+    });
+    assert!(bad.validate().unwrap_err().to_string().contains("day_pool.days"));
+}
+
+#[test]
+fn a_pitched_camera_moves_the_horizon() {
+    let layout = Layout::generate(&WorldParams::default());
+    let scene = Scene::new(&layout, &DayParams::default());
+    let level = CameraParams {
+        noise_std: 0.0,
+        ..CameraParams::default()
+    };
+    let up = CameraParams {
+        pitch_deg: 5.0,
+        ..level.clone()
+    };
+    // From the training drive's first pose, down its aisle: a pixel low in the image sees
+    // the floor about 3.7 m ahead when level; pitched up 5° the same pixel sees it further.
+    let s = dmloc_world::routes::training(&scene, 20_000_000)[0];
+    let row = 3 * level.height_px / 4;
+    let (s_level, d_level) = scene.probe(&level, s.x_m, s.y_m, s.yaw_rad, level.width_px / 2, row);
+    let (s_up, d_up) = scene.probe(&up, s.x_m, s.y_m, s.yaw_rad, up.width_px / 2, row);
+    assert_eq!((s_level, s_up), (Surface::Floor, Surface::Floor));
+    assert!(d_up > 1.15 * d_level, "level {d_level} m, pitched {d_up} m");
+}

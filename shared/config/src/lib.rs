@@ -196,9 +196,10 @@ pub struct Motion {
 
 impl Default for Motion {
     fn default() -> Self {
+        // The embedded default's calibrated values (see config/default.toml).
         Self {
-            alpha: [0.2; 4],
-            kernel: [15, 21, 21],
+            alpha: [0.05, 0.002, 0.05, 0.005],
+            kernel: [7, 15, 15],
         }
     }
 }
@@ -969,6 +970,25 @@ mod tests {
         let g = paper.geometry();
         assert_eq!((g.ntheta, g.ny, g.nx), (72, 256, 256));
         assert_eq!(paper.motion.kernel, [15, 21, 21]);
+    }
+
+    /// One source of defaults: a key a user leaves out gets exactly what the embedded
+    /// default file says, because the code's defaults are that file's values.
+    #[test]
+    fn code_defaults_are_the_embedded_default_file() {
+        let file = Config::embedded_default().unwrap();
+        let code = Config::default();
+        if file != code {
+            panic!(
+                "config/default.toml and the code's defaults differ:\n--- file\n{}\n--- code\n{}",
+                toml::to_string(&file).unwrap(),
+                toml::to_string(&code).unwrap()
+            );
+        }
+        // A partial config overlays the embedded default key by key.
+        let partial = Config::from_toml_str("[sensor]\nfloor = 0.3\n", "x").unwrap();
+        assert_eq!(partial.motion, file.motion);
+        assert_eq!(partial.sensor.floor, 0.3);
     }
 
     #[test]

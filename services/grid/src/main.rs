@@ -242,6 +242,7 @@ fn run(cli: &Cli) -> Result<()> {
     let odom_wait = Duration::from_millis(cfg.grid.odometry_wait_ms);
     let mut odometry_log = LogLimiter::default();
     let mut plane_log = LogLimiter::default();
+    let mut stale_log = LogLimiter::default();
     let mut pose_file_log = LogLimiter::new(Duration::from_secs(60));
     // Inputs refused before the localiser saw them (its own counters hold the rest).
     let mut rejected = 0u64;
@@ -271,10 +272,12 @@ fn run(cli: &Cli) -> Result<()> {
                 .newest_odom_ns()
                 .is_some_and(|t| o.header.stamp_ns.saturating_add(STREAM_RESTART_NS) < t)
             {
-                warn!(
-                    stamp_ns = o.header.stamp_ns,
-                    "odometry stamps jumped back: the source restarted, following it from here"
-                );
+                if let Some(more) = odometry_log.allow() {
+                    warn!(
+                        stamp_ns = o.header.stamp_ns,
+                        "odometry stamps jumped back: the source restarted, following it from here ({more} more since the last report)"
+                    );
+                }
                 loc.restart_stream();
                 last_plane_seq = None;
             }
@@ -388,10 +391,12 @@ fn run(cli: &Cli) -> Result<()> {
                 .newest_plane_ns()
                 .is_some_and(|t| h.header.stamp_ns.saturating_add(STREAM_RESTART_NS) < t)
             {
-                warn!(
-                    stamp_ns = h.header.stamp_ns,
-                    "likelihood stamps jumped back: following the planes from here"
-                );
+                if let Some(more) = plane_log.allow() {
+                    warn!(
+                        stamp_ns = h.header.stamp_ns,
+                        "likelihood stamps jumped back: following the planes from here ({more} more since the last report)"
+                    );
+                }
                 loc.restart_planes();
             }
             let t0 = Instant::now();
@@ -422,12 +427,18 @@ fn run(cli: &Cli) -> Result<()> {
             };
             match outcome {
                 Err(Rejected::StalePlane) => {
-                    warn!(
-                        seq = h.header.seq,
-                        "likelihood plane older than the newest applied: dropped"
-                    );
+                    if let Some(more) = stale_log.allow() {
+                        warn!(
+                            seq = h.header.seq,
+                            "likelihood plane older than the newest applied: dropped ({more} more since the last report)"
+                        );
+                    }
                 }
-                Err(other) => warn!("plane not applied: {other:?}"),
+                Err(other) => {
+                    if let Some(more) = plane_log.allow() {
+                        warn!("plane not applied: {other:?} ({more} more since the last report)");
+                    }
+                }
                 Ok(applied) => {
                     known = true;
                     let drops = loc.drops().total().saturating_add(gaps);

@@ -64,18 +64,20 @@ pub fn check_prefix(key: &str, p: &str) -> Result<(), ConfigError> {
     Ok(())
 }
 
-/// A real-time factor (a config key or a command-line flag, named by `key`): 0 (as fast
-/// as possible) or within [`REAL_TIME_FACTOR_RANGE`].
-pub fn check_real_time_factor(key: &str, v: f64) -> Result<(), ConfigError> {
+/// Why a real-time factor is refused: it must be 0 (as fast as possible) or within
+/// [`REAL_TIME_FACTOR_RANGE`].
+fn real_time_factor_problem(v: f64) -> Option<String> {
     let (lo, hi) = REAL_TIME_FACTOR_RANGE;
-    if v == 0.0 || (v.is_finite() && (lo..=hi).contains(&v)) {
-        Ok(())
-    } else {
-        Err(invalid(
-            key,
-            v,
-            format!("must be 0 (as fast as possible) or in [{lo}, {hi}]"),
-        ))
+    let ok = v == 0.0 || (v.is_finite() && (lo..=hi).contains(&v));
+    (!ok).then(|| format!("must be 0 (as fast as possible) or in [{lo}, {hi}]"))
+}
+
+/// A real-time factor from the command line (`key` names the flag), by the rule of
+/// `source.real_time_factor`.
+pub fn check_real_time_factor(key: &str, v: f64) -> Result<(), ConfigError> {
+    match real_time_factor_problem(v) {
+        None => Ok(()),
+        Some(reason) => Err(bad_value(key, v, reason)),
     }
 }
 
@@ -85,7 +87,7 @@ pub fn duration_s(key: &str, v: f64) -> Result<std::time::Duration, ConfigError>
     if v.is_finite() && (0.0..=MAX_DURATION_S).contains(&v) {
         Ok(std::time::Duration::from_secs_f64(v))
     } else {
-        Err(invalid(
+        Err(bad_value(
             key,
             v,
             "must be a number of seconds in [0, 86400] (a day)",
@@ -118,6 +120,22 @@ pub enum ConfigError {
         value: String,
         reason: String,
     },
+    /// A value from the command line (`key` names the flag).
+    #[error("`{key}` = {value}: {reason}")]
+    Value {
+        key: String,
+        value: String,
+        reason: String,
+    },
+}
+
+/// A command-line value's error, naming the flag.
+fn bad_value(key: &str, value: impl std::fmt::Display, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Value {
+        key: key.into(),
+        value: value.to_string(),
+        reason: reason.into(),
+    }
 }
 
 fn invalid(key: &str, value: impl std::fmt::Display, reason: impl Into<String>) -> ConfigError {
@@ -836,7 +854,13 @@ impl Config {
                 "required when source.kind = \"replay\"",
             ));
         }
-        check_real_time_factor("source.real_time_factor", s.real_time_factor)?;
+        if let Some(reason) = real_time_factor_problem(s.real_time_factor) {
+            return Err(invalid(
+                "source.real_time_factor",
+                s.real_time_factor,
+                reason,
+            ));
+        }
         if !(s.ack_timeout_s.is_finite()
             && s.ack_timeout_s > 0.0
             && s.ack_timeout_s <= MAX_DURATION_S)
@@ -1133,7 +1157,10 @@ mod tests {
         let e = check_real_time_factor("--rtf", 1e-300)
             .unwrap_err()
             .to_string();
-        assert!(e.contains("`--rtf`") && e.contains("[0.001, 1000]"), "{e}");
+        assert!(
+            e.starts_with("`--rtf` = ") && e.contains("[0.001, 1000]"),
+            "{e}"
+        );
         assert!(check_real_time_factor("--rtf", 0.0).is_ok());
     }
 

@@ -42,17 +42,20 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
         for &i in chunk {
             data.extend_from_slice(frames.frame(i));
         }
-        let x = candle_core::Tensor::from_vec(data, (chunk.len(), 3, h, w), &candle_core::Device::Cpu)?;
+        let x =
+            candle_core::Tensor::from_vec(data, (chunk.len(), 3, h, w), &candle_core::Device::Cpu)?;
         planes.extend(model.planes_from_input(&x)?);
         for &i in chunk {
             let (px, py, _) = frames.poses[i];
             let (u, v) = map.to_cell(m, px, py);
             let (u, v) = (u.round(), v.round());
-            cells.push(if u >= 0.0 && v >= 0.0 && (u as usize) < m && (v as usize) < m {
-                v as usize * m + u as usize
-            } else {
-                usize::MAX
-            });
+            cells.push(
+                if u >= 0.0 && v >= 0.0 && (u as usize) < m && (v as usize) < m {
+                    v as usize * m + u as usize
+                } else {
+                    usize::MAX
+                },
+            );
         }
         eprint!("\rcalibrate: {} / {} frames", planes.len(), idx.len());
     }

@@ -85,7 +85,8 @@ fn load_cached(path: &Path, key: &str, n: usize, m: usize) -> Option<Vec<Vec<f32
 }
 
 fn store_cached(path: &Path, key: &str, planes: &[Vec<f32>]) -> Result<()> {
-    let mut out = Vec::with_capacity(key.len() + 1 + planes.len() * planes.first().map_or(0, Vec::len) * 4);
+    let mut out =
+        Vec::with_capacity(key.len() + 1 + planes.len() * planes.first().map_or(0, Vec::len) * 4);
     out.extend_from_slice(key.as_bytes());
     out.push(b'\n');
     for p in planes {
@@ -413,8 +414,11 @@ struct Honesty {
 fn honesty(gt: &[(f64, f64, f64)], steps: &[Step]) -> Honesty {
     let n = steps.len().max(1) as f64;
     let count = |st: PoseStatus| steps.iter().filter(|s| s.status == st).count();
-    let ok: Vec<(&(f64, f64, f64), &Step)> =
-        gt.iter().zip(steps).filter(|(_, s)| s.status == PoseStatus::Ok).collect();
+    let ok: Vec<(&(f64, f64, f64), &Step)> = gt
+        .iter()
+        .zip(steps)
+        .filter(|(_, s)| s.status == PoseStatus::Ok)
+        .collect();
     let ok_wrong = ok
         .iter()
         .filter(|(g, s)| (s.pose.x_m - g.0).hypot(s.pose.y_m - g.1) > 3.0)
@@ -505,12 +509,18 @@ fn kidnap(
         }
         // Odometry: as recorded up to the jump, then the readings after frame b − 1 moved
         // (in time and space) onto the reading at the last frame before the jump.
-        let o_last = nearest(odom_all, stamps[jump - 1]).map(odom_pose).unwrap_or_default();
-        let o_anchor = nearest(odom_all, stamps[b - 1]).map(odom_pose).unwrap_or_default();
+        let o_last = nearest(odom_all, stamps[jump - 1])
+            .map(odom_pose)
+            .unwrap_or_default();
+        let o_anchor = nearest(odom_all, stamps[b - 1])
+            .map(odom_pose)
+            .unwrap_or_default();
         let dt = stamps[jump - 1] as i128 - stamps[b - 1] as i128;
         let mut odometry: Vec<(u64, Pose2)> = odom_all
             .iter()
-            .filter(|o| o.stamp_ns() > stamps[a].saturating_sub(1) && o.stamp_ns() <= stamps[jump - 1])
+            .filter(|o| {
+                o.stamp_ns() > stamps[a].saturating_sub(1) && o.stamp_ns() <= stamps[jump - 1]
+            })
             .map(|o| (o.stamp_ns(), odom_pose(o)))
             .collect();
         let end = stamps[b + KIDNAP_AFTER - 1];
@@ -525,10 +535,18 @@ fn kidnap(
         );
         let mut frames: Vec<(u64, usize)> = (a..jump).map(|k| (stamps[k], k)).collect();
         frames.extend((b..b + KIDNAP_AFTER).map(|k| ((stamps[k] as i128 + dt) as u64, k)));
-        let truth: Vec<(f64, f64, f64)> =
-            (a..jump).chain(b..b + KIDNAP_AFTER).map(|k| gt[k]).collect();
+        let truth: Vec<(f64, f64, f64)> = (a..jump)
+            .chain(b..b + KIDNAP_AFTER)
+            .map(|k| gt[k])
+            .collect();
         let start = Pose2::new(gt[a].0, gt[a].1, gt[a].2);
-        let steps = run_filter(cfg, planes, plane_geom, &Feed { frames, odometry }, Some(start))?;
+        let steps = run_filter(
+            cfg,
+            planes,
+            plane_geom,
+            &Feed { frames, odometry },
+            Some(start),
+        )?;
         let err = errors(&truth, &steps);
         let after = &err[KIDNAP_BEFORE..];
         rec.push(converged_at(after, 2.0, 10));
@@ -554,7 +572,8 @@ fn kidnap(
     Ok((
         Kidnap {
             trials: rec.len(),
-            recovered_within_20: rec.iter().filter(|r| r.is_some_and(|k| k <= 20)).count() as f64 / t,
+            recovered_within_20: rec.iter().filter(|r| r.is_some_and(|k| k <= 20)).count() as f64
+                / t,
             recovered: got.len() as f64 / t,
             median_frames: median_of(&mut got),
             max_frames: rec.iter().flatten().copied().max(),
@@ -637,7 +656,10 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         let odom = at_stamps(&odom_all, stamps);
         // The sensor model, in batches (or from the cache).
         let key = cache_key(&args.heatmap, frames.len());
-        let cached = args.plane_cache.as_ref().map(|d| d.join(format!("{label}.planes")));
+        let cached = args
+            .plane_cache
+            .as_ref()
+            .map(|d| d.join(format!("{label}.planes")));
         let mut planes = cached
             .as_ref()
             .and_then(|p| load_cached(p, &key, frames.len(), m))
@@ -650,7 +672,8 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             eprintln!();
             if let Some(p) = &cached {
                 if let Some(d) = p.parent() {
-                    std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+                    std::fs::create_dir_all(d)
+                        .with_context(|| format!("creating {}", d.display()))?;
                 }
                 store_cached(p, &key, &planes)?;
             }
@@ -697,7 +720,13 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         };
         let (x0, y0, yaw0) = gt[0].to_planar();
         eprintln!("{label}: H+O from the known start and from an unknown start");
-        let ho_steps = run_filter(&cfg, &planes, plane_geom, &feed, Some(Pose2::new(x0, y0, yaw0)))?;
+        let ho_steps = run_filter(
+            &cfg,
+            &planes,
+            plane_geom,
+            &feed,
+            Some(Pose2::new(x0, y0, yaw0)),
+        )?;
         let global_steps = run_filter(&cfg, &planes, plane_geom, &feed, None)?;
         let ho = to_tum(stamps, &ho_steps);
         let ho_global = to_tum(stamps, &global_steps);
@@ -751,13 +780,19 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
                 .map(|((&s, &e), st)| ((s - stamps[0]) as f64 * 1e-9, e, status_class(st.status)))
                 .collect()
         };
-        let (known_pts, global_pts) = (series(&ho_err, &ho_steps), series(&global_err, &global_steps));
+        let (known_pts, global_pts) = (
+            series(&ho_err, &ho_steps),
+            series(&global_err, &global_steps),
+        );
         let error_plot = args.out.join(format!("{label}_errors.png"));
         let t1 = format!("{label}: H+O from the known start — error by status");
         let t2 = format!("{label}: H+O from an unknown start");
         plot_status_errors(
             &error_plot,
-            &[(t1.as_str(), known_pts.as_slice()), (t2.as_str(), global_pts.as_slice())],
+            &[
+                (t1.as_str(), known_pts.as_slice()),
+                (t2.as_str(), global_pts.as_slice()),
+            ],
             &STATUS_CLASSES,
             "position error [m]",
             10.0,
@@ -767,8 +802,17 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         } else {
             let p = args.out.join(format!("{label}_kidnap.png"));
             let all: Vec<(f64, f64, usize)> = curves.into_iter().flatten().collect();
-            let title = format!("{label}: {} kidnappings — error after the jump, by status", kid.trials);
-            plot_status_errors(&p, &[(title.as_str(), all.as_slice())], &STATUS_CLASSES, "position error [m]", 20.0)?;
+            let title = format!(
+                "{label}: {} kidnappings — error after the jump, by status",
+                kid.trials
+            );
+            plot_status_errors(
+                &p,
+                &[(title.as_str(), all.as_slice())],
+                &STATUS_CLASSES,
+                "position error [m]",
+                20.0,
+            )?;
             Some(p.display().to_string())
         };
         if reports.is_empty() {
@@ -802,9 +846,15 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         );
     } else {
         for r in &reports {
-            println!("\n{} — position error (m), per frame, not aligned", r.trajectory);
+            println!(
+                "\n{} — position error (m), per frame, not aligned",
+                r.trajectory
+            );
             print_rows(&r.rows);
-            for (name, h) in [("H+O", &r.honesty), ("H+O, unknown start", &r.honesty_unknown_start)] {
+            for (name, h) in [
+                ("H+O", &r.honesty),
+                ("H+O, unknown start", &r.honesty_unknown_start),
+            ] {
                 println!(
                     "{name}: status ok {:.1} % / ambiguous {:.1} % / lost {:.1} %; ok but > 3 m off {:.2} % ({} poses); NEES of ok poses mean {:.2}, median {:.2}, {:.1} % below 7.81",
                     100.0 * h.share_ok,
@@ -834,7 +884,14 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
                     100.0 * k.ok_wrong_share_after
                 );
             }
-            println!("plots: {}, {}{}", r.plot, r.error_plot, r.kidnap_plot.as_ref().map_or(String::new(), |p| format!(", {p}")));
+            println!(
+                "plots: {}, {}{}",
+                r.plot,
+                r.error_plot,
+                r.kidnap_plot
+                    .as_ref()
+                    .map_or(String::new(), |p| format!(", {p}"))
+            );
         }
         println!(
             "heatmap examples: {}",
@@ -858,7 +915,11 @@ mod tests {
         let mut planes = Vec::new();
         for k in 0..n {
             let a = k as f64 * 0.3 / 25.0; // 3 m/s on a 25 m circle, 10 Hz
-            let (x, y, yaw) = (40.0 + 25.0 * a.cos(), 40.0 + 25.0 * a.sin(), wrap_angle(a + FRAC_PI_2));
+            let (x, y, yaw) = (
+                40.0 + 25.0 * a.cos(),
+                40.0 + 25.0 * a.sin(),
+                wrap_angle(a + FRAC_PI_2),
+            );
             let s = 1_000_000_000 + k as u64 * 100_000_000;
             stamps.push(s);
             gt.push((x, y, yaw));
@@ -867,7 +928,8 @@ mod tests {
             let cell = 80.0 / m as f64;
             for j in 0..m {
                 for i in 0..m {
-                    let d2 = ((i as f64 + 0.5) * cell - x).powi(2) + ((j as f64 + 0.5) * cell - y).powi(2);
+                    let d2 = ((i as f64 + 0.5) * cell - x).powi(2)
+                        + ((j as f64 + 0.5) * cell - y).powi(2);
                     p[j * m + i] = (-0.5 * d2 / 4.0).exp() as f32;
                 }
             }
@@ -887,7 +949,11 @@ mod tests {
         assert_eq!(curves.len(), 4);
         assert!(curves.iter().all(|c| c.len() == KIDNAP_AFTER));
         // Every jump is at least 15 m: the first frame after it is far off.
-        assert!(curves.iter().all(|c| c[0].1 > 10.0), "{:?}", curves.iter().map(|c| c[0].1).collect::<Vec<_>>());
+        assert!(
+            curves.iter().all(|c| c[0].1 > 10.0),
+            "{:?}",
+            curves.iter().map(|c| c[0].1).collect::<Vec<_>>()
+        );
         // With a perfect sensor and recovery the filter finds the new pose quickly…
         assert_eq!(k.recovered, 1.0, "{:?}", k.recovery_frames);
         assert!(k.max_frames.unwrap() <= 20, "{:?}", k.recovery_frames);
@@ -901,7 +967,10 @@ mod tests {
 
     #[test]
     fn convergence_and_nees_are_what_they_say() {
-        assert_eq!(converged_at(&[5.0, 1.0, 1.0, 3.0, 1.0, 1.0, 1.0], 2.0, 3), Some(4));
+        assert_eq!(
+            converged_at(&[5.0, 1.0, 1.0, 3.0, 1.0, 1.0, 1.0], 2.0, 3),
+            Some(4)
+        );
         assert_eq!(converged_at(&[5.0, 1.0, 1.0], 2.0, 3), None);
         let s = Step {
             pose: Pose2::new(1.0, 2.0, 0.1),

@@ -31,10 +31,16 @@ impl Calibration {
     /// Bounds a card may carry (checked on load, before use).
     pub fn validate(&self) -> Result<(), String> {
         if !(self.exponent.is_finite() && (0.01..=10.0).contains(&self.exponent)) {
-            return Err(format!("calibration.exponent {} not in [0.01, 10]", self.exponent));
+            return Err(format!(
+                "calibration.exponent {} not in [0.01, 10]",
+                self.exponent
+            ));
         }
         if !(self.epsilon.is_finite() && (0.0..=1.0).contains(&self.epsilon)) {
-            return Err(format!("calibration.epsilon {} not in [0, 1]", self.epsilon));
+            return Err(format!(
+                "calibration.epsilon {} not in [0, 1]",
+                self.epsilon
+            ));
         }
         Ok(())
     }
@@ -52,7 +58,11 @@ fn apply(plane: &mut [f32], exponent: f64, epsilon: f64) {
         *v = ((p as f64 + epsilon).powf(exponent)) as f32;
         max = max.max(*v);
     }
-    let s = if max > 0.0 && max.is_finite() { 1.0 / max } else { 1.0 };
+    let s = if max > 0.0 && max.is_finite() {
+        1.0 / max
+    } else {
+        1.0
+    };
     for v in plane.iter_mut() {
         *v = (*v * s).max(f32::MIN_POSITIVE);
     }
@@ -74,7 +84,11 @@ pub fn gain_nats(planes: &[Vec<f32>], true_cells: &[usize], exponent: f64, epsil
         total += (buf.len() as f64 * buf[c] as f64 / sum).ln();
         n += 1;
     }
-    if n == 0 { f64::NEG_INFINITY } else { total / n as f64 }
+    if n == 0 {
+        f64::NEG_INFINITY
+    } else {
+        total / n as f64
+    }
 }
 
 /// The (exponent, epsilon) that maximise [`gain_nats`], with the gains raw and calibrated.

@@ -55,8 +55,9 @@ pub struct ModelConfig {
 
 impl ModelConfig {
     /// The CPU default: 64 × 48 input, encoder widths 12–96, a bridge to 2 × 2, five
-    /// decoder blocks to 64 × 64 and a sub-pixel last head: heatmaps at 8, 16, 32 and 128
-    /// (0.625 m per cell over the 80 m car park).
+    /// decoder blocks to 64 × 64 with heads at 8, 16, 32 and 64 (1.25 m per cell over the
+    /// 80 m car park). A sub-pixel last head (`subpixel_head`) would give 128 × 128, but
+    /// trained on many days its finest head stayed flat after an epoch where this one learns.
     pub fn small(arch: Arch) -> Self {
         Self {
             arch,
@@ -69,7 +70,7 @@ impl ModelConfig {
             bands: 8,
             top_bands: 2,
             target_sigma_m: 3.0,
-            subpixel_head: true,
+            subpixel_head: false,
         }
     }
 
@@ -157,6 +158,54 @@ impl ModelConfig {
         if self.input[0] < 16 || self.input[1] < 16 || self.bridge_size == 0 {
             return Err("input must be at least 16 × 16 and bridge_size ≥ 1".into());
         }
-        Ok(())
+        // Upper bounds, checked before anything is allocated: a card is input like any other.
+        let bound = |what: &str, v: usize, max: usize| {
+            if v > max {
+                Err(format!("{what} = {v} is over the limit of {max}"))
+            } else {
+                Ok(())
+            }
+        };
+        bound("input width", self.input[0], 2048)?;
+        bound("input height", self.input[1], 2048)?;
+        bound("encoder stages", self.encoder_widths.len(), 8)?;
+        bound("decoder blocks", self.decoder_widths.len(), 10)?;
+        bound("blocks_per_stage", self.blocks_per_stage, 16)?;
+        bound("bridge_size", self.bridge_size, 64)?;
+        bound("bands", self.bands, 256)?;
+        for &w in self.encoder_widths.iter().chain(&self.decoder_widths) {
+            bound("a layer width", w, 8192)?;
+            if w == 0 {
+                return Err("layer widths must be ≥ 1".into());
+            }
+        }
+        bound("heatmap size", self.heatmap_size(), 4096)?;
+        if !(self.target_sigma_m.is_finite()
+            && self.target_sigma_m > 0.0
+            && self.target_sigma_m <= 1000.0)
+        {
+            return Err(format!(
+                "target_sigma_m = {} must be in (0, 1000]",
+                self.target_sigma_m
+            ));
+        }
+        // The bridge is a dense layer from the encoder output to the bridge map.
+        let [ew, eh] = self.encoder_output();
+        let bridge = self
+            .encoder_widths
+            .last()
+            .copied()
+            .unwrap_or(1)
+            .checked_mul(ew * eh)
+            .and_then(|n| n.checked_mul(self.decoder_widths[0]))
+            .and_then(|n| n.checked_mul(self.bridge_size * self.bridge_size));
+        match bridge {
+            Some(n) if n <= 1 << 28 => Ok(()),
+            _ => Err(format!(
+                "the bridge would have more than {limit} weights (encoder output {ew} × {eh}, bridge {b} × {b})",
+                limit = 1u64 << 28,
+                b = self.bridge_size
+            )),
+        }
     }
 }

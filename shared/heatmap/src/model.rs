@@ -71,6 +71,23 @@ pub fn card_path(weights: &Path) -> PathBuf {
 impl ModelCard {
     pub fn load(weights: &Path) -> Result<Self, HeatmapError> {
         let p = card_path(weights);
+        // A card is a few KiB of JSON: refuse anything else before reading it.
+        match std::fs::metadata(&p) {
+            Ok(m) if !m.is_file() => {
+                return Err(HeatmapError::Model(format!(
+                    "model card {}: not a regular file",
+                    p.display()
+                )));
+            }
+            Ok(m) if m.len() > 1 << 20 => {
+                return Err(HeatmapError::Model(format!(
+                    "model card {}: {} bytes, over the limit of 1 MiB",
+                    p.display(),
+                    m.len()
+                )));
+            }
+            _ => {}
+        }
         let text = std::fs::read_to_string(&p).map_err(|e| {
             HeatmapError::Model(format!(
                 "model card {} (beside {}): {e}",
@@ -87,6 +104,9 @@ impl ModelCard {
                 card.format
             )));
         }
+        card.model
+            .validate()
+            .map_err(|e| HeatmapError::Model(format!("model card {}: {e}", p.display())))?;
         if let Some(c) = &card.calibration {
             c.validate()
                 .map_err(|e| HeatmapError::Model(format!("model card {}: {e}", p.display())))?;

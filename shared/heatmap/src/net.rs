@@ -297,7 +297,11 @@ mod tests {
                 for x in 0..2 * s {
                     let (r, i, c, j) = (y / 2, y % 2, x / 2, x % 2);
                     let want = (1000 * n + 100 * i + 10 * j + r * s + c) as f32;
-                    assert_eq!(out[(n * 2 * s + y) * 2 * s + x], want, "band {n} at ({x}, {y})");
+                    assert_eq!(
+                        out[(n * 2 * s + y) * 2 * s + x],
+                        want,
+                        "band {n} at ({x}, {y})"
+                    );
                 }
             }
         }

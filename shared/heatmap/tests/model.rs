@@ -58,10 +58,10 @@ fn output_shapes_at_every_scale() {
     .unwrap();
     assert_eq!(pn.forward(&images(2, 1), false).unwrap().dims(), &[2, 4]);
     // The default and the paper's preset have the sizes they claim.
-    assert_eq!(ModelConfig::small(Arch::Heatmap).heatmap_size(), 128);
+    assert_eq!(ModelConfig::small(Arch::Heatmap).heatmap_size(), 64);
     assert_eq!(
         ModelConfig::small(Arch::Heatmap).head_sizes(),
-        vec![8, 16, 32, 128]
+        vec![8, 16, 32, 64]
     );
     assert_eq!(ModelConfig::paper(Arch::Heatmap).heatmap_size(), 256);
     assert_eq!(
@@ -202,4 +202,39 @@ fn save_then_load_gives_identical_outputs_and_cards_are_checked() {
         e.contains("missing.safetensors") && e.contains("not found"),
         "{e}"
     );
+}
+
+#[test]
+fn oversized_cards_are_refused_before_anything_is_allocated() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("big.safetensors");
+    std::fs::write(&path, b"not weights").unwrap();
+    for (field, value) in [
+        ("bridge_size", "100000"),
+        ("bands", "100000"),
+        ("target_sigma_m", "1e300"),
+    ] {
+        let mut c = card(&tiny(Arch::Heatmap));
+        let mut v = serde_json::to_value(&c).unwrap();
+        v["model"][field] = serde_json::from_str(value).unwrap();
+        c = serde_json::from_value(v).unwrap();
+        c.save(&path).unwrap();
+        let err = SensorModel::load(&path, None)
+            .err()
+            .expect("refused")
+            .to_string();
+        assert!(
+            err.contains("card") && err.contains(field.split('_').next().unwrap()),
+            "{field}: {err}"
+        );
+    }
+    // A card that is not a regular file is refused without reading it.
+    let card_path = dmloc_heatmap::card_path(&path);
+    std::fs::remove_file(&card_path).unwrap();
+    std::fs::create_dir(&card_path).unwrap();
+    let err = SensorModel::load(&path, None)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(err.contains("not a regular file"), "{err}");
 }

@@ -243,7 +243,7 @@ fn run(cli: &Cli) -> Result<()> {
     let mut odometry_log = LogLimiter::default();
     let mut plane_log = LogLimiter::default();
     let mut stale_log = LogLimiter::default();
-    let mut pose_file_log = LogLimiter::new(Duration::from_secs(60));
+    let mut pose_file_log = LogLimiter::with_burst(Duration::from_secs(60), 1);
     // Inputs refused before the localiser saw them (its own counters hold the rest).
     let mut rejected = 0u64;
     let started = Instant::now();

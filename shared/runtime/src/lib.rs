@@ -131,21 +131,34 @@ pub fn wait(
 pub struct WaitError(String);
 
 /// Logging of bad inputs at a limited rate: a hostile or broken publisher must not fill
-/// the log (or the disk). [`LogLimiter::allow`] says whether to log this one, and how
+/// the log (or the disk). The first [`LogLimiter::BURST`] events are logged, then at
+/// most one per period; [`LogLimiter::allow`] says whether to log this one, and how
 /// many were left unlogged since the last that was.
 #[derive(Debug, Clone)]
 pub struct LogLimiter {
     period: std::time::Duration,
     last: Option<std::time::Instant>,
+    burst: u64,
+    logged: u64,
     suppressed: u64,
 }
 
 impl LogLimiter {
-    /// At most one line per `period`.
+    /// Events logged before the rate limit applies.
+    pub const BURST: u64 = 5;
+
+    /// At most one line per `period` after the first [`LogLimiter::BURST`].
     pub const fn new(period: std::time::Duration) -> Self {
+        Self::with_burst(period, Self::BURST)
+    }
+
+    /// At most one line per `period` after the first `burst`.
+    pub const fn with_burst(period: std::time::Duration, burst: u64) -> Self {
         Self {
             period,
             last: None,
+            burst,
+            logged: 0,
             suppressed: 0,
         }
     }
@@ -156,14 +169,16 @@ impl LogLimiter {
     }
 
     fn allow_at(&mut self, now: std::time::Instant) -> Option<u64> {
-        if self
-            .last
-            .is_some_and(|t| now.saturating_duration_since(t) < self.period)
+        if self.logged >= self.burst
+            && self
+                .last
+                .is_some_and(|t| now.saturating_duration_since(t) < self.period)
         {
             self.suppressed = self.suppressed.saturating_add(1);
             return None;
         }
         self.last = Some(now);
+        self.logged = self.logged.saturating_add(1);
         Some(std::mem::take(&mut self.suppressed))
     }
 }
@@ -293,7 +308,9 @@ mod tests {
     fn bad_inputs_are_logged_at_a_limited_rate() {
         let mut l = LogLimiter::new(std::time::Duration::from_secs(1));
         let t0 = std::time::Instant::now();
-        assert_eq!(l.allow_at(t0), Some(0));
+        for _ in 0..LogLimiter::BURST {
+            assert_eq!(l.allow_at(t0), Some(0));
+        }
         for k in 1..=99 {
             assert_eq!(l.allow_at(t0 + std::time::Duration::from_millis(k)), None);
         }

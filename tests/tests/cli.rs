@@ -10,12 +10,70 @@ fn shipped_configs_pass_the_check() {
         out.contains("ok") && out.contains("36 × 160 × 160"),
         "{out}"
     );
-    let (ok, out, err) = dmloc(&["config", "check", "config/paper.toml", "--print"]);
+    let (ok, out, err) = dmloc(&["config", "check", "config/default.toml", "--print"]);
     assert!(ok, "{err}");
     assert!(
-        out.contains("72 × 256 × 256") && out.contains("kernel = ["),
+        out.contains("36 × 160 × 160") && out.contains("kernel = ["),
         "{out}"
     );
+    // The paper's sizes cover another map than the shipped model's card: `dmloc run`
+    // would refuse to start them, and so does the check.
+    let (ok, _, err) = dmloc(&["config", "check", "config/paper.toml"]);
+    assert!(!ok, "config/paper.toml passed with a model for another map");
+    assert!(
+        err.contains("models/heatmap.card.json") && err.contains("model mismatch"),
+        "{err}"
+    );
+}
+
+/// `config check` runs the supervisor's preflight: a model card for another map, a
+/// replay dataset that is not there and missing service binaries fail it, naming the
+/// file, as `dmloc run` would before starting anything.
+#[test]
+fn config_check_runs_the_supervisors_preflight() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let root = dmloc_tests::workspace_root();
+    for f in ["heatmap.safetensors", "heatmap.card.json"] {
+        std::fs::copy(root.join("models").join(f), d.join(f)).unwrap();
+    }
+    let model = d.join("heatmap.safetensors");
+    let cfg = d.join("c.toml");
+    std::fs::write(
+        &cfg,
+        format!("[model]\npath = {:?}\n", model.display().to_string()),
+    )
+    .unwrap();
+    let check = || dmloc(&["config", "check", cfg.to_str().unwrap()]);
+    let (ok, out, err) = check();
+    assert!(ok && out.contains("ok"), "{err}");
+    // The card names a map of 40 m × 40 m; the config's is 80 m × 80 m.
+    let card_path = d.join("heatmap.card.json");
+    let mut card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&card_path).unwrap()).unwrap();
+    card["map"]["extent_m"] = serde_json::json!([40.0, 40.0]);
+    std::fs::write(&card_path, card.to_string()).unwrap();
+    let (ok, _, err) = check();
+    assert!(!ok, "a card for another map passed");
+    assert!(
+        err.contains(&card_path.display().to_string()) && err.contains("model mismatch"),
+        "{err}"
+    );
+    assert_eq!(err.matches("model mismatch").count(), 1, "said once: {err}");
+    // A replay source whose dataset is not there.
+    std::fs::copy(root.join("models/heatmap.card.json"), &card_path).unwrap();
+    let ds = d.join("no_dataset");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[model]\npath = {:?}\n[source]\nkind = \"replay\"\ndataset = {:?}\n",
+            model.display().to_string(),
+            ds.display().to_string()
+        ),
+    )
+    .unwrap();
+    let (ok, _, err) = check();
+    assert!(!ok && err.contains("no_dataset/frames.csv"), "{err}");
 }
 
 #[test]

@@ -35,7 +35,7 @@ struct Cli {
     config: Option<PathBuf>,
     /// Resume from a published pose: `seq,stamp_ns,x,y,yaw,` + 9 covariance values (the
     /// supervisor passes the last pose it saw when it restarts the grid).
-    #[arg(long, value_parser = WarmStart::parse)]
+    #[arg(long, value_parser = WarmStart::parse, allow_hyphen_values = true)]
     warm_start: Option<WarmStart>,
 }
 

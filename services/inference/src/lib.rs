@@ -4,21 +4,14 @@
 use dmloc_config::Config;
 use dmloc_heatmap::{HeatmapError, MapFrame, SensorModel};
 
-/// Why the configured model cannot be used; names the key and the file.
+/// Why the configured model cannot be used; names the key and the file. The cause is
+/// part of the message (not a `source`), so a chain printed with `{:#}` says it once.
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
-    #[error("model.path = {path}: {source}")]
-    Load {
-        path: String,
-        #[source]
-        source: HeatmapError,
-    },
-    #[error("model.top_bands for {path}: {source}")]
-    TopBands {
-        path: String,
-        #[source]
-        source: HeatmapError,
-    },
+    #[error("model.path = {path}: {error}")]
+    Load { path: String, error: HeatmapError },
+    #[error("model.top_bands for {path}: {error}")]
+    TopBands { path: String, error: HeatmapError },
 }
 
 /// The map region the config's grid covers, as the model card states it.
@@ -35,15 +28,14 @@ pub fn map_frame(cfg: &Config) -> MapFrame {
 /// `model.top_bands` bands.
 pub fn load_model(cfg: &Config) -> Result<SensorModel, ModelError> {
     let path = cfg.model.path.display().to_string();
-    let mut model =
-        SensorModel::load(&cfg.model.path, Some(&map_frame(cfg))).map_err(|source| {
-            ModelError::Load {
-                path: path.clone(),
-                source,
-            }
-        })?;
+    let mut model = SensorModel::load(&cfg.model.path, Some(&map_frame(cfg))).map_err(|error| {
+        ModelError::Load {
+            path: path.clone(),
+            error,
+        }
+    })?;
     model
         .set_top_bands(cfg.model.top_bands)
-        .map_err(|source| ModelError::TopBands { path, source })?;
+        .map_err(|error| ModelError::TopBands { path, error })?;
     Ok(model)
 }

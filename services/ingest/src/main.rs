@@ -43,7 +43,7 @@ struct Cli {
     #[arg(long)]
     rtf: Option<f64>,
     /// Override source.max_frames.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     frames: Option<usize>,
     /// Set source.wait_for_likelihood: at --rtf 0, wait for each frame's likelihood plane.
     #[arg(long)]
@@ -53,7 +53,7 @@ struct Cli {
     wait_for_pose: bool,
     /// Resume: publish only what is stamped after this (ns). The supervisor passes the
     /// last frame it saw when it restarts a crashed ingest, so the stream goes on.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     start_after_ns: Option<u64>,
 }
 

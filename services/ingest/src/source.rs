@@ -111,7 +111,7 @@ impl Source {
                 let ds =
                     Dataset::open(dir).with_context(|| format!("replaying {}", dir.display()))?;
                 for f in &ds.frames {
-                    if !f.path.is_file() {
+                    if !f.path.exists() {
                         bail!(
                             "frame {} listed in {} is missing: {}",
                             f.seq,
@@ -119,6 +119,13 @@ impl Source {
                             f.path.display()
                         );
                     }
+                    Dataset::check_frame_file(&f.path).with_context(|| {
+                        format!(
+                            "frame {} listed in {}",
+                            f.seq,
+                            dir.join("frames.csv").display()
+                        )
+                    })?;
                 }
                 // A size mismatch is a configuration error: refuse it before publishing.
                 if let Some(first) = ds.frames.first() {
@@ -203,6 +210,7 @@ impl Source {
             Pixels::Replay { files } => {
                 use image::ImageDecoder;
                 let path = &files[i];
+                Dataset::check_frame_file(path)?;
                 let file = std::fs::File::open(path)
                     .with_context(|| format!("opening frame {}", path.display()))?;
                 let decoder = image::codecs::png::PngDecoder::new(BufReader::new(file))

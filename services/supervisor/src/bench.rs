@@ -22,7 +22,8 @@ pub struct GridArgs {
     #[arg(long, value_parser = ["auto", "cpu", "wgpu"])]
     backend: Option<String>,
     /// Timed repetitions per row (after two warm-up runs).
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = 30, allow_hyphen_values = true,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=100_000))]
     iters: usize,
     /// Print one JSON object instead of the table.
     #[arg(long)]

@@ -12,7 +12,8 @@ pub struct ModelArgs {
     heatmap: PathBuf,
     #[arg(long, default_value = "models/posenet.safetensors")]
     posenet: PathBuf,
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 50, allow_hyphen_values = true,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=100_000))]
     iters: usize,
     #[arg(long)]
     json: bool,

@@ -10,10 +10,12 @@ use std::time::Instant;
 #[derive(Args, Debug)]
 pub struct RenderArgs {
     /// Frames to render along trajectory 2.
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = 500, allow_hyphen_values = true,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=1_000_000))]
     frames: usize,
-    /// Image width and height (default: the dataset camera's, 128 × 96).
-    #[arg(long, num_args = 2, value_names = ["WIDTH", "HEIGHT"])]
+    /// Image width and height (default: the dataset camera's, 128 × 96), 8 to 4096 px each.
+    #[arg(long, num_args = 2, value_names = ["WIDTH", "HEIGHT"], allow_hyphen_values = true,
+          value_parser = clap::builder::RangedU64ValueParser::<u32>::new().range(8..=4096))]
     size: Option<Vec<u32>>,
     #[arg(long)]
     json: bool,

@@ -47,13 +47,16 @@ const ACK_BYTES: usize = 24;
 #[derive(Args, Debug)]
 pub struct TransportArgs {
     /// Measured frames per transport and frame size.
-    #[arg(long, default_value_t = 2000)]
+    #[arg(long, default_value_t = 2000, allow_hyphen_values = true,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=1_000_000))]
     samples: usize,
     /// Unmeasured frames per transport and size sent first (page faults, caches, wake-up paths).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, allow_hyphen_values = true,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(0..=1_000_000))]
     warmup: usize,
     /// Least time between two sends, µs.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = 1000, allow_hyphen_values = true,
+          value_parser = clap::builder::RangedU64ValueParser::<u64>::new().range(0..=1_000_000))]
     interval_us: u64,
     /// Print one JSON object instead of the table.
     #[arg(long)]

@@ -33,7 +33,7 @@ pub struct EchoArgs {
     #[arg(value_enum, default_value = "pose")]
     topic: EchoTopic,
     /// Stop after this many samples (0 = until Ctrl-C).
-    #[arg(long, short = 'n', default_value_t = 0)]
+    #[arg(long, short = 'n', default_value_t = 0, allow_hyphen_values = true)]
     count: u64,
     /// Stop after this many seconds without a sample (0 = never).
     #[arg(long, default_value_t = 0.0)]
@@ -235,10 +235,10 @@ pub struct SetPoseArgs {
     #[arg(allow_hyphen_values = true)]
     theta_rad: f64,
     /// σ in x and y, m (default: grid.initial_sigma_m).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     sigma_m: Option<f64>,
     /// σ in heading, rad (default: grid.initial_sigma_yaw_rad).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     sigma_yaw_rad: Option<f64>,
     #[command(flatten)]
     control: ControlArgs,
@@ -306,7 +306,37 @@ fn request(args: &ControlArgs, make: impl FnOnce(Header, &Config) -> ControlRequ
     }
 }
 
+/// The pose and σs of `dmloc set-pose`, checked before the grid is asked: a finite pose
+/// inside the configured map, σs as `grid.initial_sigma_*` allows them.
+fn check_set_pose(args: &SetPoseArgs) -> Result<()> {
+    let (cfg, _) = args.control.config.load()?;
+    let g = cfg.geometry();
+    let (w, h) = g.extent_m();
+    for (name, v, lo, hi) in [
+        ("x_m", args.x_m, g.origin_x_m, g.origin_x_m + w),
+        ("y_m", args.y_m, g.origin_y_m, g.origin_y_m + h),
+        ("theta_rad", args.theta_rad, -1e3, 1e3),
+    ] {
+        if !(v.is_finite() && (lo..=hi).contains(&v)) {
+            bail!("`{name}` = {v}: must be finite and inside the map, [{lo}, {hi}]");
+        }
+    }
+    let map_m = w.max(h);
+    for (flag, v, hi) in [
+        ("--sigma-m", args.sigma_m, map_m),
+        ("--sigma-yaw-rad", args.sigma_yaw_rad, std::f64::consts::TAU),
+    ] {
+        if let Some(v) = v
+            && !(v.is_finite() && v > 0.0 && v <= hi)
+        {
+            bail!("`{flag}` = {v}: must be > 0 and at most {hi}");
+        }
+    }
+    Ok(())
+}
+
 pub fn set_pose(args: &SetPoseArgs) -> Result<()> {
+    check_set_pose(args)?;
     request(&args.control, |h, cfg| {
         let s = args.sigma_m.unwrap_or(cfg.grid.initial_sigma_m);
         let t = args.sigma_yaw_rad.unwrap_or(cfg.grid.initial_sigma_yaw_rad);

@@ -1,7 +1,7 @@
 //! `dmloc eval`: compare an estimated trajectory with the ground truth (TUM files), with
 //! evo's conventions so the numbers can be checked with `evo_ape` / `evo_rpe`.
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use dmloc_eval::{Alignment, ErrorStats, EvalOptions, Evaluation, PALETTE, Rgb};
 use std::path::PathBuf;
@@ -74,6 +74,21 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         // The whole of both trajectories, the estimate moved by the fitted transform:
         // poses without a partner are part of the picture too.
         let est_aligned: Vec<_> = est.iter().map(|p| ev.transform.apply_pose(p)).collect();
+        // Positions the alignment pushed past what an f64 holds would be left out of the
+        // picture without a word: refuse instead.
+        if let Some((i, p)) = est_aligned
+            .iter()
+            .enumerate()
+            .find(|(_, p)| !(p.t[0].is_finite() && p.t[1].is_finite()))
+        {
+            bail!(
+                "--plot {}: the aligned estimate's pose {i} (stamp {} s) is not finite ({}, {}) m: nothing sensible to draw",
+                path.display(),
+                p.stamp_s,
+                p.t[0],
+                p.t[1]
+            );
+        }
         let label = file_label(&args.est);
         let title = format!("{label} vs ground truth ({})", method(&options));
         dmloc_eval::plot_trajectories(
@@ -83,7 +98,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
                 (&label, &est_aligned, PALETTE[0]),
             ],
             &title,
-        )?;
+        )
+        .with_context(|| format!("--plot {}", path.display()))?;
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&to_json(args, &ev))?);

@@ -358,12 +358,15 @@ pub struct Graph {
     early_poses: Vec<PoseEstimate>,
 }
 
-/// Checks that would otherwise fail inside a child, after it started: the model file, its
-/// card against the map, the service binaries.
+/// Checks that would otherwise fail inside a child, after it started: the config, the
+/// model file and its card against the map, the source (the sim trajectory, or the replay
+/// dataset and its first frame), the service binaries. `dmloc run` runs it before starting
+/// anything and `dmloc config check` runs the same, so what the check accepts starts.
 pub fn preflight(cfg: &Config) -> Result<PathBuf> {
     // A caller's overrides (`dmloc demo --rtf`) pass the same checks as a file.
     cfg.validate()?;
     dmloc_inference::load_model(cfg)?;
+    check_source(cfg)?;
     let bin_dir = match std::env::var_os(BIN_DIR_ENV) {
         Some(d) => PathBuf::from(d),
         None => std::env::current_exe()
@@ -382,6 +385,60 @@ pub fn preflight(cfg: &Config) -> Result<PathBuf> {
         }
     }
     Ok(bin_dir)
+}
+
+/// What camera-ingest refuses at its start: a trajectory the simulated car park does not
+/// have, or a replay dataset that does not open, lists a missing frame or whose first
+/// frame is not `source.frame_size`.
+fn check_source(cfg: &Config) -> Result<()> {
+    use dmloc_world::dataset::{Dataset, DatasetSpec};
+    let s = &cfg.source;
+    match s.kind {
+        dmloc_config::SourceKind::Sim => {
+            if !DatasetSpec::default_set()
+                .iter()
+                .any(|d| d.trajectory_id == s.trajectory)
+            {
+                bail!(
+                    "source.trajectory = {}: the simulated car park has trajectories 1, 2 and 3",
+                    s.trajectory
+                );
+            }
+        }
+        dmloc_config::SourceKind::Replay => {
+            let dir = s
+                .dataset
+                .as_ref()
+                .context("source.dataset is required for replay")?;
+            let ds = Dataset::open(dir)
+                .with_context(|| format!("source.dataset = {}", dir.display()))?;
+            let csv = dir.join("frames.csv");
+            for f in &ds.frames {
+                if !f.path.exists() {
+                    bail!(
+                        "frame {} listed in {} is missing: {}",
+                        f.seq,
+                        csv.display(),
+                        f.path.display()
+                    );
+                }
+                Dataset::check_frame_file(&f.path)
+                    .with_context(|| format!("frame {} listed in {}", f.seq, csv.display()))?;
+            }
+            if let Some(first) = ds.frames.first() {
+                let [w, h] = s.frame_size;
+                let (fw, fh) = image::image_dimensions(&first.path)
+                    .with_context(|| format!("reading frame {}", first.path.display()))?;
+                if (fw, fh) != (w, h) {
+                    bail!(
+                        "frame {} is {fw} × {fh}, but source.frame_size is [{w}, {h}]",
+                        first.path.display()
+                    );
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 fn now_ns() -> u64 {

@@ -123,6 +123,8 @@ fn run(cli: Cli) -> Result<()> {
             command: ConfigCommand::Check { file, print },
         } => {
             let cfg = Config::load(&file)?;
+            // Exactly what `dmloc run` checks before it starts anything.
+            graph::preflight(&cfg)?;
             let g = cfg.geometry();
             println!(
                 "{}: ok — grid {} × {} × {} ({:.1} MiB f32), cell {} m, backend {}, source {:?}, prefix {:?}",

@@ -106,14 +106,16 @@ pub const PREFIX_ENV: &str = "DMLOC_PREFIX";
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("cannot read config file {path}: {source}")]
+    // The cause is part of the message, not a `source`: a chain printed with `{:#}`
+    // would say it twice.
+    #[error("cannot read config file {path}: {error}")]
     Read {
         path: PathBuf,
-        source: std::io::Error,
+        error: std::io::Error,
     },
     #[error("config file {path}: {message}")]
     Parse { path: String, message: String },
-    #[error("config {origin}: `{key}` = {value}: {reason}")]
+    #[error("config{}: `{key}` = {value}: {reason}", if origin.is_empty() { String::new() } else { format!(" {origin}") })]
     Invalid {
         origin: String,
         key: String,
@@ -537,9 +539,9 @@ impl Config {
 
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text =
-            read_limited(path, files::CONFIG_MAX_BYTES).map_err(|source| ConfigError::Read {
+            read_limited(path, files::CONFIG_MAX_BYTES).map_err(|error| ConfigError::Read {
                 path: path.into(),
-                source,
+                error,
             })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
@@ -939,6 +941,13 @@ impl Config {
                     &format!("supervisor.{name}.healthy_after_s"),
                     pol.healthy_after_s,
                     "must be > 0 and at most a day (86400)",
+                ));
+            }
+            if pol.delay_ms > MAX_DURATION_MS {
+                return Err(invalid(
+                    &format!("supervisor.{name}.delay_ms"),
+                    pol.delay_ms,
+                    "must be at most a day (86400000)",
                 ));
             }
             if pol.max_delay_ms > MAX_DURATION_MS {

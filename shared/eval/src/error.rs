@@ -4,11 +4,12 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
     /// A file could not be read or written.
-    #[error("{}: {source}", path.display())]
+    /// (The cause is part of the message, not a `source`: a chain printed with `{:#}`
+    /// would say it twice.)
+    #[error("{}: {error}", path.display())]
     Io {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// A line of a TUM file is malformed; `line` is 1-based.
     #[error("{origin}:{line}: {message}")]

@@ -41,6 +41,10 @@ pub type TrajectorySeries<'a> = (&'a str, &'a [TumPose], Rgb);
 pub type ErrorSeries<'a> = (&'a str, &'a [(f64, f64)], Rgb);
 
 const DEFAULT_SIZE: (u32, u32) = (1000, 800);
+/// The largest coordinate (metres, seconds or error value) a plot takes: far beyond any
+/// map or drive, and small enough that padded ranges and tick steps stay finite (plotters
+/// asserts on an infinite range). Larger values are refused with an error naming them.
+pub const MAX_PLOT_M: f64 = 1e9;
 const MARGIN_PX: u32 = 20;
 const X_LABEL_AREA_PX: u32 = 60;
 const Y_LABEL_AREA_PX: u32 = 80;
@@ -75,6 +79,20 @@ pub fn plot_trajectories_sized(
         .collect();
     let bounds = Bounds::of(xy.iter().flat_map(|s| s.1.iter().copied()))
         .ok_or_else(|| plot_error(path, "no finite positions to plot"))?;
+    for (label, pts, _) in &xy {
+        if let Some((i, &(x, y))) = pts
+            .iter()
+            .enumerate()
+            .find(|(_, p)| p.0.abs() > MAX_PLOT_M || p.1.abs() > MAX_PLOT_M)
+        {
+            return Err(plot_error(
+                path,
+                format!(
+                    "{label}: position {i} is ({x:e}, {y:e}) m, beyond the ±{MAX_PLOT_M:e} m a plot can draw"
+                ),
+            ));
+        }
+    }
     render(path, (width, height), |root| {
         let area = root.titled(title, ("sans-serif", 26))?;
         let (aw, ah) = area.dim_in_pixel();
@@ -129,6 +147,16 @@ pub fn plot_errors(
             .filter(finite),
     )
     .ok_or_else(|| plot_error(path, "no finite values to plot"))?;
+    if let Some(&(t, v)) = series
+        .iter()
+        .flat_map(|s| s.1.iter())
+        .find(|p| finite(p) && (p.0.abs() > MAX_PLOT_M || p.1.abs() > MAX_PLOT_M))
+    {
+        return Err(plot_error(
+            path,
+            format!("the point ({t:e} s, {v:e}) is beyond the ±{MAX_PLOT_M:e} a plot can draw"),
+        ));
+    }
     // Errors are non-negative: start the value axis at zero so sizes read truthfully.
     let y_max = if bounds.y.1 > 0.0 {
         bounds.y.1 * 1.05
@@ -191,9 +219,25 @@ pub fn plot_status_errors(
         return Err(plot_error(path, "no panels to plot"));
     }
     if !(clip.is_finite() && clip > 0.0) {
-        return Err(plot_error(path, format!("clip {clip} must be finite and > 0")));
+        return Err(plot_error(
+            path,
+            format!("clip {clip} must be finite and > 0"),
+        ));
     }
-    let height = (300 * panels.len() as u32).clamp(300, 2400);
+    if let Some((title, p)) = panels.iter().find_map(|(title, pts)| {
+        pts.iter()
+            .find(|p| p.0.is_finite() && p.0.abs() > MAX_PLOT_M)
+            .map(|p| (title, p))
+    }) {
+        return Err(plot_error(
+            path,
+            format!(
+                "{title}: time {:e} s is beyond the ±{MAX_PLOT_M:e} s a plot can draw",
+                p.0
+            ),
+        ));
+    }
+    let height = (300 * panels.len().min(8) as u32).clamp(300, 2400);
     render(path, (1000, height), |root| {
         let areas = root.split_evenly((panels.len(), 1));
         for ((title, pts), area) in panels.iter().zip(areas) {
@@ -204,7 +248,9 @@ pub fn plot_status_errors(
                 .collect();
             let (t0, t1) = finite
                 .iter()
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.0), b.max(p.0)));
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                    (a.min(p.0), b.max(p.0))
+                });
             let (t0, t1) = if t1 > t0 { (t0, t1) } else { (0.0, 1.0) };
             let mut chart = ChartBuilder::on(&area)
                 .caption(*title, ("sans-serif", 20))
@@ -274,6 +320,12 @@ fn render(
             format!("{width} × {height} px is too small"),
         ));
     }
+    if width > 16384 || height > 16384 {
+        return Err(plot_error(
+            path,
+            format!("{width} × {height} px is too large (at most 16384 × 16384)"),
+        ));
+    }
     let mut buf = vec![255u8; width as usize * height as usize * 3];
     {
         let root = BitMapBackend::with_buffer(&mut buf, (width, height)).into_drawing_area();
@@ -283,9 +335,9 @@ fn render(
         root.present()
             .map_err(|e| plot_error(path, e.to_string()))?;
     }
-    let file = std::fs::File::create(path).map_err(|source| EvalError::Io {
+    let file = std::fs::File::create(path).map_err(|error| EvalError::Io {
         path: path.to_path_buf(),
-        source,
+        error,
     })?;
     let encoder = image::codecs::png::PngEncoder::new(std::io::BufWriter::new(file));
     image::ImageEncoder::write_image(encoder, &buf, width, height, image::ExtendedColorType::Rgb8)
@@ -388,5 +440,51 @@ mod tests {
         assert!((y0 + y1).abs() - 2.0 < 1e-12, "centred on y = 1");
         assert_eq!(decimals(100.0), 0);
         assert_eq!(decimals(0.5), 2);
+    }
+
+    #[test]
+    fn huge_or_nan_positions_are_refused_not_drawn() {
+        let dir = std::env::temp_dir().join(format!("dmloc-plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let png = dir.join("p.png");
+        let pose = |x: f64, y: f64| crate::TumPose::from_planar(0, x, y, 0.0);
+        for v in [1.7e308, -1.7e308, f64::MAX, 2e9] {
+            let poses = [pose(0.0, 0.0), pose(v, -v)];
+            let e = plot_trajectories(&png, &[("est", &poses, Rgb::GROUND_TRUTH)], "t")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("est: position 1") && e.contains("beyond"), "{e}");
+            let pts = [(0.0, 1.0), (1.0, v.abs())];
+            let e = plot_errors(&png, &[("ape", &pts, Rgb::GROUND_TRUTH)], "t", "m")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("beyond"), "{e}");
+            let pts = [(0.0, 1.0, 0), (v, 1.0, 0)];
+            let e = plot_status_errors(
+                &png,
+                &[("run", &pts)],
+                &[("ok", Rgb::GROUND_TRUTH)],
+                "m",
+                5.0,
+            )
+            .unwrap_err()
+            .to_string();
+            assert!(e.contains("run: time") && e.contains("beyond"), "{e}");
+        }
+        let nan = [pose(f64::NAN, 0.0)];
+        let e = plot_trajectories(&png, &[("est", &nan, Rgb::GROUND_TRUTH)], "t")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no finite positions"), "{e}");
+        let e = plot_trajectories_sized(
+            &png,
+            &[("est", &[pose(0.0, 0.0)], Rgb::GROUND_TRUTH)],
+            "t",
+            (u32::MAX, u32::MAX),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("too large"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

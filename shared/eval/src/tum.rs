@@ -18,6 +18,9 @@ pub struct TumPose {
     pub q: [f64; 4],
 }
 
+/// The largest stamp, in seconds, that u64 nanoseconds hold (about the year 2554).
+pub const MAX_STAMP_S: f64 = 1.8e10;
+
 /// Column names, for messages.
 const FIELDS: [&str; 8] = ["timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw"];
 
@@ -88,8 +91,6 @@ fn ns_to_s(ns: u64) -> f64 {
     }
 }
 
-/// Reads a TUM file. Blank lines and `#` comments are skipped; any other malformed line
-/// is an error that names the file, the 1-based line and what is wrong with it.
 /// The pose nearest in time to `stamp_ns` in a stamp-sorted list (`None` if empty).
 pub fn nearest(poses: &[TumPose], stamp_ns: u64) -> Option<&TumPose> {
     let i = poses.partition_point(|p| p.stamp_ns() < stamp_ns);
@@ -99,13 +100,48 @@ pub fn nearest(poses: &[TumPose], stamp_ns: u64) -> Option<&TumPose> {
         .min_by_key(|p| p.stamp_ns().abs_diff(stamp_ns))
 }
 
+/// The largest TUM file read: a day of 50 Hz poses is about 450 MB.
+pub const TUM_MAX_BYTES: u64 = 1 << 30;
+
+/// Reads a TUM file. Blank lines and `#` comments are skipped; any other malformed line
+/// is an error that names the file, the 1-based line and what is wrong with it. Only a regular file of at most
+/// [`TUM_MAX_BYTES`] is read: a FIFO, a device or a directory is refused without blocking.
 pub fn read_tum(path: impl AsRef<Path>) -> Result<Vec<TumPose>, EvalError> {
     let path = path.as_ref();
-    let text = std::fs::read_to_string(path).map_err(|source| EvalError::Io {
+    let text = read_text_limited(path, TUM_MAX_BYTES).map_err(|error| EvalError::Io {
         path: path.to_path_buf(),
-        source,
+        error,
     })?;
     parse_tum(&text, &path.display().to_string())
+}
+
+/// A regular file's text, at most `max_bytes` long; opening never blocks on a FIFO.
+fn read_text_limited(path: &Path, max_bytes: u64) -> std::io::Result<String> {
+    use std::io::{Error, ErrorKind, Read};
+    use std::os::unix::fs::OpenOptionsExt;
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK)
+        .open(path)?;
+    let meta = file.metadata()?;
+    if !meta.is_file() {
+        return Err(Error::new(ErrorKind::InvalidInput, "not a regular file"));
+    }
+    if meta.len() > max_bytes {
+        return Err(Error::new(
+            ErrorKind::InvalidData,
+            format!("{} bytes, over the limit of {max_bytes}", meta.len()),
+        ));
+    }
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    file.take(max_bytes + 1).read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > max_bytes {
+        return Err(Error::new(
+            ErrorKind::InvalidData,
+            format!("grew past the limit of {max_bytes} bytes while read"),
+        ));
+    }
+    String::from_utf8(bytes).map_err(|_| Error::new(ErrorKind::InvalidData, "not UTF-8 text"))
 }
 
 /// Parses the text of a TUM file; `origin_name` (usually the path) is used in errors.
@@ -144,6 +180,17 @@ pub fn parse_tum(text: &str, origin_name: &str) -> Result<Vec<TumPose>, EvalErro
                     FIELDS[k]
                 )));
             }
+        }
+        // Stamps become u64 nanoseconds downstream: refuse what that cannot hold rather
+        // than saturate (every such pose would land on the same instant).
+        if v[0] < 0.0 {
+            return Err(err(format!("timestamp {} is negative", fields[0])));
+        }
+        if v[0] > MAX_STAMP_S {
+            return Err(err(format!(
+                "timestamp {} s is beyond {MAX_STAMP_S:e} s (what u64 nanoseconds hold)",
+                fields[0]
+            )));
         }
         let mut q = [v[4], v[5], v[6], v[7]];
         let norm2: f64 = q.iter().map(|c| c * c).sum();
@@ -196,9 +243,9 @@ pub fn format_tum(poses: &[TumPose]) -> Result<String, EvalError> {
 pub fn write_tum(path: impl AsRef<Path>, poses: &[TumPose]) -> Result<(), EvalError> {
     let path = path.as_ref();
     let text = format_tum(poses)?;
-    let io = |source| EvalError::Io {
+    let io = |error| EvalError::Io {
         path: path.to_path_buf(),
-        source,
+        error,
     };
     let mut file = std::fs::File::create(path).map_err(io)?;
     file.write_all(text.as_bytes()).map_err(io)?;

@@ -238,6 +238,23 @@ impl WarmStart {
         if !self.covariance.iter().all(|v| v.is_finite()) {
             return Err(format!("covariance {:?} is not finite", self.covariance));
         }
+        // A covariance: variances > 0 on the diagonal, and no correlation beyond ±1.
+        let c = &self.covariance;
+        let var = [c[0], c[4], c[8]];
+        if var.iter().any(|&v| v <= 0.0) {
+            return Err(format!(
+                "covariance {c:?}: the variances (diagonal) {var:?} must be > 0"
+            ));
+        }
+        for (i, j) in [(0, 1), (0, 2), (1, 2)] {
+            let (a, b) = (c[i * 3 + j], c[j * 3 + i]);
+            let bound = (var[i] * var[j]).sqrt() * (1.0 + 1e-9);
+            if a.abs() > bound || b.abs() > bound {
+                return Err(format!(
+                    "covariance {c:?}: element ({i}, {j}) exceeds the product of the standard deviations"
+                ));
+            }
+        }
         dmloc_msgs::PoseStatus::try_from(self.status).map_err(|e| e.to_string())?;
         Ok(())
     }

@@ -504,9 +504,21 @@ pub struct Dataset {
 }
 
 impl Dataset {
+    /// Reads the dataset in `dir`. Every frame listed in `frames.csv` must stay inside
+    /// `dir`: an absolute path, a `..` component or a symlink that leads out of it is
+    /// refused with an error naming frames.csv, the line and the entry. The text files are
+    /// read with a size limit and only if they are regular files.
     pub fn open(dir: &Path) -> Result<Self, WorldError> {
+        /// frames.csv: about 30 bytes a frame, so this is millions of frames.
+        const FRAMES_CSV_MAX_BYTES: u64 = 256 << 20;
+        /// map.toml and world.toml: a few KiB each.
+        const TOML_MAX_BYTES: u64 = 1 << 20;
+        let read = |path: &Path, limit: u64| {
+            dmloc_config::read_limited(path, limit).map_err(|e| io_err(path, e))
+        };
         let csv_path = dir.join("frames.csv");
-        let text = std::fs::read_to_string(&csv_path).map_err(|e| io_err(&csv_path, e))?;
+        let text = read(&csv_path, FRAMES_CSV_MAX_BYTES)?;
+        let root = dir.canonicalize().map_err(|e| io_err(dir, e))?;
         let mut frames = Vec::new();
         for (n, line) in text.lines().enumerate() {
             let line = line.trim();
@@ -539,10 +551,42 @@ impl Dataset {
             {
                 return Err(bad("stamps go backwards"));
             }
+            // Inside the dataset directory, as written and as resolved: no absolute path,
+            // no `..`, no symlink (of the file or a directory on the way) leading out.
+            let rel = Path::new(file);
+            let outside = |why: &str| {
+                bad(&format!(
+                    "file {file:?} {why}: frames must stay inside {}",
+                    dir.display()
+                ))
+            };
+            if rel.is_absolute() {
+                return Err(outside("is an absolute path"));
+            }
+            if rel.components().any(|c| {
+                !matches!(
+                    c,
+                    std::path::Component::Normal(_) | std::path::Component::CurDir
+                )
+            }) {
+                return Err(outside("leaves the directory (`..`)"));
+            }
+            let path = dir.join(rel);
+            // What exists of it (the file, else the nearest directory above it) resolved.
+            let resolved = path
+                .ancestors()
+                .find_map(|a| a.canonicalize().ok())
+                .unwrap_or_else(|| root.clone());
+            if !resolved.starts_with(&root) {
+                return Err(outside(&format!(
+                    "resolves to {} through a symlink",
+                    resolved.display()
+                )));
+            }
             frames.push(FrameEntry {
                 seq,
                 stamp_ns,
-                path: dir.join(file),
+                path,
             });
         }
         let tum = |name: &str| {
@@ -552,12 +596,16 @@ impl Dataset {
         let ground_truth = tum("groundtruth.tum")?;
         let odometry = tum("odometry.tum")?;
         let map_path = dir.join("map.toml");
-        let map_text = std::fs::read_to_string(&map_path).map_err(|e| io_err(&map_path, e))?;
+        let map_text = read(&map_path, TOML_MAX_BYTES)?;
         let map: MapInfo = toml::from_str(&map_text).map_err(|e| io_err(&map_path, e))?;
         let spec_path = dir.join("world.toml");
-        let spec = match std::fs::read_to_string(&spec_path) {
-            Ok(t) => Some(toml::from_str(&t).map_err(|e| io_err(&spec_path, e))?),
-            Err(_) => None,
+        // Optional (a user's own data has none), but one that is there must be readable.
+        let spec = match std::fs::symlink_metadata(&spec_path) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+            _ => Some(
+                toml::from_str(&read(&spec_path, TOML_MAX_BYTES)?)
+                    .map_err(|e| io_err(&spec_path, e))?,
+            ),
         };
         Ok(Self {
             dir: dir.to_path_buf(),
@@ -570,11 +618,36 @@ impl Dataset {
     }
 
     /// Loads frame `i` as RGB8, refusing a file that is unreadable or not `width × height`.
+    /// Only a regular file of at most [`Dataset::FRAME_MAX_BYTES`] is decoded.
     pub fn load_frame(&self, i: usize, width: u32, height: u32) -> Result<Vec<u8>, WorldError> {
         let f = self.frames.get(i).ok_or_else(|| {
             WorldError::Invalid(format!("no frame {i} in {}", self.dir.display()))
         })?;
+        Self::check_frame_file(&f.path)?;
         load_rgb(&f.path, width, height)
+    }
+
+    /// The largest frame file read: an uncompressed 4K RGB8 image is 25 MB.
+    pub const FRAME_MAX_BYTES: u64 = 64 << 20;
+
+    /// Refuses a frame file that is not a regular file (a FIFO would block the reader, a
+    /// device never ends) or is larger than [`Dataset::FRAME_MAX_BYTES`].
+    pub fn check_frame_file(path: &Path) -> Result<(), WorldError> {
+        let meta = std::fs::metadata(path).map_err(|e| io_err(path, e))?;
+        if !meta.is_file() {
+            return Err(io_err(path, "not a regular file"));
+        }
+        if meta.len() > Self::FRAME_MAX_BYTES {
+            return Err(io_err(
+                path,
+                format!(
+                    "{} bytes, over the limit of {} for a frame",
+                    meta.len(),
+                    Self::FRAME_MAX_BYTES
+                ),
+            ));
+        }
+        Ok(())
     }
 }
 

@@ -295,7 +295,12 @@ fn a_day_pool_renders_each_frame_under_its_own_day_and_regenerates() {
         days: 0,
         ..DayPool::default()
     });
-    assert!(bad.validate().unwrap_err().to_string().contains("day_pool.days"));
+    assert!(
+        bad.validate()
+            .unwrap_err()
+            .to_string()
+            .contains("day_pool.days")
+    );
 }
 
 #[test]
@@ -318,4 +323,59 @@ fn a_pitched_camera_moves_the_horizon() {
     let (s_up, d_up) = scene.probe(&up, s.x_m, s.y_m, s.yaw_rad, up.width_px / 2, row);
     assert_eq!((s_level, s_up), (Surface::Floor, Surface::Floor));
     assert!(d_up > 1.15 * d_level, "level {d_level} m, pitched {d_up} m");
+}
+
+#[test]
+fn frames_csv_entries_stay_inside_the_dataset_directory() {
+    let d = tempfile::tempdir().unwrap();
+    let outside = tempfile::tempdir().unwrap();
+    let spec = small_spec(Route::TestA, 3);
+    write_dataset(d.path(), &spec, &|_, _| {}).unwrap();
+    let csv = d.path().join("frames.csv");
+    let good = std::fs::read_to_string(&csv).unwrap();
+    let secret = outside.path().join("x.png");
+    std::fs::copy(d.path().join("frames/000000.png"), &secret).unwrap();
+    // A symlink inside the directory that leads out of it, to a file and to a directory.
+    std::os::unix::fs::symlink(&secret, d.path().join("frames/link.png")).unwrap();
+    std::os::unix::fs::symlink(outside.path(), d.path().join("out")).unwrap();
+    let abs = secret.display().to_string();
+    for (entry, why) in [
+        ("../../../x.png", "`..`"),
+        ("frames/../../x.png", "`..`"),
+        (abs.as_str(), "absolute path"),
+        ("frames/link.png", "symlink"),
+        ("out/x.png", "symlink"),
+        ("out/missing.png", "symlink"),
+    ] {
+        std::fs::write(&csv, format!("{good}3,300000000,{entry}\n")).unwrap();
+        let e = Dataset::open(d.path()).unwrap_err().to_string();
+        assert!(
+            e.contains("frames.csv:5") && e.contains(entry) && e.contains(why),
+            "{entry}: {e}"
+        );
+    }
+    // Inside is fine, `./` and a symlink that stays inside included.
+    std::os::unix::fs::symlink("000001.png", d.path().join("frames/same.png")).unwrap();
+    std::fs::write(
+        &csv,
+        format!("{good}3,300000000,./frames/000002.png\n4,400000000,frames/same.png\n"),
+    )
+    .unwrap();
+    let ds = Dataset::open(d.path()).unwrap();
+    assert_eq!(ds.frames.len(), 5);
+    let (w, h) = (spec.camera.width_px, spec.camera.height_px);
+    assert!(ds.load_frame(4, w, h).is_ok());
+    // A frame that is not a regular file is refused, not read.
+    std::fs::write(&csv, format!("{good}3,300000000,frames\n")).unwrap();
+    let ds = Dataset::open(d.path()).unwrap();
+    let e = ds.load_frame(3, w, h).unwrap_err().to_string();
+    assert!(e.contains("not a regular file"), "{e}");
+    // frames.csv itself must be a regular file.
+    std::fs::remove_file(&csv).unwrap();
+    std::fs::create_dir(&csv).unwrap();
+    let e = Dataset::open(d.path()).unwrap_err().to_string();
+    assert!(
+        e.contains("frames.csv") && e.contains("not a regular file"),
+        "{e}"
+    );
 }

@@ -233,7 +233,7 @@ pub struct Sensor {
 
 impl Default for Sensor {
     fn default() -> Self {
-        Self { floor: 0.2 }
+        Self { floor: 0.5 }
     }
 }
 
@@ -259,8 +259,9 @@ impl Default for Extract {
             top_k: d.top_k,
             lost_mass: d.lost_mass,
             ambiguous_ratio: d.ambiguous_ratio,
-            ok_mass: d.ok_mass,
-            covariance_scale: d.covariance_scale,
+            // Tuned on the validation drive (README): see config/default.toml.
+            ok_mass: 0.8,
+            covariance_scale: 1.4,
         }
     }
 }
@@ -281,9 +282,10 @@ pub struct Recovery {
 impl Default for Recovery {
     fn default() -> Self {
         let d = RecoveryParams::default();
+        // Tuned on the validation drive (README): see config/default.toml.
         Self {
-            base_weight: d.base_weight,
-            max_weight: d.max_weight,
+            base_weight: 1e-4,
+            max_weight: 0.02,
             alpha_slow: d.alpha_slow,
             alpha_fast: d.alpha_fast,
         }

@@ -98,9 +98,10 @@ pub fn run(args: &SimArgs) -> Result<()> {
         if args.frames > 0 {
             spec.max_frames = args.frames;
         }
-        let label = dir
-            .file_name()
-            .map_or_else(|| format!("traj{}", spec.trajectory_id), |n| n.to_string_lossy().into_owned());
+        let label = dir.file_name().map_or_else(
+            || format!("traj{}", spec.trajectory_id),
+            |n| n.to_string_lossy().into_owned(),
+        );
         let w = write_one(&dir, &spec, &label)?;
         println!(
             "{}: {} frames, {:.0} s, {:.0} m driven → {}",

@@ -65,10 +65,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         (Some(p), _) => {
             let text = dmloc_config::read_limited(p, 1 << 20)
                 .with_context(|| format!("reading {}", p.display()))?;
-            let m: ModelConfig = serde_json::from_str(&text)
-                .with_context(|| format!("parsing {}", p.display()))?;
+            let m: ModelConfig =
+                serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
             if m.arch != arch {
-                anyhow::bail!("{}: arch is {:?}, --arch is {}", p.display(), m.arch, args.arch);
+                anyhow::bail!(
+                    "{}: arch is {:?}, --arch is {}",
+                    p.display(),
+                    m.arch,
+                    args.arch
+                );
             }
             m
         }
@@ -101,7 +106,11 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     } else {
         String::new()
     } + &if let Some(v) = &args.val_data {
-        format!(" --val-data {} --val-stride {}", v.display(), args.val_stride)
+        format!(
+            " --val-data {} --val-stride {}",
+            v.display(),
+            args.val_stride
+        )
     } else {
         String::new()
     };

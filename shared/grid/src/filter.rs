@@ -16,8 +16,9 @@ pub trait VolumeBackend: Send {
     fn load(&mut self, values: &[f32]) -> Result<(), GridError>;
     /// Applies one motion step (shift + blur, circular in θ).
     fn motion(&mut self, step: &MotionStep) -> Result<(), GridError>;
-    /// Mixes `uniform_weight` of a uniform belief into the normalised belief (the chance
-    /// that the vehicle is anywhere: recovery from a kidnapping), then multiplies every θ
+    /// Mixes `uniform_weight` of a uniform belief into the belief (the chance that the
+    /// vehicle is anywhere: recovery from a kidnapping) — the belief as held, normalised at
+    /// the last load or correction less any mass that has left the map since — then multiplies every θ
     /// plane by the floored `X × Y` likelihood and renormalises, in one pass: per cell
     /// `v · l · scale · (1 − w) + (w / N) · l`. Returns the mass the product had, relative
     /// to the (mixed) belief before it.

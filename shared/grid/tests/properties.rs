@@ -98,13 +98,14 @@ impl VolumeBackend for ReferenceBackend {
     }
     fn correct(&mut self, lik: &[f32], uniform_weight: f32) -> Result<f64, GridError> {
         let p = self.geom.plane_len();
-        let before: f64 = self.vol.iter().map(|&v| v as f64).sum();
+        // The belief as held: normalised at the last load or correction, less the mass that
+        // has left the map since (backends do not renormalise after a motion step).
         let (w, n) = (uniform_weight as f64, self.vol.len() as f64);
         let prod: Vec<f64> = self
             .vol
             .iter()
             .enumerate()
-            .map(|(i, &v)| ((1.0 - w) * v as f64 / before + w / n) * lik[i % p] as f64)
+            .map(|(i, &v)| ((1.0 - w) * v as f64 + w / n) * lik[i % p] as f64)
             .collect();
         let s: f64 = prod.iter().sum();
         let before = 1.0;

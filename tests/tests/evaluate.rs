@@ -74,10 +74,15 @@ fn simulate_train_evaluate_end_to_end() {
                 .map(|k| r[k].as_f64().unwrap())
                 .collect();
             assert!(
-                (0.0..=1.0).contains(&recall[0]) && recall[0] <= recall[1] && recall[1] <= recall[2],
+                (0.0..=1.0).contains(&recall[0])
+                    && recall[0] <= recall[1]
+                    && recall[1] <= recall[2],
                 "{r}"
             );
-            assert!(r["max_m"].as_f64().unwrap() >= r["median_m"].as_f64().unwrap(), "{r}");
+            assert!(
+                r["max_m"].as_f64().unwrap() >= r["median_m"].as_f64().unwrap(),
+                "{r}"
+            );
         }
         // The status shares of every filter run add up to one frame each.
         for h in [&t["honesty"], &t["honesty_unknown_start"]] {

@@ -229,6 +229,17 @@ fn run(cli: &Cli) -> Result<()> {
                 .map_err(|e| anyhow!("attaching a listener: {e:?}"))?,
         );
     }
+    // One short wait before saying ready: iceoryx2 installs its SIGTERM/SIGINT handler on
+    // the first wait, and a supervisor may send SIGTERM as soon as it reads "ready".
+    if dmloc_runtime::wait(
+        &waitset,
+        &[&plane_listener, &odom_listener, &control_listener],
+        Duration::from_millis(1),
+    )? == Wake::Stop
+    {
+        info!("termination requested before ready: stopping");
+        return Ok(());
+    }
     info!(prefix = topics.prefix(), "markov-grid ready");
 
     let mut seq = handed.map_or(0, |w| w.seq.saturating_add(1));

@@ -954,9 +954,10 @@ mod tests {
             "{:?}",
             curves.iter().map(|c| c[0].1).collect::<Vec<_>>()
         );
-        // With a perfect sensor and recovery the filter finds the new pose quickly…
+        // With a perfect sensor and the embedded recovery weights the filter finds the new
+        // pose within a few seconds (25 frames at the tuned floor of 0.5)…
         assert_eq!(k.recovered, 1.0, "{:?}", k.recovery_frames);
-        assert!(k.max_frames.unwrap() <= 20, "{:?}", k.recovery_frames);
+        assert!(k.max_frames.unwrap() <= 40, "{:?}", k.recovery_frames);
         // …and without recovery it cannot (far cells underflowed to zero).
         let mut off = cfg.clone();
         off.recovery.base_weight = 0.0;

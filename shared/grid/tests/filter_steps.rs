@@ -438,7 +438,8 @@ fn recovery_costs_nothing_while_tracking() {
     };
     let (on, injected) = run(RecoveryParams::default());
     let (off, _) = run(RecoveryParams::OFF);
-    let d = (on.pose_in_map.x_m - off.pose_in_map.x_m).hypot(on.pose_in_map.y_m - off.pose_in_map.y_m);
+    let d =
+        (on.pose_in_map.x_m - off.pose_in_map.x_m).hypot(on.pose_in_map.y_m - off.pose_in_map.y_m);
     assert!(d < 1e-3, "moved {d} m");
     assert!(injected < 0.02, "injected up to {injected}");
 }
@@ -463,7 +464,10 @@ fn ok_needs_the_dominant_mode_to_hold_ok_mass() {
         ..ExtractParams::default()
     };
     assert_eq!(backend.extract(&lenient).unwrap().status, PoseStatus::Ok);
-    assert_eq!(backend.extract(&strict).unwrap().status, PoseStatus::Ambiguous);
+    assert_eq!(
+        backend.extract(&strict).unwrap().status,
+        PoseStatus::Ambiguous
+    );
     // The covariance scale multiplies the fitted covariance.
     let e1 = backend.extract(&lenient).unwrap();
     let e2 = backend

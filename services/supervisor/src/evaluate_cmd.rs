@@ -454,6 +454,9 @@ struct Kidnap {
     ok_wrong_share_after: f64,
 }
 
+/// Per frame after a jump: (seconds since it, error in m, status class).
+type StatusCurve = Vec<(f64, f64, usize)>;
+
 /// Frames before and after each teleport.
 const KIDNAP_BEFORE: usize = 100;
 const KIDNAP_AFTER: usize = 150;
@@ -472,7 +475,7 @@ fn kidnap(
     odom_all: &[TumPose],
     trials: usize,
     seed: u64,
-) -> Result<(Kidnap, Vec<Vec<(f64, f64, usize)>>)> {
+) -> Result<(Kidnap, Vec<StatusCurve>)> {
     let n = stamps.len();
     let mut rec = Vec::new();
     let mut curves = Vec::new();
@@ -907,7 +910,9 @@ mod tests {
 
     /// A drive around a circle with exact odometry and a perfect sensor (a plane peaked at
     /// the true position), 128 × 128 over the 80 m map.
-    fn circle(n: usize) -> (Vec<u64>, Vec<(f64, f64, f64)>, Vec<TumPose>, Vec<Vec<f32>>) {
+    type Drive = (Vec<u64>, Vec<(f64, f64, f64)>, Vec<TumPose>, Vec<Vec<f32>>);
+
+    fn circle(n: usize) -> Drive {
         let m = 128usize;
         let mut stamps = Vec::new();
         let mut gt = Vec::new();

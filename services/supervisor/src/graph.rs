@@ -28,6 +28,9 @@ use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tracing::{error, info, warn};
 
+/// Walks a port's publishers, calling the visitor on each until it says stop.
+type PublisherLister<'a> = dyn FnMut(&mut dyn FnMut(&PublisherDetails) -> CallbackProgression) + 'a;
+
 /// Environment variable naming the directory of the service binaries (default: beside
 /// the running `dmloc`).
 pub const BIN_DIR_ENV: &str = "DMLOC_BIN_DIR";
@@ -641,23 +644,22 @@ impl Graph {
         if pid == 0 {
             return false;
         }
-        let find =
-            |list: &mut dyn FnMut(&mut dyn FnMut(&PublisherDetails) -> CallbackProgression)| {
-                let mut found = None;
-                list(&mut |d: &PublisherDetails| {
-                    let theirs = d
-                        .node_id
-                        .pid::<ipc::Service>()
-                        .is_ok_and(|p| u32::try_from(p.value()).is_ok_and(|p| p == pid));
-                    if theirs {
-                        found = Some(d.publisher_id);
-                        CallbackProgression::Stop
-                    } else {
-                        CallbackProgression::Continue
-                    }
-                });
-                found
-            };
+        let find = |list: &mut PublisherLister<'_>| {
+            let mut found = None;
+            list(&mut |d: &PublisherDetails| {
+                let theirs = d
+                    .node_id
+                    .pid::<ipc::Service>()
+                    .is_ok_and(|p| u32::try_from(p.value()).is_ok_and(|p| p == pid));
+                if theirs {
+                    found = Some(d.publisher_id);
+                    CallbackProgression::Stop
+                } else {
+                    CallbackProgression::Continue
+                }
+            });
+            found
+        };
         let found = match role {
             Role::Grid => find(&mut |f| {
                 self.pose_service

@@ -56,8 +56,8 @@ pub struct ModelConfig {
 impl ModelConfig {
     /// The CPU default: 64 × 48 input, encoder widths 12–96, a bridge to 2 × 2, five
     /// decoder blocks to 64 × 64 with heads at 8, 16, 32 and 64 (1.25 m per cell over the
-    /// 80 m car park). A sub-pixel last head (`subpixel_head`) would give 128 × 128, but
-    /// trained on many days its finest head stayed flat after an epoch where this one learns.
+    /// 80 m car park). A sub-pixel last head (`subpixel_head`) gives 128 × 128; it is not
+    /// the default because no model with it has been trained to the end yet.
     pub fn small(arch: Arch) -> Self {
         Self {
             arch,

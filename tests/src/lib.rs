@@ -125,3 +125,28 @@ pub fn train_tiny(traj_dir: &Path, out: &Path, arch: &str) -> String {
     assert!(ok, "dmloc train --arch {arch}: {err}");
     stdout
 }
+
+/// A tiny simulated dataset (30 frames per trajectory) and a heatmap model trained on it
+/// for one epoch, made once per test binary: the fixture of the process-graph tests.
+pub struct Fixture {
+    _dir: tempfile::TempDir,
+    pub root: PathBuf,
+    pub model: PathBuf,
+}
+
+pub fn fixture() -> &'static Fixture {
+    static F: std::sync::OnceLock<Fixture> = std::sync::OnceLock::new();
+    F.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().to_path_buf();
+        let data = root.join("data");
+        simulate_tiny(&data, 30);
+        let model = root.join("heatmap.safetensors");
+        train_tiny(&data.join("traj1"), &model, "heatmap");
+        Fixture {
+            _dir: dir,
+            root,
+            model,
+        }
+    })
+}

@@ -5,34 +5,10 @@
 //! model trained on it by `dmloc train`.
 
 use dmloc_msgs::{Health, PoseEstimate, ServiceState, Topics, create_node, open_health, open_pose};
-use dmloc_tests::{bin, dmloc, simulate_tiny, train_tiny, unique_prefix, workspace_root};
+use dmloc_tests::{bin, dmloc, fixture, unique_prefix, workspace_root};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::OnceLock;
 use std::time::{Duration, Instant};
-
-struct Fixture {
-    _dir: tempfile::TempDir,
-    root: PathBuf,
-    model: PathBuf,
-}
-
-fn fixture() -> &'static Fixture {
-    static F: OnceLock<Fixture> = OnceLock::new();
-    F.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap();
-        let root = dir.path().to_path_buf();
-        let data = root.join("data");
-        simulate_tiny(&data, 30);
-        let model = root.join("heatmap.safetensors");
-        train_tiny(&data.join("traj1"), &model, "heatmap");
-        Fixture {
-            _dir: dir,
-            root,
-            model,
-        }
-    })
-}
 
 /// A config for this fixture: `source` is a TOML `[source]` body.
 fn write_config(dir: &Path, name: &str, source: &str, extra: &str) -> PathBuf {

@@ -10,34 +10,10 @@ use dmloc_msgs::{
     Topic, Topics, create_node, open_events, open_health, open_likelihood, open_odometry,
     open_pose,
 };
-use dmloc_tests::{bin, simulate_tiny, train_tiny, unique_prefix, workspace_root};
+use dmloc_tests::{bin, fixture, unique_prefix, workspace_root};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::OnceLock;
 use std::time::{Duration, Instant};
-
-struct Fixture {
-    _dir: tempfile::TempDir,
-    root: PathBuf,
-    model: PathBuf,
-}
-
-fn fixture() -> &'static Fixture {
-    static F: OnceLock<Fixture> = OnceLock::new();
-    F.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap();
-        let root = dir.path().to_path_buf();
-        let data = root.join("data");
-        simulate_tiny(&data, 30);
-        let model = root.join("heatmap.safetensors");
-        train_tiny(&data.join("traj1"), &model, "heatmap");
-        Fixture {
-            _dir: dir,
-            root,
-            model,
-        }
-    })
-}
 
 /// A config for the fixture's model, the CPU grid and the live simulation at sensor
 /// rate; `grid` goes into `[grid]`, `extra` after everything.

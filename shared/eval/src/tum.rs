@@ -108,40 +108,11 @@ pub const TUM_MAX_BYTES: u64 = 1 << 30;
 /// [`TUM_MAX_BYTES`] is read: a FIFO, a device or a directory is refused without blocking.
 pub fn read_tum(path: impl AsRef<Path>) -> Result<Vec<TumPose>, EvalError> {
     let path = path.as_ref();
-    let text = read_text_limited(path, TUM_MAX_BYTES).map_err(|error| EvalError::Io {
+    let text = dmloc_config::read_limited(path, TUM_MAX_BYTES).map_err(|error| EvalError::Io {
         path: path.to_path_buf(),
         error,
     })?;
     parse_tum(&text, &path.display().to_string())
-}
-
-/// A regular file's text, at most `max_bytes` long; opening never blocks on a FIFO.
-fn read_text_limited(path: &Path, max_bytes: u64) -> std::io::Result<String> {
-    use std::io::{Error, ErrorKind, Read};
-    use std::os::unix::fs::OpenOptionsExt;
-    let file = std::fs::OpenOptions::new()
-        .read(true)
-        .custom_flags(libc::O_NONBLOCK)
-        .open(path)?;
-    let meta = file.metadata()?;
-    if !meta.is_file() {
-        return Err(Error::new(ErrorKind::InvalidInput, "not a regular file"));
-    }
-    if meta.len() > max_bytes {
-        return Err(Error::new(
-            ErrorKind::InvalidData,
-            format!("{} bytes, over the limit of {max_bytes}", meta.len()),
-        ));
-    }
-    let mut bytes = Vec::with_capacity(meta.len() as usize);
-    file.take(max_bytes + 1).read_to_end(&mut bytes)?;
-    if bytes.len() as u64 > max_bytes {
-        return Err(Error::new(
-            ErrorKind::InvalidData,
-            format!("grew past the limit of {max_bytes} bytes while read"),
-        ));
-    }
-    String::from_utf8(bytes).map_err(|_| Error::new(ErrorKind::InvalidData, "not UTF-8 text"))
 }
 
 /// Parses the text of a TUM file; `origin_name` (usually the path) is used in errors.

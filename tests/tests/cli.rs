@@ -16,14 +16,10 @@ fn shipped_configs_pass_the_check() {
         out.contains("36 × 160 × 160") && out.contains("kernel = ["),
         "{out}"
     );
-    // The paper's sizes cover another map than the shipped model's card: `dmloc run`
-    // would refuse to start them, and so does the check.
-    let (ok, _, err) = dmloc(&["config", "check", "config/paper.toml"]);
-    assert!(!ok, "config/paper.toml passed with a model for another map");
-    assert!(
-        err.contains("models/heatmap.card.json") && err.contains("model mismatch"),
-        "{err}"
-    );
+    // The paper's sizes over the shipped model's map.
+    let (ok, out, err) = dmloc(&["config", "check", "config/paper.toml"]);
+    assert!(ok, "{err}");
+    assert!(out.contains("72 × 256 × 256"), "{out}");
 }
 
 /// `config check` runs the supervisor's preflight: a model card for another map, a

@@ -405,14 +405,17 @@ fn a_hostile_publisher_is_counted_and_changes_nothing() {
             && w.service("inference").is_some_and(|s| s.3 > 10)
     });
     let log = run.log();
+    // The grid takes each stream from one publisher: the hostile one is refused before
+    // its values are looked at (what the values checks do is tested in-process).
     assert!(
-        log.contains("odometry refused") && log.contains("refusing a likelihood plane"),
+        log.contains("odometry from a second publisher refused")
+            && log.contains("likelihood plane from a second publisher refused"),
         "{log}"
     );
     assert!(log.contains("not markov-grid"), "{log}");
     // Logged at a limited rate, not per sample (hundreds were sent).
-    let lines = log.matches("refusing a likelihood plane").count();
-    assert!(lines <= 20, "{lines} lines about refused planes");
+    let lines = log.matches("from a second publisher refused").count();
+    assert!(lines <= 20, "{lines} lines about refused samples");
 
     // A restarted grid starts from its own last pose (or, if that was lost, from a
     // uniform belief), never from a forged one: the supervisor refused those.
@@ -458,6 +461,64 @@ fn a_hostile_publisher_is_counted_and_changes_nothing() {
         &run,
         "a pose from a publisher that is not markov-grid"
     ));
+}
+
+/// A second publisher on `pose` while the grid is down (another instance on this prefix,
+/// or a forger): the restart waits for it, says why in health, spends none of the
+/// restart budget, and happens as soon as the other publisher goes.
+#[test]
+fn a_foreign_pose_publisher_holds_back_the_grid_restart_until_it_goes() {
+    let f = fixture();
+    let prefix = unique_prefix("hard_foreign");
+    // A crash loop would give up after one restart: the wait must not count as one.
+    let cfg = write_config(
+        &f.root,
+        "foreign.toml",
+        "initial_pose = [70.95, 9.55, 3.14159]",
+        "[supervisor.grid]\nmax_restarts = 1\n",
+    );
+    let mut watch = Watch::new(&prefix);
+    let mut run = Run::start(&cfg, &prefix, f.root.join("foreign.log"));
+    watch.until(120, "ready", &run, |w| w.poses.len() >= 3);
+    let (grid_pid, _, _, _) = watch.service("grid").unwrap();
+    let last_error = |w: &Watch| {
+        w.last_health
+            .as_ref()
+            .and_then(|h| h.services().iter().find(|s| s.name() == "grid"))
+            .map(|s| s.last_error().to_owned())
+            .unwrap_or_default()
+    };
+    {
+        let topics = Topics::new(prefix.as_str()).unwrap();
+        let node = create_node("foreign_pose_publisher").unwrap();
+        let _pose_pub = open_pose(&node, &topics).unwrap().publisher().unwrap();
+        signal(grid_pid, libc::SIGKILL);
+        let me = std::process::id().to_string();
+        watch.until(60, "the held-back restart in health", &run, |w| {
+            let e = last_error(w);
+            e.contains("publishes on") && e.contains("pose") && e.contains(&me)
+        });
+        // Held back for a while: not started, not failed, no restart counted.
+        let until = Instant::now() + Duration::from_secs(3);
+        while Instant::now() < until {
+            watch.poll();
+            let (_, state, restarts, _) = watch.service("grid").unwrap();
+            assert_eq!(state, ServiceState::Restarting, "{}", run.log());
+            assert_eq!(restarts, 0, "{}", run.log());
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        assert!(run.alive(), "{}", run.log());
+    }
+    // The other publisher is gone: the grid comes back and poses flow again.
+    watch.until(60, "grid restarted", &run, |w| {
+        w.service("grid")
+            .is_some_and(|(p, s, r, _)| p != grid_pid && s == ServiceState::Running && r == 1)
+    });
+    let n = watch.poses.len();
+    watch.until(60, "poses after the restart", &run, |w| {
+        w.poses.len() >= n + 3
+    });
+    assert!(run.alive(), "{}", run.log());
 }
 
 fn log_contains(run: &Run, text: &str) -> bool {

@@ -10,6 +10,7 @@ use clap::Parser;
 use dmloc_config::{Backend, Config};
 use dmloc_grid::{GridError, Localiser, MarkovFilter, OdometryLimits, PlaneView, Pose2, Rejected};
 use dmloc_grid_wgpu::{BackendChoice, open_volume};
+use dmloc_msgs::iceoryx2::identifiers::UniquePublisherId;
 use dmloc_msgs::iceoryx2::prelude::WaitSetBuilder;
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
 use dmloc_msgs::{
@@ -18,7 +19,8 @@ use dmloc_msgs::{
     open_odometry, open_pose,
 };
 use dmloc_runtime::{
-    LogLimiter, Wake, WarmStart, init_logging, load_config, refuse_second_instance, start_node,
+    Admit, LogLimiter, SourcePin, Wake, WarmStart, init_logging, load_config,
+    refuse_second_instance, start_node,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -210,7 +212,11 @@ fn run(cli: &Cli) -> Result<()> {
     let belief_service = open_belief(&node, &topics, bw * bh)?;
     let planes = open_likelihood(&node, &topics, geom.plane_len())?;
     let plane_sub = planes.subscriber()?;
-    let odom_sub = open_odometry(&node, &topics)?.subscriber()?;
+    let odom_service = open_odometry(&node, &topics)?;
+    let odom_sub = odom_service.subscriber()?;
+    // Each input stream is taken from one publisher at a time (see `SourcePin`).
+    let mut odom_source = Pinned::new("odometry");
+    let mut plane_source = Pinned::new("likelihood plane");
     let control = open_control(&node, &topics)?.server()?;
     let pose_pub = pose_service.publisher()?;
     let belief_pub = belief_service.publisher()?;
@@ -278,6 +284,12 @@ fn run(cli: &Cli) -> Result<()> {
         // Odometry first: a plane needs the motion up to its stamp.
         while let Some(s) = odom_sub.receive().context("receiving odometry")? {
             let o = *s.payload();
+            if !odom_source.take(s.header().publisher_id(), |c| {
+                odom_service.has_publisher(*c)
+            }) {
+                rejected = rejected.saturating_add(1);
+                continue;
+            }
             // A source that started over (a replay from its beginning) is followed again.
             if loc
                 .newest_odom_ns()
@@ -351,7 +363,15 @@ fn run(cli: &Cli) -> Result<()> {
                     .receive()
                     .context("receiving a likelihood plane")?
                 {
-                    Some(s) => held = Some((s, Instant::now())),
+                    Some(s) => {
+                        if !plane_source
+                            .take(s.header().publisher_id(), |c| planes.has_publisher(*c))
+                        {
+                            rejected = rejected.saturating_add(1);
+                            continue;
+                        }
+                        held = Some((s, Instant::now()));
+                    }
                     None => break,
                 }
             }
@@ -595,6 +615,47 @@ fn publish_belief(
     });
     sample.send().context("publishing the belief")?;
     Ok(())
+}
+
+/// One input stream's pinned publisher (see `SourcePin`), with its own log limit.
+struct Pinned {
+    pin: SourcePin<UniquePublisherId>,
+    log: LogLimiter,
+    what: &'static str,
+}
+
+impl Pinned {
+    fn new(what: &'static str) -> Self {
+        Self {
+            pin: SourcePin::new(),
+            log: LogLimiter::default(),
+            what,
+        }
+    }
+
+    /// Whether a sample from `from` is taken; a refusal is logged at a limited rate.
+    fn take(
+        &mut self,
+        from: UniquePublisherId,
+        alive: impl FnOnce(&UniquePublisherId) -> bool,
+    ) -> bool {
+        match self.pin.admit(from, alive) {
+            Admit::Current => true,
+            Admit::Adopted => {
+                info!("{}: following a new publisher", self.what);
+                true
+            }
+            Admit::Foreign => {
+                if let Some(more) = self.log.allow() {
+                    warn!(
+                        "{} from a second publisher refused while the first still publishes ({more} more refused since the last report)",
+                        self.what
+                    );
+                }
+                false
+            }
+        }
+    }
 }
 
 /// Odometry stamps going back by more than this mean the source started over.

@@ -35,10 +35,11 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 2)]
     trajectory: u32,
     /// Stop after this many frames (0 = the whole trajectory).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_hyphen_values = true,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(0..=100_000_000))]
     frames: usize,
     /// Real-time factor: 0 = lossless, as fast as the slowest service; 1 = sensor rate.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     rtf: f64,
     /// Do not give the grid the start pose: global localisation from a uniform belief.
     #[arg(long)]
@@ -126,6 +127,7 @@ fn start_pose(cfg: &dmloc_config::Config) -> Result<[f64; 3]> {
 }
 
 pub fn run(args: &DemoArgs) -> Result<()> {
+    dmloc_config::check_real_time_factor("--rtf", args.rtf)?;
     let (mut cfg, _) = args.config.load()?;
     if cfg.source.kind == SourceKind::Sim {
         cfg.source.trajectory = args.trajectory;

@@ -172,6 +172,9 @@ impl Service {
     }
 }
 
+/// How often a restart held back by a foreign publisher looks again.
+const FOREIGN_RECHECK: Duration = Duration::from_millis(500);
+
 /// How long an exit waits for the rest of the child's stderr.
 const STDERR_DRAIN: Duration = Duration::from_millis(500);
 
@@ -600,6 +603,39 @@ impl Graph {
             }
         }
         Ok(())
+    }
+
+    /// The service name of `role`'s output topic and the PIDs of its publishers.
+    fn publisher_pids(&self, role: Role) -> (String, Vec<u32>) {
+        let mut pids = Vec::new();
+        let mut visit = |d: &PublisherDetails| {
+            if let Ok(p) = d.node_id.pid::<ipc::Service>()
+                && let Ok(p) = u32::try_from(p.value())
+            {
+                pids.push(p);
+            }
+            CallbackProgression::Continue
+        };
+        let name = match role {
+            Role::Grid => {
+                let s = self.pose_service.service();
+                s.dynamic_config().list_publishers(&mut visit);
+                s.name().to_string()
+            }
+            Role::Inference => {
+                let s = self.plane_service.service();
+                s.dynamic_config().list_publishers(&mut visit);
+                s.name().to_string()
+            }
+            Role::Ingest => {
+                let s = self.frame_service.service();
+                s.dynamic_config().list_publishers(&mut visit);
+                s.name().to_string()
+            }
+        };
+        pids.sort_unstable();
+        pids.dedup();
+        (name, pids)
     }
 
     fn service_mut(&mut self, role: Role) -> &mut Service {
@@ -1031,7 +1067,30 @@ impl Graph {
                 Ok(_) => {}
                 Err(e) => warn!("cleaning dead nodes: {e}"),
             }
+            // Another process publishing on the role's output topic (a second instance
+            // on this prefix, or a forger) would make the child refuse to start: wait for
+            // it to go instead of spending the restart budget on a crash loop.
+            let (topic, foreign) = self.publisher_pids(role);
             let s = &mut self.services[k];
+            if !foreign.is_empty() {
+                let msg = format!(
+                    "not restarted while another process (pid {}) publishes on {}: stop it, or give one instance its own prefix",
+                    foreign
+                        .iter()
+                        .map(u32::to_string)
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                    topic
+                );
+                if s.last_error != msg {
+                    error!(service = role.name(), "{msg}");
+                    s.set_error(&msg);
+                    s.restart_at = Some(now + FOREIGN_RECHECK);
+                    return Ok(true);
+                }
+                s.restart_at = Some(now + FOREIGN_RECHECK);
+                return Ok(false);
+            }
             s.restarts = s.restarts.saturating_add(1);
             self.spawn(k)?;
             return Ok(true);

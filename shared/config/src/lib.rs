@@ -77,7 +77,8 @@ fn real_time_factor_problem(v: f64) -> Option<String> {
 pub fn check_real_time_factor(key: &str, v: f64) -> Result<(), ConfigError> {
     match real_time_factor_problem(v) {
         None => Ok(()),
-        Some(reason) => Err(bad_value(key, v, reason)),
+        // `{:?}` keeps 1e-300 short where `{}` writes out 300 zeros.
+        Some(reason) => Err(bad_value(key, format!("{v:?}"), reason)),
     }
 }
 
@@ -89,7 +90,7 @@ pub fn duration_s(key: &str, v: f64) -> Result<std::time::Duration, ConfigError>
     } else {
         Err(bad_value(
             key,
-            v,
+            format!("{v:?}"),
             "must be a number of seconds in [0, 86400] (a day)",
         ))
     }

@@ -173,10 +173,15 @@ impl ModelConfig {
         bound("blocks_per_stage", self.blocks_per_stage, 16)?;
         bound("bridge_size", self.bridge_size, 64)?;
         bound("bands", self.bands, 256)?;
-        for &w in self.encoder_widths.iter().chain(&self.decoder_widths) {
-            bound("a layer width", w, 8192)?;
-            if w == 0 {
-                return Err("layer widths must be ≥ 1".into());
+        for (name, widths) in [
+            ("encoder_widths", &self.encoder_widths),
+            ("decoder_widths", &self.decoder_widths),
+        ] {
+            for (i, &w) in widths.iter().enumerate() {
+                bound(&format!("{name}[{i}]"), w, 8192)?;
+                if w == 0 {
+                    return Err(format!("{name}[{i}] = 0: layer widths must be ≥ 1"));
+                }
             }
         }
         bound("heatmap size", self.heatmap_size(), 4096)?;

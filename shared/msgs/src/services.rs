@@ -201,6 +201,20 @@ pub const CONTROL_QOS: ControlQos = ControlQos {
     max_nodes: MAX_NODES,
 };
 
+/// A `list_publishers` visitor: stops at `id`, noting that it was found.
+fn is_publisher(
+    d: &iceoryx2::service::dynamic_config::publish_subscribe::PublisherDetails,
+    id: iceoryx2::identifiers::UniquePublisherId,
+    found: &mut bool,
+) -> CallbackProgression {
+    if d.publisher_id == id {
+        *found = true;
+        CallbackProgression::Stop
+    } else {
+        CallbackProgression::Continue
+    }
+}
+
 /// An opened publish-subscribe topic with a fixed-size payload.
 #[derive(Debug)]
 pub struct PubSub<P: Debug + ZeroCopySend + 'static> {
@@ -222,6 +236,16 @@ impl<P: Debug + ZeroCopySend + 'static> PubSub<P> {
     /// The underlying iceoryx2 service, for what this wrapper does not cover.
     pub fn service(&self) -> &publish_subscribe::PortFactory<ipc::Service, P, ()> {
         &self.service
+    }
+
+    /// Whether the publisher `id` still exists on this topic (a stream's source is gone
+    /// once it does not).
+    pub fn has_publisher(&self, id: iceoryx2::identifiers::UniquePublisherId) -> bool {
+        let mut found = false;
+        self.service
+            .dynamic_config()
+            .list_publishers(|d| is_publisher(d, id, &mut found));
+        found
     }
 
     /// A publisher port.
@@ -269,6 +293,16 @@ impl<E: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static> Slice
     /// The underlying iceoryx2 service, for what this wrapper does not cover.
     pub fn service(&self) -> &publish_subscribe::PortFactory<ipc::Service, [E], H> {
         &self.service
+    }
+
+    /// Whether the publisher `id` still exists on this topic (a stream's source is gone
+    /// once it does not).
+    pub fn has_publisher(&self, id: iceoryx2::identifiers::UniquePublisherId) -> bool {
+        let mut found = false;
+        self.service
+            .dynamic_config()
+            .list_publishers(|d| is_publisher(d, id, &mut found));
+        found
     }
 
     /// A publisher port whose loans hold up to [`SlicePubSub::max_len`] elements; larger

@@ -94,6 +94,52 @@ pub fn refuse_second_instance(
     Ok(())
 }
 
+/// The one publisher a stream is taken from. Several may publish on a topic (a restarted
+/// source overlaps its dead predecessor; a second instance or a forger may join), but
+/// interleaving two streams corrupts what is derived from them (odometry increments,
+/// plane order), so samples are taken from the first publisher seen until it is gone.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SourcePin<T> {
+    current: Option<T>,
+}
+
+/// What [`SourcePin::admit`] decided about one sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Admit {
+    /// From the pinned publisher.
+    Current,
+    /// From a new publisher, pinned from now on: the previous one is gone (or there was
+    /// none).
+    Adopted,
+    /// From another publisher while the pinned one still publishes: refuse it.
+    Foreign,
+}
+
+impl<T: Copy + PartialEq> SourcePin<T> {
+    /// No publisher pinned yet.
+    pub const fn new() -> Self {
+        Self { current: None }
+    }
+
+    /// Decides about a sample from `id`; `alive` says whether a publisher still exists
+    /// (asked only when `id` is not the pinned one).
+    pub fn admit(&mut self, id: T, alive: impl FnOnce(&T) -> bool) -> Admit {
+        match self.current {
+            Some(c) if c == id => Admit::Current,
+            Some(c) if alive(&c) => Admit::Foreign,
+            _ => {
+                self.current = Some(id);
+                Admit::Adopted
+            }
+        }
+    }
+
+    /// The pinned publisher.
+    pub fn current(&self) -> Option<T> {
+        self.current
+    }
+}
+
 /// What a service loop does after [`wait`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Wake {
@@ -320,6 +366,21 @@ impl WarmStart {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_stream_is_taken_from_one_publisher_until_it_is_gone() {
+        let mut pin = SourcePin::new();
+        assert_eq!(pin.admit(1, |_| unreachable!()), Admit::Adopted);
+        assert_eq!(pin.admit(1, |_| unreachable!()), Admit::Current);
+        // A second publisher while the first lives: refused, the pin stays.
+        assert_eq!(pin.admit(2, |c| *c == 1), Admit::Foreign);
+        assert_eq!(pin.current(), Some(1));
+        assert_eq!(pin.admit(1, |_| unreachable!()), Admit::Current);
+        // The first is gone (a restarted source): the next publisher is adopted.
+        assert_eq!(pin.admit(3, |_| false), Admit::Adopted);
+        assert_eq!(pin.admit(1, |c| *c == 3), Admit::Foreign);
+        assert_eq!(pin.current(), Some(3));
+    }
 
     #[test]
     fn bad_inputs_are_logged_at_a_limited_rate() {

@@ -212,6 +212,8 @@ pub fn train(
     init(&varmap, opts.seed)?;
     let mut start_epoch = 0;
     let mut seconds_before = 0.0;
+    // What produced the weights: the earlier runs' commands, then this one.
+    let mut command = opts.command.clone();
     if opts.resume && opts.out.is_file() {
         let card = ModelCard::load(&opts.out)?;
         card.check(&opts.out, cfg.arch, Some(&map))?;
@@ -224,6 +226,7 @@ pub fn train(
         varmap.load(&opts.out)?;
         start_epoch = card.metrics.epochs_done;
         seconds_before = card.metrics.seconds;
+        command = format!("{} && {} --resume", card.training.command, opts.command);
     }
     let trainable: Vec<_> = {
         let data = varmap
@@ -256,7 +259,7 @@ pub fn train(
         map,
         world_seed: ds.spec.as_ref().map(|s| s.world.seed),
         training: TrainingInfo {
-            command: opts.command.clone(),
+            command,
             data: opts.data.display().to_string(),
             seed: opts.seed,
             epochs: opts.epochs,

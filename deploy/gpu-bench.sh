@@ -41,7 +41,7 @@ DMLOC=target/release/dmloc
 
 if [[ "${SKIP_TESTS:-0}" != 1 ]]; then
     echo "== wgpu kernels against the CPU reference, on this GPU"
-    DMLOC_REQUIRE_GPU_TESTS=1 cargo test --release -p dmloc-grid-wgpu 2>&1 | tee "$OUT/tests.txt"
+    cargo test --release -p dmloc-grid-wgpu 2>&1 | tee "$OUT/tests.txt"
 fi
 
 echo "== wgpu backend"

@@ -33,22 +33,34 @@ fn build_bins() -> Result<PathBuf, String> {
         .and_then(Path::parent)
         .ok_or_else(|| format!("unexpected test binary location {}", exe.display()))?
         .to_path_buf();
+    cargo_build(
+        &profile_dir,
+        &[
+            "-p",
+            "dmloc-supervisor",
+            "-p",
+            "dmloc-lab",
+            "-p",
+            "dmloc-ingest",
+            "-p",
+            "dmloc-inference",
+            "-p",
+            "dmloc-markov-grid",
+            "--bins",
+        ],
+    )?;
+    Ok(profile_dir)
+}
+
+/// `cargo build --quiet ARGS` from the workspace root, in release when `profile_dir` is
+/// the release directory.
+fn cargo_build(profile_dir: &Path, args: &[&str]) -> Result<(), String> {
     let release = profile_dir.file_name().is_some_and(|n| n == "release");
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut cmd = Command::new(cargo);
-    cmd.current_dir(workspace_root()).args([
-        "build",
-        "--quiet",
-        "-p",
-        "dmloc-supervisor",
-        "-p",
-        "dmloc-ingest",
-        "-p",
-        "dmloc-inference",
-        "-p",
-        "dmloc-markov-grid",
-        "--bins",
-    ]);
+    cmd.current_dir(workspace_root())
+        .args(["build", "--quiet"])
+        .args(args);
     if release {
         cmd.arg("--release");
     }
@@ -56,11 +68,27 @@ fn build_bins() -> Result<PathBuf, String> {
         .status()
         .map_err(|e| format!("running cargo build: {e}"))?;
     if !status.success() {
-        return Err(format!(
-            "cargo build of the dmloc binaries failed: {status}"
-        ));
+        return Err(format!("cargo build {args:?} failed: {status}"));
     }
-    Ok(profile_dir)
+    Ok(())
+}
+
+/// Path of an example of `dmloc-msgs` (the client examples), built on first use with the
+/// running test's profile.
+pub fn example(name: &str) -> PathBuf {
+    static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    let dir = BUILT
+        .get_or_init(|| {
+            let profile_dir = bin("dmloc")
+                .parent()
+                .map(Path::to_path_buf)
+                .ok_or("no profile directory")?;
+            cargo_build(&profile_dir, &["-p", "dmloc-msgs", "--examples"])?;
+            Ok(profile_dir.join("examples"))
+        })
+        .as_ref()
+        .unwrap_or_else(|e| panic!("{e}"));
+    dir.join(name)
 }
 
 /// Runs `dmloc` with `args` from the workspace root; returns (success, stdout, stderr).

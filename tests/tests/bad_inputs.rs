@@ -3,6 +3,9 @@
 //! file, and must finish within a generous timeout without a panic or a signal, with the
 //! expected exit status and an error that names the field, file or flag.
 
+// kill(2) and friends on the processes these tests spawn.
+#![allow(unsafe_code)]
+
 use dmloc_tests::{bin, unique_prefix, workspace_root};
 use serde::Deserialize;
 use std::collections::BTreeMap;
@@ -76,11 +79,8 @@ enum Finding {
 fn mkfifo(path: &Path) {
     let c = std::ffi::CString::new(path.as_os_str().as_encoded_bytes()).unwrap();
     // SAFETY: a valid NUL-terminated path; mkfifo only creates a file.
-    assert_eq!(
-        unsafe { libc::mkfifo(c.as_ptr(), 0o600) },
-        0,
-        "mkfifo {path:?}"
-    );
+    let rc = unsafe { libc::mkfifo(c.as_ptr(), 0o600) };
+    assert_eq!(rc, 0, "mkfifo {path:?}");
 }
 
 fn write_png(path: &Path, w: u32, h: u32) {

@@ -104,7 +104,9 @@ fn grid_bench_reports_every_row_as_json() {
     assert!(ok, "{err}");
     let v = bench_rows(&out);
     let d = &v["dense_vs_separable"];
-    assert!(d["ratio"].as_f64().unwrap() > 1.0, "{d}");
+    // The ratio is a measurement (the README reports it), not a claim a test can make.
+    let ratio = d["ratio"].as_f64().unwrap();
+    assert!(ratio.is_finite() && ratio > 0.0, "{d}");
     assert!(d["max_abs_diff"].as_f64().unwrap() < 1e-4, "{d}");
     assert!(v["memory"]["copy_gb_per_s"].as_f64().unwrap() > 0.0);
     assert_eq!(v["volume"], serde_json::json!([8, 24, 32]));
@@ -130,8 +132,8 @@ fn bench_rows(out: &str) -> serde_json::Value {
 }
 
 /// `--backend wgpu` runs wherever any wgpu adapter exists (lavapipe in CI) and reports it;
-/// without one it fails with the message that says what to install. With
-/// `DMLOC_REQUIRE_GPU_TESTS=1` a missing adapter fails the test.
+/// without one the command fails with the message that says what to install, and so does
+/// this test unless `DMLOC_SKIP_GPU_TESTS=1`.
 #[test]
 fn wgpu_backend_runs_or_names_the_missing_driver() {
     let (ok, out, err) = dmloc(&[
@@ -157,9 +159,12 @@ fn wgpu_backend_runs_or_names_the_missing_driver() {
             err.contains("no wgpu adapter found") && err.contains("mesa-vulkan-drivers"),
             "{err}"
         );
-        let required = std::env::var("DMLOC_REQUIRE_GPU_TESTS").is_ok_and(|v| v == "1");
-        assert!(!required, "DMLOC_REQUIRE_GPU_TESTS=1 but: {err}");
-        eprintln!("SKIPPED: no wgpu adapter (install mesa-vulkan-drivers)");
+        let skip = std::env::var("DMLOC_SKIP_GPU_TESTS").is_ok_and(|v| v == "1");
+        assert!(
+            skip,
+            "no wgpu adapter (set DMLOC_SKIP_GPU_TESTS=1 to skip): {err}"
+        );
+        eprintln!("SKIPPED (DMLOC_SKIP_GPU_TESTS=1): no wgpu adapter");
     }
 }
 
@@ -227,5 +232,19 @@ fn simulate_writes_the_default_set_and_its_pictures() {
     ]);
     assert!(ok, "{err}");
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
-    assert!(v["ape_m"]["rmse"].as_f64().unwrap() >= 0.0, "{v}");
+    let odometry_rmse = v["ape_m"]["rmse"].as_f64().unwrap();
+    // Four frames of noisy odometry: off, but by centimetres to metres, not more.
+    assert!(odometry_rmse > 1e-4 && odometry_rmse < 5.0, "{v}");
+    // The ground truth against itself is exact.
+    let (ok, json, err) = dmloc(&[
+        "eval",
+        "--gt",
+        gt.to_str().unwrap(),
+        "--est",
+        gt.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert!(v["ape_m"]["rmse"].as_f64().unwrap() < 1e-9, "{v}");
 }

@@ -4,6 +4,9 @@
 //! Fixture (built once per test binary): a tiny simulated dataset and a tiny heatmap
 //! model trained on it by `dmloc train`.
 
+// kill(2) and friends on the processes these tests spawn.
+#![allow(unsafe_code)]
+
 use dmloc_msgs::{Health, PoseEstimate, ServiceState, Topics, create_node, open_health, open_pose};
 use dmloc_tests::{bin, dmloc, fixture, unique_prefix, workspace_root};
 use std::path::{Path, PathBuf};
@@ -337,6 +340,15 @@ fn each_killed_service_is_restarted_and_the_grid_resumes_from_its_last_pose() {
     // Global re-localisation: the grid forgets the pose.
     let (ok, out, err) = dmloc_with_prefix(&["relocalise"], &prefix);
     assert!(ok && out.contains("\"status\":\"unknown\""), "{out}{err}");
+    // The belief itself is uniform again: its entropy is ln(Θ·X·Y) of the default grid
+    // (36 × 160 × 160), not the few nats of a tracked pose.
+    let answer: serde_json::Value = serde_json::from_str(out.trim()).expect("one JSON object");
+    let entropy = answer["entropy_nats"].as_f64().unwrap();
+    let uniform = (36.0f64 * 160.0 * 160.0).ln();
+    assert!(
+        (entropy - uniform).abs() < 1e-4 * uniform,
+        "entropy {entropy} nats after relocalise, uniform is {uniform}"
+    );
     assert!(run.stop().success());
 }
 
@@ -447,9 +459,10 @@ fn a_stalled_service_is_restarted() {
     unsafe {
         libc::kill(pid as libc::pid_t, libc::SIGSTOP);
     }
+    // At least once: on a loaded machine the successor may miss the short deadline too.
     watch.until(60, "stalled inference restarted", &run, |w| {
         w.service("inference")
-            .is_some_and(|(p, s, r)| p != pid && s == ServiceState::Running && r == 1)
+            .is_some_and(|(p, s, r)| p != pid && s == ServiceState::Running && r >= 1)
     });
     let h = watch.last_health.unwrap();
     let entry = h

@@ -5,6 +5,9 @@
 //! Fixture (built once per test binary): a tiny simulated dataset and a tiny heatmap
 //! model trained on it by `dmloc train`.
 
+// kill(2) and friends on the processes these tests spawn.
+#![allow(unsafe_code)]
+
 use dmloc_msgs::{
     Header, Health, LikelihoodHeader, Odometry, Pose2, PoseEstimate, PoseStatus, ServiceState,
     Topic, Topics, create_node, open_events, open_health, open_likelihood, open_odometry,

@@ -34,6 +34,25 @@ fn stderr_of(child: Child) -> (bool, String) {
     )
 }
 
+/// Calls `poll` (true when it received something) until the child has exited and nothing
+/// more arrives; fails after a minute.
+fn poll_until_exit(child: &mut Child, mut poll: impl FnMut() -> bool) {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let idle = !poll();
+        if idle && child.try_wait().unwrap().is_some() {
+            return;
+        }
+        assert!(Instant::now() < deadline, "ingest did not finish");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+/// A PNG's pixels as packed RGB8, the frames topic's layout.
+fn png_rgb(path: &std::path::Path) -> Vec<u8> {
+    image::open(path).unwrap().to_rgb8().into_raw()
+}
+
 #[test]
 fn replays_a_dataset_in_order_with_sizes_and_stamps() {
     let data = tiny_dataset(10);
@@ -93,10 +112,7 @@ fn replays_a_dataset_in_order_with_sizes_and_stamps() {
         assert_eq!(*seq, k as u64);
         assert_eq!(*stamp, ds.frames[k].stamp_ns);
         assert_eq!((*w, *h), (128, 96));
-        let want = image::open(&ds.frames[k].path)
-            .unwrap()
-            .to_rgb8()
-            .into_raw();
+        let want = png_rgb(&ds.frames[k].path);
         assert!(pixels == &want, "frame {k} pixels differ from its PNG");
     }
     assert_eq!(odom_stamps.len(), ds.odometry.len());
@@ -245,4 +261,45 @@ fn at_rtf_0_it_waits_for_each_frames_likelihood_and_drops_nothing() {
     assert!(ok, "{log}");
     assert_eq!(seqs, (0..15).collect::<Vec<u64>>(), "{log}");
     assert!(!log.contains("going on"), "an ack timed out: {log}");
+}
+
+/// The live simulation renders exactly the frames `dmloc simulate` writes as PNGs (same
+/// trajectory, day, camera and stamps), so the offline comparison and the online graph
+/// see the same images.
+#[test]
+fn live_rendering_equals_the_pngs_simulate_writes() {
+    let data = tiny_dataset(6);
+    let ds = dmloc_world::dataset::Dataset::open(data.path()).unwrap();
+    let cfg = data.path().join("live.toml");
+    std::fs::write(
+        &cfg,
+        "[source]\nkind = \"sim\"\ntrajectory = 2\nmax_frames = 6\nreal_time_factor = 2.0\n",
+    )
+    .unwrap();
+    let prefix = unique_prefix("live_png");
+    let topics = Topics::new(prefix.clone()).unwrap();
+    let node = create_node("ingest_live_test").unwrap();
+    let frames = open_frames(&node, &topics, 128 * 96 * 3)
+        .unwrap()
+        .subscriber()
+        .unwrap();
+    let mut child = ingest(&prefix, &["--config", cfg.to_str().unwrap()]);
+    let mut got = Vec::new();
+    poll_until_exit(&mut child, || {
+        let mut any = false;
+        while let Some(s) = frames.receive().unwrap() {
+            got.push((s.user_header().header.stamp_ns, s.payload().to_vec()));
+            any = true;
+        }
+        any
+    });
+    let (ok, log) = stderr_of(child);
+    assert!(ok, "{log}");
+    assert_eq!(got.len(), 6, "{log}");
+    for (k, (stamp, pixels)) in got.iter().enumerate() {
+        assert_eq!(*stamp, ds.frames[k].stamp_ns, "frame {k}");
+        let want = png_rgb(&ds.frames[k].path);
+        let differ = pixels.iter().zip(&want).filter(|(a, b)| a != b).count();
+        assert_eq!(differ, 0, "frame {k}: {differ} bytes differ from its PNG");
+    }
 }

@@ -1,6 +1,9 @@
 //! heatmap-inference and markov-grid alone, as real processes, fed bad input through
 //! shared memory by this test: they log it, count it, never panic, and go on.
 
+// kill(2) and friends on the processes these tests spawn.
+#![allow(unsafe_code)]
+
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
 use dmloc_msgs::{
     FrameHeader, Header, LikelihoodHeader, Odometry, PixelFormat, Pose2, Topic, Topics,

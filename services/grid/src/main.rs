@@ -53,6 +53,7 @@ fn main() -> std::process::ExitCode {
 /// runtime directory (root shells, containers, a system unit) although the grid needs no
 /// display. A random absolute path that does not exist makes that probe fail quietly;
 /// nothing else in the grid uses the variable.
+#[allow(unsafe_code)] // set_var before any thread exists (see the SAFETY comment)
 fn quiet_display_probe() {
     let set =
         std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|d| std::path::Path::new(&d).is_absolute());

@@ -1,6 +1,5 @@
 //! `dmloc bench grid`: timings of the Markov grid at the configured size.
 
-use crate::ConfigArg;
 use anyhow::Result;
 use clap::Args;
 use dmloc_config::Backend;
@@ -10,6 +9,7 @@ use dmloc_grid::{
     Pose2, VolumeBackend,
 };
 use dmloc_grid_wgpu::{BackendChoice, GpuContext, device_type_name, open_volume};
+use dmloc_supervisor::ConfigArg;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;

@@ -23,9 +23,9 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use crate::ConfigArg;
 use crate::evaluate_cmd::{Row, at_stamps, print_rows, row};
-use crate::graph::Graph;
+use dmloc_supervisor::ConfigArg;
+use dmloc_supervisor::graph::Graph;
 
 #[derive(Args, Debug)]
 pub struct DemoArgs {

@@ -2,7 +2,6 @@
 //! (H) and heatmap + odometry (H+O, the Markov filter) on the test trajectories, with
 //! plots. Deterministic: no processes, the CPU backend.
 
-use crate::ConfigArg;
 use anyhow::{Context, Result, bail};
 use candle_core::{Device, Tensor};
 use clap::Args;
@@ -13,6 +12,7 @@ use dmloc_grid::{CpuBackend, Localiser, MarkovFilter, PlaneView, Pose2, PoseStat
 use dmloc_heatmap::data::Frames;
 use dmloc_heatmap::target::gaussian_target;
 use dmloc_heatmap::{PoseRegressor, SensorModel};
+use dmloc_supervisor::ConfigArg;
 use dmloc_world::dataset::Dataset;
 use serde::Serialize;
 use std::path::{Path, PathBuf};

@@ -17,8 +17,9 @@ pub struct TrainArgs {
     out: PathBuf,
     #[arg(long, value_parser = ["heatmap", "posenet"], default_value = "heatmap")]
     arch: String,
-    /// Network size: small (CPU default), paper (ResNet-50-like, 256² heatmaps; a GPU) or
-    /// tiny (for tests of the pipeline).
+    /// Network size: small (the default, trained on 2 CPU cores), paper (ResNet-50-like,
+    /// 256² heatmaps: the paper's shape; training runs on the CPU only, far beyond the
+    /// small preset's time) or tiny (for tests of the pipeline).
     #[arg(long, value_parser = ["small", "paper", "tiny"], default_value = "small")]
     preset: String,
     /// The network's shape as JSON (a model card's "model" object), instead of --preset.

@@ -2,6 +2,9 @@
 //! (exit status and progress on their output topics), restarted by policy, stopped with
 //! SIGTERM then SIGKILL. `dmloc run` and `dmloc demo` both drive a [`Graph`].
 
+// Child processes need libc: memfd_create, fcntl seals, prctl in pre_exec, kill.
+#![allow(unsafe_code)]
+
 use anyhow::{Context, Result, anyhow, bail};
 use dmloc_config::{Config, RestartPolicy, ServicePolicy};
 use dmloc_msgs::Stamped;
@@ -373,14 +376,7 @@ pub fn preflight(cfg: &Config) -> Result<PathBuf> {
     cfg.validate()?;
     dmloc_inference::load_model(cfg)?;
     check_source(cfg)?;
-    let bin_dir = match std::env::var_os(BIN_DIR_ENV) {
-        Some(d) => PathBuf::from(d),
-        None => std::env::current_exe()
-            .context("locating the dmloc binary")?
-            .parent()
-            .map(Path::to_path_buf)
-            .ok_or_else(|| anyhow!("the dmloc binary has no parent directory"))?,
-    };
+    let bin_dir = bin_dir()?;
     for role in Role::START_ORDER {
         let p = bin_dir.join(role.binary());
         if !p.is_file() {
@@ -391,6 +387,19 @@ pub fn preflight(cfg: &Config) -> Result<PathBuf> {
         }
     }
     Ok(bin_dir)
+}
+
+/// Where the service binaries (and `dmloc-lab`) are: `DMLOC_BIN_DIR`, else beside the
+/// running binary.
+pub fn bin_dir() -> Result<PathBuf> {
+    match std::env::var_os(BIN_DIR_ENV) {
+        Some(d) => Ok(PathBuf::from(d)),
+        None => std::env::current_exe()
+            .context("locating the running binary")?
+            .parent()
+            .map(Path::to_path_buf)
+            .ok_or_else(|| anyhow!("the running binary has no parent directory")),
+    }
 }
 
 /// What camera-ingest refuses at its start: a trajectory the simulated car park does not
@@ -801,7 +810,8 @@ impl Graph {
             let tail = Arc::clone(&tail);
             let (done, done_rx) = mpsc::channel();
             s.stderr_done = Some(done_rx);
-            std::thread::spawn(move || {
+            let forward = std::thread::Builder::new().name(format!("{name}-stderr"));
+            let spawned = forward.spawn(move || {
                 let mut reader = BufReader::new(stderr);
                 let mut buf = Vec::new();
                 // Lines are read as bytes: a child's non-UTF-8 output must not end the
@@ -815,6 +825,12 @@ impl Graph {
                 }
                 let _ = done.send(());
             });
+            if let Err(e) = spawned {
+                // Its stderr pipe closed with the closure: the child could not log.
+                let _ = child.kill();
+                let _ = child.wait();
+                return Err(e).context(format!("starting the thread that forwards {name}'s log"));
+            }
         }
         s.tail = tail;
         s.child = Some(child);

@@ -1,29 +1,33 @@
-//! `dmloc`: the localisation daemon's one entry point.
+//! `dmloc`: the vehicle's command. The daemon (`run`), its clients and `config check`
+//! live here; the lab's commands (`demo`, `simulate`, `train`, `calibrate`, `evaluate`,
+//! `eval`, `bench …`) are in `dmloc-lab`, which `dmloc` runs for them the way `cargo`
+//! runs `cargo-<name>`, so the vehicle binary links no trainer, renderer or benchmark.
 
-mod bench;
-mod bench_model;
-mod bench_render;
-mod bench_transport;
-mod calibrate_cmd;
-mod client;
-mod demo;
-mod eval_cmd;
-mod evaluate_cmd;
-mod graph;
-mod run_cmd;
-mod simulate;
-mod train_cmd;
-
-use anyhow::{Context, Result};
-use clap::{Args, Parser, Subcommand};
-use dmloc_config::Config;
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use dmloc_supervisor::{client, config_check, graph, run_cmd};
+use std::ffi::OsString;
 use std::path::PathBuf;
+
+/// The lab binary's name and its commands, for the help text and the dispatch.
+const LAB_BIN: &str = "dmloc-lab";
+const LAB_COMMANDS: [&str; 7] = [
+    "demo",
+    "simulate",
+    "train",
+    "calibrate",
+    "evaluate",
+    "eval",
+    "bench",
+];
 
 #[derive(Parser)]
 #[command(
     name = "dmloc",
     version,
-    about = "Markov localisation with heatmap regression and convolutional odometry"
+    about = "Markov localisation with heatmap regression and convolutional odometry",
+    after_help = "Lab commands (run by dmloc-lab, installed beside dmloc): demo, simulate, \
+                  train, calibrate, evaluate, eval, bench. `dmloc demo --help` for each."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -34,8 +38,6 @@ struct Cli {
 enum Command {
     /// The daemon: start camera-ingest, heatmap-inference and markov-grid, keep them alive.
     Run(run_cmd::RunArgs),
-    /// The whole graph on the synthetic car park, live, then the results and a plot.
-    Demo(demo::DemoArgs),
     /// Subscribe to a topic and print its samples as JSON lines.
     Echo(client::EchoArgs),
     /// Set the vehicle's pose (initial pose with a covariance) on the running grid.
@@ -49,21 +51,8 @@ enum Command {
         #[command(subcommand)]
         command: ConfigCommand,
     },
-    /// Measure the parts of the pipeline.
-    Bench {
-        #[command(subcommand)]
-        command: BenchCommand,
-    },
-    /// Compare an estimated trajectory with the ground truth (TUM files): APE, heading, RPE.
-    Eval(eval_cmd::EvalArgs),
-    /// Write the synthetic car park's datasets (default set: trajectories 1, 2, 3) and pictures.
-    Simulate(simulate::SimArgs),
-    /// The paper's comparison offline: raw odometry, PoseNet, heatmap only, heatmap + odometry.
-    Evaluate(evaluate_cmd::EvaluateArgs),
-    /// Train the heatmap regressor (or the PoseNet baseline) on a dataset.
-    Train(train_cmd::TrainArgs),
-    /// Fit the heatmap model's likelihood calibration on held-out days (into its card).
-    Calibrate(calibrate_cmd::CalibrateArgs),
+    #[command(external_subcommand)]
+    Lab(Vec<OsString>),
 }
 
 #[derive(Subcommand)]
@@ -77,97 +66,45 @@ enum ConfigCommand {
     },
 }
 
-#[derive(Subcommand)]
-enum BenchCommand {
-    /// The Markov grid: predict, correct, extract and the full cycle at the configured size.
-    Grid(bench::GridArgs),
-    /// The camera renderer of the synthetic car park: frames per second.
-    Render(bench_render::RenderArgs),
-    /// The sensor model and PoseNet: batch-1 latency.
-    Model(bench_model::ModelArgs),
-    /// Frame transport latency: iceoryx2 zero-copy vs a Unix socket with postcard.
-    Transport(bench_transport::TransportArgs),
-}
-
-/// A config file, or the embedded default when none is given.
-#[derive(Args, Clone, Debug)]
-pub struct ConfigArg {
-    /// Config file (default: the embedded demo configuration).
-    #[arg(long, short)]
-    pub config: Option<PathBuf>,
-}
-
-impl ConfigArg {
-    pub fn load(&self) -> Result<(Config, String)> {
-        match &self.config {
-            Some(p) => Ok((Config::load(p)?, p.display().to_string())),
-            None => Ok((Config::embedded_default()?, "<embedded default>".into())),
-        }
-    }
-}
-
 fn main() -> std::process::ExitCode {
-    dmloc_runtime::init_logging();
-    match run(Cli::parse()) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            std::process::ExitCode::FAILURE
-        }
-    }
+    dmloc_supervisor::main_with(|| run(Cli::parse()))
 }
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Config {
             command: ConfigCommand::Check { file, print },
-        } => {
-            let cfg = Config::load(&file)?;
-            // Exactly what `dmloc run` checks before it starts anything.
-            graph::preflight(&cfg)?;
-            let g = cfg.geometry();
-            println!(
-                "{}: ok — grid {} × {} × {} ({:.1} MiB f32), cell {} m, backend {}, source {:?}, prefix {:?}",
-                file.display(),
-                g.ntheta,
-                g.ny,
-                g.nx,
-                g.volume_bytes() as f64 / (1 << 20) as f64,
-                g.cell_m,
-                cfg.grid.backend.as_str(),
-                cfg.source.kind,
-                cfg.effective_prefix(),
-            );
-            if print {
-                print!(
-                    "{}",
-                    toml::to_string_pretty(&cfg).context("serialising the effective config")?
-                );
-            }
-            Ok(())
-        }
-        Command::Bench {
-            command: BenchCommand::Grid(args),
-        } => bench::grid(&args),
-        Command::Bench {
-            command: BenchCommand::Render(args),
-        } => bench_render::run(&args),
-        Command::Bench {
-            command: BenchCommand::Model(args),
-        } => bench_model::run(&args),
-        Command::Bench {
-            command: BenchCommand::Transport(args),
-        } => bench_transport::run(&args),
+        } => config_check(&file, print),
         Command::Run(args) => run_cmd::run(&args),
-        Command::Demo(args) => demo::run(&args),
         Command::Echo(args) => client::echo(&args),
         Command::SetPose(args) => client::set_pose(&args),
         Command::Relocalise(args) => client::relocalise(&args),
         Command::Status(args) => client::status(&args),
-        Command::Eval(args) => eval_cmd::run(&args),
-        Command::Simulate(args) => simulate::run(&args),
-        Command::Evaluate(args) => evaluate_cmd::run(&args),
-        Command::Train(args) => train_cmd::run(&args),
-        Command::Calibrate(args) => calibrate_cmd::run(&args),
+        Command::Lab(args) => lab(&args),
     }
+}
+
+/// Replaces this process with `dmloc-lab ARGS` (found like the service binaries: beside
+/// `dmloc`, or in `DMLOC_BIN_DIR`), so its exit status and output are the command's own.
+fn lab(args: &[OsString]) -> Result<()> {
+    let name = args
+        .first()
+        .map(|a| a.to_string_lossy())
+        .unwrap_or_default();
+    if !LAB_COMMANDS.contains(&name.as_ref()) {
+        bail!(
+            "unknown command `{name}`: dmloc has run, echo, set-pose, relocalise, status and config; the lab has {} (`dmloc --help`)",
+            LAB_COMMANDS.join(", ")
+        );
+    }
+    let bin = graph::bin_dir()?.join(LAB_BIN);
+    if !bin.is_file() {
+        bail!(
+            "`dmloc {name}` is a lab command and {} is not installed (cargo build --release builds it)",
+            bin.display()
+        );
+    }
+    use std::os::unix::process::CommandExt;
+    let err = std::process::Command::new(&bin).args(args).exec();
+    Err(err).with_context(|| format!("running {}", bin.display()))
 }

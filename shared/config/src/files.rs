@@ -2,6 +2,9 @@
 //! trusting them: only regular files, never more than a stated size, and never blocking
 //! on a FIFO or a device.
 
+// getrandom(2) for unpredictable temporary names (and mkfifo in the tests).
+#![allow(unsafe_code)]
+
 use std::io::{self, Read, Write};
 use std::os::unix::fs::OpenOptionsExt;
 use std::path::Path;

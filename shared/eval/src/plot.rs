@@ -437,7 +437,7 @@ mod tests {
         let ((x0, x1), (y0, y1)) = b.equal_aspect(1.25);
         assert_eq!((x0, x1), (0.0, 10.0));
         assert!(((x1 - x0) / (y1 - y0) - 1.25).abs() < 1e-12);
-        assert!((y0 + y1).abs() - 2.0 < 1e-12, "centred on y = 1");
+        assert!(((y0 + y1) - 2.0).abs() < 1e-12, "centred on y = 1");
         assert_eq!(decimals(100.0), 0);
         assert_eq!(decimals(0.5), 2);
     }

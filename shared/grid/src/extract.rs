@@ -77,7 +77,7 @@ pub struct Mode {
 pub struct PoseEstimate {
     /// Mean of the Gaussian fitted around the dominant mode.
     pub pose_in_map: Pose2,
-    /// Covariance over (x [m], y [m], yaw [rad]), row-major, in m², m·rad and rad².
+    /// Covariance over (x, y, yaw), row-major, in m², m·rad and rad².
     pub covariance: [[f64; 3]; 3],
     pub status: PoseStatus,
     /// Shannon entropy of the whole volume, in nats (ln(Θ·X·Y) when uniform).

@@ -3,6 +3,9 @@
 //! agree up to float rounding. x and y are bounded (mass leaving the map is lost); θ is
 //! circular.
 
+// The θ pass writes disjoint blocks of one output from several threads.
+#![allow(unsafe_code)]
+
 use crate::FLUSH_BELOW;
 use crate::geometry::GridGeometry;
 use crate::odometry::{Kernel1d, MotionStep};
@@ -111,6 +114,7 @@ struct SharedOut(*mut f32);
 // SAFETY: every worker writes only the cells of its own xy block (see `theta_pass`), so no
 // two threads touch the same cell, and the borrow of the slice outlives the scope.
 unsafe impl Send for SharedOut {}
+// SAFETY: as for Send: shared between the workers, each writes only its own cells.
 unsafe impl Sync for SharedOut {}
 
 /// Shift + circular blur across channels, `tmp` → `vol`, block by block over xy: the block's

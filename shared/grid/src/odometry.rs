@@ -105,7 +105,7 @@ impl MotionNoise {
         Ok(())
     }
 
-    /// (var δrot1 [rad²], var δtrans [m²], var δrot2 [rad²]).
+    /// (var δrot1 in rad², var δtrans in m², var δrot2 in rad²).
     pub fn variances(&self, d: &OdometryDelta) -> (f64, f64, f64) {
         let r1 = d.rot1_rad * d.rot1_rad;
         let t = d.trans_m * d.trans_m;
@@ -361,6 +361,30 @@ impl MotionAccumulator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The variances against Thrun's formula worked by hand (Probabilistic Robotics, table
+    /// 5.6, variance form), with four different α so a swapped pair shows.
+    #[test]
+    fn variances_are_thruns_worked_by_hand() {
+        let noise = MotionNoise {
+            alpha1: 0.1,
+            alpha2: 0.02,
+            alpha3: 0.3,
+            alpha4: 0.04,
+        };
+        let d = OdometryDelta {
+            rot1_rad: 0.5,
+            trans_m: 2.0,
+            rot2_rad: -0.25,
+        };
+        // rot1:  α1·0.25 + α2·4                 = 0.025 + 0.08     = 0.105
+        // trans: α3·4 + α4·(0.25 + 0.0625)      = 1.2 + 0.0125     = 1.2125
+        // rot2:  α1·0.0625 + α2·4               = 0.00625 + 0.08   = 0.08625
+        let (v1, vt, v2) = noise.variances(&d);
+        for (got, want) in [(v1, 0.105), (vt, 1.2125), (v2, 0.08625)] {
+            assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+        }
+    }
 
     fn geom() -> GridGeometry {
         GridGeometry::new(0.0, 0.0, 0.5, 32, 32, 8).unwrap()

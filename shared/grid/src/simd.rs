@@ -4,6 +4,9 @@
 //! that multiply-add write `M::madd(a, b, c)`: `a·b + c` on the baseline, one fused
 //! operation (rounded once, so within an ulp of the other) on AVX2 + FMA.
 
+// Runtime-dispatched AVX2/FMA kernels.
+#![allow(unsafe_code)]
+
 /// `a · b + c`, fused or not depending on the compiled variant.
 pub(crate) trait Madd {
     fn madd(a: f32, b: f32, c: f32) -> f32;

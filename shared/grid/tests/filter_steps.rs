@@ -114,7 +114,6 @@ fn mass_is_conserved_away_from_borders() {
     let centre = Pose2::new(g.cell_centre_x_m(32.0), g.cell_centre_y_m(32.0), 0.3);
     f.init_gaussian(centre, [[0.2, 0.0, 0.0], [0.0, 0.2, 0.0], [0.0, 0.0, 0.1]])
         .unwrap();
-    let before: f64 = f.belief().unwrap().iter().map(|&v| v as f64).sum();
     for k in 0..10 {
         f.predict(&OdometryDelta {
             rot1_rad: 0.05,
@@ -124,10 +123,9 @@ fn mass_is_conserved_away_from_borders() {
         .unwrap();
         f.apply_motion().unwrap();
     }
-    // `belief()` normalises, so check the raw backend mass through an unnormalised motion.
+    // `belief()` normalises, so its sum says nothing; the mass is checked on the raw
+    // motion pass below, from this belief.
     let vol = f.belief().unwrap();
-    let after: f64 = vol.iter().map(|&v| v as f64).sum();
-    assert!((before - 1.0).abs() < 1e-5 && (after - 1.0).abs() < 1e-5);
     // Mass conservation of the motion itself (no renormalisation): a pass over the volume.
     let mut acc = MotionAccumulator::new(g.ntheta);
     let step = acc.step(

@@ -1,5 +1,6 @@
 //! Property tests on random inputs: the separable motion equals the paper's dense stacked
-//! kernel, and a whole filter on the fast path equals one built on the references.
+//! kernel, and a whole filter on the fast path equals one built on the references, its
+//! extraction checked against one written out plainly (`reference_extract`).
 //!
 //! Tolerances: motion, max |separable − dense| ≤ 2e-5 · max(dense) (f32 sums of ≤ 3 × 41
 //! terms against f64); the whole cycle, volumes within 1e-4 of the largest value, poses
@@ -125,6 +126,76 @@ impl VolumeBackend for ReferenceBackend {
     }
 }
 
+/// One mode as the brute-force reference finds it: (mass share, x_m, y_m, yaw_rad, mean
+/// resultant length of the heading).
+type RefMode = (f64, f64, f64, f64, f64);
+
+/// Extraction written out plainly in f64, sharing no code with `extract`: the xy
+/// marginal, then up to `top_k` times the marginal's largest cell, every cell within
+/// max(mode_separation, fit_radius) of it suppressed; each mode fitted over the cells within
+/// `fit_radius` of its centre (mass, mean position of cell centres, circular mean
+/// heading), listed by mass; and the volume's entropy Σ −p ln p.
+fn reference_extract(g: &GridGeometry, params: &ExtractParams, vol: &[f32]) -> (Vec<RefMode>, f64) {
+    let total: f64 = vol.iter().map(|&v| v as f64).sum();
+    let mut marg = vec![0.0f64; g.nx * g.ny];
+    for c in 0..g.ntheta {
+        for y in 0..g.ny {
+            for x in 0..g.nx {
+                marg[y * g.nx + x] += vol[g.index(c, y, x)] as f64;
+            }
+        }
+    }
+    let within = |r_m: f64, (ax, ay): (usize, usize), (bx, by): (usize, usize)| {
+        let (dx, dy) = (ax as f64 - bx as f64, ay as f64 - by as f64);
+        dx * dx + dy * dy <= (r_m / g.cell_m).powi(2)
+    };
+    let sep_m = params.mode_separation_m.max(params.fit_radius_m);
+    let mut modes = Vec::new();
+    for _ in 0..params.top_k.max(1) {
+        let mut best = None::<(usize, f64)>;
+        for (i, &m) in marg.iter().enumerate() {
+            if m > 0.0 && best.is_none_or(|(_, b)| m > b) {
+                best = Some((i, m));
+            }
+        }
+        let Some((i, _)) = best else { break };
+        let centre = (i % g.nx, i / g.nx);
+        let (mut w, mut sx, mut sy, mut sc, mut ss) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for c in 0..g.ntheta {
+            let (sn, co) = g.theta_rad(c).sin_cos();
+            for y in 0..g.ny {
+                for x in 0..g.nx {
+                    if within(params.fit_radius_m, (x, y), centre) {
+                        let v = vol[g.index(c, y, x)] as f64;
+                        w += v;
+                        sx += v * g.cell_centre_x_m(x as f64);
+                        sy += v * g.cell_centre_y_m(y as f64);
+                        sc += v * co;
+                        ss += v * sn;
+                    }
+                }
+            }
+        }
+        modes.push((w / total, sx / w, sy / w, ss.atan2(sc), sc.hypot(ss) / w));
+        for y in 0..g.ny {
+            for x in 0..g.nx {
+                if within(sep_m, (x, y), centre) {
+                    marg[y * g.nx + x] = 0.0;
+                }
+            }
+        }
+    }
+    // Reported by mass, the dominant mode first (not by peak height).
+    modes.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let entropy = vol
+        .iter()
+        .map(|&v| v as f64 / total)
+        .filter(|&p| p > 0.0)
+        .map(|p| -p * p.ln())
+        .sum();
+    (modes, entropy)
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(24))]
 
@@ -199,5 +270,18 @@ proptest! {
             }
         }
         prop_assert!((ea.entropy_nats - eb.entropy_nats).abs() < 1e-3);
+        // And the fast path's extraction against the plain one on the reference volume.
+        let (modes, entropy) = reference_extract(&g, &params.extract, &b);
+        prop_assert_eq!(ea.modes.len(), modes.len());
+        for (ma, &(mass, x, y, yaw, r)) in ea.modes.iter().zip(&modes) {
+            prop_assert!((ma.mass - mass).abs() < 1e-4, "{:?} vs {:?}", ma, (mass, x, y, yaw, r));
+            prop_assert!((ma.pose_in_map.x_m - x).abs() < 1e-3, "{:?} vs x {}", ma, x);
+            prop_assert!((ma.pose_in_map.y_m - y).abs() < 1e-3, "{:?} vs y {}", ma, y);
+            prop_assert!((ma.heading_concentration - r).abs() < 1e-4);
+            if r > 0.05 {
+                prop_assert!(wrap_angle(ma.pose_in_map.yaw_rad - yaw).abs() < 1e-4 / r);
+            }
+        }
+        prop_assert!((ea.entropy_nats - entropy).abs() < 1e-3, "entropy {} vs {}", ea.entropy_nats, entropy);
     }
 }

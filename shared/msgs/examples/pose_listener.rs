@@ -2,7 +2,8 @@
 //! event service until the grid publishes, print each pose.
 //!
 //! ```sh
-//! cargo run --release -p dmloc-msgs --example pose_listener     # prefix from DMLOC_PREFIX or "dmloc"
+//! cargo run --release -p dmloc-msgs --example pose_listener        # prefix from DMLOC_PREFIX or "dmloc"
+//! cargo run --release -p dmloc-msgs --example pose_listener -- 10  # stop after 10 poses
 //! ```
 
 use core::time::Duration;
@@ -14,6 +15,8 @@ use dmloc_msgs::{
 };
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let count: u64 = std::env::args().nth(1).map_or(Ok(0), |a| a.parse())?;
+    let mut seen = 0u64;
     let topics = Topics::from_env_or(DEFAULT_PREFIX)?;
     let node = create_node(&format!("pose-listener-{}", std::process::id()))?;
     let poses = open_pose(&node, &topics)?.subscriber()?;
@@ -49,6 +52,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 p.status()?,
                 if usable { "" } else { " (do not use)" },
             );
+            seen += 1;
+            if seen == count {
+                return Ok(());
+            }
         }
     }
 }

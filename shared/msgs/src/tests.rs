@@ -1,3 +1,5 @@
+// `ZeroCopySend::type_name` is an unsafe fn.
+#![allow(unsafe_code)]
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicUsize, Ordering};

@@ -60,7 +60,12 @@ mod tests {
             trans_m: 0.5,
             rot2_rad: -0.2,
         };
-        let (v1, vt, v2) = noise.variances(&d);
+        // Thrun's variance form (Probabilistic Robotics, table 5.6), by hand, not through
+        // `MotionNoise::variances`:
+        //   rot1:  α1·0.3² + α2·0.5²           = 0.2·0.09 + 0.1·0.25        = 0.043
+        //   trans: α3·0.5² + α4·(0.3² + 0.2²)  = 0.3·0.25 + 0.05·(0.09+0.04) = 0.0815
+        //   rot2:  α1·0.2² + α2·0.5²           = 0.2·0.04 + 0.1·0.25        = 0.033
+        let (v1, vt, v2) = (0.043, 0.0815, 0.033);
         let mut rng = Rng::new(42);
         let n = 200_000;
         let draws: Vec<OdometryDelta> =

@@ -1,4 +1,4 @@
-//! Shared by the GPU tests: the device (or a visible skip), a seeded generator and
+//! Shared by the GPU tests: the device (or a failure naming the driver), a seeded generator and
 //! comparisons.
 
 #![allow(dead_code)]
@@ -6,16 +6,20 @@
 use dmloc_grid::{GridGeometry, Kernel1d, Mode, MotionStep, PoseEstimate, wrap_angle};
 use dmloc_grid_wgpu::{GpuContext, Preference};
 
-/// Any wgpu adapter (lavapipe in CI). Without one the test prints a visible skip and
-/// returns None — unless `DMLOC_REQUIRE_GPU_TESTS=1`, where a missing adapter fails.
+/// Any wgpu adapter (lavapipe where there is no GPU). A missing adapter fails the test,
+/// naming the driver to install: a GPU test that silently passes proves nothing. Only
+/// `DMLOC_SKIP_GPU_TESTS=1` turns that into a visible skip (returns None).
 pub fn gpu() -> Option<GpuContext> {
-    let required = std::env::var("DMLOC_REQUIRE_GPU_TESTS").is_ok_and(|v| v == "1");
+    let skip = std::env::var("DMLOC_SKIP_GPU_TESTS").is_ok_and(|v| v == "1");
     match GpuContext::open(Preference::Wgpu) {
         Ok(Some(ctx)) => Some(ctx),
         Ok(None) => unreachable!("Preference::Wgpu never falls back"),
         Err(e) => {
-            assert!(!required, "DMLOC_REQUIRE_GPU_TESTS=1 but {e}");
-            eprintln!("SKIPPED: no wgpu adapter (install mesa-vulkan-drivers): {e}");
+            assert!(
+                skip,
+                "{e}: install a Vulkan driver (apt-get install mesa-vulkan-drivers), or set DMLOC_SKIP_GPU_TESTS=1 to skip the GPU tests"
+            );
+            eprintln!("SKIPPED (DMLOC_SKIP_GPU_TESTS=1): no wgpu adapter: {e}");
             None
         }
     }

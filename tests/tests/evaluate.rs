@@ -137,3 +137,60 @@ fn simulate_train_evaluate_end_to_end() {
         "{err}"
     );
 }
+
+/// `dmloc train --resume` continues the same optimisation: one epoch, then a resumed
+/// second, writes exactly the weights of two epochs in one go; the card lists both
+/// commands.
+#[test]
+fn a_resumed_training_equals_an_uninterrupted_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let data = d.join("data");
+    simulate_tiny(&data, 24);
+    let traj1 = data.join("traj1");
+    let train = |out: &std::path::Path, epochs: &str, resume: bool| {
+        let mut args = vec![
+            "train",
+            "--data",
+            traj1.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--preset",
+            "tiny",
+            "--epochs",
+            epochs,
+            "--batch",
+            "8",
+            "--lr",
+            "0.003",
+            "--lr-step",
+            "1",
+        ];
+        if resume {
+            args.push("--resume");
+        }
+        let (ok, _, err) = dmloc(&args);
+        assert!(ok, "{err}");
+        assert!(!err.contains("fresh optimiser moments"), "{err}");
+    };
+    let straight = d.join("straight.safetensors");
+    train(&straight, "2", false);
+    let resumed = d.join("resumed.safetensors");
+    train(&resumed, "1", false);
+    let after_one = std::fs::read(&resumed).unwrap();
+    train(&resumed, "2", true);
+    let (a, b) = (
+        std::fs::read(&straight).unwrap(),
+        std::fs::read(&resumed).unwrap(),
+    );
+    assert_ne!(after_one, b, "the resumed epoch changed nothing");
+    assert!(
+        a == b,
+        "resumed weights differ from the uninterrupted run's"
+    );
+    let card = std::fs::read_to_string(d.join("resumed.card.json")).unwrap();
+    assert!(
+        card.contains("--epochs 1") && card.contains("--epochs 2") && card.contains("--resume"),
+        "{card}"
+    );
+}

@@ -51,7 +51,8 @@ pub struct TrainArgs {
     /// Validate on every N-th frame of --val-data.
     #[arg(long, default_value_t = 5)]
     val_stride: usize,
-    /// Continue from the checkpoint at --out (its card says how many epochs are done).
+    /// Continue from the checkpoint at --out (its card says how many epochs are done; the
+    /// optimiser's state, NAME.optim.safetensors beside it, is restored too).
     #[arg(long)]
     resume: bool,
 }
@@ -115,6 +116,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     } else {
         String::new()
     };
+    if args.resume && args.out.is_file() {
+        let state = dmloc_heatmap::adam::state_path(&args.out);
+        if !state.is_file() {
+            eprintln!(
+                "warning: {} is missing: resuming with fresh optimiser moments (the weights and the epoch carry on)",
+                state.display()
+            );
+        }
+    }
     let opts = TrainOptions {
         data: args.data.clone(),
         out: args.out.clone(),

@@ -3,6 +3,7 @@
 //! plane is the probability of the top n bands), and the PoseNet baseline on the same
 //! encoder. Training, model cards and the inference APIs live here.
 
+pub mod adam;
 pub mod calibrate;
 pub mod config;
 pub mod data;

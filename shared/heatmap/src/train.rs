@@ -1,13 +1,14 @@
 //! Training: Adam with the paper's step decay, augmentation, a validation split, per-epoch
-//! checkpoints (weights + card) and resume.
+//! checkpoints (weights, optimiser state, card) and resume.
 
 use crate::HeatmapError;
+use crate::adam::{Adam, state_path};
 use crate::config::ModelConfig;
 use crate::data::{Frames, augment};
 use crate::model::{CARD_FORMAT, Metrics, ModelCard, Net, TrainingInfo, build, card_path};
 use crate::target::{MapFrame, argmax_rows, batch_targets, head_loss, plane_from_logits};
 use candle_core::{DType, Device, Tensor};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
+use candle_nn::VarMap;
 use dmloc_world::dataset::Dataset;
 use dmloc_world::rng::Rng;
 use std::path::PathBuf;
@@ -236,20 +237,18 @@ pub fn train(
         let mut named: Vec<_> = data
             .iter()
             .filter(|(k, _)| !k.ends_with("running_mean") && !k.ends_with("running_var"))
+            .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
-        named.sort_by(|a, b| a.0.cmp(b.0));
-        named.into_iter().map(|(_, v)| v.clone()).collect()
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        named
     };
     let lr_at =
         |epoch: usize| opts.lr * opts.gamma.powi((epoch / opts.lr_step_epochs.max(1)) as i32);
-    let mut opt = AdamW::new(
-        trainable,
-        ParamsAdamW {
-            lr: lr_at(start_epoch),
-            weight_decay: 0.0,
-            ..Default::default()
-        },
-    )?;
+    let mut opt = Adam::new(trainable, lr_at(start_epoch))?;
+    // A resumed run goes on with the optimiser's own state when the checkpoint has it.
+    if start_epoch > 0 && state_path(&opts.out).is_file() {
+        opt.load(&state_path(&opts.out))?;
+    }
     let heads = cfg.head_sizes();
     let steps = train_idx.len().div_ceil(stride).div_ceil(opts.batch.max(1));
     let started = Instant::now();
@@ -345,6 +344,7 @@ pub fn train(
             seconds: seconds_before + started.elapsed().as_secs_f64(),
         };
         varmap.save(&opts.out)?;
+        opt.save(&state_path(&opts.out))?;
         card.save(&opts.out)?;
         progress(&Progress {
             epoch,

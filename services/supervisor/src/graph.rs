@@ -5,7 +5,10 @@
 // Child processes need libc: memfd_create, fcntl seals, prctl in pre_exec, kill.
 #![allow(unsafe_code)]
 
-use anyhow::{Context, Result, anyhow, bail};
+use crate::child::{STDERR_DRAIN, StderrTail, config_memfd};
+use crate::policy::{Decision, RestartBudget, was_healthy};
+use crate::preflight::preflight;
+use anyhow::{Context, Result, bail};
 use dmloc_config::{Config, RestartPolicy, ServicePolicy};
 use dmloc_msgs::Stamped;
 use dmloc_msgs::iceoryx2::identifiers::UniquePublisherId;
@@ -22,10 +25,9 @@ use dmloc_msgs::{
     default_config, open_events, open_frames, open_health, open_likelihood, open_pose,
 };
 use dmloc_runtime::{LogLimiter, WarmStart, refuse_second_instance, start_node};
-use std::collections::VecDeque;
-use std::io::{BufRead, BufReader, Write};
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
-use std::path::{Path, PathBuf};
+use std::io::{BufRead, BufReader};
+use std::os::fd::{AsRawFd, OwnedFd};
+use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -58,7 +60,7 @@ impl Role {
         }
     }
 
-    fn binary(self) -> &'static str {
+    pub(crate) fn binary(self) -> &'static str {
         match self {
             Role::Grid => "dmloc-markov-grid",
             Role::Inference => "dmloc-inference",
@@ -178,154 +180,6 @@ impl Service {
 /// How often a restart held back by a foreign publisher looks again.
 const FOREIGN_RECHECK: Duration = Duration::from_millis(500);
 
-/// How long an exit waits for the rest of the child's stderr.
-const STDERR_DRAIN: Duration = Duration::from_millis(500);
-
-/// What the supervisor does about a death.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Decision {
-    /// Start it again after this delay (zero: at once).
-    Restart(Duration),
-    /// The crash-loop budget is spent: the service is failed.
-    GiveUp,
-}
-
-/// The restart policy's state for one service, as a pure type.
-///
-/// A death after the service had been healthy (publishing for `healthy_after_s`) is an
-/// independent failure: restart at once, the backoff starts over and the budget is
-/// untouched. Any other death is part of a crash loop: at most `max_restarts` of them
-/// within `window_s`, each delayed by `delay_ms` doubled per earlier one in the window,
-/// up to `max_delay_ms`.
-#[derive(Debug, Default)]
-struct RestartBudget {
-    /// Crash-loop restarts inside the policy's window, oldest first.
-    recent: VecDeque<Instant>,
-}
-
-impl RestartBudget {
-    fn on_death(&mut self, policy: &ServicePolicy, now: Instant, healthy: bool) -> Decision {
-        if healthy {
-            self.recent.clear();
-            return Decision::Restart(Duration::ZERO);
-        }
-        let window = Duration::from_secs_f64(policy.window_s);
-        while self
-            .recent
-            .front()
-            .is_some_and(|t| now.saturating_duration_since(*t) > window)
-        {
-            self.recent.pop_front();
-        }
-        let n = u32::try_from(self.recent.len()).unwrap_or(u32::MAX);
-        if n >= policy.max_restarts {
-            return Decision::GiveUp;
-        }
-        let ms = policy
-            .delay_ms
-            .saturating_mul(1u64 << n.min(20))
-            .min(policy.max_delay_ms);
-        self.recent.push_back(now);
-        Decision::Restart(Duration::from_millis(ms))
-    }
-
-    /// Crash-loop restarts in the window.
-    fn crash_loop(&self) -> usize {
-        self.recent.len()
-    }
-}
-
-/// A service that first published at `first_output` and died at `now` was healthy when
-/// it had been publishing for at least `healthy_after`.
-fn was_healthy(first_output: Option<Instant>, now: Instant, healthy_after: Duration) -> bool {
-    first_output.is_some_and(|t| now.saturating_duration_since(t) >= healthy_after)
-}
-
-/// What a child wrote on stderr, kept to explain its death: a panic (the line after
-/// "panicked at" holds the message), the last error it logged (`ERROR` through tracing,
-/// `error:` from the exit path or the command-line parser), and its last lines.
-#[derive(Debug, Default)]
-struct StderrTail {
-    lines: VecDeque<String>,
-    panic: Option<String>,
-    /// A panic header was seen; its message is on the next line.
-    panic_pending: bool,
-    error: Option<String>,
-}
-
-impl StderrTail {
-    const LINES: usize = 4;
-
-    fn push(&mut self, line: &str) {
-        let line = line.trim_end();
-        if self.panic_pending {
-            self.panic_pending = false;
-            if let Some(p) = &mut self.panic {
-                p.push_str(": ");
-                p.push_str(line.trim());
-            }
-        }
-        if let Some(k) = line.find("' panicked at ")
-            && line.starts_with("thread '")
-        {
-            let at = line[k + "' panicked at ".len()..].trim();
-            // Since Rust 1.73 the message follows on its own line.
-            self.panic_pending = at.ends_with(':');
-            self.panic = Some(format!("panicked at {}", at.trim_end_matches(':')));
-        } else if let Some((_, msg)) = line.split_once(" ERROR ") {
-            self.error = Some(msg.trim().to_owned());
-        } else if let Some(msg) = line.strip_prefix("error: ")
-            && self.error.is_none()
-        {
-            self.error = Some(msg.trim().to_owned());
-        }
-        if line.trim().is_empty() || line.starts_with("note: run with `RUST_BACKTRACE") {
-            return;
-        }
-        if self.lines.len() == Self::LINES {
-            self.lines.pop_front();
-        }
-        self.lines.push_back(line.to_owned());
-    }
-
-    /// The best explanation the child gave, if any.
-    fn summary(&self) -> Option<String> {
-        self.panic
-            .clone()
-            .or_else(|| self.error.clone())
-            .or_else(|| {
-                (!self.lines.is_empty())
-                    .then(|| self.lines.iter().cloned().collect::<Vec<_>>().join(" | "))
-            })
-    }
-}
-
-/// The effective config for the children in a sealed memfd: nothing on disk to read,
-/// change or leave behind; a child reads it through `/proc/self/fd/N`, which it
-/// inherits (the descriptor is close-on-exec in the supervisor and cleared only in a
-/// child between fork and exec).
-fn config_memfd(text: &str) -> Result<OwnedFd> {
-    let name = c"dmloc-config";
-    // SAFETY: a valid NUL-terminated name; the flags are plain bits.
-    let raw =
-        unsafe { libc::memfd_create(name.as_ptr(), libc::MFD_CLOEXEC | libc::MFD_ALLOW_SEALING) };
-    if raw < 0 {
-        return Err(std::io::Error::last_os_error())
-            .context("memfd_create for the children's config");
-    }
-    // SAFETY: memfd_create returned a new descriptor that nothing else owns.
-    let fd = unsafe { OwnedFd::from_raw_fd(raw) };
-    let mut file = std::fs::File::from(fd);
-    file.write_all(text.as_bytes())
-        .context("writing the children's config")?;
-    let seals = libc::F_SEAL_SEAL | libc::F_SEAL_SHRINK | libc::F_SEAL_GROW | libc::F_SEAL_WRITE;
-    // SAFETY: fcntl on a descriptor this function owns.
-    if unsafe { libc::fcntl(file.as_raw_fd(), libc::F_ADD_SEALS, seals) } < 0 {
-        return Err(std::io::Error::last_os_error()).context("sealing the children's config");
-    }
-    Ok(OwnedFd::from(file))
-}
-
 /// SIGTERM or SIGINT arrived while the graph was starting: a requested stop, not a
 /// failure.
 #[derive(Debug, thiserror::Error)]
@@ -365,95 +219,6 @@ pub struct Graph {
     last_frame_ns: Option<u64>,
     /// Poses read while starting, handed out by the first tick.
     early_poses: Vec<PoseEstimate>,
-}
-
-/// Checks that would otherwise fail inside a child, after it started: the config, the
-/// model file and its card against the map, the source (the sim trajectory, or the replay
-/// dataset and its first frame), the service binaries. `dmloc run` runs it before starting
-/// anything and `dmloc config check` runs the same, so what the check accepts starts.
-pub fn preflight(cfg: &Config) -> Result<PathBuf> {
-    // A caller's overrides (`dmloc demo --rtf`) pass the same checks as a file.
-    cfg.validate()?;
-    dmloc_inference::load_model(cfg)?;
-    check_source(cfg)?;
-    let bin_dir = bin_dir()?;
-    for role in Role::START_ORDER {
-        let p = bin_dir.join(role.binary());
-        if !p.is_file() {
-            bail!(
-                "{} not found: build the services (`cargo build --release`) or set {BIN_DIR_ENV}",
-                p.display()
-            );
-        }
-    }
-    Ok(bin_dir)
-}
-
-/// Where the service binaries (and `dmloc-lab`) are: `DMLOC_BIN_DIR`, else beside the
-/// running binary.
-pub fn bin_dir() -> Result<PathBuf> {
-    match std::env::var_os(BIN_DIR_ENV) {
-        Some(d) => Ok(PathBuf::from(d)),
-        None => std::env::current_exe()
-            .context("locating the running binary")?
-            .parent()
-            .map(Path::to_path_buf)
-            .ok_or_else(|| anyhow!("the running binary has no parent directory")),
-    }
-}
-
-/// What camera-ingest refuses at its start: a trajectory the simulated car park does not
-/// have, or a replay dataset that does not open, lists a missing frame or whose first
-/// frame is not `source.frame_size`.
-fn check_source(cfg: &Config) -> Result<()> {
-    use dmloc_world::dataset::{Dataset, DatasetSpec};
-    let s = &cfg.source;
-    match s.kind {
-        dmloc_config::SourceKind::Sim => {
-            if !DatasetSpec::default_set()
-                .iter()
-                .any(|d| d.trajectory_id == s.trajectory)
-            {
-                bail!(
-                    "source.trajectory = {}: the simulated car park has trajectories 1, 2 and 3",
-                    s.trajectory
-                );
-            }
-        }
-        dmloc_config::SourceKind::Replay => {
-            let dir = s
-                .dataset
-                .as_ref()
-                .context("source.dataset is required for replay")?;
-            let ds = Dataset::open(dir)
-                .with_context(|| format!("source.dataset = {}", dir.display()))?;
-            let csv = dir.join("frames.csv");
-            for f in &ds.frames {
-                if !f.path.exists() {
-                    bail!(
-                        "frame {} listed in {} is missing: {}",
-                        f.seq,
-                        csv.display(),
-                        f.path.display()
-                    );
-                }
-                Dataset::check_frame_file(&f.path)
-                    .with_context(|| format!("frame {} listed in {}", f.seq, csv.display()))?;
-            }
-            if let Some(first) = ds.frames.first() {
-                let [w, h] = s.frame_size;
-                let (fw, fh) = image::image_dimensions(&first.path)
-                    .with_context(|| format!("reading frame {}", first.path.display()))?;
-                if (fw, fh) != (w, h) {
-                    bail!(
-                        "frame {} is {fw} × {fh}, but source.frame_size is [{w}, {h}]",
-                        first.path.display()
-                    );
-                }
-            }
-        }
-    }
-    Ok(())
 }
 
 fn now_ns() -> u64 {
@@ -948,7 +713,19 @@ impl Graph {
 
     /// Exit, stall and restart handling of one service; true when its state changed.
     fn watch(&mut self, k: usize, now: Instant, tick: &mut Tick) -> Result<bool> {
-        let deadline = Duration::from_secs_f64(self.services[k].policy.progress_deadline_s);
+        if self.watch_start(k, now) {
+            return Ok(true);
+        }
+        self.watch_stall(k, now);
+        if let Some(changed) = self.watch_exit(k, now, tick)? {
+            return Ok(changed);
+        }
+        self.watch_restart(k, now)
+    }
+
+    /// A starting service is running once its output topic has its publisher; one that
+    /// is not up within `supervisor.ready_timeout_s` is killed. True when it came up.
+    fn watch_start(&mut self, k: usize, now: Instant) -> bool {
         let (role, state, has_child) = {
             let s = &self.services[k];
             (s.role, s.state, s.child.is_some())
@@ -963,7 +740,7 @@ impl Graph {
                 s.last_output = Some(now);
                 s.owed_since = None;
                 info!(service = s.role.name(), pid = s.pid(), "running again");
-                return Ok(true);
+                return true;
             }
             if now.duration_since(s.spawned_at) > ready_timeout
                 && let Some(child) = s.child.as_mut()
@@ -978,6 +755,13 @@ impl Graph {
                 s.killed = true;
             }
         }
+        false
+    }
+
+    /// A running service that owes an output for longer than its progress deadline (ingest:
+    /// that has published nothing for that long) is killed; its exit is handled next.
+    fn watch_stall(&mut self, k: usize, now: Instant) {
+        let deadline = Duration::from_secs_f64(self.services[k].policy.progress_deadline_s);
         let s = &mut self.services[k];
         // A stall: no output since the first unanswered input (ingest: no frame at all).
         if s.state == ServiceState::Running {
@@ -1002,6 +786,12 @@ impl Graph {
                 s.owed_since = None;
             }
         }
+    }
+
+    /// Reaps an exited child and decides by policy: stopped, failed, or restarting (after
+    /// a delay). `Some(changed)` when the caller is done with this service for the tick.
+    fn watch_exit(&mut self, k: usize, now: Instant, tick: &mut Tick) -> Result<Option<bool>> {
+        let s = &mut self.services[k];
         // Exits.
         let exited: Option<ExitStatus> = match s.child.as_mut() {
             Some(c) => c.try_wait().context("checking a child")?,
@@ -1041,7 +831,7 @@ impl Graph {
                         s.error()
                     ));
                 }
-                return Ok(true);
+                return Ok(Some(true));
             }
             let delay = match s.budget.on_death(&s.policy, now, healthy) {
                 Decision::Restart(d) => d,
@@ -1058,7 +848,7 @@ impl Graph {
                     );
                     error!("{why}");
                     tick.failed = Some(why);
-                    return Ok(true);
+                    return Ok(Some(true));
                 }
             };
             s.state = ServiceState::Restarting;
@@ -1071,9 +861,17 @@ impl Graph {
                 "restarting"
             );
             if !delay.is_zero() {
-                return Ok(true);
+                return Ok(Some(true));
             }
         }
+        Ok(None)
+    }
+
+    /// Starts a restarting service once its delay is over, unless another process holds
+    /// its output topic.
+    fn watch_restart(&mut self, k: usize, now: Instant) -> Result<bool> {
+        let role = self.services[k].role;
+        let s = &mut self.services[k];
         if s.state == ServiceState::Restarting && s.restart_at.is_some_and(|t| now >= t) {
             // The dead process's shared-memory resources go before its successor starts.
             match cleanup_dead_nodes(&default_config()) {
@@ -1205,149 +1003,5 @@ impl Drop for Graph {
         if self.services.iter().any(|s| s.child.is_some()) {
             self.shutdown();
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn policy() -> ServicePolicy {
-        ServicePolicy {
-            restart: RestartPolicy::OnFailure,
-            max_restarts: 3,
-            window_s: 10.0,
-            delay_ms: 200,
-            max_delay_ms: 500,
-            progress_deadline_s: 5.0,
-            healthy_after_s: 3.0,
-        }
-    }
-
-    fn ms(n: u64) -> Decision {
-        Decision::Restart(Duration::from_millis(n))
-    }
-
-    #[test]
-    fn a_crash_loop_backs_off_and_spends_the_budget_per_window() {
-        let p = policy();
-        let t0 = Instant::now();
-        let mut b = RestartBudget::default();
-        let at = |s: u64| t0 + Duration::from_secs(s);
-        assert_eq!(b.on_death(&p, at(0), false), ms(200));
-        assert_eq!(b.on_death(&p, at(1), false), ms(400));
-        assert_eq!(b.on_death(&p, at(2), false), ms(500));
-        // Budget spent inside the window...
-        assert_eq!(b.on_death(&p, at(3), false), Decision::GiveUp);
-        // ...and back once the first restarts leave it.
-        assert_eq!(b.on_death(&p, at(12), false), ms(400));
-        assert_eq!(b.crash_loop(), 2);
-    }
-
-    #[test]
-    fn a_healthy_service_is_restarted_at_once_forever() {
-        let p = policy();
-        let t0 = Instant::now();
-        let mut b = RestartBudget::default();
-        // Two quick crashes, then a death after a healthy run: at once, backoff reset.
-        assert_eq!(b.on_death(&p, t0, false), ms(200));
-        assert_eq!(b.on_death(&p, t0 + Duration::from_secs(1), false), ms(400));
-        assert_eq!(
-            b.on_death(&p, t0 + Duration::from_secs(2), true),
-            Decision::Restart(Duration::ZERO)
-        );
-        assert_eq!(b.crash_loop(), 0);
-        // The next quick crash starts the backoff from the first delay.
-        assert_eq!(b.on_death(&p, t0 + Duration::from_secs(3), false), ms(200));
-        // A kill every 5 s of a service that comes up in well under 2 s never gives up,
-        // however many there are inside one window.
-        let mut b = RestartBudget::default();
-        let mut t = t0;
-        for _ in 0..1000 {
-            let up = t + Duration::from_millis(300);
-            t += Duration::from_secs(5);
-            let healthy = was_healthy(Some(up), t, Duration::from_secs_f64(p.healthy_after_s));
-            assert_eq!(
-                b.on_death(&p, t, healthy),
-                Decision::Restart(Duration::ZERO)
-            );
-        }
-        // Even with no budget at all for crash loops.
-        let none = ServicePolicy {
-            max_restarts: 0,
-            ..policy()
-        };
-        assert_eq!(
-            b.on_death(&none, t, true),
-            Decision::Restart(Duration::ZERO)
-        );
-        assert_eq!(b.on_death(&none, t, false), Decision::GiveUp);
-    }
-
-    #[test]
-    fn healthy_means_publishing_for_long_enough() {
-        let t0 = Instant::now();
-        let after = Duration::from_secs(3);
-        assert!(!was_healthy(None, t0 + Duration::from_secs(100), after));
-        assert!(!was_healthy(Some(t0), t0 + Duration::from_secs(2), after));
-        assert!(was_healthy(Some(t0), t0 + Duration::from_secs(3), after));
-        // A clock oddity (output "after" the death) is not healthy and does not panic.
-        assert!(!was_healthy(Some(t0 + Duration::from_secs(5)), t0, after));
-    }
-
-    #[test]
-    fn the_last_error_is_the_panic_or_the_error_or_the_last_lines() {
-        let mut t = StderrTail::default();
-        assert_eq!(t.summary(), None);
-        t.push("2026-01-01T00:00:00.000000Z  INFO dmloc_markov_grid: markov-grid ready");
-        t.push("thread 'main' panicked at services/grid/src/main.rs:10:5:");
-        t.push("attempt to add with overflow");
-        t.push("note: run with `RUST_BACKTRACE=1` environment variable to display a backtrace");
-        assert_eq!(
-            t.summary().as_deref(),
-            Some("panicked at services/grid/src/main.rs:10:5: attempt to add with overflow")
-        );
-
-        let mut t = StderrTail::default();
-        t.push("2026-01-01T00:00:00.000000Z ERROR dmloc_runtime: config file x: bad");
-        t.push("error: config file x: bad");
-        assert_eq!(
-            t.summary().as_deref(),
-            Some("dmloc_runtime: config file x: bad")
-        );
-
-        // A command-line error from clap.
-        let mut t = StderrTail::default();
-        t.push("error: unexpected argument '--bogus' found");
-        t.push("");
-        t.push("Usage: dmloc-markov-grid [OPTIONS]");
-        assert_eq!(
-            t.summary().as_deref(),
-            Some("unexpected argument '--bogus' found")
-        );
-
-        // Nothing recognisable: the last lines.
-        let mut t = StderrTail::default();
-        for k in 0..10 {
-            t.push(&format!("line {k}"));
-        }
-        assert_eq!(
-            t.summary().as_deref(),
-            Some("line 6 | line 7 | line 8 | line 9")
-        );
-    }
-
-    #[test]
-    fn the_children_config_is_a_sealed_memfd() {
-        let fd = config_memfd("[map]\ncell_m = 0.5\n").unwrap();
-        let path = format!("/proc/self/fd/{}", fd.as_raw_fd());
-        let text = dmloc_config::read_limited(Path::new(&path), 1 << 20).unwrap();
-        assert_eq!(text, "[map]\ncell_m = 0.5\n");
-        // Sealed: no one (not a child either) can change it.
-        let mut f = std::fs::OpenOptions::new().write(true).open(&path).unwrap();
-        assert!(f.write_all(b"x").is_err());
-        // SAFETY: fcntl on a descriptor this test owns.
-        let flags = unsafe { libc::fcntl(fd.as_raw_fd(), libc::F_GETFD) };
-        assert_eq!(flags & libc::FD_CLOEXEC, libc::FD_CLOEXEC);
     }
 }

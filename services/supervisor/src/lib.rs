@@ -3,8 +3,11 @@
 //! running graph. The `dmloc` binary is a thin command line over it; the lab binary
 //! (`dmloc-lab`: demo, simulate, train, evaluate, benchmarks) drives the same graph.
 
+pub mod child;
 pub mod client;
 pub mod graph;
+pub mod policy;
+pub mod preflight;
 pub mod run_cmd;
 
 use anyhow::{Context, Result};
@@ -47,7 +50,7 @@ impl ConfigArg {
 /// anything, then a one-line summary (and the effective config as TOML).
 pub fn config_check(file: &Path, print: bool) -> Result<()> {
     let cfg = Config::load(file)?;
-    graph::preflight(&cfg)?;
+    preflight::preflight(&cfg)?;
     let g = cfg.geometry();
     println!(
         "{}: ok — grid {} × {} × {} ({:.1} MiB f32), cell {} m, backend {}, source {:?}, prefix {:?}",

@@ -5,7 +5,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
-use dmloc_supervisor::{client, config_check, graph, run_cmd};
+use dmloc_supervisor::{client, config_check, preflight, run_cmd};
 use std::ffi::OsString;
 use std::path::PathBuf;
 
@@ -97,7 +97,7 @@ fn lab(args: &[OsString]) -> Result<()> {
             LAB_COMMANDS.join(", ")
         );
     }
-    let bin = graph::bin_dir()?.join(LAB_BIN);
+    let bin = preflight::bin_dir()?.join(LAB_BIN);
     if !bin.is_file() {
         bail!(
             "`dmloc {name}` is a lab command and {} is not installed (cargo build --release builds it)",

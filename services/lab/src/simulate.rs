@@ -24,7 +24,9 @@ pub struct SimArgs {
     /// Random days the training set (trajectory 1) is rendered under, one per frame.
     #[arg(long, default_value_t = 32, value_parser = clap::value_parser!(u32).range(1..=1024))]
     days: u32,
-    /// Skip the validation set (`val`: trajectory 1's path at 2 Hz on held-out days).
+    /// Skip the validation sets (`val`: trajectory 1's path on a held-out day, for tuning
+    /// the filter; `valview`: the same frames from jittered viewpoints, for choosing a
+    /// network).
     #[arg(long)]
     no_val: bool,
 }
@@ -89,6 +91,10 @@ pub fn run(args: &SimArgs) -> Result<()> {
             .collect();
         if !args.no_val {
             set.insert(1, (args.out.join("val"), DatasetSpec::validation()));
+            set.insert(
+                2,
+                (args.out.join("valview"), DatasetSpec::validation_views()),
+            );
         }
         set
     };
@@ -114,7 +120,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
                 .sum::<f64>(),
             dir.display()
         );
-        if label == "val" {
+        if label == "val" || label == "valview" {
             continue; // the pictures show the three trajectories
         }
         // Four frames spread over each trajectory for the contact sheet.

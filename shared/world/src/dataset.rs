@@ -73,6 +73,15 @@ pub struct DayPool {
     pub height_jitter_m: f64,
     /// Camera pitch jitter per day, ± degrees.
     pub pitch_jitter_deg: f64,
+    /// Each frame's viewpoint moved sideways by up to ± this (metres, across the heading),
+    /// so the network sees the aisles from off the drive's line (other drives, parking,
+    /// turns). The frame's ground truth is the moved pose; the odometry stays the drive's.
+    /// Absent in a file: 0.
+    #[serde(default)]
+    pub lateral_jitter_m: f64,
+    /// Each frame's heading turned by up to ± this (degrees), likewise.
+    #[serde(default)]
+    pub yaw_jitter_deg: f64,
 }
 
 impl Default for DayPool {
@@ -82,6 +91,8 @@ impl Default for DayPool {
             seed: 100,
             height_jitter_m: 0.08,
             pitch_jitter_deg: 2.0,
+            lateral_jitter_m: 1.5,
+            yaw_jitter_deg: 20.0,
         }
     }
 }
@@ -97,6 +108,31 @@ impl DayPool {
             DayParams::random(seed),
             camera.jittered(seed, self.height_jitter_m, self.pitch_jitter_deg),
         )
+    }
+
+    /// Frame `seq`'s viewpoint: `pose` moved sideways and turned by the pool's view jitter,
+    /// shrunk (½, ¼, then none) until `free(x, y)` holds for the vehicle there.
+    pub fn jittered_view(
+        &self,
+        seq: usize,
+        pose: (f64, f64, f64),
+        free: impl Fn(f64, f64) -> bool,
+    ) -> (f64, f64, f64) {
+        if self.lateral_jitter_m == 0.0 && self.yaw_jitter_deg == 0.0 {
+            return pose;
+        }
+        let mut rng = crate::rng::Rng::derive(self.seed ^ 0x71E7, seq as u64);
+        let side = rng.range(-1.0, 1.0) * self.lateral_jitter_m;
+        let turn = rng.range(-1.0, 1.0) * self.yaw_jitter_deg.to_radians();
+        let (x, y, yaw) = pose;
+        let (sn, cs) = yaw.sin_cos();
+        for scale in [1.0, 0.5, 0.25] {
+            let (jx, jy) = (x - sn * side * scale, y + cs * side * scale);
+            if free(jx, jy) {
+                return (jx, jy, yaw + turn * scale);
+            }
+        }
+        pose
     }
 
     /// Which day frame `seq` is rendered under.
@@ -144,8 +180,24 @@ impl DatasetSpec {
         spec.day_pool = Some(DayPool {
             days: 1,
             seed: 900,
+            lateral_jitter_m: 0.0,
+            yaw_jitter_deg: 0.0,
             ..DayPool::default()
         });
+        spec
+    }
+
+    /// The network's validation set: the validation drive's frames seen from jittered
+    /// viewpoints (as the training set's), on the held-out day, so a model is chosen by
+    /// how it sees the car park from off the training line too. Its ground truth jumps
+    /// from frame to frame: for single-frame scores, not for a filter.
+    pub fn validation_views() -> DatasetSpec {
+        let mut spec = Self::validation();
+        spec.trajectory_id = 5;
+        if let Some(pool) = spec.day_pool.as_mut() {
+            pool.lateral_jitter_m = DayPool::default().lateral_jitter_m;
+            pool.yaw_jitter_deg = DayPool::default().yaw_jitter_deg;
+        }
         spec
     }
 
@@ -239,6 +291,12 @@ impl DatasetSpec {
                 return Err(WorldError::Invalid(format!(
                     "day_pool jitter out of range (height 0 ..= 0.5 m, pitch 0 ..= 10°): {} m, {}°",
                     pool.height_jitter_m, pool.pitch_jitter_deg
+                )));
+            }
+            if !ok(pool.lateral_jitter_m, 5.0) || !ok(pool.yaw_jitter_deg, 180.0) {
+                return Err(WorldError::Invalid(format!(
+                    "day_pool view jitter out of range (lateral 0 ..= 5 m, yaw 0 ..= 180°): {} m, {}°",
+                    pool.lateral_jitter_m, pool.yaw_jitter_deg
                 )));
             }
         }
@@ -407,11 +465,39 @@ pub fn write_dataset(
             .collect(),
         None => Vec::new(),
     };
+    // Each frame's viewpoint (the drive's pose, or a jittered one for a pool with view
+    // jitter): rendered, and the frame's ground truth.
+    let views: Vec<Sample> = frame_idx
+        .iter()
+        .enumerate()
+        .map(|(seq, &i)| {
+            let s = gt_used[i];
+            match &spec.day_pool {
+                Some(p) => {
+                    let (x_m, y_m, yaw_rad) =
+                        p.jittered_view(seq, (s.x_m, s.y_m, s.yaw_rad), |x, y| {
+                            !scene.collides(x, y, 1.0)
+                                && x > 1.0
+                                && y > 1.0
+                                && x < spec.world.size_m[0] - 1.0
+                                && y < spec.world.size_m[1] - 1.0
+                        });
+                    Sample {
+                        x_m,
+                        y_m,
+                        yaw_rad,
+                        ..s
+                    }
+                }
+                None => s,
+            }
+        })
+        .collect();
     frame_idx
         .par_iter()
         .enumerate()
-        .try_for_each_init(Vec::new, |buf, (seq, &i)| {
-            let s = &gt_used[i];
+        .try_for_each_init(Vec::new, |buf, (seq, _)| {
+            let s = &views[seq];
             // A pool day whose cars stand where the drive goes (it parks in a bay that is
             // free on the planning day) falls back to the planning day for that frame.
             let (sc, c) = match &spec.day_pool {
@@ -450,8 +536,13 @@ pub fn write_dataset(
     }
     let p = dir.join("frames.csv");
     std::fs::write(&p, csv).map_err(|e| io_err(&p, e))?;
+    // The frames' ground truth is where each was seen from.
+    let mut gt_out = gt_used.clone();
+    for (seq, &i) in frame_idx.iter().enumerate() {
+        gt_out[i] = views[seq];
+    }
     let p = dir.join("groundtruth.tum");
-    write_tum(&p, &to_tum(&gt_used)).map_err(|e| io_err(&p, e))?;
+    write_tum(&p, &to_tum(&gt_out)).map_err(|e| io_err(&p, e))?;
     let p = dir.join("odometry.tum");
     write_tum(&p, &to_tum(&odom)).map_err(|e| io_err(&p, e))?;
     let [w, h] = spec.world.size_m;

@@ -379,3 +379,74 @@ fn frames_csv_entries_stay_inside_the_dataset_directory() {
         "{e}"
     );
 }
+
+/// The view jitter moves each frame sideways and turns it within its bounds, never into
+/// an obstacle, deterministically; the frame's ground truth is the moved pose while the
+/// odometry stays the drive's.
+#[test]
+fn view_jitter_stays_in_bounds_out_of_obstacles_and_is_the_frames_ground_truth() {
+    use dmloc_world::dataset::{Dataset, DayPool};
+    let pool = DayPool {
+        days: 2,
+        ..DayPool::default()
+    };
+    let pose = (40.0, 20.0, 0.7);
+    let (mut moved, mut turned) = (0.0f64, 0.0f64);
+    for seq in 0..200 {
+        let (x, y, yaw) = pool.jittered_view(seq, pose, |_, _| true);
+        assert_eq!((x, y, yaw), pool.jittered_view(seq, pose, |_, _| true));
+        // Sideways only: the offset is across the heading.
+        let (dx, dy) = (x - pose.0, y - pose.1);
+        let along = dx * pose.2.cos() + dy * pose.2.sin();
+        assert!(along.abs() < 1e-9, "moved along the heading by {along}");
+        let side = dx.hypot(dy);
+        assert!(side <= pool.lateral_jitter_m + 1e-9, "{side} m");
+        assert!((yaw - pose.2).abs() <= pool.yaw_jitter_deg.to_radians() + 1e-9);
+        moved = moved.max(side);
+        turned = turned.max((yaw - pose.2).abs());
+    }
+    assert!(moved > 0.8 * pool.lateral_jitter_m && turned > 0.8 * pool.yaw_jitter_deg.to_radians());
+    // Nowhere free: the drive's own pose.
+    assert_eq!(pool.jittered_view(3, pose, |_, _| false), pose);
+    // No jitter configured: the drive's own pose.
+    let still = DayPool {
+        lateral_jitter_m: 0.0,
+        yaw_jitter_deg: 0.0,
+        ..pool.clone()
+    };
+    assert_eq!(still.jittered_view(3, pose, |_, _| true), pose);
+
+    // In a dataset: frame poses differ from the drive's, odometry does not.
+    let a = tempfile::tempdir().unwrap();
+    let mut spec = small_spec(Route::Training, 8);
+    spec.day_pool = Some(pool);
+    write_dataset(a.path(), &spec, &|_, _| {}).unwrap();
+    let b = tempfile::tempdir().unwrap();
+    spec.day_pool = Some(still);
+    write_dataset(b.path(), &spec, &|_, _| {}).unwrap();
+    let (ja, jb) = (
+        Dataset::open(a.path()).unwrap(),
+        Dataset::open(b.path()).unwrap(),
+    );
+    assert_eq!(ja.odometry, jb.odometry);
+    let off = ja
+        .frames
+        .iter()
+        .zip(&jb.frames)
+        .filter(|(fa, fb)| {
+            let (pa, pb) = (
+                ja.ground_truth
+                    .iter()
+                    .find(|g| g.stamp_ns() == fa.stamp_ns)
+                    .unwrap(),
+                jb.ground_truth
+                    .iter()
+                    .find(|g| g.stamp_ns() == fb.stamp_ns)
+                    .unwrap(),
+            );
+            let ((xa, ya, _), (xb, yb, _)) = (pa.to_planar(), pb.to_planar());
+            (xa - xb).hypot(ya - yb) > 0.05
+        })
+        .count();
+    assert!(off >= 6, "{off} of 8 frames seen from off the drive");
+}

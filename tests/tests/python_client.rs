@@ -1,0 +1,114 @@
+//! The shipped Python client (`shared/msgs/bindings/python/dmloc_msgs.py`, on PyPI
+//! `iceoryx2` 0.10) against a running graph: it reads poses, sets the pose, and draws the
+//! belief. Needs Python 3 with `iceoryx2` (`DMLOC_PYTHON`, else `python3`; `.ci/run` sets
+//! one up); fails without it unless `DMLOC_SKIP_PYTHON_TESTS=1`.
+
+// kill(2) on the daemon this test spawned.
+#![allow(unsafe_code)]
+
+use dmloc_tests::{bin, fixture, unique_prefix, workspace_root};
+use std::process::{Command, Stdio};
+
+fn python() -> Option<String> {
+    let python = std::env::var("DMLOC_PYTHON").unwrap_or_else(|_| "python3".into());
+    let ok = Command::new(&python)
+        .args(["-c", "import iceoryx2"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if ok {
+        return Some(python);
+    }
+    let skip = std::env::var("DMLOC_SKIP_PYTHON_TESTS").is_ok_and(|v| v == "1");
+    assert!(
+        skip,
+        "{python} cannot import iceoryx2: `pip install iceoryx2==0.10.0` (or set DMLOC_PYTHON), or DMLOC_SKIP_PYTHON_TESTS=1 to skip"
+    );
+    eprintln!("SKIPPED (DMLOC_SKIP_PYTHON_TESTS=1): no Python with iceoryx2");
+    None
+}
+
+fn client(python: &str, args: &[&str], prefix: &str) -> (bool, String, String) {
+    let module = workspace_root().join("shared/msgs/bindings/python/dmloc_msgs.py");
+    let out = Command::new(python)
+        .arg(module)
+        .args(args)
+        .env("DMLOC_PREFIX", prefix)
+        .current_dir(std::env::temp_dir())
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn the_python_client_reads_poses_sets_the_pose_and_draws_the_belief() {
+    let Some(python) = python() else { return };
+    let f = fixture();
+    let prefix = unique_prefix("python");
+    let cfg = f.root.join("python.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[model]\npath = {:?}\n\n[grid]\nbackend = \"cpu\"\ninitial_pose = [70.95, 9.55, 3.14159]\n\n\
+             [source]\nkind = \"sim\"\ntrajectory = 2\nreal_time_factor = 1.0\n\n\
+             [supervisor]\nready_timeout_s = 120.0\n",
+            f.model.display().to_string()
+        ),
+    )
+    .unwrap();
+    let log = f.root.join("python.log");
+    let mut run = Command::new(bin("dmloc"))
+        .current_dir(workspace_root())
+        .args(["run", "--config", cfg.to_str().unwrap()])
+        .env("DMLOC_PREFIX", &prefix)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let log_text = || std::fs::read_to_string(&log).unwrap_or_default();
+
+    let (ok, out, err) = client(&python, &["poses", "-n", "5"], &prefix);
+    assert!(ok, "{err}\n{}", log_text());
+    let seqs: Vec<u64> = out
+        .lines()
+        .map(|l| l.split_whitespace().nth(1).unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(seqs.len(), 5, "{out}");
+    assert!(seqs.windows(2).all(|w| w[1] > w[0]), "{out}");
+
+    let (ok, out, err) = client(&python, &["set-pose", "30.0", "50.0", "0.0"], &prefix);
+    assert!(ok && out.starts_with("ok True"), "{out}{err}");
+    let (ok, out, err) = client(&python, &["poses", "-n", "3"], &prefix);
+    assert!(ok, "{err}");
+    let last: Vec<&str> = out.lines().last().unwrap().split_whitespace().collect();
+    let at = |k: &str| -> f64 {
+        let i = last.iter().position(|w| *w == k).unwrap();
+        last[i + 1].parse().unwrap()
+    };
+    assert!((at("x_m") - 30.0).hypot(at("y_m") - 50.0) < 5.0, "{last:?}");
+
+    let pgm = f.root.join("belief.pgm");
+    let (ok, out, err) = client(
+        &python,
+        &["belief", "--out", pgm.to_str().unwrap()],
+        &prefix,
+    );
+    assert!(ok, "{err}");
+    assert!(out.contains("belief 40 x 40"), "{out}");
+    let bytes = std::fs::read(&pgm).unwrap();
+    assert!(bytes.starts_with(b"P5 40 40 255\n"));
+    assert_eq!(bytes.len(), "P5 40 40 255\n".len() + 40 * 40);
+    assert!(
+        bytes.iter().skip(13).any(|&b| b == 255),
+        "the peak is drawn"
+    );
+
+    // SAFETY: SIGTERM to the `dmloc run` this test spawned.
+    unsafe {
+        libc::kill(run.id() as libc::pid_t, libc::SIGTERM);
+    }
+    assert!(run.wait().unwrap().success(), "{}", log_text());
+}

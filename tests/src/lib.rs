@@ -1,5 +1,8 @@
 //! Helpers for the integration tests: find (and if needed build) the real `dmloc` binary.
 
+// kill(2) on the daemon a test started.
+#![allow(unsafe_code)]
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
@@ -177,4 +180,52 @@ pub fn fixture() -> &'static Fixture {
             model,
         }
     })
+}
+
+/// `dmloc run` on the fixture's model, the CPU grid and the live simulation of trajectory 2
+/// at sensor rate, from a known start; its log in the fixture's directory as `NAME.log`.
+pub struct Daemon {
+    child: std::process::Child,
+    log: PathBuf,
+}
+
+impl Daemon {
+    pub fn start(name: &str, prefix: &str) -> Self {
+        let f = fixture();
+        let cfg = f.root.join(format!("{name}.toml"));
+        std::fs::write(
+            &cfg,
+            format!(
+                "[model]\npath = {:?}\n\n[grid]\nbackend = \"cpu\"\ninitial_pose = [70.95, 9.55, 3.14159]\n\n\
+                 [source]\nkind = \"sim\"\ntrajectory = 2\nreal_time_factor = 1.0\n\n\
+                 [supervisor]\nready_timeout_s = 120.0\n",
+                f.model.display().to_string()
+            ),
+        )
+        .unwrap();
+        let log = f.root.join(format!("{name}.log"));
+        let child = Command::new(bin("dmloc"))
+            .current_dir(workspace_root())
+            .args(["run", "--config", cfg.to_str().unwrap()])
+            .env("DMLOC_PREFIX", prefix)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::fs::File::create(&log).unwrap())
+            .spawn()
+            .unwrap();
+        Self { child, log }
+    }
+
+    /// Its log so far.
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// SIGTERM, then whether it exited cleanly.
+    pub fn stop(mut self) -> bool {
+        // SAFETY: kill(2) on the PID of the child this helper spawned and has not reaped.
+        unsafe {
+            libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM);
+        }
+        self.child.wait().is_ok_and(|s| s.success())
+    }
 }

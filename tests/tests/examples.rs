@@ -1,10 +1,7 @@
 //! The client examples of `dmloc-msgs` (`shared/msgs/examples`) against a running graph:
 //! what the README tells a client author to start from must work.
 
-// kill(2) on the daemon this test spawned.
-#![allow(unsafe_code)]
-
-use dmloc_tests::{bin, example, fixture, unique_prefix, workspace_root};
+use dmloc_tests::{Daemon, example, unique_prefix};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -35,33 +32,13 @@ fn run_example(name: &str, args: &[&str], prefix: &str) -> (bool, String, String
 
 #[test]
 fn pose_listener_set_pose_and_health_monitor_work_against_the_graph() {
-    let f = fixture();
     let prefix = unique_prefix("examples");
-    let cfg = f.root.join("examples.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "[model]\npath = {:?}\n\n[grid]\nbackend = \"cpu\"\ninitial_pose = [70.95, 9.55, 3.14159]\n\n\
-             [source]\nkind = \"sim\"\ntrajectory = 2\nreal_time_factor = 1.0\n\n\
-             [supervisor]\nready_timeout_s = 120.0\n",
-            f.model.display().to_string()
-        ),
-    )
-    .unwrap();
     // Built before the graph starts, so the graph's clock is not spent on a build.
     for name in ["pose_listener", "set_pose", "health_monitor"] {
         assert!(example(name).is_file(), "{name} not built");
     }
-    let log = f.root.join("examples.log");
-    let mut run = Command::new(bin("dmloc"))
-        .current_dir(workspace_root())
-        .args(["run", "--config", cfg.to_str().unwrap()])
-        .env("DMLOC_PREFIX", &prefix)
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(&log).unwrap())
-        .spawn()
-        .unwrap();
-    let log_text = || std::fs::read_to_string(&log).unwrap_or_default();
+    let daemon = Daemon::start("examples", &prefix);
+    let log_text = || daemon.log();
 
     // Five poses, in order.
     let (ok, out, err) = run_example("pose_listener", &["5"], &prefix);
@@ -102,9 +79,5 @@ fn pose_listener_set_pose_and_health_monitor_work_against_the_graph() {
         );
     }
 
-    // SAFETY: SIGTERM to the `dmloc run` this test spawned.
-    unsafe {
-        libc::kill(run.id() as libc::pid_t, libc::SIGTERM);
-    }
-    assert!(run.wait().unwrap().success(), "{}", log_text());
+    assert!(daemon.stop(), "dmloc run did not stop cleanly");
 }

@@ -3,11 +3,8 @@
 //! belief. Needs Python 3 with `iceoryx2` (`DMLOC_PYTHON`, else `python3`; `.ci/run` sets
 //! one up); fails without it unless `DMLOC_SKIP_PYTHON_TESTS=1`.
 
-// kill(2) on the daemon this test spawned.
-#![allow(unsafe_code)]
-
-use dmloc_tests::{bin, fixture, unique_prefix, workspace_root};
-use std::process::{Command, Stdio};
+use dmloc_tests::{Daemon, fixture, unique_prefix, workspace_root};
+use std::process::Command;
 
 fn python() -> Option<String> {
     let python = std::env::var("DMLOC_PYTHON").unwrap_or_else(|_| "python3".into());
@@ -48,27 +45,8 @@ fn the_python_client_reads_poses_sets_the_pose_and_draws_the_belief() {
     let Some(python) = python() else { return };
     let f = fixture();
     let prefix = unique_prefix("python");
-    let cfg = f.root.join("python.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "[model]\npath = {:?}\n\n[grid]\nbackend = \"cpu\"\ninitial_pose = [70.95, 9.55, 3.14159]\n\n\
-             [source]\nkind = \"sim\"\ntrajectory = 2\nreal_time_factor = 1.0\n\n\
-             [supervisor]\nready_timeout_s = 120.0\n",
-            f.model.display().to_string()
-        ),
-    )
-    .unwrap();
-    let log = f.root.join("python.log");
-    let mut run = Command::new(bin("dmloc"))
-        .current_dir(workspace_root())
-        .args(["run", "--config", cfg.to_str().unwrap()])
-        .env("DMLOC_PREFIX", &prefix)
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(&log).unwrap())
-        .spawn()
-        .unwrap();
-    let log_text = || std::fs::read_to_string(&log).unwrap_or_default();
+    let daemon = Daemon::start("python", &prefix);
+    let log_text = || daemon.log();
 
     let (ok, out, err) = client(&python, &["poses", "-n", "5"], &prefix);
     assert!(ok, "{err}\n{}", log_text());
@@ -106,9 +84,5 @@ fn the_python_client_reads_poses_sets_the_pose_and_draws_the_belief() {
         "the peak is drawn"
     );
 
-    // SAFETY: SIGTERM to the `dmloc run` this test spawned.
-    unsafe {
-        libc::kill(run.id() as libc::pid_t, libc::SIGTERM);
-    }
-    assert!(run.wait().unwrap().success(), "{}", log_text());
+    assert!(daemon.stop(), "dmloc run did not stop cleanly");
 }

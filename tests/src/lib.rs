@@ -191,6 +191,11 @@ pub struct Daemon {
 
 impl Daemon {
     pub fn start(name: &str, prefix: &str) -> Self {
+        Self::start_with(name, prefix, "")
+    }
+
+    /// As [`Daemon::start`], with `supervisor` appended to the `[supervisor]` table.
+    pub fn start_with(name: &str, prefix: &str, supervisor: &str) -> Self {
         let f = fixture();
         let cfg = f.root.join(format!("{name}.toml"));
         std::fs::write(
@@ -198,7 +203,7 @@ impl Daemon {
             format!(
                 "[model]\npath = {:?}\n\n[grid]\nbackend = \"cpu\"\ninitial_pose = [70.95, 9.55, 3.14159]\n\n\
                  [source]\nkind = \"sim\"\ntrajectory = 2\nreal_time_factor = 1.0\n\n\
-                 [supervisor]\nready_timeout_s = 120.0\n",
+                 [supervisor]\nready_timeout_s = 120.0\n{supervisor}\n",
                 f.model.display().to_string()
             ),
         )

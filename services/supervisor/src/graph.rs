@@ -25,6 +25,7 @@ use dmloc_msgs::{
     default_config, open_events, open_frames, open_health, open_likelihood, open_pose,
 };
 use dmloc_runtime::{LogLimiter, WarmStart, refuse_second_instance, start_node};
+use std::collections::VecDeque;
 use std::io::{BufRead, BufReader};
 use std::os::fd::{AsRawFd, OwnedFd};
 use std::path::PathBuf;
@@ -177,6 +178,9 @@ impl Service {
     }
 }
 
+/// Frames remembered for the frame → pose latency (seconds of frames at camera rates).
+const FRAMES_REMEMBERED: usize = 256;
+
 /// How often a restart held back by a foreign publisher looks again.
 const FOREIGN_RECHECK: Duration = Duration::from_millis(500);
 
@@ -193,6 +197,9 @@ pub struct Tick {
     pub poses: Vec<PoseEstimate>,
     /// A service spent its restart budget: the graph cannot go on.
     pub failed: Option<String>,
+    /// For poses whose camera frame the supervisor saw: seconds from seeing the frame to
+    /// seeing its pose (the whole pipeline's latency, as a client sees it).
+    pub frame_to_pose_s: Vec<f64>,
 }
 
 /// The running graph.
@@ -217,6 +224,9 @@ pub struct Graph {
     last_pose: Option<PoseEstimate>,
     /// Stamp of the newest frame seen: where a restarted source resumes.
     last_frame_ns: Option<u64>,
+    /// When recent frames were seen, by seq (bounded: frames whose pose never comes age
+    /// out).
+    frames_seen: VecDeque<(u64, Instant)>,
     /// Poses read while starting, handed out by the first tick.
     early_poses: Vec<PoseEstimate>,
 }
@@ -307,6 +317,7 @@ impl Graph {
             last_health: Instant::now(),
             last_pose: None,
             last_frame_ns: None,
+            frames_seen: VecDeque::with_capacity(FRAMES_REMEMBERED),
             early_poses: Vec::new(),
         };
         if let Err(e) = graph.bring_up() {
@@ -643,6 +654,10 @@ impl Graph {
             }
             let stamp_ns = h.header.stamp_ns;
             self.last_frame_ns = Some(self.last_frame_ns.map_or(stamp_ns, |t| t.max(stamp_ns)));
+            if self.frames_seen.len() == FRAMES_REMEMBERED {
+                self.frames_seen.pop_front();
+            }
+            self.frames_seen.push_back((h.header.seq, now));
             frames += 1;
         }
         let mut planes = 0;
@@ -672,6 +687,14 @@ impl Graph {
             let grid = self.service_mut(Role::Grid);
             grid.drops_now = p.inputs_dropped;
             grid.rejected_now = p.inputs_rejected;
+            if let Some(&(_, seen)) = self
+                .frames_seen
+                .iter()
+                .find(|(seq, _)| *seq == p.header.source_seq)
+            {
+                tick.frame_to_pose_s
+                    .push(Instant::now().saturating_duration_since(seen).as_secs_f64());
+            }
             tick.poses.push(p);
             // What a restarted grid resumes from must be a pose it can take.
             let warm = WarmStart::from_pose(&p);
@@ -912,11 +935,17 @@ impl Graph {
         Ok(false)
     }
 
-    fn publish_health(&mut self) -> Result<()> {
+    /// Every service's state, restarts, drops, refusals, PID and last error, now.
+    pub fn health_report(&self) -> Health {
         let mut h = Health::new(Header::new(self.health_seq, now_ns()));
         for s in &self.services {
             h.push(s.health());
         }
+        h
+    }
+
+    fn publish_health(&mut self) -> Result<()> {
+        let h = self.health_report();
         self.health_pub.send_copy(h).context("publishing health")?;
         self.health_events
             .notify()

@@ -6,6 +6,7 @@
 pub mod child;
 pub mod client;
 pub mod graph;
+pub mod metrics;
 pub mod policy;
 pub mod preflight;
 pub mod run_cmd;

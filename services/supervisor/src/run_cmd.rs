@@ -9,6 +9,7 @@ use tracing::{info, warn};
 
 use crate::ConfigArg;
 use crate::graph::{Graph, Interrupted};
+use crate::metrics::{Endpoint, Metrics};
 
 #[derive(Args, Debug)]
 pub struct RunArgs {
@@ -75,6 +76,15 @@ pub fn run(args: &RunArgs) -> Result<()> {
         }
         Err(e) => return Err(e),
     };
+    let endpoint = match &cfg.supervisor.metrics_addr {
+        Some(addr) => {
+            let e = Endpoint::bind(addr)?;
+            info!(addr = %e.local_addr().map_or_else(|| addr.clone(), |a| a.to_string()), "metrics on GET /metrics");
+            Some(e)
+        }
+        None => None,
+    };
+    let mut metrics = Metrics::default();
     info!("ready: the pose stream is live");
     notify("READY=1");
     let watchdog = watchdog_period();
@@ -87,6 +97,16 @@ pub fn run(args: &RunArgs) -> Result<()> {
         };
         if !tick.poses.is_empty() {
             last_pose_at = Instant::now();
+        }
+        if let Some(e) = &endpoint {
+            for &l in &tick.frame_to_pose_s {
+                metrics.latency.observe(l);
+            }
+            metrics.poses += tick.poses.len() as u64;
+            if let Some(p) = tick.poses.last() {
+                metrics.last_pose = Some(*p);
+            }
+            e.serve(|| metrics.render(&graph.health_report()));
         }
         if let Some(why) = tick.failed {
             break Err(anyhow::anyhow!(why));

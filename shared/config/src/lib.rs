@@ -497,6 +497,11 @@ pub struct Supervisor {
     pub grace_s: f64,
     /// Time allowed for the pose stream to come up.
     pub ready_timeout_s: f64,
+    /// Serve metrics in the Prometheus text format (`GET /metrics`) on this address,
+    /// e.g. "127.0.0.1:9464"; absent: no metrics endpoint. Bind a loopback address unless
+    /// the network in between is trusted: the endpoint has no authentication.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub metrics_addr: Option<String>,
     pub ingest: ServicePolicy,
     pub inference: ServicePolicy,
     pub grid: ServicePolicy,
@@ -507,6 +512,7 @@ impl Default for Supervisor {
         Self {
             grace_s: 3.0,
             ready_timeout_s: 60.0,
+            metrics_addr: None,
             ingest: ServicePolicy::default(),
             inference: ServicePolicy::default(),
             grid: ServicePolicy::default(),
@@ -913,6 +919,15 @@ impl Config {
             if !(v.is_finite() && v > 0.0 && v <= MAX_DURATION_S) {
                 return Err(invalid(key, v, "must be > 0 and at most a day (86400)"));
             }
+        }
+        if let Some(addr) = &sup.metrics_addr
+            && addr.parse::<std::net::SocketAddr>().is_err()
+        {
+            return Err(invalid(
+                "supervisor.metrics_addr",
+                addr,
+                "must be an IP address and port, e.g. \"127.0.0.1:9464\"",
+            ));
         }
         for (name, pol) in [
             ("ingest", &sup.ingest),

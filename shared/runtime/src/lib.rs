@@ -41,13 +41,12 @@ pub fn init_logging() {
         .try_init();
 }
 
-/// The exit code for a process's outcome; a failure is logged once and printed as the
-/// last line on stderr, where a supervisor or a user sees it.
+/// The exit code for a process's outcome; a failure is reported once, as the last line
+/// on stderr (`error: …`), where a supervisor or a user sees it.
 pub fn exit_code<E: std::fmt::Display>(outcome: Result<(), E>) -> std::process::ExitCode {
     match outcome {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            tracing::error!("{e}");
             eprintln!("error: {e}");
             std::process::ExitCode::FAILURE
         }

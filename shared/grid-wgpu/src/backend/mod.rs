@@ -8,6 +8,13 @@ use dmloc_grid::motion::StackedKernel;
 use dmloc_grid::{FLUSH_BELOW, GridError, GridGeometry, KernelLimits, MotionStep, VolumeBackend};
 use std::sync::mpsc;
 
+mod correct;
+mod extract;
+mod motion;
+
+use extract::{decode_f32, mode_buffers, moment_groups, read_back_with};
+use motion::motion_groups;
+
 /// Invocations of the reduction workgroups (and of the 64 × 4 volume workgroups).
 const WG: u32 = 256;
 const WG_X: u32 = 64;
@@ -20,10 +27,10 @@ const INITIAL_MODES: usize = 8;
 const HEAD: usize = 4;
 const HEAD_PER_CHANNEL: usize = 6;
 
-const COMMON: &str = include_str!("shaders/common.wgsl");
-const MOTION: &str = include_str!("shaders/motion.wgsl");
-const CORRECT: &str = include_str!("shaders/correct.wgsl");
-const EXTRACT: &str = include_str!("shaders/extract.wgsl");
+const COMMON: &str = include_str!("../shaders/common.wgsl");
+const MOTION: &str = include_str!("../shaders/motion.wgsl");
+const CORRECT: &str = include_str!("../shaders/correct.wgsl");
+const EXTRACT: &str = include_str!("../shaders/extract.wgsl");
 
 /// Matches `Geom` in common.wgsl.
 #[repr(C)]
@@ -406,57 +413,6 @@ impl WgpuBackend {
         self.ctx.wait()
     }
 
-    /// The motion update as the paper's single dense convolution with the stacked kernel
-    /// (the reference for `motion`, which must agree with it to float rounding). Costs
-    /// Θ·X·Y·K_θ·K_y·K_x and allocates its kernel per call: small grids and tests only.
-    pub fn dense_motion(&mut self, step: &MotionStep) -> Result<(), GridError> {
-        self.ctx.check()?;
-        self.validate_step(step)?;
-        let k = StackedKernel::build(step);
-        let weights: Vec<f32> = k.weights.iter().map(|&w| w as f32).collect();
-        let radii =
-            [k.radius_theta, k.radius_y, k.radius_x].map(|r| i32::try_from(r).unwrap_or(i32::MAX));
-        let device = &self.ctx.device;
-        use wgpu::BufferUsages as U;
-        let head = storage(device, "dense head", 16, U::COPY_DST);
-        let wbuf = storage(
-            device,
-            "dense kernel",
-            (weights.len() * 4) as u64,
-            U::COPY_DST,
-        );
-        self.ctx.queue.write_buffer(
-            &head,
-            0,
-            bytemuck::cast_slice(&[radii[0], radii[1], radii[2], 0]),
-        );
-        self.ctx
-            .queue
-            .write_buffer(&wbuf, 0, bytemuck::cast_slice(&weights));
-        let (s, d) = (self.cur, 1 - self.cur);
-        let group = bind(
-            device,
-            &self.pipes.dense,
-            &[
-                (0, &self.geom_buf),
-                (1, &self.vols[s]),
-                (2, &self.vols[d]),
-                (5, &self.state),
-                (6, &head),
-                (7, &wbuf),
-            ],
-        );
-        let mut enc = self.encoder();
-        {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            self.volume_dispatch(&mut pass, &self.pipes.dense, &group);
-            Self::single_dispatch(&mut pass, &self.pipes.reset_scale, &self.reset_group);
-        }
-        self.submit(enc)?;
-        self.cur = d;
-        Ok(())
-    }
-
     fn encoder(&self) -> wgpu::CommandEncoder {
         self.ctx
             .device
@@ -498,260 +454,6 @@ impl WgpuBackend {
     ) {
         dispatch(pass, pipeline, group, [1, 1, 1]);
     }
-
-    fn validate_step(&self, step: &MotionStep) -> Result<(), GridError> {
-        let n = self.geom.ntheta;
-        let lens = [
-            step.shift_x.len(),
-            step.shift_y.len(),
-            step.kernel_x.len(),
-            step.kernel_y.len(),
-        ];
-        if lens.iter().any(|&l| l != n) {
-            return Err(GridError::Kernel(format!(
-                "motion step has per-channel entries {lens:?}, the grid has {n} channels"
-            )));
-        }
-        Ok(())
-    }
-
-    /// Writes the step's shifts and taps into the motion buffers (growing the taps buffer
-    /// if this step's kernels exceed it).
-    fn upload_step(&mut self, step: &MotionStep) -> Result<(), GridError> {
-        let n = self.geom.ntheta;
-        let to_i32 = |v: usize| {
-            i32::try_from(v).map_err(|_| GridError::Kernel(format!("kernel of {v} taps")))
-        };
-        // Beyond the grid plus the kernel, a shift moves everything off the map: clamping
-        // keeps the shader's index arithmetic in range without changing the result.
-        let clamp = |s: i32, extent: usize, len: usize| {
-            let lim = (extent + len) as i64;
-            (s as i64).clamp(-lim, lim) as i32
-        };
-        self.head_host.clear();
-        self.taps_host.clear();
-        let kt = &step.kernel_theta.taps;
-        self.head_host.extend([
-            step.shift_theta.rem_euclid(n as i32),
-            0,
-            to_i32(kt.len())?,
-            0,
-        ]);
-        self.taps_host.extend_from_slice(kt);
-        for c in 0..n {
-            let (kx, ky) = (&step.kernel_x[c].taps, &step.kernel_y[c].taps);
-            let off_x = to_i32(self.taps_host.len())?;
-            self.taps_host.extend_from_slice(kx);
-            let off_y = to_i32(self.taps_host.len())?;
-            self.taps_host.extend_from_slice(ky);
-            self.head_host.extend([
-                clamp(step.shift_x[c], self.geom.nx, kx.len()),
-                clamp(step.shift_y[c], self.geom.ny, ky.len()),
-                off_x,
-                to_i32(kx.len())?,
-                off_y,
-                to_i32(ky.len())?,
-            ]);
-        }
-        if self.taps_host.len() > self.taps_cap {
-            let cap = self.taps_host.len().max(2 * self.taps_cap);
-            tracing::debug!(taps = cap, "growing the motion taps buffer");
-            let device = &self.ctx.device;
-            self.taps = storage(
-                device,
-                "motion taps",
-                (cap * 4) as u64,
-                wgpu::BufferUsages::COPY_DST,
-            );
-            self.taps_cap = cap;
-            self.motion_groups = motion_groups(
-                device,
-                &self.pipes,
-                &self.geom_buf,
-                &self.vols,
-                &self.head,
-                &self.taps,
-                &self.state,
-            );
-        }
-        let q = &self.ctx.queue;
-        q.write_buffer(&self.head, 0, bytemuck::cast_slice(&self.head_host));
-        if !self.taps_host.is_empty() {
-            q.write_buffer(&self.taps, 0, bytemuck::cast_slice(&self.taps_host));
-        }
-        Ok(())
-    }
-
-    /// The marginal into `marg_host`; returns (total mass, Σ v·ln v) of the stored values.
-    fn marginal(&mut self) -> Result<(f64, f64), GridError> {
-        let plane = self.geom.plane_len() as u64;
-        let mut enc = self.encoder();
-        {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            self.plane_dispatch(
-                &mut pass,
-                &self.pipes.marginal,
-                &self.marginal_group[self.cur],
-            );
-            Self::single_dispatch(
-                &mut pass,
-                &self.pipes.finish_marginal,
-                &self.finish_marginal_group,
-            );
-        }
-        enc.copy_buffer_to_buffer(&self.marg, 0, &self.readback, 0, plane * 4);
-        enc.copy_buffer_to_buffer(&self.state, 0, &self.readback, plane * 4, 16);
-        self.submit(enc)?;
-        let mut state = [0.0f32; 4];
-        let (p, marg) = (plane as usize, &mut self.marg_host);
-        read_back_with(&self.ctx, &self.readback, (plane + 4) * 4, &mut |bytes| {
-            decode_f32(&bytes[..p * 4], marg);
-            decode_f32(&bytes[p * 4..], &mut state);
-        })?;
-        Ok((state[2] as f64, state[3] as f64))
-    }
-
-    /// Grows the centre and moment buffers to hold `modes` modes.
-    fn reserve_modes(&mut self, modes: usize) -> Result<(), GridError> {
-        let max = self
-            .ctx
-            .device
-            .limits()
-            .max_compute_workgroups_per_dimension as usize;
-        if modes > max {
-            return Err(GridError::Extract(format!(
-                "{modes} modes exceed the adapter's {max} workgroups per dimension: lower extract.top_k"
-            )));
-        }
-        if modes <= self.modes_cap {
-            return Ok(());
-        }
-        let cap = modes.max(2 * self.modes_cap);
-        tracing::debug!(modes = cap, "growing the mode buffers");
-        let device = &self.ctx.device;
-        (self.centres, self.moments, self.moments_readback) = mode_buffers(device, &self.geom, cap);
-        self.moments_group = moment_groups(
-            device,
-            &self.pipes,
-            &self.geom_buf,
-            &self.vols,
-            &self.centres,
-            &self.moments,
-        );
-        self.modes_cap = cap;
-        Ok(())
-    }
-}
-
-/// Maps the first `bytes` of `buf` after the submitted work and hands them to `f`.
-fn read_back_with(
-    ctx: &GpuContext,
-    buf: &wgpu::Buffer,
-    bytes: u64,
-    f: &mut dyn FnMut(&[u8]),
-) -> Result<(), GridError> {
-    let slice = buf.slice(..bytes);
-    let (tx, rx) = mpsc::channel();
-    slice.map_async(wgpu::MapMode::Read, move |r| {
-        // The receiver waits below; a send only fails once it is gone.
-        let _ = tx.send(r);
-    });
-    ctx.wait()?;
-    match rx.try_recv() {
-        Ok(Ok(())) => {}
-        Ok(Err(e)) => return Err(backend_error(format!("reading back from the device: {e}"))),
-        Err(_) => return Err(backend_error("reading back: the mapping never completed")),
-    }
-    {
-        let view = slice
-            .get_mapped_range()
-            .map_err(|e| backend_error(format!("reading back: {e}")))?;
-        f(&view);
-    }
-    buf.unmap();
-    ctx.check()
-}
-
-/// Little-endian-agnostic copy of mapped bytes into floats (the mapping may be unaligned).
-fn decode_f32(bytes: &[u8], out: &mut [f32]) {
-    match bytemuck::try_cast_slice::<u8, f32>(bytes) {
-        Ok(s) => {
-            let k = s.len().min(out.len());
-            out[..k].copy_from_slice(&s[..k]);
-        }
-        Err(_) => {
-            for (o, b) in out.iter_mut().zip(bytes.chunks_exact(4)) {
-                *o = bytemuck::pod_read_unaligned(b);
-            }
-        }
-    }
-}
-
-fn mode_buffers(
-    device: &wgpu::Device,
-    geom: &GridGeometry,
-    modes: usize,
-) -> (wgpu::Buffer, wgpu::Buffer, wgpu::Buffer) {
-    use wgpu::BufferUsages as U;
-    let moment_bytes = (modes * geom.ntheta * MOMENTS * 4) as u64;
-    (
-        storage(
-            device,
-            "mode centres",
-            ((4 + 2 * modes) * 4) as u64,
-            U::COPY_DST,
-        ),
-        storage(device, "disc moments", moment_bytes, U::COPY_SRC),
-        readback(device, "disc moments read-back", moment_bytes),
-    )
-}
-
-fn motion_groups(
-    device: &wgpu::Device,
-    pipes: &Pipelines,
-    geom: &wgpu::Buffer,
-    vols: &[wgpu::Buffer; 2],
-    head: &wgpu::Buffer,
-    taps: &wgpu::Buffer,
-    state: &wgpu::Buffer,
-) -> MotionGroups {
-    let pair = |p: &wgpu::ComputePipeline, with_state: bool| {
-        [0usize, 1].map(|s| {
-            let mut e = vec![
-                (0, geom),
-                (1, &vols[s]),
-                (2, &vols[1 - s]),
-                (3, head),
-                (4, taps),
-            ];
-            if with_state {
-                e.push((5, state));
-            }
-            bind(device, p, &e)
-        })
-    };
-    MotionGroups {
-        blur_x: pair(&pipes.blur_x, true),
-        blur_y: pair(&pipes.blur_y, false),
-        blur_theta: pair(&pipes.blur_theta, false),
-    }
-}
-
-fn moment_groups(
-    device: &wgpu::Device,
-    pipes: &Pipelines,
-    geom: &wgpu::Buffer,
-    vols: &[wgpu::Buffer; 2],
-    centres: &wgpu::Buffer,
-    moments: &wgpu::Buffer,
-) -> [wgpu::BindGroup; 2] {
-    [0usize, 1].map(|s| {
-        bind(
-            device,
-            &pipes.disc_moments,
-            &[(0, geom), (1, &vols[s]), (5, centres), (6, moments)],
-        )
-    })
 }
 
 impl VolumeBackend for WgpuBackend {
@@ -794,170 +496,23 @@ impl VolumeBackend for WgpuBackend {
     }
 
     fn motion(&mut self, step: &MotionStep) -> Result<(), GridError> {
-        self.ctx.check()?;
-        self.validate_step(step)?;
-        self.upload_step(step)?;
-        let (a, b) = (self.cur, 1 - self.cur);
-        let g = &self.motion_groups;
-        let mut enc = self.encoder();
-        {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            self.volume_dispatch(&mut pass, &self.pipes.blur_x, &g.blur_x[a]);
-            self.volume_dispatch(&mut pass, &self.pipes.blur_y, &g.blur_y[b]);
-            self.volume_dispatch(&mut pass, &self.pipes.blur_theta, &g.blur_theta[a]);
-            Self::single_dispatch(&mut pass, &self.pipes.reset_scale, &self.reset_group);
-        }
-        self.submit(enc)?;
-        self.cur = b;
-        Ok(())
+        self.motion_pass(step)
     }
 
     fn correct(&mut self, likelihood_xy: &[f32], uniform_weight: f32) -> Result<f64, GridError> {
-        self.ctx.check()?;
-        let p = self.geom.plane_len();
-        if likelihood_xy.len() != p {
-            return Err(GridError::Plane(format!(
-                "resampled plane has {} cells, the grid has {p}",
-                likelihood_xy.len()
-            )));
-        }
-        self.ctx
-            .queue
-            .write_buffer(&self.lik, 0, bytemuck::cast_slice(likelihood_xy));
-        let w = uniform_weight.clamp(0.0, 1.0);
-        let mix = [1.0 - w, w / self.geom.len() as f32];
-        self.ctx
-            .queue
-            .write_buffer(&self.state, 16, bytemuck::cast_slice(&mix));
-        let mut enc = self.encoder();
-        {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            self.plane_dispatch(
-                &mut pass,
-                &self.pipes.multiply,
-                &self.multiply_group[self.cur],
-            );
-            Self::single_dispatch(&mut pass, &self.pipes.finish_mass, &self.finish_mass_group);
-        }
-        enc.copy_buffer_to_buffer(&self.state, 0, &self.readback, 0, 16);
-        self.submit(enc)?;
-        let mut state = [0.0f32; 4];
-        read_back_with(&self.ctx, &self.readback, 16, &mut |b| {
-            decode_f32(b, &mut state)
-        })?;
-        Ok(state[1] as f64)
+        self.correct_pass(likelihood_xy, uniform_weight)
     }
 
     fn extract(&mut self, params: &ExtractParams) -> Result<PoseEstimate, GridError> {
-        self.ctx.check()?;
-        let (total, sum_vlnv) = self.marginal()?;
-        let geom = self.geom;
-        if !(total.is_finite() && total > 0.0) {
-            return Ok(estimate_from_moments(
-                &geom,
-                params,
-                &[],
-                &[],
-                total,
-                sum_vlnv,
-            ));
-        }
-        // The mode search: non-maximum suppression over the read-back marginal, on the host.
-        let centres = mode_centres(&geom, params, &self.marg_host);
-        if centres.is_empty() {
-            return Ok(estimate_from_moments(
-                &geom,
-                params,
-                &[],
-                &[],
-                total,
-                sum_vlnv,
-            ));
-        }
-        self.reserve_modes(centres.len())?;
-        let disc = fit_disc(&geom, params);
-        // Beyond the grid the disc adds no cells: clamp so the square stays small and ⌊r²⌋
-        // fits in 32 bits, without changing which grid cells are in it.
-        let big = geom.nx.max(geom.ny) as u64;
-        let (reach, r2) = if disc.reach as u64 > big {
-            (big, disc.radius_sq.min(2 * big * big))
-        } else {
-            (disc.reach as u64, disc.radius_sq)
-        };
-        self.centres_host.clear();
-        self.centres_host
-            .extend([reach as u32, r2 as u32, centres.len() as u32, 0]);
-        for &(cx, cy) in &centres {
-            self.centres_host.extend([cx as u32, cy as u32]);
-        }
-        self.ctx
-            .queue
-            .write_buffer(&self.centres, 0, bytemuck::cast_slice(&self.centres_host));
-        let floats = centres.len() * geom.ntheta * MOMENTS;
-        let mut enc = self.encoder();
-        {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            pass.set_pipeline(&self.pipes.disc_moments);
-            pass.set_bind_group(0, &self.moments_group[self.cur], &[]);
-            pass.dispatch_workgroups(geom.ntheta as u32, centres.len() as u32, 1);
-        }
-        enc.copy_buffer_to_buffer(
-            &self.moments,
-            0,
-            &self.moments_readback,
-            0,
-            (floats * 4) as u64,
-        );
-        self.submit(enc)?;
-        let raw = &mut self.moments_host;
-        raw.resize(floats, 0.0);
-        read_back_with(
-            &self.ctx,
-            &self.moments_readback,
-            (floats * 4) as u64,
-            &mut |b| decode_f32(b, raw),
-        )?;
-        let moments: Vec<DiscMoments> = raw
-            .chunks_exact(MOMENTS)
-            .map(|m| DiscMoments {
-                mass: m[0] as f64,
-                sum_dx: m[1] as f64,
-                sum_dy: m[2] as f64,
-                sum_dxx: m[3] as f64,
-                sum_dxy: m[4] as f64,
-                sum_dyy: m[5] as f64,
-            })
-            .collect();
-        Ok(estimate_from_moments(
-            &geom, params, &centres, &moments, total, sum_vlnv,
-        ))
+        self.extract_pass(params)
     }
 
     fn read(&mut self) -> Result<Vec<f32>, GridError> {
-        self.ctx.check()?;
-        let bytes = self.geom.volume_bytes() as u64;
-        let mut enc = self.encoder();
-        enc.copy_buffer_to_buffer(&self.vols[self.cur], 0, &self.readback, 0, bytes);
-        self.submit(enc)?;
-        let mut out = vec![0.0f32; self.geom.len()];
-        read_back_with(&self.ctx, &self.readback, bytes, &mut |b| {
-            decode_f32(b, &mut out)
-        })?;
-        let sum: f64 = out.iter().map(|&v| v as f64).sum();
-        let s = if sum > 0.0 { (1.0 / sum) as f32 } else { 0.0 };
-        out.iter_mut().for_each(|v| *v *= s);
-        Ok(out)
+        self.read_pass()
     }
 
     fn xy_marginal(&mut self) -> Result<Vec<f32>, GridError> {
-        self.ctx.check()?;
-        let (total, _) = self.marginal()?;
-        let s = if total > 0.0 {
-            (1.0 / total) as f32
-        } else {
-            0.0
-        };
-        Ok(self.marg_host.iter().map(|&v| v * s).collect())
+        self.xy_marginal_pass()
     }
 }
 

@@ -29,6 +29,10 @@ pub struct SimArgs {
     /// network).
     #[arg(long)]
     no_val: bool,
+    /// The training set's view jitter: each frame seen from up to ± this many metres aside
+    /// and ± this many degrees turned (`valview` always uses `DayPool::VIEW_JITTER`).
+    #[arg(long, num_args = 2, value_names = ["LATERAL_M", "YAW_DEG"], allow_hyphen_values = true)]
+    view_jitter: Option<Vec<f64>>,
 }
 
 fn bar(total: usize, label: &str) -> ProgressBar {
@@ -85,6 +89,10 @@ pub fn run(args: &SimArgs) -> Result<()> {
             .map(|mut s| {
                 if let Some(pool) = s.day_pool.as_mut() {
                     pool.days = args.days;
+                    if let Some(j) = &args.view_jitter {
+                        pool.lateral_jitter_m = j[0];
+                        pool.yaw_jitter_deg = j[1];
+                    }
                 }
                 (args.out.join(format!("traj{}", s.trajectory_id)), s)
             })

@@ -91,8 +91,9 @@ impl Default for DayPool {
             seed: 100,
             height_jitter_m: 0.08,
             pitch_jitter_deg: 2.0,
-            lateral_jitter_m: 1.5,
-            yaw_jitter_deg: 20.0,
+            // Off by default: the committed model was trained without it (README).
+            lateral_jitter_m: 0.0,
+            yaw_jitter_deg: 0.0,
         }
     }
 }
@@ -100,6 +101,10 @@ impl Default for DayPool {
 impl DayPool {
     /// The most days a pool may have (each is a scene in memory).
     pub const MAX_DAYS: u32 = 1024;
+
+    /// The view jitter of `valview` (and of a training set that asks for it): ± 1.5 m
+    /// aside, ± 20° turned.
+    pub const VIEW_JITTER: (f64, f64) = (1.5, 20.0);
 
     /// Day `k` of the pool and its camera.
     pub fn day(&self, k: u32, camera: &CameraParams) -> (DayParams, CameraParams) {
@@ -195,8 +200,7 @@ impl DatasetSpec {
         let mut spec = Self::validation();
         spec.trajectory_id = 5;
         if let Some(pool) = spec.day_pool.as_mut() {
-            pool.lateral_jitter_m = DayPool::default().lateral_jitter_m;
-            pool.yaw_jitter_deg = DayPool::default().yaw_jitter_deg;
+            (pool.lateral_jitter_m, pool.yaw_jitter_deg) = DayPool::VIEW_JITTER;
         }
         spec
     }

@@ -386,8 +386,11 @@ fn frames_csv_entries_stay_inside_the_dataset_directory() {
 #[test]
 fn view_jitter_stays_in_bounds_out_of_obstacles_and_is_the_frames_ground_truth() {
     use dmloc_world::dataset::{Dataset, DayPool};
+    let (lateral_jitter_m, yaw_jitter_deg) = DayPool::VIEW_JITTER;
     let pool = DayPool {
         days: 2,
+        lateral_jitter_m,
+        yaw_jitter_deg,
         ..DayPool::default()
     };
     let pose = (40.0, 20.0, 0.7);

@@ -18,7 +18,7 @@ use std::time::Duration;
 pub const LATENCY_BUCKETS_S: [f64; 8] = [0.025, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0];
 
 /// How long one client may take to send its request and read the answer.
-const CLIENT_TIMEOUT: Duration = Duration::from_millis(200);
+pub const CLIENT_TIMEOUT: Duration = Duration::from_millis(200);
 
 /// The cumulative counts of a Prometheus histogram.
 #[derive(Debug, Clone, Default, PartialEq)]

@@ -10,6 +10,8 @@
 # Exit status 0 when the daemon never gave up and no gap exceeded --max-gap-s.
 # Needs jq. Run it from the workspace root (the embedded config's model path is relative).
 set -euo pipefail
+# shellcheck source=deploy/lib.sh
+. "$(dirname "$0")/lib.sh"
 
 interval=5
 duration_s=300
@@ -54,16 +56,8 @@ export DMLOC_PREFIX=$prefix
 
 config_args=()
 [[ -n $config ]] && config_args=(--config "$config")
-"$dmloc" run "${config_args[@]}" 2>"$work/run.log" &
-run_pid=$!
-
 # Ready: the daemon says so once the pose stream is live.
-for _ in $(seq 1200); do
-    grep -q "ready: the pose stream is live" "$work/run.log" && break
-    kill -0 "$run_pid" 2>/dev/null || { echo "dmloc run did not start:"; cat "$work/run.log"; exit 1; }
-    sleep 0.1
-done
-grep -q "ready: the pose stream is live" "$work/run.log" || { echo "dmloc run not ready in 120 s"; exit 1; }
+start_dmloc_run
 
 "$dmloc" echo pose >"$work/poses.jsonl" 2>"$work/echo.log" &
 echo_pid=$!

@@ -22,6 +22,8 @@
 # gone after it stopped, and no pose gap within a lap exceeded --max-gap-s.
 # Needs jq. Run it from the workspace root (the embedded config's model path is relative).
 set -euo pipefail
+# shellcheck source=deploy/lib.sh
+. "$(dirname "$0")/lib.sh"
 
 duration_s=1800
 config=""
@@ -107,14 +109,8 @@ echo "t_s,process,pid,rss_kib,anon_kib,shmem_kib" >"$work/rss.csv"
 find /dev/shm "$iox_dir" -type f 2>/dev/null | sort >"$work/files-before.txt"
 shm_sample before
 
-"$dmloc" run "${config_args[@]}" 2>"$work/run.log" &
-run_pid=$!
-for _ in $(seq 1200); do
-    grep -q "ready: the pose stream is live" "$work/run.log" && break
-    kill -0 "$run_pid" 2>/dev/null || { echo "dmloc run did not start:"; cat "$work/run.log"; exit 1; }
-    sleep 0.1
-done
-grep -q "ready: the pose stream is live" "$work/run.log" || { echo "dmloc run not ready in 120 s"; exit 1; }
+# Ready: the daemon says so once the pose stream is live.
+start_dmloc_run
 "$dmloc" echo pose "${config_args[@]}" >"$work/poses.jsonl" 2>"$work/echo.log" &
 echo_pid=$!
 

@@ -94,17 +94,24 @@ pub fn example(name: &str) -> PathBuf {
     dir.join(name)
 }
 
-/// Runs `dmloc` with `args` from the workspace root; returns (success, stdout, stderr).
-pub fn dmloc(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(bin("dmloc"))
-        .current_dir(workspace_root())
-        .args(args)
+/// Runs `cmd` to the end; returns (success, stdout, stderr).
+pub fn output(cmd: &mut Command) -> (bool, String, String) {
+    let out = cmd
         .output()
-        .unwrap_or_else(|e| panic!("running dmloc {args:?}: {e}"));
+        .unwrap_or_else(|e| panic!("running {cmd:?}: {e}"));
     (
         out.status.success(),
         String::from_utf8_lossy(&out.stdout).into_owned(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Runs `dmloc` with `args` from the workspace root; returns (success, stdout, stderr).
+pub fn dmloc(args: &[&str]) -> (bool, String, String) {
+    output(
+        Command::new(bin("dmloc"))
+            .current_dir(workspace_root())
+            .args(args),
     )
 }
 

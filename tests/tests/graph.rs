@@ -484,16 +484,11 @@ fn a_stalled_service_is_restarted() {
 }
 
 fn dmloc_with_prefix(args: &[&str], prefix: &str) -> (bool, String, String) {
-    let out = Command::new(bin("dmloc"))
-        .current_dir(workspace_root())
-        .args(args)
-        .env("DMLOC_PREFIX", prefix)
-        .output()
-        .unwrap();
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
+    dmloc_tests::output(
+        Command::new(bin("dmloc"))
+            .current_dir(workspace_root())
+            .args(args)
+            .env("DMLOC_PREFIX", prefix),
     )
 }
 

@@ -26,17 +26,12 @@ fn python() -> Option<String> {
 
 fn client(python: &str, args: &[&str], prefix: &str) -> (bool, String, String) {
     let module = workspace_root().join("shared/msgs/bindings/python/dmloc_msgs.py");
-    let out = Command::new(python)
-        .arg(module)
-        .args(args)
-        .env("DMLOC_PREFIX", prefix)
-        .current_dir(std::env::temp_dir())
-        .output()
-        .unwrap();
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
+    dmloc_tests::output(
+        Command::new(python)
+            .arg(module)
+            .args(args)
+            .env("DMLOC_PREFIX", prefix)
+            .current_dir(std::env::temp_dir()),
     )
 }
 

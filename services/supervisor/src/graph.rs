@@ -34,9 +34,6 @@ use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tracing::{error, info, warn};
 
-/// Walks a port's publishers, calling the visitor on each until it says stop.
-type PublisherLister<'a> = dyn FnMut(&mut dyn FnMut(&PublisherDetails) -> CallbackProgression) + 'a;
-
 /// Environment variable naming the directory of the service binaries (default: beside
 /// the running `dmloc`).
 pub const BIN_DIR_ENV: &str = "DMLOC_BIN_DIR";
@@ -390,15 +387,18 @@ impl Graph {
         Ok(())
     }
 
-    /// The service name of `role`'s output topic and the PIDs of its publishers.
-    fn publisher_pids(&self, role: Role) -> (String, Vec<u32>) {
-        let mut pids = Vec::new();
+    /// The service name of `role`'s output topic and its publishers, each with the PID of
+    /// its node (0 where the node's PID cannot be read).
+    fn output_publishers(&self, role: Role) -> (String, Vec<(UniquePublisherId, u32)>) {
+        let mut found = Vec::new();
         let mut visit = |d: &PublisherDetails| {
-            if let Ok(p) = d.node_id.pid::<ipc::Service>()
-                && let Ok(p) = u32::try_from(p.value())
-            {
-                pids.push(p);
-            }
+            let pid = d
+                .node_id
+                .pid::<ipc::Service>()
+                .ok()
+                .and_then(|p| u32::try_from(p.value()).ok())
+                .unwrap_or(0);
+            found.push((d.publisher_id, pid));
             CallbackProgression::Continue
         };
         let name = match role {
@@ -418,6 +418,17 @@ impl Graph {
                 s.name().to_string()
             }
         };
+        (name, found)
+    }
+
+    /// The service name of `role`'s output topic and the PIDs of its publishers.
+    fn publisher_pids(&self, role: Role) -> (String, Vec<u32>) {
+        let (name, publishers) = self.output_publishers(role);
+        let mut pids: Vec<u32> = publishers
+            .into_iter()
+            .map(|(_, pid)| pid)
+            .filter(|&pid| pid != 0)
+            .collect();
         pids.sort_unstable();
         pids.dedup();
         (name, pids)
@@ -465,42 +476,12 @@ impl Graph {
         if pid == 0 {
             return false;
         }
-        let find = |list: &mut PublisherLister<'_>| {
-            let mut found = None;
-            list(&mut |d: &PublisherDetails| {
-                let theirs = d
-                    .node_id
-                    .pid::<ipc::Service>()
-                    .is_ok_and(|p| u32::try_from(p.value()).is_ok_and(|p| p == pid));
-                if theirs {
-                    found = Some(d.publisher_id);
-                    CallbackProgression::Stop
-                } else {
-                    CallbackProgression::Continue
-                }
-            });
-            found
-        };
-        let found = match role {
-            Role::Grid => find(&mut |f| {
-                self.pose_service
-                    .service()
-                    .dynamic_config()
-                    .list_publishers(f)
-            }),
-            Role::Inference => find(&mut |f| {
-                self.plane_service
-                    .service()
-                    .dynamic_config()
-                    .list_publishers(f)
-            }),
-            Role::Ingest => find(&mut |f| {
-                self.frame_service
-                    .service()
-                    .dynamic_config()
-                    .list_publishers(f)
-            }),
-        };
+        let found = self
+            .output_publishers(role)
+            .1
+            .into_iter()
+            .find(|&(_, p)| p == pid)
+            .map(|(publisher, _)| publisher);
         let s = self.service_mut(role);
         if found.is_some() {
             s.publisher = found;

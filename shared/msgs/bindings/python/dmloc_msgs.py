@@ -75,15 +75,20 @@ class Mode(ctypes.Structure):
 Covariance3 = ctypes.c_double * 9
 
 
+# The header and grid of a plane (the `likelihood` and `belief` topics' user headers).
+_PLANE_FIELDS = [
+    ("header", Header),
+    ("width", ctypes.c_uint32),
+    ("height", ctypes.c_uint32),
+    ("origin_x_m", ctypes.c_double),
+    ("origin_y_m", ctypes.c_double),
+    ("cell_m", ctypes.c_double),
+]
+
+
 @_named("DmlocLikelihoodHeader")
 class LikelihoodHeader(ctypes.Structure):
-    _fields_ = [
-        ("header", Header),
-        ("width", ctypes.c_uint32),
-        ("height", ctypes.c_uint32),
-        ("origin_x_m", ctypes.c_double),
-        ("origin_y_m", ctypes.c_double),
-        ("cell_m", ctypes.c_double),
+    _fields_ = _PLANE_FIELDS + [
         ("frames_dropped", ctypes.c_uint64),
         ("frames_rejected", ctypes.c_uint64),
     ]
@@ -91,14 +96,7 @@ class LikelihoodHeader(ctypes.Structure):
 
 @_named("DmlocBeliefHeader")
 class BeliefHeader(ctypes.Structure):
-    _fields_ = [
-        ("header", Header),
-        ("width", ctypes.c_uint32),
-        ("height", ctypes.c_uint32),
-        ("origin_x_m", ctypes.c_double),
-        ("origin_y_m", ctypes.c_double),
-        ("cell_m", ctypes.c_double),
-    ]
+    _fields_ = list(_PLANE_FIELDS)
 
 
 @_named("DmlocPoseEstimate")

@@ -77,8 +77,7 @@ fn real_time_factor_problem(v: f64) -> Option<String> {
 pub fn check_real_time_factor(key: &str, v: f64) -> Result<(), ConfigError> {
     match real_time_factor_problem(v) {
         None => Ok(()),
-        // `{:?}` keeps 1e-300 short where `{}` writes out 300 zeros.
-        Some(reason) => Err(bad_value(key, format!("{v:?}"), reason)),
+        Some(reason) => Err(bad_value(key, v, reason)),
     }
 }
 
@@ -90,7 +89,7 @@ pub fn duration_s(key: &str, v: f64) -> Result<std::time::Duration, ConfigError>
     } else {
         Err(bad_value(
             key,
-            format!("{v:?}"),
+            v,
             "must be a number of seconds in [0, 86400] (a day)",
         ))
     }
@@ -132,11 +131,21 @@ pub enum ConfigError {
     },
 }
 
+/// A value as an error shows it: a number that `Display` writes out at length (1e-300 is
+/// 300 zeros) in its short form.
+fn shown(value: impl std::fmt::Display) -> String {
+    let text = value.to_string();
+    match text.parse::<f64>() {
+        Ok(v) if text.len() > 24 => format!("{v:?}"),
+        _ => text,
+    }
+}
+
 /// A command-line value's error, naming the flag.
 fn bad_value(key: &str, value: impl std::fmt::Display, reason: impl Into<String>) -> ConfigError {
     ConfigError::Value {
         key: key.into(),
-        value: value.to_string(),
+        value: shown(value),
         reason: reason.into(),
     }
 }
@@ -145,7 +154,7 @@ fn invalid(key: &str, value: impl std::fmt::Display, reason: impl Into<String>) 
     ConfigError::Invalid {
         origin: String::new(),
         key: key.into(),
-        value: value.to_string(),
+        value: shown(value),
         reason: reason.into(),
     }
 }

@@ -23,6 +23,10 @@ struct Cli {
     /// Config file (default: the embedded demo configuration).
     #[arg(long, short)]
     config: Option<PathBuf>,
+    /// Load the config and the model as a start would, then exit (0: this would start);
+    /// touches no shared memory. The supervisor's preflight runs it.
+    #[arg(long)]
+    check: bool,
 }
 
 fn main() -> std::process::ExitCode {
@@ -53,6 +57,9 @@ fn run(cli: &Cli) -> Result<()> {
     let cfg = load_config(cli.config.as_deref())?;
     let map = dmloc_inference::map_frame(&cfg);
     let model = dmloc_inference::load_model(&cfg)?;
+    if cli.check {
+        return Ok(());
+    }
     let m = model.heatmap_size();
     let cell_m = map.extent_m[0] / m as f64;
 

@@ -55,6 +55,10 @@ struct Cli {
     /// last frame it saw when it restarts a crashed ingest, so the stream goes on.
     #[arg(long, allow_hyphen_values = true)]
     start_after_ns: Option<u64>,
+    /// Load the config and open the source as a start would, then exit (0: this would
+    /// start); touches no shared memory. The supervisor's preflight runs it.
+    #[arg(long)]
+    check: bool,
 }
 
 /// Whose output paces a lossless run.
@@ -177,6 +181,9 @@ struct Counters {
 fn run(cli: &Cli) -> Result<()> {
     let cfg = load_config(cli)?;
     let source = Source::from_config(&cfg)?;
+    if cli.check {
+        return Ok(());
+    }
     let (node, topics) = dmloc_runtime::start_node("dmloc-ingest", &cfg)?;
     let frames = open_frames(&node, &topics, source.frame_bytes())?;
     dmloc_runtime::refuse_second_instance(

@@ -108,8 +108,8 @@ impl Source {
                     .dataset
                     .as_ref()
                     .context("source.dataset is required for replay")?;
-                let ds =
-                    Dataset::open(dir).with_context(|| format!("replaying {}", dir.display()))?;
+                let ds = Dataset::open(dir)
+                    .with_context(|| format!("source.dataset = {}", dir.display()))?;
                 for f in &ds.frames {
                     if !f.path.exists() {
                         bail!(

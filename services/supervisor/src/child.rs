@@ -1,13 +1,17 @@
-//! One child process's plumbing: its config in a sealed memfd, and what its stderr said
-//! (to explain its death).
+//! One child process's plumbing: its config in a sealed memfd, inherited across exec and
+//! tied to the supervisor's life; what its stderr said (to explain its death); and a
+//! service binary's own `--check` of a config, run before anything starts.
 
-// memfd_create and fcntl seals.
+// memfd_create, fcntl seals and the pre-exec hook.
 #![allow(unsafe_code)]
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
+use dmloc_config::Config;
 use std::collections::VecDeque;
 use std::io::Write;
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
+use std::path::Path;
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
 /// How long an exit waits for the rest of the child's stderr.
@@ -96,6 +100,69 @@ pub fn config_memfd(text: &str) -> Result<OwnedFd> {
         return Err(std::io::Error::last_os_error()).context("sealing the children's config");
     }
     Ok(OwnedFd::from(file))
+}
+
+/// The config text every child reads: `cfg` with its relative paths made absolute
+/// against the supervisor's working directory (a descriptor has no directory of its own).
+pub fn child_config_text(cfg: &Config) -> Result<String> {
+    let mut cfg = cfg.clone();
+    cfg.absolute_paths(&std::env::current_dir().context("the working directory")?);
+    toml::to_string_pretty(&cfg).context("serialising the effective config")
+}
+
+/// Makes `cmd`'s child inherit `config_fd` (close-on-exec everywhere else) and receive
+/// SIGTERM when the supervisor dies: a child must not outlive a supervisor that was
+/// SIGKILLed, nothing would stop it.
+pub fn inherit_config_and_die_with_parent(cmd: &mut Command, config_fd: RawFd) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: getpid has no preconditions.
+    let parent = unsafe { libc::getpid() };
+    // SAFETY: the hook calls only prctl, getppid, fcntl and _exit, which are
+    // async-signal-safe, and touches only the child's own state.
+    unsafe {
+        cmd.pre_exec(move || {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            // The supervisor may have died between fork and prctl.
+            if libc::getppid() != parent {
+                libc::_exit(1);
+            }
+            // The config descriptor survives the exec in this child only.
+            if libc::fcntl(config_fd, libc::F_SETFD, 0) < 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+}
+
+/// Runs `bin --check` on the children's config: the service loads what it would load at
+/// its start (the model, the source) and exits, without touching shared memory. So the
+/// preflight checks exactly what the service will refuse, with the service's own code,
+/// and the vehicle's binary links none of it. The error is the service's own line.
+pub fn check_in_child(bin: &Path, service: &str, config_text: &str) -> Result<()> {
+    let fd = config_memfd(config_text)?;
+    let mut cmd = Command::new(bin);
+    cmd.arg("--check")
+        .arg("--config")
+        .arg(format!("/proc/self/fd/{}", fd.as_raw_fd()))
+        .env("DMLOC_LOG", "error")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    inherit_config_and_die_with_parent(&mut cmd, fd.as_raw_fd());
+    let out = cmd
+        .output()
+        .with_context(|| format!("running {} --check", bin.display()))?;
+    if out.status.success() {
+        return Ok(());
+    }
+    let text = String::from_utf8_lossy(&out.stderr);
+    let mut tail = StderrTail::default();
+    text.lines().for_each(|l| tail.push(l));
+    let why = tail
+        .summary()
+        .unwrap_or_else(|| format!("exited with {}", out.status));
+    bail!("{service} refuses this config: {why}")
 }
 
 #[cfg(test)]

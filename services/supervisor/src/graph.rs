@@ -5,7 +5,9 @@
 // Child processes need libc: memfd_create, fcntl seals, prctl in pre_exec, kill.
 #![allow(unsafe_code)]
 
-use crate::child::{STDERR_DRAIN, StderrTail, config_memfd};
+use crate::child::{
+    STDERR_DRAIN, StderrTail, child_config_text, config_memfd, inherit_config_and_die_with_parent,
+};
 use crate::policy::{Decision, RestartBudget, was_healthy};
 use crate::preflight::preflight;
 use anyhow::{Context, Result, bail};
@@ -263,9 +265,7 @@ impl Graph {
         let frame_service = open_frames(&node, &topics, cfg.source.frame_bytes())?;
         let frame_sub = frame_service.subscriber()?;
 
-        let config_fd = config_memfd(
-            &toml::to_string_pretty(cfg).context("serialising the effective config")?,
-        )?;
+        let config_fd = config_memfd(&child_config_text(cfg)?)?;
 
         let services = Role::START_ORDER
             .iter()
@@ -535,24 +535,7 @@ impl Graph {
         {
             cmd.arg("--start-after-ns").arg(t.to_string());
         }
-        // SAFETY: prctl(2) is async-signal-safe and touches only the child's own state.
-        // A child must not outlive a supervisor that was SIGKILLed (nothing would stop it).
-        unsafe {
-            use std::os::unix::process::CommandExt;
-            let parent = libc::getpid();
-            cmd.pre_exec(move || {
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
-                // The supervisor may have died between fork and prctl.
-                if libc::getppid() != parent {
-                    libc::_exit(1);
-                }
-                // The config descriptor survives the exec in this child only.
-                if libc::fcntl(config_fd, libc::F_SETFD, 0) < 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                Ok(())
-            });
-        }
+        inherit_config_and_die_with_parent(&mut cmd, config_fd);
         let mut child = cmd
             .spawn()
             .with_context(|| format!("starting {}", bin.display()))?;

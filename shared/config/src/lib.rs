@@ -4,6 +4,8 @@
 //! Every table has defaults and refuses unknown keys; [`Config::validate`] names the key
 //! and the bad value of the first problem it finds.
 
+#![warn(missing_docs)]
+
 use dmloc_grid::{
     ExtractParams, FilterParams, GridGeometry, KernelLimits, MotionNoise, RecoveryParams,
 };
@@ -100,6 +102,15 @@ pub const DEFAULT_TOML: &str = include_str!("../../../config/default.toml");
 
 pub mod files;
 pub use files::{random_u64, read_bytes_limited, read_limited, write_replacing};
+
+/// `path` against `base` when it is relative (an empty base leaves it as it is).
+fn resolve(base: &Path, path: &Path) -> PathBuf {
+    if path.is_relative() && !base.as_os_str().is_empty() {
+        base.join(path)
+    } else {
+        path.to_path_buf()
+    }
+}
 
 /// Environment variable that overrides `topics.prefix`.
 pub const PREFIX_ENV: &str = "DMLOC_PREFIX";
@@ -555,13 +566,54 @@ impl Config {
         Ok(cfg)
     }
 
+    /// Reads, parses and validates the file at `path`. Relative paths written in it
+    /// (`model.path`, `source.dataset`, `grid.pose_file`) resolve against the file's own
+    /// directory, so a config and the files it names move together; values the file does
+    /// not set keep the defaults, which are relative to the working directory like the
+    /// embedded default's.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text =
             read_limited(path, files::CONFIG_MAX_BYTES).map_err(|error| ConfigError::Read {
                 path: path.into(),
                 error,
             })?;
-        Self::from_toml_str(&text, &path.display().to_string())
+        let mut cfg = Self::from_toml_str(&text, &path.display().to_string())?;
+        // The text parsed above, so it parses as a table too.
+        let table: toml::Table = toml::from_str(&text).unwrap_or_default();
+        let written = |section: &str, key: &str| {
+            table
+                .get(section)
+                .and_then(|s| s.as_table())
+                .is_some_and(|s| s.contains_key(key))
+        };
+        let base = path.parent().unwrap_or(Path::new(""));
+        if written("model", "path") {
+            cfg.model.path = resolve(base, &cfg.model.path);
+        }
+        if written("source", "dataset")
+            && let Some(d) = &cfg.source.dataset
+        {
+            cfg.source.dataset = Some(resolve(base, d));
+        }
+        if written("grid", "pose_file")
+            && let Some(f) = &cfg.grid.pose_file
+        {
+            cfg.grid.pose_file = Some(resolve(base, f));
+        }
+        Ok(cfg)
+    }
+
+    /// Makes every relative path absolute against `dir` (the supervisor does this with its
+    /// working directory before it hands the config to its children, whose config file
+    /// is a descriptor and has no directory of its own).
+    pub fn absolute_paths(&mut self, dir: &Path) {
+        self.model.path = resolve(dir, &self.model.path);
+        if let Some(d) = &self.source.dataset {
+            self.source.dataset = Some(resolve(dir, d));
+        }
+        if let Some(f) = &self.grid.pose_file {
+            self.grid.pose_file = Some(resolve(dir, f));
+        }
     }
 
     /// The topic prefix after the `DMLOC_PREFIX` override.
@@ -1008,6 +1060,31 @@ mod tests {
         Config::from_toml_str(text, "test.toml")
             .unwrap_err()
             .to_string()
+    }
+
+    #[test]
+    fn paths_written_in_a_file_resolve_against_its_directory() {
+        let dir = std::env::temp_dir().join(format!("dmloc-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("vehicle.toml");
+        std::fs::write(
+            &file,
+            "[model]\npath = \"m/heatmap.safetensors\"\n[source]\ndataset = \"/abs/data\"\n\
+             [grid]\npose_file = \"state/pose\"\n",
+        )
+        .unwrap();
+        let c = Config::load(&file).unwrap();
+        assert_eq!(c.model.path, dir.join("m/heatmap.safetensors"));
+        assert_eq!(c.source.dataset.as_deref(), Some(Path::new("/abs/data")));
+        assert_eq!(c.grid.pose_file, Some(dir.join("state/pose")));
+        // What the file does not set keeps the default, relative to the working directory.
+        std::fs::write(&file, "[grid]\nbackend = \"cpu\"\n").unwrap();
+        let c = Config::load(&file).unwrap();
+        assert_eq!(c.model.path, Model::default().path);
+        let mut c = c;
+        c.absolute_paths(Path::new("/run/dmloc"));
+        assert_eq!(c.model.path, Path::new("/run/dmloc/models/heatmap.safetensors"));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -2,10 +2,6 @@
 
 use dmloc_msgs::{Mode, PoseEstimate, PoseStatus};
 
-pub fn pose(p: &dmloc_msgs::Pose2) -> dmloc_grid::Pose2 {
-    dmloc_grid::Pose2::new(p.x_m, p.y_m, p.yaw_rad)
-}
-
 pub fn matrix(c: &[f64; 9]) -> [[f64; 3]; 3] {
     [[c[0], c[1], c[2]], [c[3], c[4], c[5]], [c[6], c[7], c[8]]]
 }
@@ -23,11 +19,7 @@ fn status(s: dmloc_grid::PoseStatus) -> PoseStatus {
 pub fn estimate(e: &dmloc_grid::PoseEstimate, known: bool) -> PoseEstimate {
     let c = &e.covariance;
     let mut out = PoseEstimate {
-        pose_in_map: dmloc_msgs::Pose2::new(
-            e.pose_in_map.x_m,
-            e.pose_in_map.y_m,
-            e.pose_in_map.yaw_rad,
-        ),
+        pose_in_map: e.pose_in_map.into(),
         covariance: [
             c[0][0], c[0][1], c[0][2], c[1][0], c[1][1], c[1][2], c[2][0], c[2][1], c[2][2],
         ],

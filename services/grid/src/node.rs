@@ -133,7 +133,7 @@ impl GridNode {
             Err(e) => Some(e.to_string()),
             Ok(()) => self
                 .loc
-                .push_odometry(o.header.stamp_ns, convert::pose(&o.pose_in_odom))
+                .push_odometry(o.header.stamp_ns, o.pose_in_odom.into())
                 .err()
                 .map(|r| format!("{r:?} at stamp {} ns", o.header.stamp_ns)),
         };
@@ -279,7 +279,7 @@ impl GridNode {
             est.odom_age_ns = stamp_ns.saturating_sub(odom_ns);
             let p = applied.estimate.pose_in_map;
             let m2o = p.compose(&odom_pose.between(&Pose2::default()));
-            est.map_to_odom = dmloc_msgs::Pose2::new(m2o.x_m, m2o.y_m, m2o.yaw_rad);
+            est.map_to_odom = m2o.into();
         }
         est.inputs_dropped = self.drops();
         est.inputs_rejected = self.rejected();
@@ -374,7 +374,7 @@ pub fn handle_control(loc: &mut Localiser, cfg: &Config, req: &ControlRequest) -
             } else {
                 convert::matrix(&req.covariance)
             };
-            loc.set_pose(convert::pose(&p), cov)
+            loc.set_pose(p.into(), cov)
                 .context("set_pose: the covariance must be symmetric positive definite")?;
             Ok(format!(
                 "pose set to ({:.2}, {:.2}, {:.3})",

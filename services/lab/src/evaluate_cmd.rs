@@ -344,31 +344,9 @@ fn errors(gt: &[(f64, f64, f64)], steps: &[Step]) -> Vec<f64> {
         .collect()
 }
 
-/// Normalised estimation error squared over (x, y, yaw): eᵀ Σ⁻¹ e (None if Σ is singular).
+/// NEES of a step's pose against ground truth `g` (x, y, yaw).
 fn nees(g: &(f64, f64, f64), s: &Step) -> Option<f64> {
-    let e = [
-        s.pose.x_m - g.0,
-        s.pose.y_m - g.1,
-        wrap_angle(s.pose.yaw_rad - g.2),
-    ];
-    let m = &s.covariance;
-    let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
-    if !(det.is_finite() && det > 0.0) {
-        return None;
-    }
-    // Cofactor inverse of the symmetric 3 × 3 covariance.
-    let mut q = 0.0;
-    for i in 0..3 {
-        for j in 0..3 {
-            let (a, b) = ((j + 1) % 3, (j + 2) % 3);
-            let (c, d) = ((i + 1) % 3, (i + 2) % 3);
-            let inv_ij = (m[a][c] * m[b][d] - m[a][d] * m[b][c]) / det;
-            q += e[i] * inv_ij * e[j];
-        }
-    }
-    (q.is_finite() && q >= 0.0).then_some(q)
+    dmloc_geometry::nees(&s.pose, &Pose2::new(g.0, g.1, g.2), &s.covariance)
 }
 
 /// First frame from which the error stays below `below_m` for `hold` frames.

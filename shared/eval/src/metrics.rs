@@ -60,8 +60,9 @@ impl EvalOptions {
 pub struct PoseError {
     /// The estimate's stamp.
     pub stamp_s: f64,
-    /// Indices into the estimate and the ground truth as given.
+    /// Index into the estimate as given.
     pub est_index: usize,
+    /// Index into the ground truth as given.
     pub gt_index: usize,
     /// Distance between the aligned estimate's position and the ground truth's.
     pub translation_m: f64,
@@ -74,8 +75,9 @@ pub struct PoseError {
 pub struct RelativeError {
     /// The estimate's stamp at the pair's second pose.
     pub stamp_s: f64,
-    /// The pair, as indices into the matched sequence.
+    /// The pair's first pose, as an index into the matched sequence.
     pub from: usize,
+    /// The pair's second pose: `from` plus the RPE delta.
     pub to: usize,
     /// Translation part of `(Q_i⁻¹ Q_j)⁻¹ (P_i⁻¹ P_j)` (Sturm et al.; evo_rpe `-r trans_part`).
     pub translation_m: f64,
@@ -84,14 +86,18 @@ pub struct RelativeError {
 /// Everything one comparison produced.
 #[derive(Clone, Debug)]
 pub struct Evaluation {
+    /// The options the comparison ran with.
     pub options: EvalOptions,
+    /// Poses in the ground truth, matched or not.
     pub gt_poses: usize,
+    /// Poses in the estimate, matched or not.
     pub est_poses: usize,
     /// The transform that was applied to the estimate.
     pub transform: Sim3,
     /// The matched ground truth and the matched, aligned estimate, pose for pose (for
     /// plots). Planar when the alignment is [`Alignment::Se2`].
     pub gt_matched: Vec<TumPose>,
+    /// The matched estimate after `transform`, pose for pose with `gt_matched`.
     pub est_aligned: Vec<TumPose>,
     /// Per matched pose, in the order of `gt_matched`.
     pub per_pose: Vec<PoseError>,
@@ -216,7 +222,7 @@ pub fn translation_errors(gt: &[TumPose], est: &[TumPose]) -> Vec<f64> {
 pub fn heading_errors_deg(gt: &[TumPose], est: &[TumPose]) -> Vec<f64> {
     gt.iter()
         .zip(est)
-        .map(|(g, e)| wrap_pi(e.yaw_rad() - g.yaw_rad()).abs().to_degrees())
+        .map(|(g, e)| dmloc_geometry::wrap_angle(e.yaw_rad() - g.yaw_rad()).abs().to_degrees())
         .collect()
 }
 
@@ -260,11 +266,4 @@ fn iso(p: &TumPose) -> Isometry3<f64> {
         Translation3::new(p.t[0], p.t[1], p.t[2]),
         UnitQuaternion::new_normalize(Quaternion::new(w, x, y, z)),
     )
-}
-
-/// An angle wrapped into (-π, π].
-fn wrap_pi(a: f64) -> f64 {
-    use std::f64::consts::{PI, TAU};
-    let w = a.rem_euclid(TAU);
-    if w > PI { w - TAU } else { w }
 }

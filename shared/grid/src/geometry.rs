@@ -1,54 +1,9 @@
 //! Grid geometry: how the `[Θ × Y × X]` volume maps onto the `map` frame.
 
 use crate::GridError;
-use std::f64::consts::{PI, TAU};
+use std::f64::consts::TAU;
 
-/// A planar pose (REP-105 conventions: x forward/east, y left/north, yaw counter-clockwise).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Pose2 {
-    pub x_m: f64,
-    pub y_m: f64,
-    pub yaw_rad: f64,
-}
-
-impl Pose2 {
-    pub const fn new(x_m: f64, y_m: f64, yaw_rad: f64) -> Self {
-        Self { x_m, y_m, yaw_rad }
-    }
-
-    /// `self ∘ other`: `other` expressed in this pose's frame, taken to the parent frame.
-    pub fn compose(&self, other: &Pose2) -> Pose2 {
-        let (s, c) = self.yaw_rad.sin_cos();
-        Pose2 {
-            x_m: self.x_m + c * other.x_m - s * other.y_m,
-            y_m: self.y_m + s * other.x_m + c * other.y_m,
-            yaw_rad: wrap_angle(self.yaw_rad + other.yaw_rad),
-        }
-    }
-
-    /// The pose `p` such that `self ∘ p == other` (the motion from `self` to `other`).
-    pub fn between(&self, other: &Pose2) -> Pose2 {
-        let (s, c) = self.yaw_rad.sin_cos();
-        let dx = other.x_m - self.x_m;
-        let dy = other.y_m - self.y_m;
-        Pose2 {
-            x_m: c * dx + s * dy,
-            y_m: -s * dx + c * dy,
-            yaw_rad: wrap_angle(other.yaw_rad - self.yaw_rad),
-        }
-    }
-
-    pub fn is_finite(&self) -> bool {
-        self.x_m.is_finite() && self.y_m.is_finite() && self.yaw_rad.is_finite()
-    }
-}
-
-/// Wraps an angle to `[-π, π)`.
-pub fn wrap_angle(a_rad: f64) -> f64 {
-    let w = (a_rad + PI).rem_euclid(TAU) - PI;
-    // rem_euclid can return TAU for tiny negative inputs through rounding.
-    if w >= PI { w - TAU } else { w }
-}
+pub use dmloc_geometry::{Pose2, wrap_angle};
 
 /// Where the belief volume sits in the map frame.
 ///
@@ -175,6 +130,7 @@ impl GridGeometry {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::PI;
 
     #[test]
     fn wrap_angle_range() {

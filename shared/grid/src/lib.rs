@@ -40,13 +40,22 @@ pub use sensor::{PlaneView, ResampleStats};
 /// multiply about a hundred times slower than normal ones.
 pub const FLUSH_BELOW: f32 = 1e-30;
 
+impl From<dmloc_geometry::GeometryError> for GridError {
+    fn from(e: dmloc_geometry::GeometryError) -> Self {
+        match e {
+            dmloc_geometry::GeometryError::NonFiniteOdometry => GridError::NonFiniteOdometry,
+            other => GridError::Noise(other),
+        }
+    }
+}
+
 /// Everything that can go wrong in the grid library.
 #[derive(Debug, thiserror::Error)]
 pub enum GridError {
     #[error("grid geometry: {0}")]
     Geometry(String),
-    #[error("odometry noise: {0}")]
-    Noise(String),
+    #[error("{0}")]
+    Noise(dmloc_geometry::GeometryError),
     #[error("motion kernel: {0}")]
     Kernel(String),
     #[error("likelihood plane: {0}")]

@@ -2,121 +2,8 @@
 //! per-channel accumulation of the paper (T_t), and the 1-D kernels both motion forms use.
 
 use crate::GridError;
-use crate::geometry::{GridGeometry, Pose2, wrap_angle};
-use std::f64::consts::{FRAC_PI_2, PI};
-
-/// Below this translation the heading of travel is undefined; δrot1 is taken as 0.
-const STANDSTILL_M: f64 = 1e-9;
-
-/// Odometry between two readings as rotate → translate → rotate (Thrun, *Probabilistic
-/// Robotics*, §5.4). `trans_m` is signed: a reversing vehicle has `trans_m < 0` and a small
-/// `rot1_rad`, instead of a half-turn, a drive and another half-turn.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct OdometryDelta {
-    pub rot1_rad: f64,
-    pub trans_m: f64,
-    pub rot2_rad: f64,
-}
-
-impl OdometryDelta {
-    /// Decomposes the motion from odometry pose `a` to odometry pose `b`.
-    pub fn between(a: &Pose2, b: &Pose2) -> Result<Self, GridError> {
-        if !a.is_finite() || !b.is_finite() {
-            return Err(GridError::NonFiniteOdometry);
-        }
-        Ok(Self::from_relative(&a.between(b)))
-    }
-
-    /// Decomposes a motion given in the frame of the starting pose.
-    pub fn from_relative(rel: &Pose2) -> Self {
-        let dist = rel.x_m.hypot(rel.y_m);
-        if dist < STANDSTILL_M {
-            return Self {
-                rot1_rad: 0.0,
-                trans_m: 0.0,
-                rot2_rad: wrap_angle(rel.yaw_rad),
-            };
-        }
-        let mut rot1 = rel.y_m.atan2(rel.x_m);
-        let mut trans = dist;
-        if rot1.abs() > FRAC_PI_2 {
-            // Driving backwards: face the other way and translate negatively.
-            rot1 = wrap_angle(rot1 + PI);
-            trans = -dist;
-        }
-        Self {
-            rot1_rad: rot1,
-            trans_m: trans,
-            rot2_rad: wrap_angle(rel.yaw_rad - rot1),
-        }
-    }
-
-    /// The motion in the starting pose's frame.
-    pub fn to_relative(&self) -> Pose2 {
-        Pose2 {
-            x_m: self.trans_m * self.rot1_rad.cos(),
-            y_m: self.trans_m * self.rot1_rad.sin(),
-            yaw_rad: wrap_angle(self.rot1_rad + self.rot2_rad),
-        }
-    }
-
-    pub fn is_finite(&self) -> bool {
-        self.rot1_rad.is_finite() && self.trans_m.is_finite() && self.rot2_rad.is_finite()
-    }
-}
-
-/// Odometry noise, variance form (Thrun Table 5.6; nav2's `alpha1..alpha4`).
-///
-/// var(δrot1) = α1·δrot1² + α2·δtrans², var(δtrans) = α3·δtrans² + α4·(δrot1² + δrot2²),
-/// var(δrot2) = α1·δrot2² + α2·δtrans².
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct MotionNoise {
-    pub alpha1: f64,
-    pub alpha2: f64,
-    pub alpha3: f64,
-    pub alpha4: f64,
-}
-
-impl Default for MotionNoise {
-    fn default() -> Self {
-        Self {
-            alpha1: 0.2,
-            alpha2: 0.2,
-            alpha3: 0.2,
-            alpha4: 0.2,
-        }
-    }
-}
-
-impl MotionNoise {
-    pub fn validate(&self) -> Result<(), GridError> {
-        for (name, a) in [
-            ("alpha1", self.alpha1),
-            ("alpha2", self.alpha2),
-            ("alpha3", self.alpha3),
-            ("alpha4", self.alpha4),
-        ] {
-            if !(a.is_finite() && a >= 0.0) {
-                return Err(GridError::Noise(format!(
-                    "{name} must be finite and ≥ 0, got {a}"
-                )));
-            }
-        }
-        Ok(())
-    }
-
-    /// (var δrot1 in rad², var δtrans in m², var δrot2 in rad²).
-    pub fn variances(&self, d: &OdometryDelta) -> (f64, f64, f64) {
-        let r1 = d.rot1_rad * d.rot1_rad;
-        let t = d.trans_m * d.trans_m;
-        let r2 = d.rot2_rad * d.rot2_rad;
-        (
-            self.alpha1 * r1 + self.alpha2 * t,
-            self.alpha3 * t + self.alpha4 * (r1 + r2),
-            self.alpha1 * r2 + self.alpha2 * t,
-        )
-    }
-}
+use crate::geometry::GridGeometry;
+pub use dmloc_geometry::{MotionNoise, OdometryDelta};
 
 /// Largest kernel sizes (odd, in cells/channels) the motion update may use, as the paper's
 /// `K_θ × K_y × K_x`. A Gaussian wider than this is truncated and renormalised.
@@ -361,6 +248,8 @@ impl MotionAccumulator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::{Pose2, wrap_angle};
+    use std::f64::consts::FRAC_PI_2;
 
     /// The variances against Thrun's formula worked by hand (Probabilistic Robotics, table
     /// 5.6, variance form), with four different α so a swapped pair shows.
@@ -427,7 +316,10 @@ mod tests {
     #[test]
     fn nan_odometry_is_an_error() {
         let r = OdometryDelta::between(&Pose2::new(f64::NAN, 0.0, 0.0), &Pose2::default());
-        assert!(matches!(r, Err(GridError::NonFiniteOdometry)));
+        assert!(matches!(
+            r.map_err(GridError::from),
+            Err(GridError::NonFiniteOdometry)
+        ));
     }
 
     #[test]

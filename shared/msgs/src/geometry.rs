@@ -30,6 +30,19 @@ impl Pose2 {
     }
 }
 
+/// The wire pose is the shared planar pose, laid out for shared memory.
+impl From<Pose2> for dmloc_geometry::Pose2 {
+    fn from(p: Pose2) -> Self {
+        Self::new(p.x_m, p.y_m, p.yaw_rad)
+    }
+}
+
+impl From<dmloc_geometry::Pose2> for Pose2 {
+    fn from(p: dmloc_geometry::Pose2) -> Self {
+        Self::new(p.x_m, p.y_m, p.yaw_rad)
+    }
+}
+
 /// One mode of a multi-modal belief: a pose and the probability mass around it.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("DmlocMode")]

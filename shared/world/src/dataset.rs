@@ -18,7 +18,7 @@ use crate::render::Scene;
 use crate::routes;
 use crate::trajectory::Sample;
 use dmloc_eval::tum::{TumPose, read_tum, write_tum};
-use dmloc_grid::MotionNoise;
+use dmloc_geometry::MotionNoise;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -379,7 +379,7 @@ pub fn resample(poses: &[TumPose], period_ns: u64) -> Vec<Sample> {
                 stamp_ns: t,
                 x_m: a.1 + f * (b.1 - a.1),
                 y_m: a.2 + f * (b.2 - a.2),
-                yaw_rad: dmloc_grid::wrap_angle(a.3 + f * dmloc_grid::wrap_angle(b.3 - a.3)),
+                yaw_rad: dmloc_geometry::wrap_angle(a.3 + f * dmloc_geometry::wrap_angle(b.3 - a.3)),
             }
         } else {
             Sample {

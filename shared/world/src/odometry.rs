@@ -3,17 +3,12 @@
 
 use crate::rng::Rng;
 use crate::trajectory::Sample;
-use dmloc_grid::{MotionNoise, OdometryDelta, Pose2};
+use dmloc_geometry::{MotionNoise, OdometryDelta, Pose2};
 
-/// Draws a noisy version of `delta`: each component plus a zero-mean Gaussian with the
-/// variance of the model (`MotionNoise::variances`).
+/// Draws a noisy version of `delta` from the model (`MotionNoise::sample`) with this
+/// simulation's random stream.
 pub fn sample_delta(delta: &OdometryDelta, noise: &MotionNoise, rng: &mut Rng) -> OdometryDelta {
-    let (v_rot1, v_trans, v_rot2) = noise.variances(delta);
-    OdometryDelta {
-        rot1_rad: delta.rot1_rad + v_rot1.sqrt() * rng.normal(),
-        trans_m: delta.trans_m + v_trans.sqrt() * rng.normal(),
-        rot2_rad: delta.rot2_rad + v_rot2.sqrt() * rng.normal(),
-    }
+    noise.sample(delta, || rng.normal())
 }
 
 /// Odometry poses for a ground-truth trajectory sampled at the odometry rate. The `odom`

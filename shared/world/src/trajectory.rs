@@ -3,7 +3,7 @@
 //! where the direction changes); sampling at the odometry rate.
 
 use crate::layout::Layout;
-use dmloc_grid::wrap_angle;
+use dmloc_geometry::wrap_angle;
 use std::f64::consts::{FRAC_PI_2, PI};
 
 /// Path resolution.

@@ -129,7 +129,7 @@ fn dataset_round_trips_and_bad_files_are_named() {
         assert!(
             (x - s.x_m).abs() < 1e-9
                 && (y - s.y_m).abs() < 1e-9
-                && dmloc_grid::wrap_angle(yaw - s.yaw_rad).abs() < 1e-9
+                && dmloc_geometry::wrap_angle(yaw - s.yaw_rad).abs() < 1e-9
         );
     }
     for (k, f) in ds.frames.iter().enumerate() {

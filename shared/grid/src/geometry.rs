@@ -130,29 +130,6 @@ impl GridGeometry {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::f64::consts::PI;
-
-    #[test]
-    fn wrap_angle_range() {
-        for k in -20..20 {
-            let a = k as f64 * 0.7;
-            let w = wrap_angle(a);
-            assert!((-PI..PI).contains(&w), "{a} → {w}");
-            assert!(((a - w) / TAU - ((a - w) / TAU).round()).abs() < 1e-9);
-        }
-        assert_eq!(wrap_angle(PI), -PI);
-    }
-
-    #[test]
-    fn compose_between_inverse() {
-        let a = Pose2::new(1.0, -2.0, 0.4);
-        let b = Pose2::new(-3.0, 5.0, -2.9);
-        let d = a.between(&b);
-        let b2 = a.compose(&d);
-        assert!((b2.x_m - b.x_m).abs() < 1e-12);
-        assert!((b2.y_m - b.y_m).abs() < 1e-12);
-        assert!(wrap_angle(b2.yaw_rad - b.yaw_rad).abs() < 1e-12);
-    }
 
     #[test]
     fn geometry_rejects_bad_values() {

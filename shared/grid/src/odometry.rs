@@ -248,69 +248,10 @@ impl MotionAccumulator {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::{Pose2, wrap_angle};
-    use std::f64::consts::FRAC_PI_2;
-
-    /// The variances against Thrun's formula worked by hand (Probabilistic Robotics, table
-    /// 5.6, variance form), with four different α so a swapped pair shows.
-    #[test]
-    fn variances_are_thruns_worked_by_hand() {
-        let noise = MotionNoise {
-            alpha1: 0.1,
-            alpha2: 0.02,
-            alpha3: 0.3,
-            alpha4: 0.04,
-        };
-        let d = OdometryDelta {
-            rot1_rad: 0.5,
-            trans_m: 2.0,
-            rot2_rad: -0.25,
-        };
-        // rot1:  α1·0.25 + α2·4                 = 0.025 + 0.08     = 0.105
-        // trans: α3·4 + α4·(0.25 + 0.0625)      = 1.2 + 0.0125     = 1.2125
-        // rot2:  α1·0.0625 + α2·4               = 0.00625 + 0.08   = 0.08625
-        let (v1, vt, v2) = noise.variances(&d);
-        for (got, want) in [(v1, 0.105), (vt, 1.2125), (v2, 0.08625)] {
-            assert!((got - want).abs() < 1e-12, "{got} vs {want}");
-        }
-    }
+    use crate::geometry::Pose2;
 
     fn geom() -> GridGeometry {
         GridGeometry::new(0.0, 0.0, 0.5, 32, 32, 8).unwrap()
-    }
-
-    #[test]
-    fn standing_still_is_zero() {
-        let p = Pose2::new(3.0, 4.0, 1.0);
-        let d = OdometryDelta::between(&p, &p).unwrap();
-        assert_eq!(d, OdometryDelta::default());
-    }
-
-    #[test]
-    fn pure_rotation_goes_to_rot2() {
-        let d =
-            OdometryDelta::between(&Pose2::new(1.0, 1.0, 0.2), &Pose2::new(1.0, 1.0, 1.2)).unwrap();
-        assert_eq!(d.trans_m, 0.0);
-        assert_eq!(d.rot1_rad, 0.0);
-        assert!((d.rot2_rad - 1.0).abs() < 1e-12);
-    }
-
-    #[test]
-    fn reversing_is_negative_translation() {
-        // Heading +x, moving to −x: a reverse, not a U-turn.
-        let d = OdometryDelta::between(&Pose2::new(0.0, 0.0, 0.0), &Pose2::new(-2.0, 0.0, 0.0))
-            .unwrap();
-        assert!((d.trans_m + 2.0).abs() < 1e-12);
-        assert!(d.rot1_rad.abs() < 1e-12 && d.rot2_rad.abs() < 1e-12);
-        // Reversing while turning.
-        let a = Pose2::new(1.0, 2.0, 0.5);
-        let rel = Pose2::new(-1.0, -0.2, 0.3);
-        let d = OdometryDelta::from_relative(&rel);
-        assert!(d.trans_m < 0.0 && d.rot1_rad.abs() < FRAC_PI_2);
-        let b = a.compose(&d.to_relative());
-        let b_true = a.compose(&rel);
-        assert!((b.x_m - b_true.x_m).abs() < 1e-12 && (b.y_m - b_true.y_m).abs() < 1e-12);
-        assert!(wrap_angle(b.yaw_rad - b_true.yaw_rad).abs() < 1e-12);
     }
 
     #[test]

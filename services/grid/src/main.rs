@@ -8,9 +8,9 @@ mod node;
 
 use anyhow::{Context, Result, anyhow};
 use clap::Parser;
-use dmloc_config::{Backend, Config};
+use dmloc_config::Config;
 use dmloc_grid::{Localiser, MarkovFilter, OdometryLimits};
-use dmloc_grid_wgpu::{BackendChoice, open_volume};
+use dmloc_grid_wgpu::open_volume;
 use dmloc_msgs::iceoryx2::identifiers::UniquePublisherId;
 use dmloc_msgs::iceoryx2::prelude::WaitSetBuilder;
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
@@ -123,12 +123,7 @@ fn run(cli: &Cli) -> Result<()> {
     let cfg = load_config(cli.config.as_deref())?;
     let params = cfg.filter_params();
     let geom = params.geometry;
-    let choice = match cfg.grid.backend {
-        Backend::Auto => BackendChoice::Auto,
-        Backend::Wgpu => BackendChoice::Wgpu,
-        Backend::Cpu => BackendChoice::Cpu,
-    };
-    let (backend, _ctx) = open_volume(choice, &params).context("grid.backend")?;
+    let (backend, _ctx) = open_volume(cfg.grid.backend, &params).context("grid.backend")?;
     let filter = MarkovFilter::new(params, backend)?;
     info!(
         backend = filter.backend_name(),

@@ -2,7 +2,6 @@
 
 use anyhow::Result;
 use clap::Args;
-use dmloc_config::Backend;
 use dmloc_grid::motion::{StackedKernel, apply_dense, apply_separable};
 use dmloc_grid::{
     FilterParams, GridGeometry, Kernel1d, MarkovFilter, MotionStep, OdometryDelta, PlaneView,
@@ -74,15 +73,10 @@ impl Adapter {
 
 /// The backend to measure, and the device to wait for before a timer stops.
 fn open_backend(
-    backend: Backend,
+    backend: BackendChoice,
     params: &FilterParams,
 ) -> Result<(Box<dyn VolumeBackend>, Option<GpuContext>)> {
-    let choice = match backend {
-        Backend::Cpu => BackendChoice::Cpu,
-        Backend::Wgpu => BackendChoice::Wgpu,
-        Backend::Auto => BackendChoice::Auto,
-    };
-    Ok(open_volume(choice, params)?)
+    Ok(open_volume(backend, params)?)
 }
 
 #[derive(Serialize)]
@@ -153,9 +147,9 @@ fn copy_bandwidth_gb_s() -> f64 {
 pub fn grid(args: &GridArgs) -> Result<()> {
     let (cfg, origin) = args.config.load()?;
     let backend = match args.backend.as_deref() {
-        Some("cpu") => Backend::Cpu,
-        Some("wgpu") => Backend::Wgpu,
-        Some(_) => Backend::Auto,
+        Some("cpu") => BackendChoice::Cpu,
+        Some("wgpu") => BackendChoice::Wgpu,
+        Some(_) => BackendChoice::Auto,
         None => cfg.grid.backend,
     };
     let params: FilterParams = cfg.filter_params();

@@ -8,7 +8,7 @@ use clap::Args;
 use dmloc_config::Config;
 use dmloc_eval::plot::{PALETTE, Rgb, plot_status_errors, plot_trajectories};
 use dmloc_eval::{EvalOptions, Evaluation, TumPose, evaluate, nearest, write_tum};
-use dmloc_grid::{CpuBackend, Localiser, MarkovFilter, PlaneView, Pose2, PoseStatus, wrap_angle};
+use dmloc_grid::{CpuBackend, Localiser, MarkovFilter, PlaneView, Pose2, PoseStatus};
 use dmloc_heatmap::data::Frames;
 use dmloc_heatmap::target::gaussian_target;
 use dmloc_heatmap::{PoseRegressor, SensorModel};
@@ -901,7 +901,7 @@ mod tests {
             let (x, y, yaw) = (
                 40.0 + 25.0 * a.cos(),
                 40.0 + 25.0 * a.sin(),
-                wrap_angle(a + FRAC_PI_2),
+                dmloc_geometry::wrap_angle(a + FRAC_PI_2),
             );
             let s = 1_000_000_000 + k as u64 * 100_000_000;
             stamps.push(s);

@@ -7,7 +7,8 @@
 #![warn(missing_docs)]
 
 use dmloc_grid::{
-    ExtractParams, FilterParams, GridGeometry, KernelLimits, MotionNoise, RecoveryParams,
+    BackendChoice, ExtractParams, FilterParams, GridGeometry, KernelLimits, MotionNoise,
+    RecoveryParams,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -115,29 +116,49 @@ fn resolve(base: &Path, path: &Path) -> PathBuf {
 /// Environment variable that overrides `topics.prefix`.
 pub const PREFIX_ENV: &str = "DMLOC_PREFIX";
 
+/// Why a config could not be loaded, or which value was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     // The cause is part of the message, not a `source`: a chain printed with `{:#}`
     // would say it twice.
+    /// The file could not be read: missing, not a regular file, over
+    /// [`files::CONFIG_MAX_BYTES`] or not UTF-8.
     #[error("cannot read config file {path}: {error}")]
     Read {
+        /// The file asked for.
         path: PathBuf,
+        /// What the read failed with.
         error: std::io::Error,
     },
+    /// The text is not TOML, or does not fit the schema (an unknown key, a wrong type).
     #[error("config file {path}: {message}")]
-    Parse { path: String, message: String },
+    Parse {
+        /// Where the text came from: a file's path or `<embedded default>`.
+        path: String,
+        /// The TOML parser's message.
+        message: String,
+    },
+    /// A parsed value that [`Config::validate`] refuses.
     #[error("config{}: `{key}` = {value}: {reason}", if origin.is_empty() { String::new() } else { format!(" {origin}") })]
     Invalid {
+        /// Where the text came from ([`Config::from_toml_str`]'s `origin`); empty when
+        /// [`Config::validate`] is called directly.
         origin: String,
+        /// The dotted key, e.g. `map.cell_m`.
         key: String,
+        /// The refused value, as the message shows it.
         value: String,
+        /// What the value must be.
         reason: String,
     },
     /// A value from the command line (`key` names the flag).
     #[error("`{key}` = {value}: {reason}")]
     Value {
+        /// The flag's name, e.g. `--timeout-s`.
         key: String,
+        /// The refused value, as the message shows it.
         value: String,
+        /// What the value must be.
         reason: String,
     },
 }
@@ -170,18 +191,29 @@ fn invalid(key: &str, value: impl std::fmt::Display, reason: impl Into<String>) 
     }
 }
 
+/// A whole dmloc graph's configuration, one field per TOML table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
+    /// `[topics]`: where the services live.
     pub topics: Topics,
+    /// `[map]`: the belief grid's extent and resolution.
     pub map: Map,
+    /// `[motion]`: odometry noise and the motion kernel.
     pub motion: Motion,
+    /// `[sensor]`: the likelihood floor.
     pub sensor: Sensor,
-    pub extract: Extract,
-    pub recovery: Recovery,
+    /// `[extract]`: how the published pose is read off the belief.
+    pub extract: ExtractParams,
+    /// `[recovery]`: uniform mass injected to recover from a wrong belief.
+    pub recovery: RecoveryParams,
+    /// `[grid]`: the grid service (backend, start pose, pose file, odometry checks).
     pub grid: Grid,
+    /// `[source]`: the ingest service's frames and odometry.
     pub source: Source,
+    /// `[model]`: the heatmap network the inference service runs.
     pub model: Model,
+    /// `[supervisor]`: shutdown, readiness, metrics and restart policies.
     pub supervisor: Supervisor,
 }
 
@@ -207,6 +239,7 @@ impl Default for Topics {
 pub struct Map {
     /// Map-frame position of the outer corner of cell (0, 0), metres.
     pub origin_m: [f64; 2],
+    /// Side of one square cell, metres.
     pub cell_m: f64,
     /// Cells along x and y.
     pub size_cells: [usize; 2],
@@ -245,6 +278,7 @@ impl Default for Motion {
     }
 }
 
+/// The sensor update's use of the likelihood plane.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Sensor {
@@ -258,84 +292,12 @@ impl Default for Sensor {
     }
 }
 
-/// Pose extraction: see `dmloc_grid::ExtractParams`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Extract {
-    pub fit_radius_m: f64,
-    pub mode_separation_m: f64,
-    pub top_k: usize,
-    pub lost_mass: f64,
-    pub ambiguous_ratio: f64,
-    pub ok_mass: f64,
-    pub covariance_scale: f64,
-}
-
-impl Default for Extract {
-    fn default() -> Self {
-        let d = ExtractParams::default();
-        Self {
-            fit_radius_m: d.fit_radius_m,
-            mode_separation_m: d.mode_separation_m,
-            top_k: d.top_k,
-            lost_mass: d.lost_mass,
-            ambiguous_ratio: d.ambiguous_ratio,
-            // Tuned on the validation drive (README): see config/default.toml.
-            ok_mass: 0.8,
-            covariance_scale: 1.4,
-        }
-    }
-}
-
-/// Recovery from a wrong belief: see `dmloc_grid::RecoveryParams`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Recovery {
-    /// Uniform mass mixed in before every sensor update (the chance of being anywhere).
-    pub base_weight: f64,
-    /// Up to this much more when the observations stop agreeing with the belief.
-    pub max_weight: f64,
-    /// Smoothing of the slow and the fast agreement average, per update.
-    pub alpha_slow: f64,
-    pub alpha_fast: f64,
-}
-
-impl Default for Recovery {
-    fn default() -> Self {
-        let d = RecoveryParams::default();
-        // Tuned on the validation drive (README): see config/default.toml.
-        Self {
-            base_weight: 1e-4,
-            max_weight: 0.02,
-            alpha_slow: d.alpha_slow,
-            alpha_fast: d.alpha_fast,
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Backend {
-    /// wgpu on a real GPU adapter, else the CPU.
-    Auto,
-    Wgpu,
-    Cpu,
-}
-
-impl Backend {
-    pub fn as_str(&self) -> &'static str {
-        match self {
-            Backend::Auto => "auto",
-            Backend::Wgpu => "wgpu",
-            Backend::Cpu => "cpu",
-        }
-    }
-}
-
+/// The grid service: backend, start pose, pose file and odometry plausibility limits.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Grid {
-    pub backend: Backend,
+    /// Which backend holds the belief volume.
+    pub backend: BackendChoice,
     /// Upper bound for the belief volume and its scratch copy, MiB.
     pub memory_budget_mib: usize,
     /// Start pose `[x_m, y_m, yaw_rad]` in the map; absent = unknown (uniform belief)
@@ -364,7 +326,7 @@ pub struct Grid {
 impl Default for Grid {
     fn default() -> Self {
         Self {
-            backend: Backend::Auto,
+            backend: BackendChoice::Auto,
             memory_budget_mib: 512,
             initial_pose: None,
             initial_sigma_m: 1.0,
@@ -386,6 +348,7 @@ impl Grid {
     }
 }
 
+/// Where the ingest service's frames and odometry come from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SourceKind {
@@ -395,9 +358,11 @@ pub enum SourceKind {
     Replay,
 }
 
+/// The sensor source: what the ingest service publishes, and how fast.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Source {
+    /// Rendered live or replayed from disk.
     pub kind: SourceKind,
     /// Dataset directory for `replay`.
     pub dataset: Option<PathBuf>,
@@ -407,7 +372,9 @@ pub struct Source {
     pub real_time_factor: f64,
     /// Camera image `[width, height]`, pixels.
     pub frame_size: [u32; 2],
+    /// Camera frames per second.
     pub frame_rate_hz: f64,
+    /// Odometry readings per second.
     pub odometry_rate_hz: f64,
     /// Seed of the simulated odometry noise (sim only); absent = the trajectory's own,
     /// so a live run reproduces `dmloc simulate`'s dataset.
@@ -450,6 +417,7 @@ impl Default for Source {
     }
 }
 
+/// The heatmap sensor model the inference service runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Model {
@@ -468,11 +436,16 @@ impl Default for Model {
     }
 }
 
+/// When the supervisor restarts a service that has exited.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum RestartPolicy {
+    /// Never: the service stays stopped or failed.
     Never,
+    /// When it failed: a non-zero exit, or any exit of a service other than ingest (only
+    /// the source may finish).
     OnFailure,
+    /// After every exit, clean ones included.
     Always,
 }
 
@@ -480,12 +453,15 @@ pub enum RestartPolicy {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ServicePolicy {
+    /// When the service is restarted.
     pub restart: RestartPolicy,
     /// At most this many restarts within `window_s`, then the service is failed.
     pub max_restarts: u32,
+    /// Length of the window in which `max_restarts` are counted, seconds.
     pub window_s: f64,
     /// First restart delay; doubles per restart up to `max_delay_ms`.
     pub delay_ms: u64,
+    /// Longest restart delay, ms.
     pub max_delay_ms: u64,
     /// A running service that publishes nothing for this long is restarted.
     pub progress_deadline_s: f64,
@@ -510,6 +486,7 @@ impl Default for ServicePolicy {
     }
 }
 
+/// The supervisor: shutdown, readiness, metrics, and one restart policy per service.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Supervisor {
@@ -522,8 +499,11 @@ pub struct Supervisor {
     /// the network in between is trusted: the endpoint has no authentication.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub metrics_addr: Option<String>,
+    /// Restart policy of the ingest service.
     pub ingest: ServicePolicy,
+    /// Restart policy of the inference service.
     pub inference: ServicePolicy,
+    /// Restart policy of the grid service.
     pub grid: ServicePolicy,
 }
 
@@ -624,6 +604,7 @@ impl Config {
             .unwrap_or_else(|| self.topics.prefix.clone())
     }
 
+    /// The belief grid's geometry, from `[map]`.
     pub fn geometry(&self) -> GridGeometry {
         let m = &self.map;
         GridGeometry {
@@ -636,10 +617,11 @@ impl Config {
         }
     }
 
+    /// Everything the Markov filter needs, from `[map]`, `[motion]`, `[sensor]`, `[extract]`
+    /// and `[recovery]`.
     pub fn filter_params(&self) -> FilterParams {
         let a = self.motion.alpha;
         let [kt, ky, kx] = self.motion.kernel;
-        let e = &self.extract;
         FilterParams {
             geometry: self.geometry(),
             noise: MotionNoise {
@@ -654,21 +636,8 @@ impl Config {
                 x: kx,
             },
             sensor_floor: self.sensor.floor,
-            extract: ExtractParams {
-                fit_radius_m: e.fit_radius_m,
-                mode_separation_m: e.mode_separation_m,
-                top_k: e.top_k,
-                lost_mass: e.lost_mass,
-                ambiguous_ratio: e.ambiguous_ratio,
-                ok_mass: e.ok_mass,
-                covariance_scale: e.covariance_scale,
-            },
-            recovery: RecoveryParams {
-                base_weight: self.recovery.base_weight,
-                max_weight: self.recovery.max_weight,
-                alpha_slow: self.recovery.alpha_slow,
-                alpha_fast: self.recovery.alpha_fast,
-            },
+            extract: self.extract,
+            recovery: self.recovery,
         }
     }
 
@@ -1083,7 +1052,10 @@ mod tests {
         assert_eq!(c.model.path, Model::default().path);
         let mut c = c;
         c.absolute_paths(Path::new("/run/dmloc"));
-        assert_eq!(c.model.path, Path::new("/run/dmloc/models/heatmap.safetensors"));
+        assert_eq!(
+            c.model.path,
+            Path::new("/run/dmloc/models/heatmap.safetensors")
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -11,6 +11,8 @@
 //! f64 operations) run on the host, through the grid crate's own functions, so both
 //! backends give the same `PoseEstimate` up to float summation order.
 
+#![warn(missing_docs)]
+
 mod backend;
 mod context;
 
@@ -19,16 +21,7 @@ pub use context::{GpuContext, Preference, WgpuError, device_type_name};
 /// The wgpu version this crate is built against, for callers that name its types.
 pub use wgpu;
 
-/// Which backend holds the belief volume.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum BackendChoice {
-    /// wgpu on a real GPU adapter, else the CPU backend.
-    Auto,
-    /// wgpu on any adapter (software ones included); none is an error.
-    Wgpu,
-    /// The CPU backend.
-    Cpu,
-}
+pub use dmloc_grid::BackendChoice;
 
 /// The volume backend for `choice`, and the GPU context when wgpu was picked (callers
 /// that time GPU work wait on it). `auto` logs which it took and why.

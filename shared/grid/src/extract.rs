@@ -27,6 +27,11 @@ impl PoseStatus {
 
 /// Thresholds and windows of the extraction.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(deny_unknown_fields, default)
+)]
 pub struct ExtractParams {
     /// Radius of the disc around a mode in which its mass and the Gaussian fit are taken.
     pub fit_radius_m: f64,
@@ -55,8 +60,9 @@ impl Default for ExtractParams {
             top_k: 4,
             lost_mass: 0.25,
             ambiguous_ratio: 0.3,
-            ok_mass: 0.5,
-            covariance_scale: 1.0,
+            // Tuned on the validation drive (README; config/default.toml).
+            ok_mass: 0.8,
+            covariance_scale: 1.4,
         }
     }
 }

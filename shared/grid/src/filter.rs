@@ -52,19 +52,28 @@ pub struct FilterParams {
 /// longer explains what the camera sees, and the injected share is
 /// `max_weight · (1 − w_fast / w_slow)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(deny_unknown_fields, default)
+)]
 pub struct RecoveryParams {
+    /// Uniform mass mixed in before every sensor update (the chance of being anywhere).
     pub base_weight: f64,
+    /// Up to this much more when the observations stop agreeing with the belief.
     pub max_weight: f64,
-    /// Per-update smoothing of the slow and the fast average (0 < slow < fast ≤ 1).
+    /// Smoothing of the slow agreement average, per update.
     pub alpha_slow: f64,
+    /// Smoothing of the fast average (0 < `alpha_slow` < `alpha_fast` ≤ 1).
     pub alpha_fast: f64,
 }
 
 impl Default for RecoveryParams {
     fn default() -> Self {
+        // Tuned on the validation drive (README; config/default.toml).
         Self {
-            base_weight: 1e-3,
-            max_weight: 0.1,
+            base_weight: 1e-4,
+            max_weight: 0.02,
             alpha_slow: 0.01,
             alpha_fast: 0.2,
         }

@@ -49,6 +49,34 @@ impl From<dmloc_geometry::GeometryError> for GridError {
     }
 }
 
+/// Which backend holds the belief volume (`grid.backend`). The CPU backend lives here;
+/// `dmloc-grid-wgpu` opens the one chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(rename_all = "lowercase")
+)]
+pub enum BackendChoice {
+    /// wgpu on a real GPU adapter, else the CPU backend.
+    Auto,
+    /// wgpu on any adapter (software ones included); none is an error.
+    Wgpu,
+    /// The CPU backend.
+    Cpu,
+}
+
+impl BackendChoice {
+    /// The name as a config file spells it.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            BackendChoice::Auto => "auto",
+            BackendChoice::Wgpu => "wgpu",
+            BackendChoice::Cpu => "cpu",
+        }
+    }
+}
+
 /// Everything that can go wrong in the grid library.
 #[derive(Debug, thiserror::Error)]
 pub enum GridError {

@@ -27,7 +27,11 @@ fn params(g: GridGeometry) -> FilterParams {
             x: 15,
         },
         sensor_floor: 0.05,
-        extract: ExtractParams::default(),
+        // The fit itself, unscaled: the tests compare it with the Gaussian put in.
+        extract: ExtractParams {
+            covariance_scale: 1.0,
+            ..ExtractParams::default()
+        },
         recovery: RecoveryParams::OFF,
     }
 }
@@ -455,6 +459,7 @@ fn ok_needs_the_dominant_mode_to_hold_ok_mass() {
     backend.load(&mixed).unwrap();
     let lenient = ExtractParams {
         ok_mass: 0.3,
+        covariance_scale: 1.0,
         ..ExtractParams::default()
     };
     let strict = ExtractParams {

@@ -6,20 +6,19 @@
 mod convert;
 mod node;
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result};
 use clap::Parser;
 use dmloc_config::Config;
 use dmloc_grid::{Localiser, MarkovFilter, OdometryLimits};
 use dmloc_grid_wgpu::open_volume;
 use dmloc_msgs::iceoryx2::identifiers::UniquePublisherId;
-use dmloc_msgs::iceoryx2::prelude::WaitSetBuilder;
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
 use dmloc_msgs::{
     BeliefHeader, Header, LikelihoodHeader, PoseEstimate, Topic, open_belief, open_control,
     open_events, open_likelihood, open_odometry, open_pose,
 };
 use dmloc_runtime::{
-    Admit, LogLimiter, SourcePin, Wake, WarmStart, init_logging, load_config,
+    Admit, LogLimiter, SourcePin, Wake, Waker, WarmStart, init_logging, load_config,
     refuse_second_instance, start_node,
 };
 use node::{GridNode, PlaneStep};
@@ -172,25 +171,14 @@ fn run(cli: &Cli) -> Result<()> {
     let plane_listener = open_events(&node, &topics, Topic::Likelihood)?.listener()?;
     let odom_listener = open_events(&node, &topics, Topic::Odometry)?.listener()?;
     let control_listener = open_events(&node, &topics, Topic::Control)?.listener()?;
-    let waitset = WaitSetBuilder::new()
-        .create()
-        .map_err(|e| anyhow!("creating a waitset: {e:?}"))?;
-    let mut _guards = Vec::new();
-    for l in [&plane_listener, &odom_listener, &control_listener] {
-        _guards.push(
-            waitset
-                .attach_notification(l)
-                .map_err(|e| anyhow!("attaching a listener: {e:?}"))?,
-        );
-    }
-    // One short wait before saying ready: iceoryx2 installs its SIGTERM/SIGINT handler on
-    // the first wait, and a supervisor may send SIGTERM as soon as it reads "ready".
-    if dmloc_runtime::wait(
+    let waitset = dmloc_runtime::waitset()?;
+    let waker = Waker::attach(
         &waitset,
         &[&plane_listener, &odom_listener, &control_listener],
-        Duration::from_millis(1),
-    )? == Wake::Stop
-    {
+    )?;
+    // One short wait before saying ready: iceoryx2 installs its SIGTERM/SIGINT handler on
+    // the first wait, and a supervisor may send SIGTERM as soon as it reads "ready".
+    if waker.wait(Duration::from_millis(1))? == Wake::Stop {
         info!("termination requested before ready: stopping");
         return Ok(());
     }
@@ -220,12 +208,7 @@ fn run(cli: &Cli) -> Result<()> {
                 .max(Duration::from_millis(1)),
             None => Duration::from_millis(100),
         };
-        if dmloc_runtime::wait(
-            &waitset,
-            &[&plane_listener, &odom_listener, &control_listener],
-            timeout,
-        )? == Wake::Stop
-        {
+        if waker.wait(timeout)? == Wake::Stop {
             info!("termination requested: stopping");
             break;
         }
@@ -246,7 +229,7 @@ fn run(cli: &Cli) -> Result<()> {
                 publish(&est)?;
             }
             if let Err(e) = request.send_copy(response) {
-                warn!("answering a control request: {e:?}");
+                warn!("answering a control request: {e}");
             }
         }
         // Planes, in order; each waits (a bounded time) for its odometry.

@@ -163,8 +163,8 @@ impl GridNode {
             Err(e) => (false, format!("{e:#}")),
         };
         let mut publish = None;
-        if ok && req.kind() != Ok(ControlKind::Status) {
-            self.known = req.kind() == Ok(ControlKind::SetPose);
+        if ok && !matches!(req.kind(), Ok(ControlKind::Status)) {
+            self.known = matches!(req.kind(), Ok(ControlKind::SetPose));
             let mut est = estimate_now(&mut self.loc, self.known, &self.last_estimate)?;
             est.header = Header {
                 seq: self.seq,

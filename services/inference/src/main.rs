@@ -4,11 +4,10 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use dmloc_msgs::iceoryx2::prelude::WaitSetBuilder;
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
 use dmloc_msgs::{FrameHeader, Header, LikelihoodHeader, PixelFormat, Topic};
 use dmloc_runtime::{
-    LogLimiter, Wake, init_logging, load_config, refuse_second_instance, start_node,
+    LogLimiter, Wake, Waker, init_logging, load_config, refuse_second_instance, start_node,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -76,12 +75,8 @@ fn run(cli: &Cli) -> Result<()> {
     let frame_listener = dmloc_msgs::open_events(&node, &topics, Topic::Frames)?.listener()?;
     let plane_pub = planes.publisher()?;
     let plane_events = dmloc_msgs::open_events(&node, &topics, Topic::Likelihood)?.notifier()?;
-    let waitset = WaitSetBuilder::new()
-        .create()
-        .map_err(|e| anyhow::anyhow!("creating a waitset: {e:?}"))?;
-    let _guard = waitset
-        .attach_notification(&frame_listener)
-        .map_err(|e| anyhow::anyhow!("attaching the frames listener: {e:?}"))?;
+    let waitset = dmloc_runtime::waitset()?;
+    let waker = Waker::attach(&waitset, &[&frame_listener])?;
     info!(
         model = %cfg.model.path.display(), heatmap = m, prefix = topics.prefix(),
         "heatmap-inference ready"
@@ -96,9 +91,7 @@ fn run(cli: &Cli) -> Result<()> {
     let started = Instant::now();
     let mut packed = Vec::new();
     loop {
-        if dmloc_runtime::wait(&waitset, &[&frame_listener], Duration::from_millis(500))?
-            == Wake::Stop
-        {
+        if waker.wait(Duration::from_millis(500))? == Wake::Stop {
             info!("termination requested: stopping");
             break;
         }

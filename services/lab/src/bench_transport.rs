@@ -19,12 +19,10 @@
 //! as a camera's would. Frames of the two transports alternate, so background load on the
 //! machine hits both alike.
 
-use anyhow::{Context, Result, anyhow, bail, ensure};
+use anyhow::{Context, Result, bail, ensure};
 use clap::{Args, ValueEnum};
-use dmloc_msgs::iceoryx2::port::listener::Listener;
 use dmloc_msgs::iceoryx2::port::subscriber::Subscriber;
 use dmloc_msgs::iceoryx2::prelude::*;
-use dmloc_msgs::iceoryx2::waitset::WaitSetRunResult;
 use dmloc_msgs::{
     FrameHeader, Header, PixelFormat, Topic, Topics, create_node, open_events, open_frames,
 };
@@ -449,16 +447,9 @@ fn receiver(args: &TransportArgs) -> Result<()> {
         .context("creating the frame subscriber")?;
     let events = open_events(&node, &topics, Topic::Frames).context("opening frame events")?;
     let listener = events.listener().context("creating the frame listener")?;
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow!("creating a WaitSet: {e:?}"))?;
-    let guard = waitset
-        .attach_notification(&listener)
-        .map_err(|e| anyhow!("attaching the frame listener to the WaitSet: {e:?}"))?;
+    let waitset = dmloc_runtime::waitset()?;
     let shm = ShmReceiver {
-        waitset: &waitset,
-        guard: &guard,
-        listener: &listener,
+        waker: dmloc_runtime::Waker::attach(&waitset, &[&listener])?,
         subscriber: &subscriber,
     };
 
@@ -490,14 +481,12 @@ fn receiver(args: &TransportArgs) -> Result<()> {
     Ok(())
 }
 
-struct ShmReceiver<'a, 'w> {
-    waitset: &'a WaitSet<ipc::Service>,
-    guard: &'a WaitSetGuard<'w, 'w, ipc::Service>,
-    listener: &'a Listener<ipc::Service>,
+struct ShmReceiver<'a> {
+    waker: dmloc_runtime::Waker<'a>,
     subscriber: &'a Subscriber<ipc::Service, [u8], FrameHeader>,
 }
 
-impl ShmReceiver<'_, '_> {
+impl ShmReceiver<'_> {
     /// Sleeps in the WaitSet until frame `seq` arrives; returns the receive time and the
     /// payload sum.
     fn receive(&self, seq: u64, n: usize) -> Result<(u64, u64)> {
@@ -506,32 +495,10 @@ impl ShmReceiver<'_, '_> {
             let remaining = deadline
                 .checked_duration_since(Instant::now())
                 .context("no frame arrived in time")?;
-            let mut drained = Ok(0);
-            let outcome = self
-                .waitset
-                .wait_and_process_once_with_timeout(
-                    |id| {
-                        if id.has_event_from(self.guard) {
-                            // Drain, or the WaitSet wakes again for the same notification.
-                            drained = self.listener.try_wait(|_| {});
-                        }
-                        CallbackProgression::Continue
-                    },
-                    remaining,
-                )
-                .map_err(|e| anyhow!("waiting in the WaitSet: {e:?}"))?;
-            if matches!(
-                outcome,
-                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-            ) {
+            if self.waker.wait(remaining)? == dmloc_runtime::Wake::Stop {
                 bail!("interrupted");
             }
-            drained.map_err(|e| anyhow!("draining the frame listener: {e:?}"))?;
-            while let Some(sample) = self
-                .subscriber
-                .receive()
-                .map_err(|e| anyhow!("receiving a frame: {e:?}"))?
-            {
+            while let Some(sample) = self.subscriber.receive().context("receiving a frame")? {
                 let header = sample.user_header();
                 let got = header.header.seq;
                 if got < seq {

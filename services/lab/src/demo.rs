@@ -9,7 +9,6 @@ use clap::Args;
 use dmloc_config::SourceKind;
 use dmloc_eval::plot::{PALETTE, Rgb, plot_trajectories};
 use dmloc_eval::{EvalOptions, TumPose, evaluate, nearest, write_tum};
-use dmloc_msgs::iceoryx2::prelude::WaitSetBuilder;
 use dmloc_msgs::{
     PREFIX_ENV, Topic, Topics, create_node, open_events, open_frames, open_ground_truth,
     open_likelihood, open_odometry,
@@ -166,18 +165,9 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     ]
     .map(|t| open_events(&node, &topics, t).and_then(|e| e.listener()));
     let listeners: Vec<_> = listeners.into_iter().collect::<Result<_, _>>()?;
-    let waitset = WaitSetBuilder::new()
-        .create()
-        .map_err(|e| anyhow!("creating a waitset: {e:?}"))?;
-    let mut guards = Vec::new();
-    for l in &listeners {
-        guards.push(
-            waitset
-                .attach_notification(l)
-                .map_err(|e| anyhow!("attaching a listener: {e:?}"))?,
-        );
-    }
+    let waitset = dmloc_runtime::waitset()?;
     let listener_refs: Vec<_> = listeners.iter().collect();
+    let waker = dmloc_runtime::Waker::attach(&waitset, &listener_refs)?;
 
     let what = match cfg.source.kind {
         SourceKind::Sim => format!("sim trajectory {}", cfg.source.trajectory),
@@ -283,7 +273,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         if graph.source_finished() && last_pose_at.elapsed() > Duration::from_millis(1500) {
             break;
         }
-        if dmloc_runtime::wait(&waitset, &listener_refs, Duration::from_millis(50))? == Wake::Stop {
+        if waker.wait(Duration::from_millis(50))? == Wake::Stop {
             interrupted = true;
             break;
         }

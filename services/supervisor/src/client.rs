@@ -1,10 +1,9 @@
 //! Clients of a running graph: `dmloc echo` (subscribe, print JSON lines) and the control
 //! requests `dmloc set-pose`, `dmloc relocalise`, `dmloc status`.
 
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use dmloc_config::Config;
-use dmloc_msgs::iceoryx2::prelude::WaitSetBuilder;
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
 use dmloc_msgs::{
     ControlRequest, ControlResponse, GroundTruth, Header, Health, Odometry, PlaneGeometry,
@@ -137,12 +136,8 @@ pub fn echo(args: &EchoArgs) -> Result<()> {
         EchoTopic::Belief => Topic::Belief,
     };
     let listener = open_events(&node, &topics, topic)?.listener()?;
-    let waitset = WaitSetBuilder::new()
-        .create()
-        .map_err(|e| anyhow!("creating a waitset: {e:?}"))?;
-    let _guard = waitset
-        .attach_notification(&listener)
-        .map_err(|e| anyhow!("attaching a listener: {e:?}"))?;
+    let waitset = dmloc_runtime::waitset()?;
+    let waker = dmloc_runtime::Waker::attach(&waitset, &[&listener])?;
     let g = cfg.geometry();
     // One receiving closure per payload type, behind one signature.
     let mut next: Box<dyn FnMut() -> Result<Option<Value>>> = match topic {
@@ -208,7 +203,7 @@ pub fn echo(args: &EchoArgs) -> Result<()> {
                 args.idle_timeout_s
             );
         }
-        if dmloc_runtime::wait(&waitset, &[&listener], Duration::from_millis(200))? == Wake::Stop {
+        if waker.wait(Duration::from_millis(200))? == Wake::Stop {
             return Ok(());
         }
     }
@@ -278,14 +273,11 @@ fn request(args: &ControlArgs, make: impl FnOnce(Header, &Config) -> ControlRequ
     let req = make(Header::new(u64::from(std::process::id()), stamp_ns), &cfg);
     let pending = client
         .send_copy(req)
-        .map_err(|e| anyhow!("sending to {}: {e:?}", control.name()))?;
+        .with_context(|| format!("sending to {}", control.name()))?;
     wake.notify().context("waking the grid")?;
     let until = Instant::now() + wait;
     loop {
-        if let Some(r) = pending
-            .receive()
-            .map_err(|e| anyhow!("reading the answer: {e:?}"))?
-        {
+        if let Some(r) = pending.receive().context("reading the answer")? {
             let r = *r.payload();
             println!("{}", response_json(&r));
             if !r.is_ok() {

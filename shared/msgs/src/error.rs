@@ -2,11 +2,15 @@
 
 use crate::topics::Topic;
 
+/// An iceoryx2 error kept as the source of a [`MsgError`] (shared, so the error stays
+/// `Clone`). A chain printed with `{:#}` shows it after the message.
+pub type Cause = std::sync::Arc<dyn std::error::Error + Send + Sync + 'static>;
+
 /// Everything that can go wrong while naming, opening or reading a dmloc topic.
 ///
 /// Messages name the full service name (or the topic) so that a log line alone tells
 /// which part of the graph failed.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, thiserror::Error)]
 pub enum MsgError {
     /// The topic prefix cannot form valid service names.
     #[error("invalid topic prefix {prefix:?}: {reason}")]
@@ -18,45 +22,49 @@ pub enum MsgError {
     },
 
     /// The node name is not a valid iceoryx2 node name.
-    #[error("invalid node name {name:?}: {cause}")]
+    #[error("invalid node name {name:?}")]
     InvalidNodeName {
         /// The rejected name.
         name: String,
         /// The iceoryx2 cause.
-        cause: String,
+        #[source]
+        cause: Cause,
     },
 
     /// The iceoryx2 node could not be created.
-    #[error("cannot create node {name:?}: {cause}")]
+    #[error("cannot create node {name:?}")]
     Node {
         /// The node name.
         name: String,
         /// The iceoryx2 cause.
-        cause: String,
+        #[source]
+        cause: Cause,
     },
 
     /// A service could not be opened or created (often a QoS or type mismatch with the
     /// process that created it).
-    #[error("cannot open {pattern} service '{service}': {cause}")]
+    #[error("cannot open {pattern} service '{service}'")]
     Open {
         /// Full service name, prefix included.
         service: String,
         /// Messaging pattern: publish-subscribe, event or request-response.
         pattern: &'static str,
         /// The iceoryx2 cause.
-        cause: String,
+        #[source]
+        cause: Cause,
     },
 
     /// A port (publisher, subscriber, notifier, listener, client, server) could not be
     /// created on an opened service.
-    #[error("cannot create {port} on service '{service}': {cause}")]
+    #[error("cannot create {port} on service '{service}'")]
     Port {
         /// Full service name, prefix included.
         service: String,
         /// Kind of port.
         port: &'static str,
         /// The iceoryx2 cause.
-        cause: String,
+        #[source]
+        cause: Cause,
     },
 
     /// A value was written with another payload layout than this build understands.
@@ -89,9 +97,19 @@ pub enum MsgError {
     },
 
     /// Listing or cleaning the nodes of dead processes failed.
-    #[error("dead node cleanup failed: {cause}")]
+    #[error("dead node cleanup failed")]
     Cleanup {
         /// The iceoryx2 cause.
-        cause: String,
+        #[source]
+        cause: Cause,
     },
+}
+
+/// Two errors are equal when they are the same variant and say the same, causes included
+/// (a cause is compared by what it prints: iceoryx2's errors are plain enums).
+impl PartialEq for MsgError {
+    fn eq(&self, other: &Self) -> bool {
+        std::mem::discriminant(self) == std::mem::discriminant(other)
+            && format!("{self:?}") == format!("{other:?}")
+    }
 }

@@ -426,24 +426,24 @@ impl ControlService {
 fn port_error(
     service: &ServiceName,
     port: &'static str,
-    cause: impl core::fmt::Display,
+    cause: impl std::error::Error + Send + Sync + 'static,
 ) -> MsgError {
     MsgError::Port {
         service: service.to_string(),
         port,
-        cause: cause.to_string(),
+        cause: std::sync::Arc::new(cause),
     }
 }
 
 fn open_error(
     service: &ServiceName,
     pattern: &'static str,
-    cause: impl core::fmt::Display,
+    cause: impl std::error::Error + Send + Sync + 'static,
 ) -> MsgError {
     MsgError::Open {
         service: service.to_string(),
         pattern,
-        cause: cause.to_string(),
+        cause: std::sync::Arc::new(cause),
     }
 }
 
@@ -615,7 +615,7 @@ pub fn create_node_with_config(
 ) -> Result<Node<ipc::Service>, MsgError> {
     let node_name = NodeName::new(name).map_err(|e| MsgError::InvalidNodeName {
         name: name.to_owned(),
-        cause: format!("{e:?}"),
+        cause: std::sync::Arc::new(e),
     })?;
     NodeBuilder::new()
         .name(&node_name)
@@ -623,7 +623,7 @@ pub fn create_node_with_config(
         .create::<ipc::Service>()
         .map_err(|e| MsgError::Node {
             name: name.to_owned(),
-            cause: e.to_string(),
+            cause: std::sync::Arc::new(e),
         })
 }
 
@@ -655,7 +655,7 @@ pub fn cleanup_dead_nodes(config: &Config) -> Result<CleanupReport, MsgError> {
         CallbackProgression::Continue
     })
     .map_err(|e| MsgError::Cleanup {
-        cause: e.to_string(),
+        cause: std::sync::Arc::new(e),
     })?;
     Ok(report)
 }

@@ -289,7 +289,14 @@ fn incompatible_existing_service_is_an_error_naming_the_service() {
     assert!(matches!(err, MsgError::Open { .. }), "{err:?}");
     let text = err.to_string();
     assert!(text.contains(name.as_str()), "{text}");
-    assert!(text.contains("IncompatibleOverflowBehavior"), "{text}");
+    // iceoryx2's reason is kept as the source, so `{:#}` chains print it once.
+    let cause = std::error::Error::source(&err).map(|c| c.to_string());
+    assert!(
+        cause
+            .as_deref()
+            .is_some_and(|c| c.contains("IncompatibleOverflowBehavior")),
+        "{cause:?}"
+    );
 }
 
 #[test]
@@ -357,13 +364,16 @@ fn layout_version_mismatch_names_the_topic() {
     pose.check_version().unwrap();
     pose.header.layout_version = LAYOUT_VERSION + 1;
     let err = pose.check_version().unwrap_err();
-    assert_eq!(
-        err,
-        MsgError::LayoutVersion {
-            topic: Topic::Pose,
-            found: LAYOUT_VERSION + 1,
-            expected: LAYOUT_VERSION,
-        }
+    assert!(
+        matches!(
+            err,
+            MsgError::LayoutVersion {
+                topic: Topic::Pose,
+                found,
+                expected: LAYOUT_VERSION,
+            } if found == LAYOUT_VERSION + 1
+        ),
+        "{err:?}"
     );
     assert!(err.to_string().contains("'pose'"), "{err}");
 
@@ -462,13 +472,13 @@ fn code_enums_convert_both_ways() {
     assert_eq!(PixelFormat::try_from(1).unwrap(), PixelFormat::Rgb8);
     assert_eq!(PixelFormat::try_from(2).unwrap(), PixelFormat::Gray8);
     assert_eq!(u32::from(PixelFormat::Gray8), 2);
-    assert_eq!(
+    assert!(matches!(
         PixelFormat::try_from(0).unwrap_err(),
         MsgError::UnknownCode {
             kind: "pixel format",
             value: 0
         }
-    );
+    ));
     for (code, status) in [
         (0, PoseStatus::Unknown),
         (1, PoseStatus::Ok),

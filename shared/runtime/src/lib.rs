@@ -3,6 +3,8 @@
 //! iceoryx2 node created after dead nodes' resources are reclaimed, and a refusal to run
 //! a second publisher on a topic that already has one.
 
+#![warn(missing_docs)]
+
 use std::path::Path;
 
 use dmloc_config::{Config, ConfigError};
@@ -17,14 +19,22 @@ pub const LOG_ENV: &str = "DMLOC_LOG";
 /// Why a process could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum StartError {
+    /// The config could not be loaded or was refused.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// The topic names, the dead-node cleanup or the iceoryx2 node failed.
     #[error(transparent)]
     Msg(#[from] MsgError),
+    /// Another instance already publishes on a topic this one would publish on.
     #[error(
         "another {process} is already publishing on {service}: stop it, or give this instance its own prefix ({PREFIX_ENV} or topics.prefix)"
     )]
-    SecondInstance { process: String, service: String },
+    SecondInstance {
+        /// The process that already publishes, e.g. `camera-ingest`.
+        process: String,
+        /// The service that already has a publisher.
+        service: String,
+    },
 }
 
 /// Logs to stderr at `info` unless `DMLOC_LOG` says otherwise. Call once, first.
@@ -148,32 +158,74 @@ pub enum Wake {
     Stop,
 }
 
-/// Sleeps until one of `listeners` (attached to `waitset` by the caller) is notified or
-/// `timeout` passes, then drains every listener so the next wait blocks again.
-pub fn wait(
-    waitset: &dmloc_msgs::iceoryx2::waitset::WaitSet<ipc::Service>,
-    listeners: &[&dmloc_msgs::iceoryx2::port::listener::Listener<ipc::Service>],
-    timeout: std::time::Duration,
-) -> Result<Wake, WaitError> {
-    use dmloc_msgs::iceoryx2::prelude::CallbackProgression;
-    use dmloc_msgs::iceoryx2::waitset::WaitSetRunResult;
-    let result = waitset
-        .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
-        .map_err(|e| WaitError(format!("{e:?}")))?;
-    for l in listeners {
-        l.try_wait(|_| {})
-            .map_err(|e| WaitError(format!("draining a listener: {e:?}")))?;
-    }
-    Ok(match result {
-        WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Wake::Stop,
-        _ => Wake::Work,
-    })
+type Listener = dmloc_msgs::iceoryx2::port::listener::Listener<ipc::Service>;
+type WaitSet = dmloc_msgs::iceoryx2::waitset::WaitSet<ipc::Service>;
+
+/// A new waitset for [`Waker::attach`] (the caller owns it: the attachments borrow it).
+pub fn waitset() -> Result<WaitSet, WaitError> {
+    dmloc_msgs::iceoryx2::prelude::WaitSetBuilder::new()
+        .create()
+        .map_err(WaitError::Create)
 }
 
-/// The wait itself failed (not a signal).
+/// A service loop's sleep: event listeners attached to one waitset. [`Waker::wait`]
+/// returns when one is notified, a timeout passes or a signal arrives, and drains every
+/// listener so the next wait blocks again. What every process did by hand, once.
+pub struct Waker<'w> {
+    waitset: &'w WaitSet,
+    listeners: Vec<&'w Listener>,
+    _guards: Vec<dmloc_msgs::iceoryx2::waitset::WaitSetGuard<'w, 'w, ipc::Service>>,
+}
+
+impl<'w> Waker<'w> {
+    /// Attaches `listeners` to `waitset`.
+    pub fn attach(waitset: &'w WaitSet, listeners: &[&'w Listener]) -> Result<Self, WaitError> {
+        let mut guards = Vec::with_capacity(listeners.len());
+        for l in listeners {
+            guards.push(waitset.attach_notification(*l).map_err(WaitError::Attach)?);
+        }
+        Ok(Self {
+            waitset,
+            listeners: listeners.to_vec(),
+            _guards: guards,
+        })
+    }
+
+    /// Sleeps until a listener is notified or `timeout` passes ([`Wake::Work`]), or
+    /// SIGTERM / SIGINT arrives ([`Wake::Stop`]).
+    pub fn wait(&self, timeout: std::time::Duration) -> Result<Wake, WaitError> {
+        use dmloc_msgs::iceoryx2::prelude::CallbackProgression;
+        use dmloc_msgs::iceoryx2::waitset::WaitSetRunResult;
+        let result = self
+            .waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
+            .map_err(WaitError::Run)?;
+        for l in &self.listeners {
+            l.try_wait(|_| {}).map_err(WaitError::Drain)?;
+        }
+        Ok(match result {
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Wake::Stop,
+            _ => Wake::Work,
+        })
+    }
+}
+
+/// Waiting for events failed (a signal is not a failure: it is [`Wake::Stop`]).
 #[derive(Debug, thiserror::Error)]
-#[error("waiting for events: {0}")]
-pub struct WaitError(String);
+pub enum WaitError {
+    /// The waitset could not be created.
+    #[error("creating a waitset")]
+    Create(#[source] dmloc_msgs::iceoryx2::waitset::WaitSetCreateError),
+    /// A listener could not be attached (the waitset's capacity, or the OS).
+    #[error("attaching a listener to the waitset")]
+    Attach(#[source] dmloc_msgs::iceoryx2::waitset::WaitSetAttachmentError),
+    /// The wait itself failed.
+    #[error("waiting for events")]
+    Run(#[source] dmloc_msgs::iceoryx2::waitset::WaitSetRunError),
+    /// Reading a listener's pending notifications failed.
+    #[error("draining a listener")]
+    Drain(#[source] dmloc_msgs::iceoryx2::port::listener::ListenerWaitError),
+}
 
 /// Logging of bad inputs at a limited rate: a hostile or broken publisher must not fill
 /// the log (or the disk). The first [`LogLimiter::BURST`] events are logged, then at

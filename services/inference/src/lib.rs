@@ -1,5 +1,9 @@
-//! What the heatmap-inference process needs from its config, as a library so that the
-//! supervisor's preflight loads the model exactly as the process will.
+//! The heatmap-inference process as a library: loading the configured model (the
+//! process's `--check`, run by the supervisor's preflight, and `dmloc evaluate` load it
+//! the same way) and the node's pure core (`node`), which `main.rs` connects to
+//! iceoryx2.
+
+pub mod node;
 
 use dmloc_config::Config;
 use dmloc_heatmap::{HeatmapError, MapFrame, SensorModel};

@@ -2,10 +2,11 @@
 //! (older ones are dropped and counted) and publishes its likelihood plane, written in
 //! place into a loaned shared-memory slice, stamped with the frame's seq and stamp.
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Parser;
+use dmloc_inference::node::{InferenceNode, Outcome, newest};
+use dmloc_msgs::Topic;
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
-use dmloc_msgs::{FrameHeader, Header, LikelihoodHeader, PixelFormat, Topic};
 use dmloc_runtime::{
     LogLimiter, Wake, Waker, init_logging, load_config, refuse_second_instance, start_node,
 };
@@ -34,24 +35,6 @@ fn main() -> std::process::ExitCode {
     dmloc_runtime::exit_code(run(&Cli::parse()).map_err(|e| format!("{e:#}")))
 }
 
-/// A frame the model cannot take, named for the log.
-fn check_frame(h: &FrameHeader, payload_len: usize, want: [u32; 2]) -> Result<()> {
-    let format = h.validate(payload_len)?;
-    if format != PixelFormat::Rgb8 {
-        bail!("pixel format {format:?}, the model takes Rgb8");
-    }
-    if [h.width, h.height] != want {
-        bail!(
-            "{} × {} pixels, the camera is configured as {} × {} (source.frame_size)",
-            h.width,
-            h.height,
-            want[0],
-            want[1]
-        );
-    }
-    Ok(())
-}
-
 fn run(cli: &Cli) -> Result<()> {
     let cfg = load_config(cli.config.as_deref())?;
     let map = dmloc_inference::map_frame(&cfg);
@@ -60,10 +43,8 @@ fn run(cli: &Cli) -> Result<()> {
         return Ok(());
     }
     let m = model.heatmap_size();
-    let cell_m = map.extent_m[0] / m as f64;
 
     let (node, topics) = start_node("dmloc-inference", &cfg)?;
-    let [fw, fh] = cfg.source.frame_size;
     let frames = dmloc_msgs::open_frames(&node, &topics, cfg.source.frame_bytes())?;
     let planes = dmloc_msgs::open_likelihood(&node, &topics, m * m)?;
     refuse_second_instance(
@@ -82,68 +63,49 @@ fn run(cli: &Cli) -> Result<()> {
         "heatmap-inference ready"
     );
 
-    let mut seq = 0u64;
-    let mut dropped = 0u64;
-    let mut rejected = 0u64;
+    let mut core = InferenceNode::new(cfg.source.frame_size, map);
     let mut frame_log = LogLimiter::default();
-    let mut last_frame_seq: Option<u64> = None;
     let mut busy = Duration::ZERO;
     let started = Instant::now();
-    let mut packed = Vec::new();
     loop {
         if waker.wait(Duration::from_millis(500))? == Wake::Stop {
             info!("termination requested: stopping");
             break;
         }
-        // Newest frame wins: drain the queue, keep the last.
-        let mut newest = None;
-        let mut skipped = 0u64;
-        while let Some(sample) = frame_sub.receive().context("receiving a frame")? {
-            if newest.is_some() {
-                skipped += 1;
-            }
-            newest = Some(sample);
-        }
-        let Some(frame) = newest else { continue };
-        let fhdr = *frame.user_header();
-        // Frames skipped here and frames lost to the queue's overflow both show up as the
-        // gap in seq since the last frame taken (a restarted source starts again at 0).
-        dropped = dropped.saturating_add(match last_frame_seq {
-            Some(last) if fhdr.header.seq > last => fhdr.header.seq - last - 1,
-            _ => skipped,
+        // Newest frame wins: drain the queue, keeping only the last (each older sample
+        // is released as the next arrives, within the subscriber's borrow limit).
+        let mut failed = None;
+        let queue = std::iter::from_fn(|| {
+            frame_sub.receive().unwrap_or_else(|e| {
+                failed = Some(e);
+                None
+            })
         });
-        last_frame_seq = Some(fhdr.header.seq);
-        if let Err(e) = check_frame(&fhdr, frame.payload().len(), [fw, fh]) {
-            dropped = dropped.saturating_add(1);
-            rejected = rejected.saturating_add(1);
-            if let Some(more) = frame_log.allow() {
-                warn!(
-                    seq = fhdr.header.seq,
-                    "refusing frame: {e:#} ({more} more refused since the last report)"
-                );
-            }
-            continue;
+        let taken = newest(queue);
+        if let Some(e) = failed {
+            return Err(e).context("receiving a frame");
         }
-        let t0 = Instant::now();
-        // Read in place; only a padded stride needs repacking.
-        let row = fhdr.width as usize * 3;
-        let rgb: &[u8] = if fhdr.stride_bytes as usize == row {
-            frame.payload()
-        } else {
-            packed.clear();
-            for r in frame.payload().chunks(fhdr.stride_bytes as usize) {
-                packed.extend_from_slice(&r[..row]);
-            }
-            &packed
+        let Some((frame, skipped)) = taken else {
+            continue;
         };
-        let plane = match model.plane(rgb, fhdr.width as usize, fhdr.height as usize) {
-            Ok(p) => p,
-            Err(e) => {
-                dropped = dropped.saturating_add(1);
+        let fhdr = *frame.user_header();
+        let t0 = Instant::now();
+        let (header, plane) = match core.on_frame(&fhdr, frame.payload(), skipped, &model) {
+            Outcome::Publish { header, plane } => (header, plane),
+            Outcome::Refused(why) => {
                 if let Some(more) = frame_log.allow() {
                     warn!(
                         seq = fhdr.header.seq,
-                        "inference failed: {e:#} ({more} more since the last report)"
+                        "refusing frame: {why} ({more} more refused since the last report)"
+                    );
+                }
+                continue;
+            }
+            Outcome::Failed(why) => {
+                if let Some(more) = frame_log.allow() {
+                    warn!(
+                        seq = fhdr.header.seq,
+                        "inference failed: {why} ({more} more since the last report)"
                     );
                 }
                 continue;
@@ -153,16 +115,7 @@ fn run(cli: &Cli) -> Result<()> {
         let mut sample = plane_pub
             .loan_slice_uninit(m * m)
             .context("loaning a likelihood plane")?;
-        *sample.user_header_mut() = LikelihoodHeader {
-            header: Header::derived(seq, fhdr.header.stamp_ns, &fhdr.header),
-            width: m as u32,
-            height: m as u32,
-            origin_x_m: map.origin_m[0],
-            origin_y_m: map.origin_m[1],
-            cell_m,
-            frames_dropped: dropped,
-            frames_rejected: rejected,
-        };
+        *sample.user_header_mut() = header;
         sample
             .write_from_slice(&plane)
             .send()
@@ -171,19 +124,18 @@ fn run(cli: &Cli) -> Result<()> {
             .notify()
             .context("waking likelihood subscribers")?;
         busy += t0.elapsed();
-        seq = seq.saturating_add(1);
-        if seq.is_multiple_of(100) {
+        if core.seq.is_multiple_of(100) {
             info!(
-                planes = seq,
-                dropped,
-                mean_ms = busy.as_secs_f64() * 1e3 / seq as f64,
+                planes = core.seq,
+                dropped = core.dropped,
+                mean_ms = busy.as_secs_f64() * 1e3 / core.seq as f64,
                 "progress"
             );
         }
     }
     info!(
-        planes = seq,
-        dropped,
+        planes = core.seq,
+        dropped = core.dropped,
         wall_s = started.elapsed().as_secs_f64(),
         "heatmap-inference done"
     );

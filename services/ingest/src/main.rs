@@ -2,6 +2,7 @@
 //! from the simulated car park (rendered live) or a recorded dataset, at a chosen
 //! real-time factor. Frames are loaned from shared memory and written in place.
 
+mod pacing;
 mod source;
 
 use anyhow::{Context, Result};
@@ -75,28 +76,23 @@ impl Acks {
         }
     }
 
-    /// The newest source frame seq, at most `upto`, acknowledged since the last call.
-    /// Larger ones are a previous incarnation's (pose history), not acks of ours.
-    fn drain(&self, upto: u64) -> Result<Option<u64>> {
-        let mut newest: Option<u64> = None;
-        let mut see = |src: u64| {
-            if src <= upto {
-                newest = Some(newest.map_or(src, |n| n.max(src)));
-            }
-        };
+    /// The newest acknowledged source frame seq: `acked` or one read since, at most
+    /// `upto` (larger ones are a previous incarnation's, in the pose history).
+    fn drain(&self, acked: Option<u64>, upto: u64) -> Result<Option<u64>> {
+        let mut seen = Vec::new();
         match self {
             Acks::Likelihood(sub) => {
                 while let Some(s) = sub.receive().context("reading likelihood acks")? {
-                    see(s.user_header().header.source_seq);
+                    seen.push(s.user_header().header.source_seq);
                 }
             }
             Acks::Pose(sub) => {
                 while let Some(s) = sub.receive().context("reading pose acks")? {
-                    see(s.payload().header.source_seq);
+                    seen.push(s.payload().header.source_seq);
                 }
             }
         }
-        Ok(newest)
+        Ok(pacing::newest_ack(acked, seen, upto))
     }
 }
 
@@ -111,9 +107,7 @@ fn wait_for_ack(
 ) -> Result<bool> {
     let since = Instant::now();
     loop {
-        if let Some(src) = sub.drain(frame)? {
-            *acked = Some(acked.map_or(src, |a| a.max(src)));
-        }
+        *acked = sub.drain(*acked, frame)?;
         if acked.is_some_and(|a| a >= frame) {
             return Ok(true);
         }
@@ -217,43 +211,30 @@ fn run(cli: &Cli) -> Result<()> {
     );
     let mut events = source.events();
     if let Some(after) = cli.start_after_ns {
-        events.retain(|e| e.0 > after);
+        pacing::resume(&mut events, after);
         info!(
             start_after_ns = after,
             remaining = events.len(),
             "resuming after the last published frame"
         );
     }
-    let t0 = events.first().map_or(0, |e| e.0);
+    let pacer = pacing::Pacer::new(events.first().map_or(0, |e| e.0), rtf);
     let start = Instant::now();
     let mut n = Counters::default();
-    let mut owed: Option<(u64, u64)> = None;
-    let mut last_odom_ns: Option<u64> = None;
+    let mut gate = pacing::AckGate::default();
     for (k, &(stamp_ns, event)) in events.iter().enumerate() {
         // Pacing, and SIGTERM/SIGINT: the node's wait returns an error on either.
-        let wait = if rtf > 0.0 {
-            let due = Duration::from_secs_f64((stamp_ns - t0) as f64 * 1e-9 / rtf);
-            due.saturating_sub(start.elapsed())
-        } else {
-            Duration::ZERO
-        };
+        let wait = pacer.wait(stamp_ns, start.elapsed());
         if (!wait.is_zero() || k % 64 == 0) && node.wait(wait).is_err() {
             info!("termination requested: stopping");
             break;
         }
-        // Lossless pacing: a frame's ack is awaited once the odometry up to its stamp is
-        // out (the grid needs it to apply the plane), at the latest before the next frame.
-        if let (Some(sub), Some((frame, frame_ns))) = (&acks, owed) {
-            let odometry_out = last_odom_ns.is_some_and(|t| t >= frame_ns);
-            if (odometry_out || matches!(event, Event::Frame(_)))
-                && !wait_for_ack(&node, sub, frame, &mut acked, ack_timeout)?
-            {
-                info!("termination requested: stopping");
-                break;
-            }
-            if odometry_out || matches!(event, Event::Frame(_)) {
-                owed = None;
-            }
+        if let Some(sub) = &acks
+            && let Some(frame) = gate.before_next(matches!(event, Event::Frame(_)))
+            && !wait_for_ack(&node, sub, frame, &mut acked, ack_timeout)?
+        {
+            info!("termination requested: stopping");
+            break;
         }
         match event {
             Event::Odometry(i) => {
@@ -267,7 +248,7 @@ fn run(cli: &Cli) -> Result<()> {
                     .notify()
                     .context("waking odometry subscribers")?;
                 n.odometry += 1;
-                last_odom_ns = Some(o.stamp_ns);
+                gate.on_odometry(o.stamp_ns);
             }
             Event::GroundTruth(i) => {
                 let g = &source.ground_truth[i];
@@ -299,9 +280,7 @@ fn run(cli: &Cli) -> Result<()> {
                 sample.send().context("publishing a frame")?;
                 frame_events.notify().context("waking frame subscribers")?;
                 n.frames += 1;
-                if acks.is_some() {
-                    owed = Some((i as u64, stamp_ns));
-                }
+                gate.on_frame(i as u64, stamp_ns);
                 if n.frames % 100 == 0 {
                     info!(
                         frames = n.frames,
@@ -313,7 +292,9 @@ fn run(cli: &Cli) -> Result<()> {
             }
         }
     }
-    if let (Some(sub), Some((frame, _))) = (&acks, owed) {
+    if let Some(sub) = &acks
+        && let Some(frame) = gate.finish()
+    {
         wait_for_ack(&node, sub, frame, &mut acked, ack_timeout)?;
     }
     info!(

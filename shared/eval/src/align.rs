@@ -24,6 +24,7 @@ pub enum Alignment {
 }
 
 impl Alignment {
+    /// The lowercase name, as `from_str` parses it and serde writes it.
     pub fn as_str(self) -> &'static str {
         match self {
             Alignment::None => "none",
@@ -57,8 +58,11 @@ impl FromStr for Alignment {
 /// scale first, then the rigid part; the same thing).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Sim3 {
+    /// The rotation, an orthonormal matrix with determinant +1.
     pub rotation: Matrix3<f64>,
+    /// The translation, metres, added after the scaled rotation.
     pub translation: Vector3<f64>,
+    /// The scale factor; 1 unless a scale was fitted.
     pub scale: f64,
 }
 
@@ -69,6 +73,7 @@ impl Default for Sim3 {
 }
 
 impl Sim3 {
+    /// The transform that moves nothing.
     pub fn identity() -> Self {
         Self {
             rotation: Matrix3::identity(),

@@ -12,7 +12,9 @@ use crate::TumPose;
 /// One matched pair: indices into the estimate and the ground truth.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct StampPair {
+    /// Index into the estimate.
     pub est: usize,
+    /// Index into the ground truth.
     pub gt: usize,
 }
 

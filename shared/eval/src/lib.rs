@@ -12,6 +12,8 @@
 //! # Ok::<(), dmloc_eval::EvalError>(())
 //! ```
 
+#![warn(missing_docs)]
+
 pub mod align;
 pub mod associate;
 mod error;

@@ -222,7 +222,11 @@ pub fn translation_errors(gt: &[TumPose], est: &[TumPose]) -> Vec<f64> {
 pub fn heading_errors_deg(gt: &[TumPose], est: &[TumPose]) -> Vec<f64> {
     gt.iter()
         .zip(est)
-        .map(|(g, e)| dmloc_geometry::wrap_angle(e.yaw_rad() - g.yaw_rad()).abs().to_degrees())
+        .map(|(g, e)| {
+            dmloc_geometry::wrap_angle(e.yaw_rad() - g.yaw_rad())
+                .abs()
+                .to_degrees()
+        })
         .collect()
 }
 

@@ -5,12 +5,19 @@
 /// of an even count.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ErrorStats {
+    /// Number of errors in the series.
     pub count: usize,
+    /// Root mean square error.
     pub rmse: f64,
+    /// Arithmetic mean.
     pub mean: f64,
+    /// Median; the mean of the two middle values for an even count.
     pub median: f64,
+    /// Population standard deviation.
     pub std: f64,
+    /// Smallest error.
     pub min: f64,
+    /// Largest error.
     pub max: f64,
     /// Sum of squared errors.
     pub sse: f64,

@@ -21,13 +21,21 @@ pub enum Preference {
 /// Why no device could be opened.
 #[derive(Debug, thiserror::Error)]
 pub enum WgpuError {
+    /// No adapter that [`Preference::Wgpu`] accepts and that runs compute shaders.
     #[error(
         "no wgpu adapter found: install a Vulkan driver (mesa-vulkan-drivers for software \
          rendering) or use backend = \"cpu\""
     )]
     NoAdapter,
+    /// The chosen adapter would not open a device (under [`Preference::Auto`] this falls
+    /// back to the CPU backend instead).
     #[error("wgpu adapter {adapter}: cannot open a device: {message}")]
-    RequestDevice { adapter: String, message: String },
+    RequestDevice {
+        /// The adapter's name.
+        adapter: String,
+        /// wgpu's reason.
+        message: String,
+    },
 }
 
 impl From<WgpuError> for GridError {
@@ -179,14 +187,17 @@ impl GpuContext {
         }))
     }
 
+    /// Everything wgpu reports about the adapter.
     pub fn info(&self) -> &wgpu::AdapterInfo {
         &self.info
     }
 
+    /// The adapter's name, as the driver reports it.
     pub fn adapter_name(&self) -> &str {
         &self.info.name
     }
 
+    /// Discrete, integrated, virtual, CPU (software) or other.
     pub fn device_type(&self) -> wgpu::DeviceType {
         self.info.device_type
     }

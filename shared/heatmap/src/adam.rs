@@ -51,6 +51,7 @@ impl Adam {
         })
     }
 
+    /// Sets the learning rate for the steps that follow (the step decay changes it per epoch).
     pub fn set_learning_rate(&mut self, lr: f64) {
         self.lr = lr;
     }

@@ -9,15 +9,20 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Calibration {
+    /// γ, the power applied to the offset score.
     pub exponent: f64,
+    /// ε, the offset added to the score before the power, in [0, 1].
     pub epsilon: f64,
-    /// Mean log-likelihood of the true cell, nats above a uniform plane, on the
-    /// calibration frames: raw (the normalised score) and calibrated.
+    /// Mean log-likelihood of the true cell under the raw plane (the normalised score), nats
+    /// above a uniform plane, on the calibration frames.
     pub raw_gain_nats: f64,
+    /// The same gain after calibration, nats.
     pub gain_nats: f64,
-    /// Dataset and frames it was fitted on, and the command that did it.
+    /// The dataset it was fitted on.
     pub data: String,
+    /// Number of calibration frames.
     pub frames: usize,
+    /// The command line that fitted it.
     pub command: String,
 }
 

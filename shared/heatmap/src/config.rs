@@ -14,6 +14,7 @@ pub enum Arch {
 }
 
 impl Arch {
+    /// The lowercase name, as the model card writes it.
     pub fn as_str(&self) -> &'static str {
         match self {
             Arch::Heatmap => "heatmap",
@@ -26,6 +27,7 @@ impl Arch {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelConfig {
+    /// Which network this shape is for.
     pub arch: Arch,
     /// Network input `[width, height]`; frames are box-downsampled to it.
     pub input: [usize; 2],
@@ -39,6 +41,7 @@ pub struct ModelConfig {
     /// Decoder widths, one per upsampling block: the first `base_blocks` are base blocks,
     /// the rest output blocks that each emit a heatmap.
     pub decoder_widths: Vec<usize>,
+    /// How many leading decoder blocks emit no heatmap.
     pub base_blocks: usize,
     /// Likelihood bands N.
     pub bands: usize,
@@ -138,6 +141,8 @@ impl ModelConfig {
         s
     }
 
+    /// Checks the shape against the network's structural rules and size limits (a card is
+    /// untrusted input); the error says which value is wrong.
     pub fn validate(&self) -> Result<(), String> {
         if self.encoder_widths.is_empty() || self.decoder_widths.is_empty() {
             return Err("encoder_widths and decoder_widths must not be empty".into());

@@ -9,11 +9,13 @@ use std::path::Path;
 
 /// Frames of a dataset, CHW f32 in [0, 1] at `input` size, with ground truth at each frame.
 pub struct Frames {
+    /// Network input `[width, height]`, pixels.
     pub input: [usize; 2],
     /// `len × 3 × h × w`.
     pub pixels: Vec<f32>,
     /// (x, y, yaw) in the map at each frame.
     pub poses: Vec<(f64, f64, f64)>,
+    /// Each frame's stamp, ns.
     pub stamps_ns: Vec<u64>,
 }
 
@@ -50,6 +52,8 @@ fn pose_at(ds: &Dataset, stamp_ns: u64) -> (f64, f64, f64) {
 }
 
 impl Frames {
+    /// Loads the first `max_frames` frames of the dataset at `dir` (0 = all), resampled to
+    /// `input`, with the ground-truth pose nearest each frame's stamp.
     pub fn load(dir: &Path, input: [usize; 2], max_frames: usize) -> Result<Self, HeatmapError> {
         let ds = Dataset::open(dir).map_err(|e| HeatmapError::Data(e.to_string()))?;
         if ds.ground_truth.is_empty() {
@@ -92,14 +96,17 @@ impl Frames {
         })
     }
 
+    /// Number of frames.
     pub fn len(&self) -> usize {
         self.poses.len()
     }
 
+    /// True when no frame was loaded.
     pub fn is_empty(&self) -> bool {
         self.poses.is_empty()
     }
 
+    /// Frame `i`'s pixels, `3 × h × w`.
     pub fn frame(&self, i: usize) -> &[f32] {
         let per = 3 * self.input[0] * self.input[1];
         &self.pixels[i * per..(i + 1) * per]

@@ -19,43 +19,63 @@ pub const CARD_FORMAT: u32 = 1;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelCard {
+    /// Card format version, [`CARD_FORMAT`] when written.
     pub format: u32,
+    /// The network's shape.
     pub model: ModelConfig,
     /// The map region the heatmap covers (and PoseNet's normalisation).
     pub map: MapFrame,
     /// The world the training data came from (`world.toml`'s seed), when known.
     pub world_seed: Option<u64>,
+    /// How it was trained.
     pub training: TrainingInfo,
+    /// How well it did.
     pub metrics: Metrics,
     /// The plane's calibration (`dmloc calibrate`); absent: the raw top-band probability.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub calibration: Option<crate::calibrate::Calibration>,
 }
 
+/// The training run's options, as recorded in the card.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainingInfo {
     /// The exact command line that trained it.
     pub command: String,
+    /// The training dataset directory.
     pub data: String,
+    /// Seed of initialisation, shuffling and augmentation.
     pub seed: u64,
+    /// Epochs asked for.
     pub epochs: usize,
+    /// Frames per batch.
     pub batch: usize,
+    /// Initial learning rate.
     pub lr: f64,
+    /// The learning rate is multiplied by `gamma` every this many epochs.
     pub lr_step_epochs: usize,
+    /// Learning-rate decay factor.
     pub gamma: f64,
+    /// Training frames per epoch (after the stride).
     pub frames_train: usize,
+    /// Validation frames.
     pub frames_val: usize,
 }
 
+/// How training went, as of the last finished epoch.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct Metrics {
+    /// Epochs finished, across resumed runs.
     pub epochs_done: usize,
+    /// Mean training loss over the last epoch.
     pub train_loss: f64,
     /// Position error on the validation split, metres (None without validation frames).
     pub val_median_m: Option<f64>,
+    /// Root mean square position error on the validation split, metres (None without
+    /// validation frames).
     pub val_rmse_m: Option<f64>,
+    /// Wall time spent training, across resumed runs, seconds.
     pub seconds: f64,
 }
 
@@ -69,6 +89,8 @@ pub fn card_path(weights: &Path) -> PathBuf {
 }
 
 impl ModelCard {
+    /// Reads and validates the card beside `weights` (see [`card_path`]): a regular file of
+    /// at most 1 MiB, of format [`CARD_FORMAT`], with a valid network shape and calibration.
     pub fn load(weights: &Path) -> Result<Self, HeatmapError> {
         let p = card_path(weights);
         // A card is a few KiB of JSON: refuse anything else before reading it.
@@ -114,6 +136,7 @@ impl ModelCard {
         Ok(card)
     }
 
+    /// Writes the card beside `weights` (see [`card_path`]) as pretty-printed JSON.
     pub fn save(&self, weights: &Path) -> Result<(), HeatmapError> {
         let p = card_path(weights);
         let text =
@@ -224,6 +247,7 @@ fn batch(cfg: &ModelConfig, images: &[(&[u8], usize, usize)]) -> Result<Tensor, 
 
 /// The sensor model: camera image → M × M likelihood plane over the card's map region.
 pub struct SensorModel {
+    /// The model's card: its shape, map region and calibration.
     pub card: ModelCard,
     net: HeatmapNet,
     _vars: VarMap,
@@ -243,6 +267,7 @@ impl SensorModel {
         }
     }
 
+    /// Side M of the square plane, cells.
     pub fn heatmap_size(&self) -> usize {
         self.card.model.heatmap_size()
     }
@@ -290,12 +315,15 @@ impl SensorModel {
 
 /// PoseNet: camera image → pose in the map.
 pub struct PoseRegressor {
+    /// The model's card: its shape and map region.
     pub card: ModelCard,
     net: PoseNet,
     _vars: VarMap,
 }
 
 impl PoseRegressor {
+    /// Loads PoseNet weights and their card; `map`: the map the caller localises in, a model
+    /// trained for another is refused.
     pub fn load(weights: &Path, map: Option<&MapFrame>) -> Result<Self, HeatmapError> {
         let (card, net, vars) = load(weights, Arch::Posenet, map)?;
         match net {
@@ -324,6 +352,8 @@ impl PoseRegressor {
             .collect())
     }
 
+    /// One RGB8 image (any size; it is resampled to the input) → (x_m, y_m, yaw_rad) in the
+    /// map.
     pub fn pose(
         &self,
         rgb: &[u8],

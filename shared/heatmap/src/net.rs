@@ -91,6 +91,7 @@ pub struct Encoder {
 }
 
 impl Encoder {
+    /// Builds the stem and stages for `cfg`, with variables under `vb`'s prefix.
     pub fn new(cfg: &ModelConfig, vb: VarBuilder) -> Result<Self> {
         let w = &cfg.encoder_widths;
         let stem = ConvBnRelu::new(3, w[0], 2, vb.pp("stem"))?;
@@ -111,6 +112,9 @@ impl Encoder {
         Ok(Self { stem, blocks })
     }
 
+    /// `[B, C, h, w]` features of a `[B, 3, H, W]` batch: `C` is the last stage's width,
+    /// `[w, h]` is [`ModelConfig::encoder_output`]. With `train`, batch norm uses the
+    /// batch's statistics.
     pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let mut y = self.stem.forward(x, train)?;
         for b in &self.blocks {
@@ -149,6 +153,7 @@ pub struct HeatmapNet {
 }
 
 impl HeatmapNet {
+    /// Builds the encoder, bridge and decoder for `cfg`, with variables under `vb`'s prefix.
     pub fn new(cfg: &ModelConfig, vb: VarBuilder) -> Result<Self> {
         let encoder = Encoder::new(cfg, vb.pp("encoder"))?;
         let [ew, eh] = cfg.encoder_output();
@@ -252,6 +257,8 @@ pub struct PoseNet {
 }
 
 impl PoseNet {
+    /// Builds the encoder and the two fully connected layers for `cfg`, with variables under
+    /// `vb`'s prefix.
     pub fn new(cfg: &ModelConfig, vb: VarBuilder) -> Result<Self> {
         let c = *cfg.encoder_widths.last().unwrap_or(&1);
         Ok(Self {

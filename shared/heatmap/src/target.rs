@@ -11,7 +11,9 @@ pub const OMEGA: f64 = 0.1;
 /// Where a heatmap lies in the map: square cells over `[origin, origin + extent)`.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MapFrame {
+    /// Map-frame position of the heatmap's corner (cell (0, 0)'s outer corner), metres.
     pub origin_m: [f64; 2],
+    /// Size of the region along x and y, metres.
     pub extent_m: [f64; 2],
 }
 

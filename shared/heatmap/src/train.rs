@@ -14,17 +14,27 @@ use dmloc_world::rng::Rng;
 use std::path::PathBuf;
 use std::time::Instant;
 
+/// What [`train`] trains and where it writes it.
 #[derive(Debug, Clone)]
 pub struct TrainOptions {
+    /// The training dataset directory.
     pub data: PathBuf,
+    /// Where the weights go (safetensors); the card and the optimiser state are written beside
+    /// them.
     pub out: PathBuf,
+    /// The network's shape.
     pub model: ModelConfig,
+    /// Epochs to train in all (a resumed run goes on to this many).
     pub epochs: usize,
+    /// Frames per batch.
     pub batch: usize,
+    /// Initial learning rate.
     pub lr: f64,
     /// Multiply the learning rate by `gamma` every this many epochs.
     pub lr_step_epochs: usize,
+    /// Learning-rate decay factor.
     pub gamma: f64,
+    /// Seed of initialisation, shuffling and augmentation.
     pub seed: u64,
     /// Use only the first this many frames (0 = all).
     pub max_frames: usize,
@@ -36,6 +46,7 @@ pub struct TrainOptions {
     pub val_data: Option<PathBuf>,
     /// Validate on every this-many-th frame of `val_data`.
     pub val_stride: usize,
+    /// Go on from the checkpoint at `out` if there is one.
     pub resume: bool,
     /// Recorded in the card.
     pub command: String,
@@ -44,11 +55,18 @@ pub struct TrainOptions {
 /// Reported after every step (`val_*` after each epoch).
 #[derive(Debug, Clone, Default)]
 pub struct Progress {
+    /// The current epoch, from 0.
     pub epoch: usize,
+    /// Epochs in all.
     pub epochs: usize,
+    /// Step within the epoch, from 1.
     pub step: usize,
+    /// Steps per epoch.
     pub steps: usize,
+    /// The step's loss; after an epoch, the epoch's mean loss.
     pub loss: f64,
+    /// Median position error on the validation frames, metres, after an epoch (NaN without
+    /// validation frames); `None` after a step.
     pub val_median_m: Option<f64>,
 }
 

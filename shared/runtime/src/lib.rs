@@ -149,7 +149,7 @@ impl<T: Copy + PartialEq> SourcePin<T> {
     }
 }
 
-/// What a service loop does after [`wait`].
+/// What a service loop does after [`Waker::wait`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Wake {
     /// Something arrived, or the timeout passed: look at the subscribers.

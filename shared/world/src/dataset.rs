@@ -46,7 +46,9 @@ pub enum Route {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OdometrySim {
+    /// α1..α4 of Thrun's odometry model, variance form.
     pub alpha: [f64; 4],
+    /// Seed of the noise draws.
     pub seed: u64,
 }
 
@@ -152,17 +154,24 @@ impl DayPool {
 pub struct DatasetSpec {
     /// 1, 2 or 3 for the default set; any number for others.
     pub trajectory_id: u32,
+    /// Which drive the dataset follows.
     pub route: Route,
+    /// Camera frames per second.
     pub frame_rate_hz: f64,
+    /// Ground-truth and odometry samples per second: a whole multiple of `frame_rate_hz`.
     pub odometry_rate_hz: f64,
     /// Cell size of the grid geometry written to `map.toml`.
     pub map_cell_m: f64,
+    /// The building.
     #[serde(default)]
     pub world: WorldParams,
+    /// The day the drive is planned in, and rendered in without a `day_pool`.
     #[serde(default)]
     pub day: DayParams,
+    /// The camera.
     #[serde(default)]
     pub camera: CameraParams,
+    /// The simulated odometry's noise.
     #[serde(default)]
     pub odometry: OdometrySim,
     /// Keep only the first this many frames (0 = all): small sets for tests.
@@ -262,6 +271,7 @@ impl DatasetSpec {
         ]
     }
 
+    /// Checks the rates, the map cell, the camera size and the day pool's bounds.
     pub fn validate(&self) -> Result<(), WorldError> {
         let ratio = self.odometry_rate_hz / self.frame_rate_hz;
         if !(self.frame_rate_hz > 0.0 && self.odometry_rate_hz > 0.0)
@@ -345,9 +355,13 @@ impl DatasetSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MapInfo {
+    /// Map-frame position of the outer corner of cell (0, 0), metres.
     pub origin_m: [f64; 2],
+    /// Side of one square cell, metres.
     pub cell_m: f64,
+    /// Cells along x and y.
     pub size_cells: [usize; 2],
+    /// Size of the covered region along x and y, metres.
     pub extent_m: [f64; 2],
 }
 
@@ -379,7 +393,9 @@ pub fn resample(poses: &[TumPose], period_ns: u64) -> Vec<Sample> {
                 stamp_ns: t,
                 x_m: a.1 + f * (b.1 - a.1),
                 y_m: a.2 + f * (b.2 - a.2),
-                yaw_rad: dmloc_geometry::wrap_angle(a.3 + f * dmloc_geometry::wrap_angle(b.3 - a.3)),
+                yaw_rad: dmloc_geometry::wrap_angle(
+                    a.3 + f * dmloc_geometry::wrap_angle(b.3 - a.3),
+                ),
             }
         } else {
             Sample {
@@ -412,9 +428,13 @@ fn to_tum(samples: &[Sample]) -> Vec<TumPose> {
 /// What writing a dataset produced.
 #[derive(Debug, Clone)]
 pub struct Written {
+    /// Number of frames written.
     pub frames: usize,
+    /// The drive's ground truth at the odometry rate, up to the last frame.
     pub ground_truth: Vec<Sample>,
+    /// The noisy odometry at the same stamps, `odom` frame (which is `map` at the first sample).
     pub odometry: Vec<Sample>,
+    /// Stamp of the last ground-truth sample, seconds.
     pub duration_s: f64,
 }
 
@@ -581,18 +601,26 @@ pub fn write_dataset(
 /// One line of `frames.csv`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrameEntry {
+    /// Frame number, from 0.
     pub seq: u64,
+    /// Capture stamp, ns.
     pub stamp_ns: u64,
+    /// The image file: `dir` joined with the entry in `frames.csv`.
     pub path: PathBuf,
 }
 
 /// A dataset directory, read.
 #[derive(Debug, Clone)]
 pub struct Dataset {
+    /// The dataset directory.
     pub dir: PathBuf,
+    /// The frames, in `frames.csv` order.
     pub frames: Vec<FrameEntry>,
+    /// `groundtruth.tum`: the vehicle's poses, map frame.
     pub ground_truth: Vec<TumPose>,
+    /// `odometry.tum`: the odometry poses, `odom` frame.
     pub odometry: Vec<TumPose>,
+    /// `map.toml`: the grid geometry that covers the world.
     pub map: MapInfo,
     /// Present for simulated sets.
     pub spec: Option<DatasetSpec>,

@@ -26,24 +26,33 @@ pub enum Material {
 /// A solid axis-aligned box standing on the floor.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Solid {
+    /// Corner with the smallest x and y, map frame, metres.
     pub min: [f64; 2],
+    /// Corner with the largest x and y, map frame, metres.
     pub max: [f64; 2],
+    /// Height above the floor, metres.
     pub height_m: f64,
+    /// What it is made of.
     pub material: Material,
 }
 
 /// A straight driving lane: its centre line from `a` to `b`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Aisle {
+    /// Start of the centre line, map frame, metres.
     pub a: [f64; 2],
+    /// End of the centre line, map frame, metres.
     pub b: [f64; 2],
+    /// Lane width, metres.
     pub width_m: f64,
 }
 
 /// One parking bay. `into_rad` is the heading of a car driving into it from its aisle.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Bay {
+    /// Centre of the bay, map frame, metres.
     pub centre: [f64; 2],
+    /// Heading of a car driving in from the aisle, radians.
     pub into_rad: f64,
     /// The aisle (index into `Layout::aisles_x`) it opens onto.
     pub aisle: usize,
@@ -52,11 +61,14 @@ pub struct Bay {
 /// Regions of the floor, for painting.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Rect {
+    /// Corner with the smallest x and y, map frame, metres.
     pub min: [f64; 2],
+    /// Corner with the largest x and y, map frame, metres.
     pub max: [f64; 2],
 }
 
 impl Rect {
+    /// Whether (x, y) lies inside: the min edges included, the max edges not.
     pub fn contains(&self, x: f64, y: f64) -> bool {
         x >= self.min[0] && x < self.max[0] && y >= self.min[1] && y < self.max[1]
     }
@@ -65,6 +77,7 @@ impl Rect {
 /// The building, without its cars.
 #[derive(Debug, Clone)]
 pub struct Layout {
+    /// The parameters it was generated from.
     pub params: WorldParams,
     /// East–west aisles, bottom to top.
     pub aisles_x: Vec<Aisle>,
@@ -72,7 +85,9 @@ pub struct Layout {
     pub aisles_y: Vec<Aisle>,
     /// Floor areas of bay rows (painted with bay lines).
     pub bay_rows: Vec<Rect>,
+    /// Every parking bay.
     pub bays: Vec<Bay>,
+    /// Walls, pillars, lift cores and ramp walls: everything solid but the parked cars.
     pub solids: Vec<Solid>,
     /// The ramp lane (chevrons on the floor).
     pub ramp: Rect,
@@ -82,9 +97,11 @@ pub struct Layout {
     pub lights: Vec<[f64; 2]>,
 }
 
+/// Thickness of the outer walls, metres.
 pub const WALL_M: f64 = 0.3;
 
 impl Layout {
+    /// Generates the building from `p`; the same parameters give the same layout.
     pub fn generate(p: &WorldParams) -> Self {
         let [w, h] = p.size_m;
         let aw = p.aisle_width_m;

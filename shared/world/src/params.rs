@@ -12,13 +12,19 @@ pub struct WorldParams {
     pub seed: u64,
     /// Level size [x, y], metres (outer wall faces).
     pub size_m: [f64; 2],
+    /// Width of one parking bay, metres.
     pub bay_width_m: f64,
+    /// Depth of one parking bay, metres.
     pub bay_depth_m: f64,
+    /// Width of a driving aisle, metres.
     pub aisle_width_m: f64,
     /// A pillar every this many bays along a row.
     pub bays_per_pillar: usize,
+    /// Side of a square pillar, metres.
     pub pillar_size_m: f64,
+    /// Floor-to-ceiling height, metres (also the height of walls and pillars).
     pub ceiling_m: f64,
+    /// Distance between ceiling lights along an aisle, metres.
     pub light_spacing_m: f64,
 }
 
@@ -91,7 +97,9 @@ impl Default for DayParams {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CameraParams {
+    /// Image width, pixels.
     pub width_px: u32,
+    /// Image height, pixels.
     pub height_px: u32,
     /// Horizontal field of view, degrees.
     pub hfov_deg: f64,

@@ -24,8 +24,11 @@ pub struct Scene {
 /// What a pixel shows.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Surface {
+    /// The floor.
     Floor,
+    /// The ceiling.
     Ceiling,
+    /// A face of a box of this material.
     Solid(Material),
     /// Beyond the camera's range, or level with the horizon in open space.
     Dark,
@@ -43,6 +46,7 @@ struct Hit {
 }
 
 impl Scene {
+    /// The building of `layout` with `day`'s parked cars and lights, indexed for ray casting.
     pub fn new(layout: &Layout, day: &DayParams) -> Self {
         let solids = layout.with_cars(day);
         let on = layout.lights_on(day);
@@ -91,10 +95,12 @@ impl Scene {
         }
     }
 
+    /// The building, without its cars.
     pub fn layout(&self) -> &Layout {
         &self.layout
     }
 
+    /// Every solid of the day: the building's and the parked cars.
     pub fn solids(&self) -> &[Solid] {
         &self.solids
     }

@@ -16,7 +16,9 @@ const LAT_ACCEL_MPS2: f64 = 0.9;
 /// One point of a driven path: the vehicle pose and how it moves there.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PathPoint {
+    /// x of the vehicle's reference point, map frame, metres.
     pub x_m: f64,
+    /// y of the vehicle's reference point, map frame, metres.
     pub y_m: f64,
     /// Heading of the vehicle (not of the motion: reversing moves against it).
     pub yaw_rad: f64,
@@ -33,19 +35,28 @@ pub struct PathPoint {
 /// A ground-truth sample of the trajectory.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Sample {
+    /// Time stamp, ns.
     pub stamp_ns: u64,
+    /// x, map frame, metres.
     pub x_m: f64,
+    /// y, map frame, metres.
     pub y_m: f64,
+    /// Heading, radians.
     pub yaw_rad: f64,
 }
 
 /// Builds a path by driving: every command continues from the current pose.
 #[derive(Debug, Clone)]
 pub struct Turtle {
+    /// Current x, map frame, metres.
     pub x_m: f64,
+    /// Current y, map frame, metres.
     pub y_m: f64,
+    /// Current heading, radians.
     pub yaw_rad: f64,
+    /// Speed limit on forward straights, m/s (reversing and turns are slower).
     pub v_cruise: f64,
+    /// The path so far, a point every 5 cm or less.
     pub points: Vec<PathPoint>,
     /// Lateral weave (amplitude m, wavelength m) added to straight segments, for varied views.
     pub weave: (f64, f64),
@@ -53,6 +64,8 @@ pub struct Turtle {
 }
 
 impl Turtle {
+    /// A turtle at (`x_m`, `y_m`) heading `yaw_rad`, cruising at `v_cruise` m/s; the path
+    /// starts with that pose.
     pub fn new(x_m: f64, y_m: f64, yaw_rad: f64, v_cruise: f64) -> Self {
         let mut t = Self {
             x_m,
@@ -159,7 +172,9 @@ impl Turtle {
 /// The aisle network: nodes where east–west aisles meet the two cross aisles.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Side {
+    /// The left cross aisle: the west end (`a`) of an east–west aisle.
     Left,
+    /// The right cross aisle: the east end (`b`) of an east–west aisle.
     Right,
 }
 
@@ -167,9 +182,13 @@ pub enum Side {
 /// the right lane (`lane_m` right of the centre line), turning with radius `turn_m` about
 /// each corner.
 pub struct RouteDriver<'a> {
+    /// The building whose aisles the route follows.
     pub layout: &'a Layout,
+    /// Drives the route; its path is the result.
     pub turtle: Turtle,
+    /// How far right of an aisle's centre line the lane runs, metres.
     pub lane_m: f64,
+    /// Turning radius at corners, metres.
     pub turn_m: f64,
     at: (usize, Side),
 }

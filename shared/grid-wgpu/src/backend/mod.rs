@@ -403,6 +403,7 @@ impl WgpuBackend {
         Ok(backend)
     }
 
+    /// The device context the backend runs on.
     pub fn context(&self) -> &GpuContext {
         &self.ctx
     }

@@ -643,6 +643,24 @@ impl Config {
 
     /// Checks every value a parse cannot; the error names the key.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.validate_map()?;
+        self.validate_motion()?;
+        self.validate_sensor()?;
+        self.validate_grid()?;
+        self.validate_source()?;
+        self.validate_supervisor()?;
+        self.validate_library()?;
+        Ok(())
+    }
+
+    /// The map's larger side, m: no radius or spread may exceed it.
+    fn map_side_m(&self) -> f64 {
+        let m = &self.map;
+        m.size_cells[0].max(m.size_cells[1]) as f64 * m.cell_m
+    }
+
+    /// `[topics]` and `[map]`, and the belief's memory against `grid.memory_budget_mib`.
+    fn validate_map(&self) -> Result<(), ConfigError> {
         check_prefix("topics.prefix", &self.topics.prefix)?;
         let m = &self.map;
         if !(m.cell_m.is_finite() && m.cell_m > 0.0) {
@@ -708,8 +726,12 @@ impl Config {
                 ),
             ));
         }
-        // The map's larger side: no radius or spread may exceed it.
-        let map_m = m.size_cells[0].max(m.size_cells[1]) as f64 * m.cell_m;
+        Ok(())
+    }
+
+    /// `[motion]`: the noise α and the kernel sizes.
+    fn validate_motion(&self) -> Result<(), ConfigError> {
+        let m = &self.map;
         for (i, a) in self.motion.alpha.iter().enumerate() {
             if !(a.is_finite() && *a >= 0.0) {
                 return Err(invalid(
@@ -755,6 +777,12 @@ impl Config {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    /// `[sensor]`, `[extract]` and `[recovery]`.
+    fn validate_sensor(&self) -> Result<(), ConfigError> {
+        let map_m = self.map_side_m();
         let f = self.sensor.floor;
         if !(f > 0.0 && f <= 1.0) {
             return Err(invalid("sensor.floor", f, "must be in (0, 1]"));
@@ -824,6 +852,13 @@ impl Config {
                 "need 0 < alpha_slow < alpha_fast ≤ 1",
             ));
         }
+        Ok(())
+    }
+
+    /// `[grid]`: start pose and its spread, downsampling, odometry limits.
+    fn validate_grid(&self) -> Result<(), ConfigError> {
+        let m = &self.map;
+        let map_m = self.map_side_m();
         let geom = self.geometry();
         let g = &self.grid;
         for (key, v) in [
@@ -887,6 +922,11 @@ impl Config {
                 "must be ≥ 1 and at most the map's smaller size in cells",
             ));
         }
+        Ok(())
+    }
+
+    /// `[source]` and `[model]`.
+    fn validate_source(&self) -> Result<(), ConfigError> {
         let s = &self.source;
         if s.kind == SourceKind::Replay && s.dataset.is_none() {
             return Err(invalid(
@@ -941,6 +981,11 @@ impl Config {
                 format!("must be at most {MAX_TOP_BANDS}"),
             ));
         }
+        Ok(())
+    }
+
+    /// `[supervisor]`: timeouts, metrics address, restart policies.
+    fn validate_supervisor(&self) -> Result<(), ConfigError> {
         let sup = &self.supervisor;
         for (key, v) in [
             ("supervisor.grace_s", sup.grace_s),
@@ -1013,6 +1058,11 @@ impl Config {
                 ));
             }
         }
+        Ok(())
+    }
+
+    /// What the filter library itself refuses, under the config's key names.
+    fn validate_library(&self) -> Result<(), ConfigError> {
         // Whatever the grid library itself refuses, with the config's key names.
         self.filter_params()
             .validate()

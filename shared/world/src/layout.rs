@@ -255,125 +255,8 @@ impl Layout {
             });
         }
 
-        // Outer walls with openings: exits at the ends of two aisles and one in the bottom
-        // wall at the right cross aisle.
-        let exits_left_aisle = aisles_x.len() / 2;
-        let ex = vec![
-            Rect {
-                min: [0.0, aisles_x[exits_left_aisle].a[1] - 2.5],
-                max: [WALL_M, aisles_x[exits_left_aisle].a[1] + 2.5],
-            },
-            Rect {
-                min: [cross_r - 2.5, 0.0],
-                max: [cross_r + 2.5, WALL_M],
-            },
-        ];
-        let mural = (h * 0.25, h * 0.6); // part of the right wall, in y
-        let wall = |min: [f64; 2], max: [f64; 2], material: Material, solids: &mut Vec<Solid>| {
-            if max[0] - min[0] > 1e-6 && max[1] - min[1] > 1e-6 {
-                solids.push(Solid {
-                    min,
-                    max,
-                    height_m: p.ceiling_m,
-                    material,
-                });
-            }
-        };
-        // Left wall, split by the exit; 2 m either side of it carries exit signs.
-        let e = ex[0];
-        wall(
-            [0.0, 0.0],
-            [WALL_M, e.min[1] - 2.0],
-            Material::Wall,
-            &mut solids,
-        );
-        wall(
-            [0.0, e.min[1] - 2.0],
-            [WALL_M, e.min[1]],
-            Material::ExitWall,
-            &mut solids,
-        );
-        wall(
-            [0.0, e.max[1]],
-            [WALL_M, e.max[1] + 2.0],
-            Material::ExitWall,
-            &mut solids,
-        );
-        wall(
-            [0.0, e.max[1] + 2.0],
-            [WALL_M, h],
-            Material::Wall,
-            &mut solids,
-        );
-        // Bottom wall, split by the second exit.
-        let e = ex[1];
-        wall(
-            [WALL_M, 0.0],
-            [e.min[0] - 2.0, WALL_M],
-            Material::Wall,
-            &mut solids,
-        );
-        wall(
-            [e.min[0] - 2.0, 0.0],
-            [e.min[0], WALL_M],
-            Material::ExitWall,
-            &mut solids,
-        );
-        wall(
-            [e.max[0], 0.0],
-            [e.max[0] + 2.0, WALL_M],
-            Material::ExitWall,
-            &mut solids,
-        );
-        wall(
-            [e.max[0] + 2.0, 0.0],
-            [w - WALL_M, WALL_M],
-            Material::Wall,
-            &mut solids,
-        );
-        // Right wall with the mural, top wall.
-        wall([w - WALL_M, 0.0], [w, mural.0], Material::Wall, &mut solids);
-        wall(
-            [w - WALL_M, mural.0],
-            [w, mural.1],
-            Material::MuralWall,
-            &mut solids,
-        );
-        wall([w - WALL_M, mural.1], [w, h], Material::Wall, &mut solids);
-        wall(
-            [WALL_M, h - WALL_M],
-            [w - WALL_M, h],
-            Material::Wall,
-            &mut solids,
-        );
-        // Ramp side wall along the lane (the lane is open towards the top aisle's left end).
-        wall(
-            [ramp.min[0], ramp.min[1] - 0.3],
-            [ramp.max[0], ramp.min[1]],
-            Material::RampWall,
-            &mut solids,
-        );
-        wall(
-            [ramp.max[0], ramp.min[1] - 0.3],
-            [ramp.max[0] + 0.3, h - WALL_M],
-            Material::RampWall,
-            &mut solids,
-        );
-
-        // Lights along every aisle, a small random phase per aisle (wear, not structure).
-        let mut lights = Vec::new();
-        for a in aisles_x.iter().chain(&aisles_y) {
-            let len = ((a.b[0] - a.a[0]).powi(2) + (a.b[1] - a.a[1]).powi(2)).sqrt();
-            let n = (len / p.light_spacing_m).floor() as usize;
-            let phase = rng.range(0.0, 0.5);
-            for k in 0..=n {
-                let t = ((k as f64 + phase) * p.light_spacing_m / len).min(1.0);
-                lights.push([
-                    a.a[0] + t * (a.b[0] - a.a[0]),
-                    a.a[1] + t * (a.b[1] - a.a[1]),
-                ]);
-            }
-        }
+        let ex = outer_walls(p, &aisles_x, cross_r, &ramp, &mut solids);
+        let lights = aisle_lights(p, aisles_x.iter().chain(&aisles_y), &mut rng);
         Self {
             params: p.clone(),
             aisles_x,
@@ -443,4 +326,136 @@ impl Layout {
         let [w, h] = self.params.size_m;
         x > WALL_M && y > WALL_M && x < w - WALL_M && y < h - WALL_M
     }
+}
+
+/// The outer walls, split by the exits (at the ends of two aisles and one in the bottom
+/// wall at the right cross aisle), with exit signs beside them, the mural and the ramp's
+/// side walls; returns the exits.
+fn outer_walls(
+    p: &WorldParams,
+    aisles_x: &[Aisle],
+    cross_r: f64,
+    ramp: &Rect,
+    solids: &mut Vec<Solid>,
+) -> Vec<Rect> {
+    let [w, h] = p.size_m;
+    // Outer walls with openings: exits at the ends of two aisles and one in the bottom
+    // wall at the right cross aisle.
+    let exits_left_aisle = aisles_x.len() / 2;
+    let ex = vec![
+        Rect {
+            min: [0.0, aisles_x[exits_left_aisle].a[1] - 2.5],
+            max: [WALL_M, aisles_x[exits_left_aisle].a[1] + 2.5],
+        },
+        Rect {
+            min: [cross_r - 2.5, 0.0],
+            max: [cross_r + 2.5, WALL_M],
+        },
+    ];
+    let mural = (h * 0.25, h * 0.6); // part of the right wall, in y
+    let wall = |min: [f64; 2], max: [f64; 2], material: Material, solids: &mut Vec<Solid>| {
+        if max[0] - min[0] > 1e-6 && max[1] - min[1] > 1e-6 {
+            solids.push(Solid {
+                min,
+                max,
+                height_m: p.ceiling_m,
+                material,
+            });
+        }
+    };
+    // Left wall, split by the exit; 2 m either side of it carries exit signs.
+    let e = ex[0];
+    wall([0.0, 0.0], [WALL_M, e.min[1] - 2.0], Material::Wall, solids);
+    wall(
+        [0.0, e.min[1] - 2.0],
+        [WALL_M, e.min[1]],
+        Material::ExitWall,
+        solids,
+    );
+    wall(
+        [0.0, e.max[1]],
+        [WALL_M, e.max[1] + 2.0],
+        Material::ExitWall,
+        solids,
+    );
+    wall([0.0, e.max[1] + 2.0], [WALL_M, h], Material::Wall, solids);
+    // Bottom wall, split by the second exit.
+    let e = ex[1];
+    wall(
+        [WALL_M, 0.0],
+        [e.min[0] - 2.0, WALL_M],
+        Material::Wall,
+        solids,
+    );
+    wall(
+        [e.min[0] - 2.0, 0.0],
+        [e.min[0], WALL_M],
+        Material::ExitWall,
+        solids,
+    );
+    wall(
+        [e.max[0], 0.0],
+        [e.max[0] + 2.0, WALL_M],
+        Material::ExitWall,
+        solids,
+    );
+    wall(
+        [e.max[0] + 2.0, 0.0],
+        [w - WALL_M, WALL_M],
+        Material::Wall,
+        solids,
+    );
+    // Right wall with the mural, top wall.
+    wall([w - WALL_M, 0.0], [w, mural.0], Material::Wall, solids);
+    wall(
+        [w - WALL_M, mural.0],
+        [w, mural.1],
+        Material::MuralWall,
+        solids,
+    );
+    wall([w - WALL_M, mural.1], [w, h], Material::Wall, solids);
+    wall(
+        [WALL_M, h - WALL_M],
+        [w - WALL_M, h],
+        Material::Wall,
+        solids,
+    );
+    // Ramp side wall along the lane (the lane is open towards the top aisle's left end).
+    wall(
+        [ramp.min[0], ramp.min[1] - 0.3],
+        [ramp.max[0], ramp.min[1]],
+        Material::RampWall,
+        solids,
+    );
+    wall(
+        [ramp.max[0], ramp.min[1] - 0.3],
+        [ramp.max[0] + 0.3, h - WALL_M],
+        Material::RampWall,
+        solids,
+    );
+    ex
+}
+
+/// Ceiling lights every `light_spacing_m` along each aisle, from a small random phase
+/// per aisle (wear, not structure).
+fn aisle_lights<'a>(
+    p: &WorldParams,
+    aisles: impl Iterator<Item = &'a Aisle>,
+    rng: &mut Rng,
+) -> Vec<[f64; 2]> {
+    // Lights along every aisle, a small random phase per aisle (wear, not structure).
+    let mut lights = Vec::new();
+    for a in aisles {
+        let len = ((a.b[0] - a.a[0]).powi(2) + (a.b[1] - a.a[1]).powi(2)).sqrt();
+        let n = (len / p.light_spacing_m).floor() as usize;
+        let phase = rng.range(0.0, 0.5);
+        for k in 0..=n {
+            let t = ((k as f64 + phase) * p.light_spacing_m / len).min(1.0);
+            lights.push([
+                a.a[0] + t * (a.b[0] - a.a[0]),
+                a.a[1] + t * (a.b[1] - a.a[1]),
+            ]);
+        }
+    }
+    lights
 }

@@ -6,7 +6,7 @@
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
-use dmloc_config::SourceKind;
+use dmloc_config::{Config, SourceKind};
 use dmloc_eval::plot::{PALETTE, Rgb, plot_trajectories};
 use dmloc_eval::{EvalOptions, TumPose, evaluate, nearest, write_tum};
 use dmloc_msgs::{
@@ -125,7 +125,9 @@ fn start_pose(cfg: &dmloc_config::Config) -> Result<[f64; 3]> {
     }
 }
 
-pub fn run(args: &DemoArgs) -> Result<()> {
+/// The config a demo runs: the file or the embedded default, with the demo's flags
+/// applied (trajectory, frames, real-time factor, start pose) and its own topic prefix.
+fn demo_config(args: &DemoArgs) -> Result<Config> {
     dmloc_config::check_real_time_factor("--rtf", args.rtf)?;
     let (mut cfg, _) = args.config.load()?;
     if cfg.source.kind == SourceKind::Sim {
@@ -146,6 +148,67 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         cfg.topics.prefix = format!("dmloc-demo-{}", std::process::id());
     }
     cfg.validate()?;
+    Ok(cfg)
+}
+
+/// The source as the demo's output names it.
+fn source_name(cfg: &Config) -> String {
+    match cfg.source.kind {
+        SourceKind::Sim => format!("sim trajectory {}", cfg.source.trajectory),
+        SourceKind::Replay => format!(
+            "replay of {}",
+            cfg.source
+                .dataset
+                .as_ref()
+                .map_or(String::new(), |d| d.display().to_string())
+        ),
+    }
+}
+
+/// Frame → plane → pose latencies, matched by the source frame's seq.
+#[derive(Debug, Default)]
+struct Latencies {
+    frame_at: HashMap<u64, Instant>,
+    plane_at: HashMap<u64, Instant>,
+    /// Frame published → pose published, ms.
+    e2e_ms: Vec<f64>,
+    /// Frame published → plane published, ms.
+    inference_ms: Vec<f64>,
+    /// Plane published → pose published, ms.
+    grid_ms: Vec<f64>,
+}
+
+impl Latencies {
+    /// How many unmatched frames are kept: older ones never gave a pose (dropped).
+    const WINDOW: u64 = 256;
+
+    fn frame(&mut self, seq: u64, at: Instant) {
+        self.frame_at.insert(seq, at);
+    }
+
+    fn plane(&mut self, source_seq: u64, at: Instant) {
+        self.plane_at.insert(source_seq, at);
+    }
+
+    /// A pose derived from frame `source_seq` was seen at `at`.
+    fn pose(&mut self, source_seq: u64, at: Instant) {
+        if self.frame_at.len() as u64 > Self::WINDOW {
+            self.frame_at.retain(|&k, _| k + Self::WINDOW > source_seq);
+            self.plane_at.retain(|&k, _| k + Self::WINDOW > source_seq);
+        }
+        if let Some(tf) = self.frame_at.remove(&source_seq) {
+            self.e2e_ms.push(at.duration_since(tf).as_secs_f64() * 1e3);
+            if let Some(tp) = self.plane_at.remove(&source_seq) {
+                self.inference_ms
+                    .push(tp.duration_since(tf).as_secs_f64() * 1e3);
+                self.grid_ms.push(at.duration_since(tp).as_secs_f64() * 1e3);
+            }
+        }
+    }
+}
+
+pub fn run(args: &DemoArgs) -> Result<()> {
+    let cfg = demo_config(args)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
 
@@ -169,16 +232,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let listener_refs: Vec<_> = listeners.iter().collect();
     let waker = dmloc_runtime::Waker::attach(&waitset, &listener_refs)?;
 
-    let what = match cfg.source.kind {
-        SourceKind::Sim => format!("sim trajectory {}", cfg.source.trajectory),
-        SourceKind::Replay => format!(
-            "replay of {}",
-            cfg.source
-                .dataset
-                .as_ref()
-                .map_or(String::new(), |d| d.display().to_string())
-        ),
-    };
+    let what = source_name(&cfg);
     eprintln!(
         "dmloc demo: {what}, real-time factor {}{}, prefix {}",
         args.rtf,
@@ -197,9 +251,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         ProgressStyle::with_template("{spinner} {elapsed_precise} {pos} frames {msg}")
             .map_err(|e| anyhow!("progress style: {e}"))?,
     );
-    let mut frame_at: HashMap<u64, Instant> = HashMap::new();
-    let mut plane_at: HashMap<u64, Instant> = HashMap::new();
-    let (mut e2e, mut inf, mut grid_ms) = (Vec::new(), Vec::new(), Vec::new());
+    let mut lat = Latencies::default();
     let mut gt: Vec<TumPose> = Vec::new();
     let mut odom: Vec<TumPose> = Vec::new();
     let mut est: Vec<TumPose> = Vec::new();
@@ -211,12 +263,12 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     loop {
         let now = Instant::now();
         while let Some(s) = frame_sub.receive()? {
-            frame_at.insert(s.user_header().header.seq, now);
+            lat.frame(s.user_header().header.seq, now);
             frames_seen += 1;
         }
         while let Some(s) = plane_sub.receive()? {
             let h = s.user_header();
-            plane_at.insert(h.header.source_seq, now);
+            lat.plane(h.header.source_seq, now);
             frames_dropped = h.frames_dropped;
         }
         while let Some(s) = gt_sub.receive()? {
@@ -239,19 +291,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
             }
             last_seq = Some(p.header.seq);
             grid_dropped = p.inputs_dropped;
-            let src = p.header.source_seq;
-            // Frames that never gave a pose (dropped on the way) are forgotten.
-            if frame_at.len() > 256 {
-                frame_at.retain(|&k, _| k + 256 > src);
-                plane_at.retain(|&k, _| k + 256 > src);
-            }
-            if let Some(tf) = frame_at.remove(&src) {
-                e2e.push(now.duration_since(tf).as_secs_f64() * 1e3);
-                if let Some(tp) = plane_at.remove(&src) {
-                    inf.push(tp.duration_since(tf).as_secs_f64() * 1e3);
-                    grid_ms.push(now.duration_since(tp).as_secs_f64() * 1e3);
-                }
-            }
+            lat.pose(p.header.source_seq, now);
             let e = tum(p.header.stamp_ns, &p.pose_in_map);
             let err = nearest(&gt, p.header.stamp_ns).map(|g| {
                 let (gx, gy, _) = g.to_planar();
@@ -259,7 +299,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
             });
             est.push(e);
             bar.set_position(frames_seen as u64);
-            let mut sorted = e2e.clone();
+            let mut sorted = lat.e2e_ms.clone();
             sorted.sort_by(f64::total_cmp);
             bar.set_message(format!(
                 "| error {} | latency p50 {:.1} ms | status {} | drops {}",
@@ -318,7 +358,11 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         v.sort_by(f64::total_cmp);
         v
     };
-    let (se, si, sg) = (sorted(&e2e), sorted(&inf), sorted(&grid_ms));
+    let (se, si, sg) = (
+        sorted(&lat.e2e_ms),
+        sorted(&lat.inference_ms),
+        sorted(&lat.grid_ms),
+    );
     let summary = Summary {
         trajectory: what,
         real_time_factor: args.rtf,

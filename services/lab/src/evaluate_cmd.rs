@@ -11,7 +11,7 @@ use dmloc_eval::{EvalOptions, Evaluation, TumPose, evaluate, nearest, write_tum}
 use dmloc_grid::{CpuBackend, Localiser, MarkovFilter, PlaneView, Pose2, PoseStatus};
 use dmloc_heatmap::data::Frames;
 use dmloc_heatmap::target::gaussian_target;
-use dmloc_heatmap::{PoseRegressor, SensorModel};
+use dmloc_heatmap::{MapFrame, PoseRegressor, SensorModel};
 use dmloc_supervisor::ConfigArg;
 use dmloc_world::dataset::Dataset;
 use serde::Serialize;
@@ -603,6 +603,137 @@ fn set_dir(data: &Path, name: &str) -> PathBuf {
     }
 }
 
+/// The sensor model's planes for `frames`, in batches, or from `--plane-cache` when it
+/// holds them for this model and frame count (and stored there when it does not).
+fn sensor_planes(
+    args: &EvaluateArgs,
+    label: &str,
+    frames: &Frames,
+    heatmap: &SensorModel,
+) -> Result<Vec<Vec<f32>>> {
+    let m = heatmap.heatmap_size();
+    // The sensor model, in batches (or from the cache).
+    let key = cache_key(&args.heatmap, frames.len());
+    let cached = args
+        .plane_cache
+        .as_ref()
+        .map(|d| d.join(format!("{label}.planes")));
+    let mut planes = cached
+        .as_ref()
+        .and_then(|p| load_cached(p, &key, frames.len(), m))
+        .unwrap_or_default();
+    if planes.is_empty() {
+        for x in batches(&frames, 32) {
+            planes.extend(heatmap.planes_from_input(&x?)?);
+            eprint!("\r{label}: heatmaps {} / {}", planes.len(), frames.len());
+        }
+        eprintln!();
+        if let Some(p) = &cached {
+            if let Some(d) = p.parent() {
+                std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+            }
+            store_cached(p, &key, &planes)?;
+        }
+    }
+    Ok(planes)
+}
+
+/// The PoseNet baseline's pose for every frame (its own input size if it differs).
+fn posenet_estimates(
+    dir: &Path,
+    posenet: &PoseRegressor,
+    heatmap: &SensorModel,
+    frames: &Frames,
+    max_frames: usize,
+) -> Result<Vec<TumPose>> {
+    let stamps = &frames.stamps_ns;
+    let pn_frames;
+    let pn_src = if posenet.card.model.input == heatmap.card.model.input {
+        frames
+    } else {
+        pn_frames = Frames::load(dir, posenet.card.model.input, max_frames)?;
+        &pn_frames
+    };
+    let mut posenet_poses = Vec::with_capacity(frames.len());
+    for x in batches(pn_src, 64) {
+        posenet_poses.extend(posenet.poses_from_input(&x?)?);
+    }
+    let posenet_est: Vec<TumPose> = stamps
+        .iter()
+        .zip(&posenet_poses)
+        .map(|(&s, p)| TumPose::from_planar(s, p.0, p.1, p.2))
+        .collect();
+    Ok(posenet_est)
+}
+
+/// H, the heatmap alone: each plane's most likely cell (heading unknown: 0).
+fn dominant_modes(stamps: &[u64], planes: &[Vec<f32>], map: &MapFrame, m: usize) -> Vec<TumPose> {
+    // H: the plane's dominant mode.
+    stamps
+        .iter()
+        .zip(planes)
+        .map(|(&s, p)| {
+            let (k, _) = p
+                .iter()
+                .enumerate()
+                .max_by(|a, b| a.1.total_cmp(b.1))
+                .unwrap_or((0, &0.0));
+            let (x, y) = map.cell_centre(m, (k % m) as f64, (k / m) as f64);
+            TumPose::from_planar(s, x, y, 0.0)
+        })
+        .collect()
+}
+
+/// One trajectory's results as text.
+fn print_report(r: &TrajReport) {
+    println!(
+        "\n{} — position error (m), per frame, not aligned",
+        r.trajectory
+    );
+    print_rows(&r.rows);
+    for (name, h) in [
+        ("H+O", &r.honesty),
+        ("H+O, unknown start", &r.honesty_unknown_start),
+    ] {
+        println!(
+            "{name}: status ok {:.1} % / ambiguous {:.1} % / lost {:.1} %; ok but > 3 m off {:.2} % ({} poses); NEES of ok poses mean {:.2}, median {:.2}, {:.1} % below 7.81",
+            100.0 * h.share_ok,
+            100.0 * h.share_ambiguous,
+            100.0 * h.share_lost,
+            100.0 * h.ok_wrong_share,
+            h.ok_wrong,
+            h.nees_mean,
+            h.nees_median,
+            100.0 * h.nees_below_7_81
+        );
+    }
+    println!(
+        "unknown start: error < 2 m (for 10 frames) from frame {}",
+        r.unknown_start_converged_frame
+            .map_or("never".to_string(), |k| k.to_string())
+    );
+    let k = &r.kidnap;
+    if k.trials > 0 {
+        println!(
+            "kidnapping: {} trials; recovered (< 2 m for 10 frames) within 20 frames {:.0} %, at all {:.0} %; median {:.0} frames, max {}; ok but > 3 m off after the jump {:.2} %",
+            k.trials,
+            100.0 * k.recovered_within_20,
+            100.0 * k.recovered,
+            k.median_frames,
+            k.max_frames.map_or("-".to_string(), |v| v.to_string()),
+            100.0 * k.ok_wrong_share_after
+        );
+    }
+    println!(
+        "plots: {}, {}{}",
+        r.plot,
+        r.error_plot,
+        r.kidnap_plot
+            .as_ref()
+            .map_or(String::new(), |p| format!(", {p}"))
+    );
+}
+
 pub fn run(args: &EvaluateArgs) -> Result<()> {
     let (cfg, _) = args.config.load()?;
     let map = dmloc_inference::map_frame(&cfg);
@@ -635,60 +766,9 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             .collect();
         let odom_all: Vec<TumPose> = ds.odometry.clone();
         let odom = at_stamps(&odom_all, stamps);
-        // The sensor model, in batches (or from the cache).
-        let key = cache_key(&args.heatmap, frames.len());
-        let cached = args
-            .plane_cache
-            .as_ref()
-            .map(|d| d.join(format!("{label}.planes")));
-        let mut planes = cached
-            .as_ref()
-            .and_then(|p| load_cached(p, &key, frames.len(), m))
-            .unwrap_or_default();
-        if planes.is_empty() {
-            for x in batches(&frames, 32) {
-                planes.extend(heatmap.planes_from_input(&x?)?);
-                eprint!("\r{label}: heatmaps {} / {}", planes.len(), frames.len());
-            }
-            eprintln!();
-            if let Some(p) = &cached {
-                if let Some(d) = p.parent() {
-                    std::fs::create_dir_all(d)
-                        .with_context(|| format!("creating {}", d.display()))?;
-                }
-                store_cached(p, &key, &planes)?;
-            }
-        }
-        let pn_frames;
-        let pn_src = if posenet.card.model.input == heatmap.card.model.input {
-            &frames
-        } else {
-            pn_frames = Frames::load(&dir, posenet.card.model.input, args.frames)?;
-            &pn_frames
-        };
-        let mut posenet_poses = Vec::with_capacity(frames.len());
-        for x in batches(pn_src, 64) {
-            posenet_poses.extend(posenet.poses_from_input(&x?)?);
-        }
-        let posenet_est: Vec<TumPose> = stamps
-            .iter()
-            .zip(&posenet_poses)
-            .map(|(&s, p)| TumPose::from_planar(s, p.0, p.1, p.2))
-            .collect();
-        // H: the plane's dominant mode.
-        let h_est: Vec<TumPose> = stamps
-            .iter()
-            .zip(&planes)
-            .map(|(&s, p)| {
-                let (k, _) = p
-                    .iter()
-                    .enumerate()
-                    .max_by(|a, b| a.1.total_cmp(b.1))
-                    .unwrap_or((0, &0.0));
-                let (x, y) = map.cell_centre(m, (k % m) as f64, (k / m) as f64);
-                TumPose::from_planar(s, x, y, 0.0)
-            })
-            .collect();
+        let planes = sensor_planes(args, &label, &frames, &heatmap)?;
+        let posenet_est = posenet_estimates(&dir, &posenet, &heatmap, &frames, args.frames)?;
+        let h_est = dominant_modes(stamps, &planes, &map, m);
         let feed = Feed {
             frames: stamps.iter().enumerate().map(|(k, &s)| (s, k)).collect(),
             odometry: odom_all
@@ -827,52 +907,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         );
     } else {
         for r in &reports {
-            println!(
-                "\n{} — position error (m), per frame, not aligned",
-                r.trajectory
-            );
-            print_rows(&r.rows);
-            for (name, h) in [
-                ("H+O", &r.honesty),
-                ("H+O, unknown start", &r.honesty_unknown_start),
-            ] {
-                println!(
-                    "{name}: status ok {:.1} % / ambiguous {:.1} % / lost {:.1} %; ok but > 3 m off {:.2} % ({} poses); NEES of ok poses mean {:.2}, median {:.2}, {:.1} % below 7.81",
-                    100.0 * h.share_ok,
-                    100.0 * h.share_ambiguous,
-                    100.0 * h.share_lost,
-                    100.0 * h.ok_wrong_share,
-                    h.ok_wrong,
-                    h.nees_mean,
-                    h.nees_median,
-                    100.0 * h.nees_below_7_81
-                );
-            }
-            println!(
-                "unknown start: error < 2 m (for 10 frames) from frame {}",
-                r.unknown_start_converged_frame
-                    .map_or("never".to_string(), |k| k.to_string())
-            );
-            let k = &r.kidnap;
-            if k.trials > 0 {
-                println!(
-                    "kidnapping: {} trials; recovered (< 2 m for 10 frames) within 20 frames {:.0} %, at all {:.0} %; median {:.0} frames, max {}; ok but > 3 m off after the jump {:.2} %",
-                    k.trials,
-                    100.0 * k.recovered_within_20,
-                    100.0 * k.recovered,
-                    k.median_frames,
-                    k.max_frames.map_or("-".to_string(), |v| v.to_string()),
-                    100.0 * k.ok_wrong_share_after
-                );
-            }
-            println!(
-                "plots: {}, {}{}",
-                r.plot,
-                r.error_plot,
-                r.kidnap_plot
-                    .as_ref()
-                    .map_or(String::new(), |p| format!(", {p}"))
-            );
+            print_report(r);
         }
         println!(
             "heatmap examples: {}",

@@ -202,17 +202,25 @@ pub const CONTROL_QOS: ControlQos = ControlQos {
 };
 
 /// A `list_publishers` visitor: stops at `id`, noting that it was found.
-fn is_publisher(
-    d: &iceoryx2::service::dynamic_config::publish_subscribe::PublisherDetails,
+/// Whether the publisher `id` is among those `list` walks (a topic's dynamic config).
+fn lists_publisher(
+    list: impl FnOnce(
+        &mut dyn FnMut(
+            &iceoryx2::service::dynamic_config::publish_subscribe::PublisherDetails,
+        ) -> CallbackProgression,
+    ),
     id: iceoryx2::identifiers::UniquePublisherId,
-    found: &mut bool,
-) -> CallbackProgression {
-    if d.publisher_id == id {
-        *found = true;
-        CallbackProgression::Stop
-    } else {
-        CallbackProgression::Continue
-    }
+) -> bool {
+    let mut found = false;
+    list(&mut |d| {
+        if d.publisher_id == id {
+            found = true;
+            CallbackProgression::Stop
+        } else {
+            CallbackProgression::Continue
+        }
+    });
+    found
 }
 
 /// An opened publish-subscribe topic with a fixed-size payload.
@@ -241,11 +249,7 @@ impl<P: Debug + ZeroCopySend + 'static> PubSub<P> {
     /// Whether the publisher `id` still exists on this topic (a stream's source is gone
     /// once it does not).
     pub fn has_publisher(&self, id: iceoryx2::identifiers::UniquePublisherId) -> bool {
-        let mut found = false;
-        self.service
-            .dynamic_config()
-            .list_publishers(|d| is_publisher(d, id, &mut found));
-        found
+        lists_publisher(|f| self.service.dynamic_config().list_publishers(f), id)
     }
 
     /// A publisher port.
@@ -298,11 +302,7 @@ impl<E: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static> Slice
     /// Whether the publisher `id` still exists on this topic (a stream's source is gone
     /// once it does not).
     pub fn has_publisher(&self, id: iceoryx2::identifiers::UniquePublisherId) -> bool {
-        let mut found = false;
-        self.service
-            .dynamic_config()
-            .list_publishers(|d| is_publisher(d, id, &mut found));
-        found
+        lists_publisher(|f| self.service.dynamic_config().list_publishers(f), id)
     }
 
     /// A publisher port whose loans hold up to [`SlicePubSub::max_len`] elements; larger

@@ -168,10 +168,14 @@ pub fn train_tiny(traj_dir: &Path, out: &Path, arch: &str) -> String {
 /// for one epoch, made once per test binary: the fixture of the process-graph tests.
 pub struct Fixture {
     _dir: tempfile::TempDir,
+    /// A temporary directory with the dataset (`data/`), the model, and each daemon's
+    /// `NAME.toml` and `NAME.log`.
     pub root: PathBuf,
+    /// The trained model's weights, `heatmap.safetensors` (its card beside it).
     pub model: PathBuf,
 }
 
+/// The fixture, simulated and trained on the first call; later calls share it.
 pub fn fixture() -> &'static Fixture {
     static F: std::sync::OnceLock<Fixture> = std::sync::OnceLock::new();
     F.get_or_init(|| {
@@ -197,6 +201,7 @@ pub struct Daemon {
 }
 
 impl Daemon {
+    /// Starts the daemon with config `NAME.toml` on topic prefix `prefix`.
     pub fn start(name: &str, prefix: &str) -> Self {
         Self::start_with(name, prefix, "")
     }

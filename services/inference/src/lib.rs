@@ -12,10 +12,23 @@ use dmloc_heatmap::{HeatmapError, MapFrame, SensorModel};
 /// part of the message (not a `source`), so a chain printed with `{:#}` says it once.
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
+    /// The weights or their model card at `model.path` could not be read, or the card
+    /// is for another map than the config's grid.
     #[error("model.path = {path}: {error}")]
-    Load { path: String, error: HeatmapError },
+    Load {
+        /// `model.path`, as configured.
+        path: String,
+        /// What loading the model said.
+        error: HeatmapError,
+    },
+    /// `model.top_bands` is not a band count this model allows.
     #[error("model.top_bands for {path}: {error}")]
-    TopBands { path: String, error: HeatmapError },
+    TopBands {
+        /// `model.path` of the model the count was checked against.
+        path: String,
+        /// Why the model refused the count.
+        error: HeatmapError,
+    },
 }
 
 /// The map region the config's grid covers, as the model card states it.

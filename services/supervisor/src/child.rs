@@ -32,6 +32,9 @@ pub struct StderrTail {
 impl StderrTail {
     const LINES: usize = 4;
 
+    /// Takes one stderr line: notes a panic (and its message on the following line) or an
+    /// error line, and keeps the line among the last few unless it is blank or the
+    /// `RUST_BACKTRACE` hint.
     pub fn push(&mut self, line: &str) {
         let line = line.trim_end();
         if self.panic_pending {

@@ -16,16 +16,24 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use crate::ConfigArg;
 
+/// The topics `dmloc echo` can print.
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum EchoTopic {
+    /// The grid's pose estimates (map frame), with modes and the map → odom correction.
     Pose,
+    /// The supervisor's per-service health reports.
     Health,
+    /// Vehicle odometry (pose in the odom frame).
     Odometry,
+    /// The true pose in the map frame, from the simulator or a recording.
     GroundTruth,
+    /// Likelihood planes from inference, summarised (geometry and where the maximum is).
     Likelihood,
+    /// The grid's xy belief marginal (downsampled), summarised like a likelihood plane.
     Belief,
 }
 
+/// The arguments of `dmloc echo`.
 #[derive(Args, Debug)]
 pub struct EchoArgs {
     /// The topic to print.
@@ -51,6 +59,8 @@ fn node_name(what: &str) -> String {
     format!("dmloc-{what}-{}", std::process::id())
 }
 
+/// A pose estimate as one JSON object: stamps, pose in map (m, rad), covariance, status,
+/// entropy, modes, the map → odom correction and the grid's input counters.
 pub fn pose_json(p: &PoseEstimate) -> Value {
     json!({
         "seq": p.header.seq,
@@ -75,6 +85,8 @@ pub fn pose_json(p: &PoseEstimate) -> Value {
     })
 }
 
+/// A health report as one JSON object: per service its state, restarts, drops, refused
+/// inputs, pid and last error.
 pub fn health_json(h: &Health) -> Value {
     json!({
         "seq": h.header.seq,
@@ -209,6 +221,8 @@ pub fn echo(args: &EchoArgs) -> Result<()> {
     }
 }
 
+/// What every request to the running grid needs: the config (for the topic prefix) and
+/// how long to wait for the answer.
 #[derive(Args, Debug)]
 pub struct ControlArgs {
     #[command(flatten)]
@@ -218,6 +232,7 @@ pub struct ControlArgs {
     timeout_s: f64,
 }
 
+/// The arguments of `dmloc set-pose`: a pose in the map frame and optional σs.
 #[derive(Args, Debug)]
 pub struct SetPoseArgs {
     /// x in the map, m.
@@ -327,6 +342,9 @@ fn check_set_pose(args: &SetPoseArgs) -> Result<()> {
     Ok(())
 }
 
+/// `dmloc set-pose`: checks the pose and σs against the config, then asks the grid to
+/// reset its belief to a Gaussian there (diagonal covariance, σs defaulting to
+/// `grid.initial_sigma_*`) and prints its answer.
 pub fn set_pose(args: &SetPoseArgs) -> Result<()> {
     check_set_pose(args)?;
     request(&args.control, |h, cfg| {
@@ -340,10 +358,12 @@ pub fn set_pose(args: &SetPoseArgs) -> Result<()> {
     })
 }
 
+/// `dmloc relocalise`: asks the grid for a uniform belief and prints its answer.
 pub fn relocalise(args: &ControlArgs) -> Result<()> {
     request(args, |h, _| ControlRequest::relocalise(h))
 }
 
+/// `dmloc status`: asks the grid for its current estimate and prints it.
 pub fn status(args: &ControlArgs) -> Result<()> {
     request(args, |h, _| ControlRequest::status(h))
 }

@@ -44,14 +44,19 @@ pub const BIN_DIR_ENV: &str = "DMLOC_BIN_DIR";
 /// lost to a subscriber that is not there yet.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Role {
+    /// markov-grid (`dmloc-markov-grid`): odometry and likelihood planes in, poses out.
     Grid,
+    /// heatmap-inference (`dmloc-inference`): camera frames in, likelihood planes out.
     Inference,
+    /// camera-ingest (`dmloc-ingest`): the source; publishes frames and odometry.
     Ingest,
 }
 
 impl Role {
+    /// Every role, in the order the graph starts them (the reverse of the data flow).
     pub const START_ORDER: [Role; 3] = [Role::Grid, Role::Inference, Role::Ingest];
 
+    /// The service's name on the health topic, in metrics and in logs.
     pub fn name(self) -> &'static str {
         match self {
             Role::Grid => "grid",

@@ -25,11 +25,14 @@ pub const CLIENT_TIMEOUT: Duration = Duration::from_millis(200);
 pub struct Histogram {
     /// Observations ≤ each bound of [`LATENCY_BUCKETS_S`].
     pub le: [u64; LATENCY_BUCKETS_S.len()],
+    /// Observations in all (the `+Inf` bucket).
     pub count: u64,
+    /// Sum of the observations, seconds.
     pub sum: f64,
 }
 
 impl Histogram {
+    /// Adds one observation, in seconds; a NaN or infinite value is ignored.
     pub fn observe(&mut self, v: f64) {
         if !v.is_finite() {
             return;
@@ -47,8 +50,11 @@ impl Histogram {
 /// What the endpoint shows, updated by the supervision loop.
 #[derive(Debug, Default)]
 pub struct Metrics {
+    /// Frame → pose latency as the supervisor sees it, seconds.
     pub latency: Histogram,
+    /// The newest pose seen on the `pose` topic (none before the first).
     pub last_pose: Option<PoseEstimate>,
+    /// Poses seen on the `pose` topic since the daemon started.
     pub poses: u64,
 }
 

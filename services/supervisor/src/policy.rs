@@ -27,6 +27,9 @@ pub struct RestartBudget {
 }
 
 impl RestartBudget {
+    /// What to do about a death at `now`: `healthy` is whether the incarnation had been
+    /// publishing for `healthy_after_s` (see [`was_healthy`]). A crash-loop death that
+    /// is restarted is counted in the window.
     pub fn on_death(&mut self, policy: &ServicePolicy, now: Instant, healthy: bool) -> Decision {
         if healthy {
             self.recent.clear();

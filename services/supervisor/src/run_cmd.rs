@@ -11,6 +11,7 @@ use crate::ConfigArg;
 use crate::graph::{Graph, Interrupted};
 use crate::metrics::{Endpoint, Metrics};
 
+/// The arguments of `dmloc run`.
 #[derive(Args, Debug)]
 pub struct RunArgs {
     #[command(flatten)]
@@ -65,6 +66,8 @@ fn watchdog_period() -> Option<Duration> {
     }
 }
 
+/// Runs the daemon until SIGTERM or SIGINT, a service that fails for good, or (with
+/// `--exit-when-done`) the end of the source; every child is stopped before it returns.
 pub fn run(args: &RunArgs) -> Result<()> {
     let (cfg, origin) = args.config.load()?;
     info!(config = %origin, prefix = %cfg.effective_prefix(), "dmloc run starting");

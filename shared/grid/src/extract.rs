@@ -16,6 +16,7 @@ pub enum PoseStatus {
 }
 
 impl PoseStatus {
+    /// The lowercase name (`"ok"`, `"ambiguous"`, `"lost"`), as logs and messages spell it.
     pub fn as_str(&self) -> &'static str {
         match self {
             PoseStatus::Ok => "ok",
@@ -70,6 +71,7 @@ impl Default for ExtractParams {
 /// One mode of the belief.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Mode {
+    /// Mean of the Gaussian fitted in the disc around the mode, in the `map` frame.
     pub pose_in_map: Pose2,
     /// Probability mass within `fit_radius_m` of the mode.
     pub mass: f64,
@@ -85,6 +87,7 @@ pub struct PoseEstimate {
     pub pose_in_map: Pose2,
     /// Covariance over (x, y, yaw), row-major, in m², m·rad and rad².
     pub covariance: [[f64; 3]; 3],
+    /// How far to trust `pose_in_map`, from the mode masses and `ExtractParams` thresholds.
     pub status: PoseStatus,
     /// Shannon entropy of the whole volume, in nats (ln(Θ·X·Y) when uniform).
     pub entropy_nats: f64,
@@ -174,6 +177,7 @@ impl Disc {
         }
     }
 
+    /// Whether the offset `(dx, dy)`, in cells, lies in the disc.
     pub fn contains(&self, dx: isize, dy: isize) -> bool {
         (dx * dx + dy * dy) as u64 <= self.radius_sq
     }
@@ -208,11 +212,17 @@ pub fn fit_disc(geom: &GridGeometry, params: &ExtractParams) -> Disc {
 /// small, so a backend may sum them in f32 without cancellation when they are centred.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct DiscMoments {
+    /// Σ v: the channel's (unnormalised) mass in the disc.
     pub mass: f64,
+    /// Σ v·dx, in cells.
     pub sum_dx: f64,
+    /// Σ v·dy, in cells.
     pub sum_dy: f64,
+    /// Σ v·dx², in cells².
     pub sum_dxx: f64,
+    /// Σ v·dx·dy, in cells².
     pub sum_dxy: f64,
+    /// Σ v·dy², in cells².
     pub sum_dyy: f64,
 }
 

@@ -10,7 +10,9 @@ use crate::sensor::{self, PlaneView, ResampleStats};
 /// Where the belief volume lives and how its passes run. All values are the belief up to a
 /// positive factor; backends normalise when they see fit.
 pub trait VolumeBackend: Send {
+    /// Short name for logs and errors (`"cpu"`, `"wgpu"`).
     fn name(&self) -> &'static str;
+    /// The geometry the volume was allocated for.
     fn geometry(&self) -> &GridGeometry;
     /// Replaces the belief with `values` (`[Θ × Y × X]`, any positive total).
     fn load(&mut self, values: &[f32]) -> Result<(), GridError>;
@@ -23,6 +25,8 @@ pub trait VolumeBackend: Send {
     /// `v · l · scale · (1 − w) + (w / N) · l`. Returns the mass the product had, relative
     /// to the (mixed) belief before it.
     fn correct(&mut self, likelihood_xy: &[f32], uniform_weight: f32) -> Result<f64, GridError>;
+    /// Reads the pose off the belief: entropy, the top modes and a Gaussian fit around the
+    /// dominant one (see [`crate::extract`]).
     fn extract(&mut self, params: &ExtractParams) -> Result<PoseEstimate, GridError>;
     /// The normalised volume (copied off the backend: for tests, viewers and checkpoints).
     fn read(&mut self) -> Result<Vec<f32>, GridError>;
@@ -33,13 +37,18 @@ pub trait VolumeBackend: Send {
 /// Everything the filter needs besides its backend.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FilterParams {
+    /// Where the belief volume sits in the `map` frame, and its size.
     pub geometry: GridGeometry,
+    /// Odometry noise of the motion model (Thrun's α1..α4).
     pub noise: MotionNoise,
+    /// Largest motion-blur kernels, in cells and channels.
     pub kernel: KernelLimits,
     /// Lower bound of the likelihood: keeps one heatmap failure from zeroing the true pose,
     /// and lets a kidnapped vehicle recover.
     pub sensor_floor: f32,
+    /// Thresholds and windows of the pose extraction.
     pub extract: ExtractParams,
+    /// How much uniform mass is mixed in before each sensor update.
     pub recovery: RecoveryParams,
 }
 
@@ -90,6 +99,7 @@ impl RecoveryParams {
         alpha_fast: 0.2,
     };
 
+    /// Checks that both weights are in `[0, 0.5]` and `0 < alpha_slow < alpha_fast ≤ 1`.
     pub fn validate(&self) -> Result<(), GridError> {
         let ok = (0.0..=0.5).contains(&self.base_weight)
             && (0.0..=0.5).contains(&self.max_weight)
@@ -107,6 +117,9 @@ impl RecoveryParams {
 }
 
 impl FilterParams {
+    /// Checks the parts a filter cannot run with wrong: geometry, noise, kernel sizes,
+    /// recovery, `sensor_floor` in `(0, 1]`, and the extraction radii, `top_k`,
+    /// `lost_mass` and `ambiguous_ratio`.
     pub fn validate(&self) -> Result<(), GridError> {
         self.geometry.validate()?;
         self.noise.validate()?;
@@ -133,6 +146,7 @@ impl FilterParams {
 /// What one sensor update did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CorrectReport {
+    /// What resampling the plane onto the grid found (invalid values, cells outside).
     pub resample: ResampleStats,
     /// Σ belief · likelihood: how well the plane agreed with the prediction.
     pub agreement: f64,
@@ -191,10 +205,12 @@ impl MarkovFilter {
         Ok(f)
     }
 
+    /// The parameters the filter was built with.
     pub fn params(&self) -> &FilterParams {
         &self.params
     }
 
+    /// The name of the backend holding the volume ([`VolumeBackend::name`]).
     pub fn backend_name(&self) -> &'static str {
         self.backend.name()
     }

@@ -12,15 +12,22 @@ pub use dmloc_geometry::{Pose2, wrap_angle};
 /// channel 0 looks along +x.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GridGeometry {
+    /// Map x of the edge where column 0 starts (an edge, not a centre), m.
     pub origin_x_m: f64,
+    /// Map y of the edge where row 0 starts (an edge, not a centre), m.
     pub origin_y_m: f64,
+    /// Side of one square cell, m.
     pub cell_m: f64,
+    /// Cells along x (X).
     pub nx: usize,
+    /// Cells along y (Y).
     pub ny: usize,
+    /// Heading channels (Θ) over the full turn.
     pub ntheta: usize,
 }
 
 impl GridGeometry {
+    /// A validated geometry (see [`GridGeometry::validate`]).
     pub fn new(
         origin_x_m: f64,
         origin_y_m: f64,
@@ -41,6 +48,8 @@ impl GridGeometry {
         Ok(g)
     }
 
+    /// Checks `cell_m > 0`, a finite origin, at least one cell in x and y and at least
+    /// four heading channels.
     pub fn validate(&self) -> Result<(), GridError> {
         if !(self.cell_m.is_finite() && self.cell_m > 0.0) {
             return Err(GridError::Geometry(format!(
@@ -76,6 +85,7 @@ impl GridGeometry {
         self.plane_len() * self.ntheta
     }
 
+    /// Whether the volume has no cells (never, once validated).
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -95,10 +105,12 @@ impl GridGeometry {
         (c * self.ny + iy) * self.nx + ix
     }
 
+    /// Map x, m, of the centre of (continuous) cell column `ix`.
     pub fn cell_centre_x_m(&self, ix: f64) -> f64 {
         self.origin_x_m + (ix + 0.5) * self.cell_m
     }
 
+    /// Map y, m, of the centre of (continuous) cell row `iy`.
     pub fn cell_centre_y_m(&self, iy: f64) -> f64 {
         self.origin_y_m + (iy + 0.5) * self.cell_m
     }

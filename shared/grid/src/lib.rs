@@ -80,29 +80,52 @@ impl BackendChoice {
 /// Everything that can go wrong in the grid library.
 #[derive(Debug, thiserror::Error)]
 pub enum GridError {
+    /// A [`GridGeometry`] with a bad cell size, origin or cell count, or a backend built
+    /// for another geometry than the filter's.
     #[error("grid geometry: {0}")]
     Geometry(String),
+    /// A [`MotionNoise`] parameter that is negative or not finite.
     #[error("{0}")]
     Noise(dmloc_geometry::GeometryError),
+    /// [`KernelLimits`] with an even size, or a θ size larger than the number of channels.
     #[error("motion kernel: {0}")]
     Kernel(String),
+    /// A likelihood plane that is empty, whose payload does not match its header, or whose
+    /// cell size or origin is not usable.
     #[error("likelihood plane: {0}")]
     Plane(String),
+    /// `sensor_floor` outside `(0, 1]` (the value given).
     #[error("sensor floor must be in (0, 1], got {0}")]
     Floor(f32),
+    /// An initial belief that cannot be built: a non-finite mean or covariance, a
+    /// covariance that is not symmetric positive definite, or values that do not sum to
+    /// a positive finite total.
     #[error("initial pose: {0}")]
     InitialPose(String),
+    /// An odometry reading or increment with a NaN or infinite component.
     #[error("odometry is not finite (NaN or infinite)")]
     NonFiniteOdometry,
+    /// A belief loaded into a backend with the wrong number of cells.
     #[error("belief has {got} cells, the grid needs {want}")]
-    BeliefSize { got: usize, want: usize },
+    BeliefSize {
+        /// Cells in the values given.
+        got: usize,
+        /// Cells in the grid (`Θ · Y · X`).
+        want: usize,
+    },
+    /// [`ExtractParams`] out of range: a radius ≤ 0, `top_k` of 0, or `lost_mass` or
+    /// `ambiguous_ratio` outside `[0, 1]`.
     #[error("extraction: {0}")]
     Extract(String),
+    /// [`RecoveryParams`] out of range.
     #[error("recovery: {0}")]
     Recovery(String),
+    /// A failure inside a volume backend (for wgpu: device, adapter or kernel errors).
     #[error("backend {backend}: {message}")]
     Backend {
+        /// The backend's name, as [`VolumeBackend::name`] gives it (`"wgpu"`, …).
         backend: &'static str,
+        /// What went wrong, in the backend's words.
         message: String,
     },
 }

@@ -30,13 +30,19 @@ pub enum Rejected {
 /// Counters of inputs that were not used (saturating).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Drops {
+    /// Planes stamped before the newest applied one ([`Rejected::StalePlane`]).
     pub stale_planes: u64,
+    /// Odometry readings stamped at or before the previous one ([`Rejected::StaleOdometry`]).
     pub stale_odometry: u64,
+    /// Odometry readings with a NaN, infinite or huge pose ([`Rejected::NonFiniteOdometry`]).
     pub non_finite_odometry: u64,
+    /// Odometry readings faster than the [`OdometryLimits`] allow
+    /// ([`Rejected::ImplausibleOdometry`]).
     pub implausible_odometry: u64,
 }
 
 impl Drops {
+    /// Every input not used, late or refused (saturating).
     pub fn total(&self) -> u64 {
         self.stale_planes
             .saturating_add(self.stale_odometry)
@@ -58,9 +64,13 @@ pub const MAX_ODOMETRY_COORDINATE_M: f64 = 1e7;
 /// implies more is refused. The slack absorbs stamp jitter between close readings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OdometryLimits {
+    /// Largest plausible planar speed, m/s.
     pub max_speed_mps: f64,
+    /// Largest plausible yaw rate, rad/s.
     pub max_yaw_rate_radps: f64,
+    /// Distance allowed on top of `max_speed_mps · dt`, m.
     pub slack_m: f64,
+    /// Turn allowed on top of `max_yaw_rate_radps · dt`, rad.
     pub slack_rad: f64,
 }
 
@@ -96,6 +106,7 @@ impl OdometryLimits {
 /// The result of applying one plane.
 #[derive(Debug, Clone)]
 pub struct Applied {
+    /// The pose extracted right after the plane's sensor update.
     pub estimate: PoseEstimate,
     /// The newest odometry reading applied before the plane, if any: stamp and pose in
     /// `odom`, for the `map → odom` correction.
@@ -134,14 +145,17 @@ impl Localiser {
         }
     }
 
+    /// The filter being driven.
     pub fn filter(&self) -> &MarkovFilter {
         &self.filter
     }
 
+    /// The filter, mutably (e.g. to read the belief); bypasses the stamp bookkeeping.
     pub fn filter_mut(&mut self) -> &mut MarkovFilter {
         &mut self.filter
     }
 
+    /// The inputs dropped so far, by reason.
     pub fn drops(&self) -> Drops {
         self.drops
     }

@@ -163,14 +163,19 @@ fn theta_block(geom: &GridGeometry, step: &MotionStep, tmp: &[f32], out: SharedO
 /// around that channel's shift; all Θ kernels together form the single convolution.
 #[derive(Debug, Clone)]
 pub struct StackedKernel {
+    /// R_θ: `|shift_theta|` + the θ kernel's radius, in channels.
     pub radius_theta: usize,
+    /// R_y: largest |shift| + radius in y over the channels, in cells.
     pub radius_y: usize,
+    /// R_x: largest |shift| + radius in x over the channels, in cells.
     pub radius_x: usize,
     /// `[Θ][K_θ][K_y][K_x]`, f64.
     pub weights: Vec<f64>,
 }
 
 impl StackedKernel {
+    /// The stacked kernel of `step`: each channel's shifts and 1-D kernels multiplied out
+    /// into one 3-D kernel, sized by [`MotionStep::reach`].
     pub fn build(step: &MotionStep) -> Self {
         let (rt, ry, rx) = step.reach();
         let (kt, ky, kx) = (2 * rt + 1, 2 * ry + 1, 2 * rx + 1);

@@ -9,8 +9,11 @@ pub use dmloc_geometry::{MotionNoise, OdometryDelta};
 /// `K_θ × K_y × K_x`. A Gaussian wider than this is truncated and renormalised.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct KernelLimits {
+    /// K_θ, in channels (≤ Θ).
     pub theta: usize,
+    /// K_y, in cells.
     pub y: usize,
+    /// K_x, in cells.
     pub x: usize,
 }
 
@@ -25,6 +28,7 @@ impl Default for KernelLimits {
 }
 
 impl KernelLimits {
+    /// Checks that every size is odd and that `theta` does not exceed the channels of `geom`.
     pub fn validate(&self, geom: &GridGeometry) -> Result<(), GridError> {
         for (name, k) in [("theta", self.theta), ("y", self.y), ("x", self.x)] {
             if k % 2 == 0 || k == 0 {
@@ -46,14 +50,18 @@ impl KernelLimits {
 /// A normalised, centred, odd-length 1-D kernel: `taps[r + k]` is the weight of offset `k`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Kernel1d {
+    /// The `2r + 1` weights, offset `−r` first; they sum to one (except after
+    /// [`Kernel1d::scaled`]).
     pub taps: Vec<f32>,
 }
 
 impl Kernel1d {
+    /// The one-tap kernel `[1]`: no blur.
     pub fn identity() -> Self {
         Self { taps: vec![1.0] }
     }
 
+    /// r: the largest offset with a tap, in cells or channels.
     pub fn radius(&self) -> usize {
         self.taps.len() / 2
     }
@@ -110,11 +118,17 @@ impl Kernel1d {
 /// (circular), blurred by `kernel_theta`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MotionStep {
+    /// Whole-cell shift in x per source channel, in cells.
     pub shift_x: Vec<i32>,
+    /// Whole-cell shift in y per source channel, in cells.
     pub shift_y: Vec<i32>,
+    /// Shift across channels, the same for every channel, in channels.
     pub shift_theta: i32,
+    /// Blur in x per source channel.
     pub kernel_x: Vec<Kernel1d>,
+    /// Blur in y per source channel.
     pub kernel_y: Vec<Kernel1d>,
+    /// Circular blur across channels.
     pub kernel_theta: Kernel1d,
 }
 
@@ -131,6 +145,7 @@ impl MotionStep {
         }
     }
 
+    /// Number of channels (Θ) the step was built for.
     pub fn ntheta(&self) -> usize {
         self.shift_x.len()
     }
@@ -178,6 +193,7 @@ pub struct MotionAccumulator {
 }
 
 impl MotionAccumulator {
+    /// An accumulator for `ntheta` channels with nothing carried over.
     pub fn new(ntheta: usize) -> Self {
         Self {
             rem_x: vec![0.0; ntheta],
@@ -186,6 +202,7 @@ impl MotionAccumulator {
         }
     }
 
+    /// Drops the carried-over remainders (when the belief is re-initialised).
     pub fn reset(&mut self) {
         self.rem_x.iter_mut().for_each(|r| *r = 0.0);
         self.rem_y.iter_mut().for_each(|r| *r = 0.0);

@@ -7,11 +7,18 @@ use crate::geometry::GridGeometry;
 /// A borrowed M × M (or any W × H) likelihood plane, row-major, row 0 at `origin_y_m`.
 #[derive(Debug, Clone, Copy)]
 pub struct PlaneView<'a> {
+    /// Columns (along map x).
     pub width: usize,
+    /// Rows (along map y).
     pub height: usize,
+    /// Map x of the edge where column 0 starts (an edge, not a centre), m.
     pub origin_x_m: f64,
+    /// Map y of the edge where row 0 starts (an edge, not a centre), m.
     pub origin_y_m: f64,
+    /// Side of one square plane cell, m.
     pub cell_m: f64,
+    /// `width × height` likelihoods, row-major; NaN, infinite or negative ones count as
+    /// the floor.
     pub data: &'a [f32],
 }
 
@@ -29,6 +36,8 @@ impl<'a> PlaneView<'a> {
         }
     }
 
+    /// Checks a non-empty plane whose payload matches `width × height`, with `cell_m > 0`
+    /// and a finite origin.
     pub fn validate(&self) -> Result<(), GridError> {
         if self.width == 0 || self.height == 0 {
             return Err(GridError::Plane(format!(

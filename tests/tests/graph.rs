@@ -631,12 +631,11 @@ fn online_graph_equals_offline_evaluation() {
     let mut worst = 0.0f64;
     for (p, q) in a.iter().zip(&b) {
         assert_eq!(p.stamp_ns(), q.stamp_ns());
-        let (px, py, pt) = p.to_planar();
-        let (qx, qy, qt) = q.to_planar();
+        let (pp, qp) = (p.to_planar(), q.to_planar());
         worst = worst
-            .max((px - qx).abs())
-            .max((py - qy).abs())
-            .max(dmloc_grid_angle(pt - qt).abs());
+            .max((pp.x_m - qp.x_m).abs())
+            .max((pp.y_m - qp.y_m).abs())
+            .max(dmloc_grid_angle(pp.yaw_rad - qp.yaw_rad).abs());
     }
     // Same inputs, same order, same code: only float summation order in the network's
     // batched vs single-image forward pass may differ.

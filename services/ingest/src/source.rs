@@ -43,12 +43,12 @@ pub struct Source {
 }
 
 fn planar(p: &dmloc_eval::TumPose) -> Sample {
-    let (x_m, y_m, yaw_rad) = p.to_planar();
+    let q = p.to_planar();
     Sample {
         stamp_ns: p.stamp_ns(),
-        x_m,
-        y_m,
-        yaw_rad,
+        x_m: q.x_m,
+        y_m: q.y_m,
+        yaw_rad: q.yaw_rad,
     }
 }
 

@@ -46,8 +46,8 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
             candle_core::Tensor::from_vec(data, (chunk.len(), 3, h, w), &candle_core::Device::Cpu)?;
         planes.extend(model.planes_from_input(&x)?);
         for &i in chunk {
-            let (px, py, _) = frames.poses[i];
-            let (u, v) = map.to_cell(m, px, py);
+            let p = frames.poses[i];
+            let (u, v) = map.to_cell(m, p.x_m, p.y_m);
             let (u, v) = (u.round(), v.round());
             cells.push(
                 if u >= 0.0 && v >= 0.0 && (u as usize) < m && (v as usize) < m {

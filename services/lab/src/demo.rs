@@ -87,7 +87,7 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 }
 
 fn tum(stamp_ns: u64, p: &dmloc_msgs::Pose2) -> TumPose {
-    TumPose::from_planar(stamp_ns, p.x_m, p.y_m, p.yaw_rad)
+    TumPose::from_planar(stamp_ns, &dmloc_geometry::Pose2::from(*p))
 }
 
 /// Where the vehicle starts: what a user would give as the initial pose.
@@ -119,8 +119,7 @@ fn start_pose(cfg: &dmloc_config::Config) -> Result<[f64; 3]> {
             let frame = ds.frames.first().context("the dataset has no frames")?;
             let p = nearest(&ds.ground_truth, frame.stamp_ns)
                 .context("the dataset has no ground truth")?;
-            let (x, y, yaw) = p.to_planar();
-            Ok([x, y, yaw])
+            Ok(p.to_planar().to_array())
         }
     }
 }
@@ -294,8 +293,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
             lat.pose(p.header.source_seq, now);
             let e = tum(p.header.stamp_ns, &p.pose_in_map);
             let err = nearest(&gt, p.header.stamp_ns).map(|g| {
-                let (gx, gy, _) = g.to_planar();
-                (gx - p.pose_in_map.x_m).hypot(gy - p.pose_in_map.y_m)
+                let q = g.to_planar();
+                (q.x_m - p.pose_in_map.x_m).hypot(q.y_m - p.pose_in_map.y_m)
             });
             est.push(e);
             bar.set_position(frames_seen as u64);

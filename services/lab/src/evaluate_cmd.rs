@@ -163,12 +163,7 @@ pub(crate) fn row(name: &str, e: &Evaluation) -> Row {
 pub(crate) fn at_stamps(poses: &[TumPose], stamps: &[u64]) -> Vec<TumPose> {
     stamps
         .iter()
-        .filter_map(|&s| {
-            nearest(poses, s).map(|p| {
-                let (x, y, yaw) = p.to_planar();
-                TumPose::from_planar(s, x, y, yaw)
-            })
-        })
+        .filter_map(|&s| nearest(poses, s).map(|p| TumPose::from_planar(s, &p.to_planar())))
         .collect()
 }
 
@@ -231,8 +226,14 @@ fn heatmap_examples(
                 sheet.put_pixel(x, oy + y, image::Rgb([rgb[i], rgb[i + 1], rgb[i + 2]]));
             }
         }
-        let (gx, gy, _) = frames.poses[k];
-        let target = gaussian_target(&model.card.map, m, gx, gy, model.card.model.target_sigma_m);
+        let g = frames.poses[k];
+        let target = gaussian_target(
+            &model.card.map,
+            m,
+            g.x_m,
+            g.y_m,
+            model.card.model.target_sigma_m,
+        );
         for (col, plane) in [(0usize, &target), (1, &planes[k])] {
             let img = colour_map(plane, m, side);
             let ox = iw as usize + 4 + col * (side + 4);
@@ -332,21 +333,21 @@ fn to_tum(stamps: &[u64], steps: &[Step]) -> Vec<TumPose> {
     stamps
         .iter()
         .zip(steps)
-        .map(|(&s, st)| TumPose::from_planar(s, st.pose.x_m, st.pose.y_m, st.pose.yaw_rad))
+        .map(|(&s, st)| TumPose::from_planar(s, &st.pose))
         .collect()
 }
 
-/// Position error of each step against ground truth (x, y, yaw per step).
-fn errors(gt: &[(f64, f64, f64)], steps: &[Step]) -> Vec<f64> {
+/// Position error of each step against ground truth (one pose per step).
+fn errors(gt: &[Pose2], steps: &[Step]) -> Vec<f64> {
     gt.iter()
         .zip(steps)
-        .map(|(g, s)| (s.pose.x_m - g.0).hypot(s.pose.y_m - g.1))
+        .map(|(g, s)| (s.pose.x_m - g.x_m).hypot(s.pose.y_m - g.y_m))
         .collect()
 }
 
-/// NEES of a step's pose against ground truth `g` (x, y, yaw).
-fn nees(g: &(f64, f64, f64), s: &Step) -> Option<f64> {
-    dmloc_geometry::nees(&s.pose, &Pose2::new(g.0, g.1, g.2), &s.covariance)
+/// NEES of a step's pose against the ground-truth pose `g`.
+fn nees(g: &Pose2, s: &Step) -> Option<f64> {
+    dmloc_geometry::nees(&s.pose, g, &s.covariance)
 }
 
 /// First frame from which the error stays below `below_m` for `hold` frames.
@@ -389,17 +390,17 @@ struct Honesty {
     nees_below_7_81: f64,
 }
 
-fn honesty(gt: &[(f64, f64, f64)], steps: &[Step]) -> Honesty {
+fn honesty(gt: &[Pose2], steps: &[Step]) -> Honesty {
     let n = steps.len().max(1) as f64;
     let count = |st: PoseStatus| steps.iter().filter(|s| s.status == st).count();
-    let ok: Vec<(&(f64, f64, f64), &Step)> = gt
+    let ok: Vec<(&Pose2, &Step)> = gt
         .iter()
         .zip(steps)
         .filter(|(_, s)| s.status == PoseStatus::Ok)
         .collect();
     let ok_wrong = ok
         .iter()
-        .filter(|(g, s)| (s.pose.x_m - g.0).hypot(s.pose.y_m - g.1) > 3.0)
+        .filter(|(g, s)| (s.pose.x_m - g.x_m).hypot(s.pose.y_m - g.y_m) > 3.0)
         .count();
     let mut q: Vec<f64> = ok.iter().filter_map(|(g, s)| nees(g, s)).collect();
     let below = q.iter().filter(|&&v| v < 7.81).count() as f64 / q.len().max(1) as f64;
@@ -449,7 +450,7 @@ fn kidnap(
     planes: &[Vec<f32>],
     plane_geom: (usize, [f64; 2], f64),
     stamps: &[u64],
-    gt: &[(f64, f64, f64)],
+    gt: &[Pose2],
     odom_all: &[TumPose],
     trials: usize,
     seed: u64,
@@ -472,10 +473,6 @@ fn kidnap(
             curves,
         ));
     }
-    let odom_pose = |p: &TumPose| {
-        let (x, y, yaw) = p.to_planar();
-        Pose2::new(x, y, yaw)
-    };
     let mut rng = dmloc_world::rng::Rng::derive(seed, 0x41D);
     for _ in 0..trials {
         let a = rng.below(n - KIDNAP_BEFORE - KIDNAP_AFTER);
@@ -483,7 +480,7 @@ fn kidnap(
         let last = gt[jump - 1];
         let mut b = 1 + rng.below(n - KIDNAP_AFTER - 1);
         for _ in 0..1000 {
-            if (gt[b].0 - last.0).hypot(gt[b].1 - last.1) > 15.0 {
+            if (gt[b].x_m - last.x_m).hypot(gt[b].y_m - last.y_m) > 15.0 {
                 break;
             }
             b = 1 + rng.below(n - KIDNAP_AFTER - 1);
@@ -491,10 +488,10 @@ fn kidnap(
         // Odometry: as recorded up to the jump, then the readings after frame b − 1 moved
         // (in time and space) onto the reading at the last frame before the jump.
         let o_last = nearest(odom_all, stamps[jump - 1])
-            .map(odom_pose)
+            .map(TumPose::to_planar)
             .unwrap_or_default();
         let o_anchor = nearest(odom_all, stamps[b - 1])
-            .map(odom_pose)
+            .map(TumPose::to_planar)
             .unwrap_or_default();
         let dt = stamps[jump - 1] as i128 - stamps[b - 1] as i128;
         let mut odometry: Vec<(u64, Pose2)> = odom_all
@@ -502,7 +499,7 @@ fn kidnap(
             .filter(|o| {
                 o.stamp_ns() > stamps[a].saturating_sub(1) && o.stamp_ns() <= stamps[jump - 1]
             })
-            .map(|o| (o.stamp_ns(), odom_pose(o)))
+            .map(|o| (o.stamp_ns(), o.to_planar()))
             .collect();
         let end = stamps[b + KIDNAP_AFTER - 1];
         odometry.extend(
@@ -510,17 +507,17 @@ fn kidnap(
                 .iter()
                 .filter(|o| o.stamp_ns() > stamps[b - 1] && o.stamp_ns() <= end)
                 .map(|o| {
-                    let moved = o_last.compose(&o_anchor.between(&odom_pose(o)));
+                    let moved = o_last.compose(&o_anchor.between(&o.to_planar()));
                     ((o.stamp_ns() as i128 + dt) as u64, moved)
                 }),
         );
         let mut frames: Vec<(u64, usize)> = (a..jump).map(|k| (stamps[k], k)).collect();
         frames.extend((b..b + KIDNAP_AFTER).map(|k| ((stamps[k] as i128 + dt) as u64, k)));
-        let truth: Vec<(f64, f64, f64)> = (a..jump)
+        let truth: Vec<Pose2> = (a..jump)
             .chain(b..b + KIDNAP_AFTER)
             .map(|k| gt[k])
             .collect();
-        let start = Pose2::new(gt[a].0, gt[a].1, gt[a].2);
+        let start = gt[a];
         let steps = run_filter(
             cfg,
             planes,
@@ -623,7 +620,7 @@ fn sensor_planes(
         .and_then(|p| load_cached(p, &key, frames.len(), m))
         .unwrap_or_default();
     if planes.is_empty() {
-        for x in batches(&frames, 32) {
+        for x in batches(frames, 32) {
             planes.extend(heatmap.planes_from_input(&x?)?);
             eprint!("\r{label}: heatmaps {} / {}", planes.len(), frames.len());
         }
@@ -661,7 +658,7 @@ fn posenet_estimates(
     let posenet_est: Vec<TumPose> = stamps
         .iter()
         .zip(&posenet_poses)
-        .map(|(&s, p)| TumPose::from_planar(s, p.0, p.1, p.2))
+        .map(|(&s, p)| TumPose::from_planar(s, p))
         .collect();
     Ok(posenet_est)
 }
@@ -679,7 +676,7 @@ fn dominant_modes(stamps: &[u64], planes: &[Vec<f32>], map: &MapFrame, m: usize)
                 .max_by(|a, b| a.1.total_cmp(b.1))
                 .unwrap_or((0, &0.0));
             let (x, y) = map.cell_centre(m, (k % m) as f64, (k / m) as f64);
-            TumPose::from_planar(s, x, y, 0.0)
+            TumPose::from_planar(s, &Pose2::new(x, y, 0.0))
         })
         .collect()
 }
@@ -762,7 +759,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         let gt: Vec<TumPose> = stamps
             .iter()
             .zip(&frames.poses)
-            .map(|(&s, p)| TumPose::from_planar(s, p.0, p.1, p.2))
+            .map(|(&s, p)| TumPose::from_planar(s, p))
             .collect();
         let odom_all: Vec<TumPose> = ds.odometry.clone();
         let odom = at_stamps(&odom_all, stamps);
@@ -773,21 +770,12 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             frames: stamps.iter().enumerate().map(|(k, &s)| (s, k)).collect(),
             odometry: odom_all
                 .iter()
-                .map(|o| {
-                    let (x, y, yaw) = o.to_planar();
-                    (o.stamp_ns(), Pose2::new(x, y, yaw))
-                })
+                .map(|o| (o.stamp_ns(), o.to_planar()))
                 .collect(),
         };
-        let (x0, y0, yaw0) = gt[0].to_planar();
+        let start = gt[0].to_planar();
         eprintln!("{label}: H+O from the known start and from an unknown start");
-        let ho_steps = run_filter(
-            &cfg,
-            &planes,
-            plane_geom,
-            &feed,
-            Some(Pose2::new(x0, y0, yaw0)),
-        )?;
+        let ho_steps = run_filter(&cfg, &planes, plane_geom, &feed, Some(start))?;
         let global_steps = run_filter(&cfg, &planes, plane_geom, &feed, None)?;
         let ho = to_tum(stamps, &ho_steps);
         let ho_global = to_tum(stamps, &global_steps);
@@ -923,7 +911,7 @@ mod tests {
 
     /// A drive around a circle with exact odometry and a perfect sensor (a plane peaked at
     /// the true position), 128 × 128 over the 80 m map.
-    type Drive = (Vec<u64>, Vec<(f64, f64, f64)>, Vec<TumPose>, Vec<Vec<f32>>);
+    type Drive = (Vec<u64>, Vec<Pose2>, Vec<TumPose>, Vec<Vec<f32>>);
 
     fn circle(n: usize) -> Drive {
         let m = 128usize;
@@ -940,8 +928,8 @@ mod tests {
             );
             let s = 1_000_000_000 + k as u64 * 100_000_000;
             stamps.push(s);
-            gt.push((x, y, yaw));
-            odom.push(TumPose::from_planar(s, x, y, yaw));
+            gt.push(Pose2::new(x, y, yaw));
+            odom.push(TumPose::from_planar(s, &Pose2::new(x, y, yaw)));
             let mut p = vec![0.0f32; m * m];
             let cell = 80.0 / m as f64;
             for j in 0..m {
@@ -997,7 +985,7 @@ mod tests {
             status: PoseStatus::Ok,
         };
         // (2/2)² + (1/1)² + (0.1/0.1)² = 3
-        let q = nees(&(-1.0, 1.0, 0.0), &s).unwrap();
+        let q = nees(&Pose2::new(-1.0, 1.0, 0.0), &s).unwrap();
         assert!((q - 3.0).abs() < 1e-9, "{q}");
     }
 }

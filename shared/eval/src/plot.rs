@@ -447,7 +447,8 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("dmloc-plot-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let png = dir.join("p.png");
-        let pose = |x: f64, y: f64| crate::TumPose::from_planar(0, x, y, 0.0);
+        let pose =
+            |x: f64, y: f64| crate::TumPose::from_planar(0, &dmloc_geometry::Pose2::new(x, y, 0.0));
         for v in [1.7e308, -1.7e308, f64::MAX, 2e9] {
             let poses = [pose(0.0, 0.0), pose(v, -v)];
             let e = plot_trajectories(&png, &[("est", &poses, Rgb::GROUND_TRUTH)], "t")

@@ -3,6 +3,7 @@
 //! scripts) reads, so every trajectory this project writes can be checked with them.
 
 use crate::EvalError;
+use dmloc_geometry::Pose2;
 use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::Path;
@@ -25,24 +26,24 @@ pub const MAX_STAMP_S: f64 = 1.8e10;
 const FIELDS: [&str; 8] = ["timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw"];
 
 impl TumPose {
-    /// A pose on the ground plane (z = 0) heading `yaw_rad` about +z.
+    /// The planar `pose` on the ground plane (z = 0), heading its yaw about +z.
     ///
     /// Below 2^53 ns (104 days: simulation time) the stamp is one correctly rounded
     /// division, so it prints as exactly `stamp_ns` at 9 decimals; epoch stamps keep what
     /// an `f64` can hold (about 0.2 µs).
-    pub fn from_planar(stamp_ns: u64, x_m: f64, y_m: f64, yaw_rad: f64) -> Self {
-        let (s, c) = (0.5 * yaw_rad).sin_cos();
+    pub fn from_planar(stamp_ns: u64, pose: &Pose2) -> Self {
+        let (s, c) = (0.5 * pose.yaw_rad).sin_cos();
         Self {
             stamp_s: ns_to_s(stamp_ns),
-            t: [x_m, y_m, 0.0],
+            t: [pose.x_m, pose.y_m, 0.0],
             q: [0.0, 0.0, s, c],
         }
     }
 
-    /// (x, y, yaw): the position on the ground plane and the heading about +z (the
+    /// The planar pose: the position on the ground plane and the heading about +z (the
     /// Z-Y-X Euler yaw of the orientation, in (-π, π]).
-    pub fn to_planar(&self) -> (f64, f64, f64) {
-        (self.t[0], self.t[1], self.yaw_rad())
+    pub fn to_planar(&self) -> Pose2 {
+        Pose2::new(self.t[0], self.t[1], self.yaw_rad())
     }
 
     /// Heading about +z (Z-Y-X Euler yaw), in (-π, π].
@@ -241,12 +242,13 @@ mod tests {
     #[test]
     fn planar_round_trip() {
         for yaw in [-3.0, -1.0, 0.0, 0.5, 3.1] {
-            let p = TumPose::from_planar(1_712_345_678_123_456_789, 1.5, -2.0, yaw);
-            let (x, y, yaw2) = p.to_planar();
+            let p = TumPose::from_planar(1_712_345_678_123_456_789, &Pose2::new(1.5, -2.0, yaw));
+            let q = p.to_planar();
+            let (x, y, yaw2) = (q.x_m, q.y_m, q.yaw_rad);
             assert_eq!((x, y), (1.5, -2.0));
             assert!((yaw - yaw2).abs() < 1e-12, "{yaw} {yaw2}");
         }
-        let p = TumPose::from_planar(12_345_678_901, 0.0, 0.0, 0.0);
+        let p = TumPose::from_planar(12_345_678_901, &Pose2::default());
         assert_eq!(p.stamp_ns(), 12_345_678_901);
         assert_eq!(
             format_tum(&[p])
@@ -260,7 +262,7 @@ mod tests {
         );
         // An epoch stamp keeps what an f64 holds: 2^-22 s ≈ 0.24 µs.
         let ns = 1_712_345_678_123_456_789u64;
-        let back = TumPose::from_planar(ns, 0.0, 0.0, 0.0).stamp_ns();
+        let back = TumPose::from_planar(ns, &Pose2::default()).stamp_ns();
         assert!(back.abs_diff(ns) <= 120, "{back} vs {ns}");
         let before = TumPose { stamp_s: -1.0, ..p };
         assert_eq!(before.stamp_ns(), 0);
@@ -301,9 +303,9 @@ mod tests {
 
     #[test]
     fn refuses_non_finite_when_writing() {
-        let mut p = TumPose::from_planar(0, 0.0, 0.0, 0.0);
+        let mut p = TumPose::from_planar(0, &Pose2::default());
         p.t[1] = f64::NAN;
-        let e = format_tum(&[TumPose::from_planar(0, 0.0, 0.0, 0.0), p]).unwrap_err();
+        let e = format_tum(&[TumPose::from_planar(0, &Pose2::default()), p]).unwrap_err();
         assert!(e.to_string().contains("pose 1"), "{e}");
     }
 }

@@ -4,6 +4,7 @@ use dmloc_eval::{
     Alignment, EvalError, EvalOptions, PALETTE, Rgb, Sim3, TumPose, associate, evaluate,
     fit_alignment, parse_tum, plot_errors, plot_trajectories, read_tum, write_tum,
 };
+use dmloc_geometry::Pose2;
 use nalgebra::{Rotation3, Vector3};
 use std::path::PathBuf;
 
@@ -53,9 +54,7 @@ fn planar_trajectory(n: usize) -> Vec<TumPose> {
             let a = i as f64 * 0.05;
             TumPose::from_planar(
                 i as u64 * 100_000_000,
-                10.0 * a.cos(),
-                6.0 * (2.0 * a).sin(),
-                a,
+                &Pose2::new(10.0 * a.cos(), 6.0 * (2.0 * a).sin(), a),
             )
         })
         .collect()
@@ -183,10 +182,12 @@ fn se2_alignment_recovers_a_planar_transform_and_ignores_height() {
     let est: Vec<TumPose> = gt
         .iter()
         .map(|p| {
-            let (x, y, h) = p.to_planar();
-            let (dx, dy) = (x - tx, y - ty);
-            let mut e =
-                TumPose::from_planar(p.stamp_ns(), c * dx + s * dy, -s * dx + c * dy, h - yaw);
+            let q = p.to_planar();
+            let (dx, dy) = (q.x_m - tx, q.y_m - ty);
+            let mut e = TumPose::from_planar(
+                p.stamp_ns(),
+                &Pose2::new(c * dx + s * dy, -s * dx + c * dy, q.yaw_rad - yaw),
+            );
             e.t[2] = 1.2;
             e
         })
@@ -257,7 +258,10 @@ fn tum_write_then_read_is_bit_exact() {
         p.t[0] *= 1e-7 * (i as f64 + 1.0); // tiny and large magnitudes
         p.t[1] *= 1e5;
     }
-    poses.push(TumPose::from_planar(123_456_789, -0.0, 1e-300, 3.0));
+    poses.push(TumPose::from_planar(
+        123_456_789,
+        &Pose2::new(-0.0, 1e-300, 3.0),
+    ));
     let path = dir.0.join("traj.tum");
     write_tum(&path, &poses).unwrap();
     let back = read_tum(&path).unwrap();

@@ -2,6 +2,7 @@
 //! sense for a vehicle camera (brightness, contrast, sensor noise, small shifts).
 
 use crate::HeatmapError;
+use dmloc_geometry::Pose2;
 use dmloc_world::dataset::Dataset;
 use dmloc_world::rng::Rng;
 use rayon::prelude::*;
@@ -13,8 +14,8 @@ pub struct Frames {
     pub input: [usize; 2],
     /// `len × 3 × h × w`.
     pub pixels: Vec<f32>,
-    /// (x, y, yaw) in the map at each frame.
-    pub poses: Vec<(f64, f64, f64)>,
+    /// The pose in the map at each frame.
+    pub poses: Vec<Pose2>,
     /// Each frame's stamp, ns.
     pub stamps_ns: Vec<u64>,
 }
@@ -46,9 +47,9 @@ pub fn to_input(rgb: &[u8], src_w: usize, src_h: usize, w: usize, h: usize, out:
 }
 
 /// The ground-truth pose nearest in time to `stamp_ns`.
-fn pose_at(ds: &Dataset, stamp_ns: u64) -> (f64, f64, f64) {
+fn pose_at(ds: &Dataset, stamp_ns: u64) -> Pose2 {
     dmloc_eval::nearest(&ds.ground_truth, stamp_ns)
-        .map_or((f64::NAN, f64::NAN, f64::NAN), |p| p.to_planar())
+        .map_or(Pose2::new(f64::NAN, f64::NAN, f64::NAN), |p| p.to_planar())
 }
 
 impl Frames {

@@ -8,6 +8,7 @@ use crate::net::{HeatmapNet, PoseNet};
 use crate::target::{MapFrame, plane_from_logits};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use dmloc_geometry::Pose2;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -336,14 +337,14 @@ impl PoseRegressor {
         }
     }
 
-    /// Poses (x, y, yaw) for CHW frames already at input size.
-    pub fn poses_from_input(&self, input: &Tensor) -> Result<Vec<(f64, f64, f64)>, HeatmapError> {
+    /// Poses in the map for CHW frames already at input size.
+    pub fn poses_from_input(&self, input: &Tensor) -> Result<Vec<Pose2>, HeatmapError> {
         let out = self.net.forward(input, false)?.to_vec2::<f32>()?;
         let m = &self.card.map;
         Ok(out
             .iter()
             .map(|r| {
-                (
+                Pose2::new(
                     m.origin_m[0] + r[0] as f64 * m.extent_m[0],
                     m.origin_m[1] + r[1] as f64 * m.extent_m[1],
                     (r[3] as f64).atan2(r[2] as f64),
@@ -352,14 +353,8 @@ impl PoseRegressor {
             .collect())
     }
 
-    /// One RGB8 image (any size; it is resampled to the input) → (x_m, y_m, yaw_rad) in the
-    /// map.
-    pub fn pose(
-        &self,
-        rgb: &[u8],
-        width: usize,
-        height: usize,
-    ) -> Result<(f64, f64, f64), HeatmapError> {
+    /// One RGB8 image (any size; it is resampled to the input) → its pose in the map.
+    pub fn pose(&self, rgb: &[u8], width: usize, height: usize) -> Result<Pose2, HeatmapError> {
         let x = batch(&self.card.model, &[(rgb, width, height)])?;
         Ok(self.poses_from_input(&x)?.remove(0))
     }

@@ -167,8 +167,8 @@ pub(crate) fn position_errors(
                 .collect(),
         };
         for (&i, (ex, ey)) in chunk.iter().zip(est) {
-            let (x, y, _) = frames.poses[i];
-            errs.push((ex - x).hypot(ey - y));
+            let p = frames.poses[i];
+            errs.push((ex - p.x_m).hypot(ey - p.y_m));
         }
     }
     Ok(errs)
@@ -309,7 +309,7 @@ pub fn train(
                     let out = n.forward(&x, true)?;
                     let pos: Vec<(f64, f64)> = chunk
                         .iter()
-                        .map(|&i| (frames.poses[i].0, frames.poses[i].1))
+                        .map(|&i| (frames.poses[i].x_m, frames.poses[i].y_m))
                         .collect();
                     let targets =
                         batch_targets(&map, &heads, &pos, cfg.target_sigma_m, cfg.bands, &device)?;
@@ -324,12 +324,12 @@ pub fn train(
                     let t: Vec<f32> = chunk
                         .iter()
                         .flat_map(|&i| {
-                            let (px, py, yaw) = frames.poses[i];
+                            let p = frames.poses[i];
                             [
-                                ((px - map.origin_m[0]) / map.extent_m[0]) as f32,
-                                ((py - map.origin_m[1]) / map.extent_m[1]) as f32,
-                                yaw.cos() as f32,
-                                yaw.sin() as f32,
+                                ((p.x_m - map.origin_m[0]) / map.extent_m[0]) as f32,
+                                ((p.y_m - map.origin_m[1]) / map.extent_m[1]) as f32,
+                                p.yaw_rad.cos() as f32,
+                                p.yaw_rad.sin() as f32,
                             ]
                         })
                         .collect();

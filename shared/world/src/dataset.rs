@@ -18,7 +18,7 @@ use crate::render::Scene;
 use crate::routes;
 use crate::trajectory::Sample;
 use dmloc_eval::tum::{TumPose, read_tum, write_tum};
-use dmloc_geometry::MotionNoise;
+use dmloc_geometry::{MotionNoise, Pose2};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -119,24 +119,23 @@ impl DayPool {
 
     /// Frame `seq`'s viewpoint: `pose` moved sideways and turned by the pool's view jitter,
     /// shrunk (½, ¼, then none) until `free(x, y)` holds for the vehicle there.
-    pub fn jittered_view(
-        &self,
-        seq: usize,
-        pose: (f64, f64, f64),
-        free: impl Fn(f64, f64) -> bool,
-    ) -> (f64, f64, f64) {
+    pub fn jittered_view(&self, seq: usize, pose: Pose2, free: impl Fn(f64, f64) -> bool) -> Pose2 {
         if self.lateral_jitter_m == 0.0 && self.yaw_jitter_deg == 0.0 {
             return pose;
         }
         let mut rng = crate::rng::Rng::derive(self.seed ^ 0x71E7, seq as u64);
         let side = rng.range(-1.0, 1.0) * self.lateral_jitter_m;
         let turn = rng.range(-1.0, 1.0) * self.yaw_jitter_deg.to_radians();
-        let (x, y, yaw) = pose;
+        let Pose2 {
+            x_m: x,
+            y_m: y,
+            yaw_rad: yaw,
+        } = pose;
         let (sn, cs) = yaw.sin_cos();
         for scale in [1.0, 0.5, 0.25] {
             let (jx, jy) = (x - sn * side * scale, y + cs * side * scale);
             if free(jx, jy) {
-                return (jx, jy, yaw + turn * scale);
+                return Pose2::new(jx, jy, yaw + turn * scale);
             }
         }
         pose
@@ -368,12 +367,9 @@ pub struct MapInfo {
 /// Resamples a TUM path at `period_ns` by linear interpolation (heading along the shorter
 /// arc), from its first to its last stamp.
 pub fn resample(poses: &[TumPose], period_ns: u64) -> Vec<Sample> {
-    let planar: Vec<(u64, f64, f64, f64)> = poses
+    let planar: Vec<(u64, Pose2)> = poses
         .iter()
-        .map(|p| {
-            let (x, y, yaw) = p.to_planar();
-            (p.stamp_ns(), x, y, yaw)
-        })
+        .map(|p| (p.stamp_ns(), p.to_planar()))
         .collect();
     let (Some(first), Some(last)) = (planar.first(), planar.last()) else {
         return Vec::new();
@@ -385,24 +381,24 @@ pub fn resample(poses: &[TumPose], period_ns: u64) -> Vec<Sample> {
         while j + 1 < planar.len() && planar[j + 1].0 <= t {
             j += 1;
         }
-        let a = planar[j];
+        let (ta, a) = planar[j];
         let s = if j + 1 < planar.len() {
-            let b = planar[j + 1];
-            let f = (t - a.0) as f64 / (b.0 - a.0).max(1) as f64;
+            let (tb, b) = planar[j + 1];
+            let f = (t - ta) as f64 / (tb - ta).max(1) as f64;
             Sample {
                 stamp_ns: t,
-                x_m: a.1 + f * (b.1 - a.1),
-                y_m: a.2 + f * (b.2 - a.2),
+                x_m: a.x_m + f * (b.x_m - a.x_m),
+                y_m: a.y_m + f * (b.y_m - a.y_m),
                 yaw_rad: dmloc_geometry::wrap_angle(
-                    a.3 + f * dmloc_geometry::wrap_angle(b.3 - a.3),
+                    a.yaw_rad + f * dmloc_geometry::wrap_angle(b.yaw_rad - a.yaw_rad),
                 ),
             }
         } else {
             Sample {
                 stamp_ns: t,
-                x_m: a.1,
-                y_m: a.2,
-                yaw_rad: a.3,
+                x_m: a.x_m,
+                y_m: a.y_m,
+                yaw_rad: a.yaw_rad,
             }
         };
         out.push(s);
@@ -421,7 +417,7 @@ fn io_err(path: &Path, e: impl std::fmt::Display) -> WorldError {
 fn to_tum(samples: &[Sample]) -> Vec<TumPose> {
     samples
         .iter()
-        .map(|s| TumPose::from_planar(s.stamp_ns, s.x_m, s.y_m, s.yaw_rad))
+        .map(|s| TumPose::from_planar(s.stamp_ns, &Pose2::new(s.x_m, s.y_m, s.yaw_rad)))
         .collect()
 }
 
@@ -498,8 +494,8 @@ pub fn write_dataset(
             let s = gt_used[i];
             match &spec.day_pool {
                 Some(p) => {
-                    let (x_m, y_m, yaw_rad) =
-                        p.jittered_view(seq, (s.x_m, s.y_m, s.yaw_rad), |x, y| {
+                    let Pose2 { x_m, y_m, yaw_rad } =
+                        p.jittered_view(seq, Pose2::new(s.x_m, s.y_m, s.yaw_rad), |x, y| {
                             !scene.collides(x, y, 1.0)
                                 && x > 1.0
                                 && y > 1.0

@@ -1,6 +1,7 @@
 //! The car park as a user of the data sees it: determinism, what the camera sees, the
 //! dataset round trip, and drivable trajectories.
 
+use dmloc_geometry::Pose2;
 use dmloc_world::dataset::{Dataset, DatasetSpec, Route, write_dataset};
 use dmloc_world::layout::WALL_M;
 use dmloc_world::trajectory::Sample;
@@ -124,12 +125,12 @@ fn dataset_round_trips_and_bad_files_are_named() {
     assert_eq!(ds.spec.as_ref(), Some(&spec));
     assert_eq!(ds.ground_truth.len(), written.ground_truth.len());
     for (p, s) in ds.ground_truth.iter().zip(&written.ground_truth) {
-        let (x, y, yaw) = p.to_planar();
+        let q = p.to_planar();
         assert_eq!(p.stamp_ns(), s.stamp_ns);
         assert!(
-            (x - s.x_m).abs() < 1e-9
-                && (y - s.y_m).abs() < 1e-9
-                && dmloc_geometry::wrap_angle(yaw - s.yaw_rad).abs() < 1e-9
+            (q.x_m - s.x_m).abs() < 1e-9
+                && (q.y_m - s.y_m).abs() < 1e-9
+                && dmloc_geometry::wrap_angle(q.yaw_rad - s.yaw_rad).abs() < 1e-9
         );
     }
     for (k, f) in ds.frames.iter().enumerate() {
@@ -227,7 +228,9 @@ fn an_external_tum_path_is_resampled_and_rendered() {
     let layout = Layout::generate(&WorldParams::default());
     let y = layout.aisles_x[1].a[1];
     let poses: Vec<_> = (0..=10)
-        .map(|k| dmloc_eval::TumPose::from_planar(k * 500_000_000, 20.0 + k as f64, y, 0.0))
+        .map(|k| {
+            dmloc_eval::TumPose::from_planar(k * 500_000_000, &Pose2::new(20.0 + k as f64, y, 0.0))
+        })
         .collect();
     dmloc_eval::write_tum(&path, &poses).unwrap();
     let out = d.path().join("set");
@@ -393,20 +396,20 @@ fn view_jitter_stays_in_bounds_out_of_obstacles_and_is_the_frames_ground_truth()
         yaw_jitter_deg,
         ..DayPool::default()
     };
-    let pose = (40.0, 20.0, 0.7);
+    let pose = Pose2::new(40.0, 20.0, 0.7);
     let (mut moved, mut turned) = (0.0f64, 0.0f64);
     for seq in 0..200 {
-        let (x, y, yaw) = pool.jittered_view(seq, pose, |_, _| true);
-        assert_eq!((x, y, yaw), pool.jittered_view(seq, pose, |_, _| true));
+        let v = pool.jittered_view(seq, pose, |_, _| true);
+        assert_eq!(v, pool.jittered_view(seq, pose, |_, _| true));
         // Sideways only: the offset is across the heading.
-        let (dx, dy) = (x - pose.0, y - pose.1);
-        let along = dx * pose.2.cos() + dy * pose.2.sin();
+        let (dx, dy) = (v.x_m - pose.x_m, v.y_m - pose.y_m);
+        let along = dx * pose.yaw_rad.cos() + dy * pose.yaw_rad.sin();
         assert!(along.abs() < 1e-9, "moved along the heading by {along}");
         let side = dx.hypot(dy);
         assert!(side <= pool.lateral_jitter_m + 1e-9, "{side} m");
-        assert!((yaw - pose.2).abs() <= pool.yaw_jitter_deg.to_radians() + 1e-9);
+        assert!((v.yaw_rad - pose.yaw_rad).abs() <= pool.yaw_jitter_deg.to_radians() + 1e-9);
         moved = moved.max(side);
-        turned = turned.max((yaw - pose.2).abs());
+        turned = turned.max((v.yaw_rad - pose.yaw_rad).abs());
     }
     assert!(moved > 0.8 * pool.lateral_jitter_m && turned > 0.8 * pool.yaw_jitter_deg.to_radians());
     // Nowhere free: the drive's own pose.
@@ -447,8 +450,8 @@ fn view_jitter_stays_in_bounds_out_of_obstacles_and_is_the_frames_ground_truth()
                     .find(|g| g.stamp_ns() == fb.stamp_ns)
                     .unwrap(),
             );
-            let ((xa, ya, _), (xb, yb, _)) = (pa.to_planar(), pb.to_planar());
-            (xa - xb).hypot(ya - yb) > 0.05
+            let (qa, qb) = (pa.to_planar(), pb.to_planar());
+            (qa.x_m - qb.x_m).hypot(qa.y_m - qb.y_m) > 0.05
         })
         .count();
     assert!(off >= 6, "{off} of 8 frames seen from off the drive");

@@ -94,6 +94,27 @@ pub fn example(name: &str) -> PathBuf {
     dir.join(name)
 }
 
+/// A Python (`DMLOC_PYTHON`, else `python3`) that can import `module`, or None when
+/// `DMLOC_SKIP_PYTHON_TESTS=1` lets a test go without one; otherwise the test fails,
+/// saying what to install.
+pub fn python_with(module: &str, install: &str) -> Option<String> {
+    let python = std::env::var("DMLOC_PYTHON").unwrap_or_else(|_| "python3".into());
+    let ok = Command::new(&python)
+        .args(["-c", &format!("import {module}")])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if ok {
+        return Some(python);
+    }
+    let skip = std::env::var("DMLOC_SKIP_PYTHON_TESTS").is_ok_and(|v| v == "1");
+    assert!(
+        skip,
+        "{python} cannot import {module}: `pip install {install}` (or set DMLOC_PYTHON), or DMLOC_SKIP_PYTHON_TESTS=1 to skip"
+    );
+    eprintln!("SKIPPED (DMLOC_SKIP_PYTHON_TESTS=1): no Python with {module}");
+    None
+}
+
 /// Runs `cmd` to the end; returns (success, stdout, stderr).
 pub fn output(cmd: &mut Command) -> (bool, String, String) {
     let out = cmd

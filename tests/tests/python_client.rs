@@ -6,24 +6,6 @@
 use dmloc_tests::{Daemon, fixture, unique_prefix, workspace_root};
 use std::process::Command;
 
-fn python() -> Option<String> {
-    let python = std::env::var("DMLOC_PYTHON").unwrap_or_else(|_| "python3".into());
-    let ok = Command::new(&python)
-        .args(["-c", "import iceoryx2"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if ok {
-        return Some(python);
-    }
-    let skip = std::env::var("DMLOC_SKIP_PYTHON_TESTS").is_ok_and(|v| v == "1");
-    assert!(
-        skip,
-        "{python} cannot import iceoryx2: `pip install iceoryx2==0.10.0` (or set DMLOC_PYTHON), or DMLOC_SKIP_PYTHON_TESTS=1 to skip"
-    );
-    eprintln!("SKIPPED (DMLOC_SKIP_PYTHON_TESTS=1): no Python with iceoryx2");
-    None
-}
-
 fn client(python: &str, args: &[&str], prefix: &str) -> (bool, String, String) {
     let module = workspace_root().join("shared/msgs/bindings/python/dmloc_msgs.py");
     dmloc_tests::output(
@@ -37,7 +19,9 @@ fn client(python: &str, args: &[&str], prefix: &str) -> (bool, String, String) {
 
 #[test]
 fn the_python_client_reads_poses_sets_the_pose_and_draws_the_belief() {
-    let Some(python) = python() else { return };
+    let Some(python) = dmloc_tests::python_with("iceoryx2", "iceoryx2==0.10.0") else {
+        return;
+    };
     let f = fixture();
     let prefix = unique_prefix("python");
     let daemon = Daemon::start("python", &prefix);

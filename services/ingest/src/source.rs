@@ -1,4 +1,5 @@
-//! Sensor sources: the simulated car park (rendered live) and dataset replay. Both yield one
+//! Sensor sources: the simulated car park (rendered live), dataset replay and MCAP
+//! recordings (`source.dataset` ending in `.mcap`). All yield one
 //! time-ordered stream of events; frames are produced straight into the caller's buffer.
 
 use anyhow::{Context, Result, bail};
@@ -27,6 +28,10 @@ enum Pixels {
     },
     Replay {
         files: Vec<PathBuf>,
+    },
+    /// Frames read from an MCAP recording, packed RGB8.
+    Recorded {
+        frames: Vec<Vec<u8>>,
     },
 }
 
@@ -108,52 +113,73 @@ impl Source {
                     .dataset
                     .as_ref()
                     .context("source.dataset is required for replay")?;
-                let ds = Dataset::open(dir)
-                    .with_context(|| format!("source.dataset = {}", dir.display()))?;
-                for f in &ds.frames {
-                    if !f.path.exists() {
-                        bail!(
-                            "frame {} listed in {} is missing: {}",
-                            f.seq,
-                            dir.join("frames.csv").display(),
-                            f.path.display()
-                        );
+                if dmloc_world::recording::is_recording(dir) {
+                    let r = dmloc_world::recording::read(dir, s.frame_size)
+                        .with_context(|| format!("source.dataset = {}", dir.display()))?;
+                    let frames = r
+                        .frames
+                        .iter()
+                        .map(|(t, _)| (*t, nearest(&r.ground_truth, *t)))
+                        .collect();
+                    Source {
+                        name: format!("recording {}", dir.display()),
+                        width,
+                        height,
+                        odometry: r.odometry,
+                        ground_truth: r.ground_truth,
+                        frames,
+                        pixels: Pixels::Recorded {
+                            frames: r.frames.into_iter().map(|(_, px)| px).collect(),
+                        },
                     }
-                    Dataset::check_frame_file(&f.path).with_context(|| {
-                        format!(
-                            "frame {} listed in {}",
-                            f.seq,
-                            dir.join("frames.csv").display()
-                        )
-                    })?;
-                }
-                // A size mismatch is a configuration error: refuse it before publishing.
-                if let Some(first) = ds.frames.first() {
-                    let (w, h) = image::image_dimensions(&first.path)
-                        .with_context(|| format!("reading frame {}", first.path.display()))?;
-                    if (w, h) != (width, height) {
-                        bail!(
-                            "frame {} is {w} × {h}, but source.frame_size is [{width}, {height}]",
-                            first.path.display()
-                        );
+                } else {
+                    let ds = Dataset::open(dir)
+                        .with_context(|| format!("source.dataset = {}", dir.display()))?;
+                    for f in &ds.frames {
+                        if !f.path.exists() {
+                            bail!(
+                                "frame {} listed in {} is missing: {}",
+                                f.seq,
+                                dir.join("frames.csv").display(),
+                                f.path.display()
+                            );
+                        }
+                        Dataset::check_frame_file(&f.path).with_context(|| {
+                            format!(
+                                "frame {} listed in {}",
+                                f.seq,
+                                dir.join("frames.csv").display()
+                            )
+                        })?;
                     }
-                }
-                let gt: Vec<Sample> = ds.ground_truth.iter().map(planar).collect();
-                let frames = ds
-                    .frames
-                    .iter()
-                    .map(|f| (f.stamp_ns, nearest(&gt, f.stamp_ns)))
-                    .collect();
-                Source {
-                    name: format!("replay {}", dir.display()),
-                    width,
-                    height,
-                    odometry: ds.odometry.iter().map(planar).collect(),
-                    ground_truth: gt,
-                    frames,
-                    pixels: Pixels::Replay {
-                        files: ds.frames.iter().map(|f| f.path.clone()).collect(),
-                    },
+                    // A size mismatch is a configuration error: refuse it before publishing.
+                    if let Some(first) = ds.frames.first() {
+                        let (w, h) = image::image_dimensions(&first.path)
+                            .with_context(|| format!("reading frame {}", first.path.display()))?;
+                        if (w, h) != (width, height) {
+                            bail!(
+                                "frame {} is {w} × {h}, but source.frame_size is [{width}, {height}]",
+                                first.path.display()
+                            );
+                        }
+                    }
+                    let gt: Vec<Sample> = ds.ground_truth.iter().map(planar).collect();
+                    let frames = ds
+                        .frames
+                        .iter()
+                        .map(|f| (f.stamp_ns, nearest(&gt, f.stamp_ns)))
+                        .collect();
+                    Source {
+                        name: format!("replay {}", dir.display()),
+                        width,
+                        height,
+                        odometry: ds.odometry.iter().map(planar).collect(),
+                        ground_truth: gt,
+                        frames,
+                        pixels: Pixels::Replay {
+                            files: ds.frames.iter().map(|f| f.path.clone()).collect(),
+                        },
+                    }
                 }
             }
         };
@@ -205,6 +231,10 @@ impl Source {
             Pixels::Sim { scene, camera } => {
                 let g = self.frames[i].1;
                 scene.render_into(camera, g.x_m, g.y_m, g.yaw_rad, i as u64, out);
+                Ok(())
+            }
+            Pixels::Recorded { frames } => {
+                out.copy_from_slice(&frames[i]);
                 Ok(())
             }
             Pixels::Replay { files } => {

@@ -10,8 +10,8 @@ use dmloc_config::{Config, SourceKind};
 use dmloc_eval::plot::{PALETTE, Rgb, plot_trajectories};
 use dmloc_eval::{EvalOptions, TumPose, evaluate, nearest, write_tum};
 use dmloc_msgs::{
-    PREFIX_ENV, Topic, Topics, create_node, open_events, open_frames, open_ground_truth,
-    open_likelihood, open_odometry,
+    PREFIX_ENV, Topic, Topics, create_node, open_frames, open_ground_truth, open_likelihood,
+    open_odometry,
 };
 use dmloc_runtime::Wake;
 use dmloc_world::dataset::{Dataset, DatasetSpec};
@@ -115,6 +115,16 @@ fn start_pose(cfg: &dmloc_config::Config) -> Result<[f64; 3]> {
                 .dataset
                 .as_ref()
                 .context("source.dataset is required for replay")?;
+            if dmloc_world::recording::is_recording(dir) {
+                let r = dmloc_world::recording::read(dir, cfg.source.frame_size)?;
+                let t = r.frames.first().map_or(0, |f| f.0);
+                let g = r
+                    .ground_truth
+                    .iter()
+                    .min_by_key(|g| g.stamp_ns.abs_diff(t))
+                    .context("the recording has no ground truth")?;
+                return Ok([g.x_m, g.y_m, g.yaw_rad]);
+            }
             let ds = Dataset::open(dir).with_context(|| format!("opening {}", dir.display()))?;
             let frame = ds.frames.first().context("the dataset has no frames")?;
             let p = nearest(&ds.ground_truth, frame.stamp_ns)
@@ -219,14 +229,16 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let plane_sub = open_likelihood(&node, &topics, g.plane_len())?.subscriber()?;
     let gt_sub = open_ground_truth(&node, &topics)?.subscriber()?;
     let odom_sub = open_odometry(&node, &topics)?.subscriber()?;
-    let listeners = [
-        Topic::Frames,
-        Topic::Likelihood,
-        Topic::Pose,
-        Topic::Odometry,
-    ]
-    .map(|t| open_events(&node, &topics, t).and_then(|e| e.listener()));
-    let listeners: Vec<_> = listeners.into_iter().collect::<Result<_, _>>()?;
+    let listeners = dmloc_msgs::open_listeners(
+        &node,
+        &topics,
+        &[
+            Topic::Frames,
+            Topic::Likelihood,
+            Topic::Pose,
+            Topic::Odometry,
+        ],
+    )?;
     let waitset = dmloc_runtime::waitset()?;
     let listener_refs: Vec<_> = listeners.iter().collect();
     let waker = dmloc_runtime::Waker::attach(&waitset, &listener_refs)?;

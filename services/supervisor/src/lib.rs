@@ -9,6 +9,7 @@ pub mod graph;
 pub mod metrics;
 pub mod policy;
 pub mod preflight;
+pub mod record;
 pub mod run_cmd;
 
 use anyhow::{Context, Result};

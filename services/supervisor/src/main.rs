@@ -5,7 +5,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
-use dmloc_supervisor::{client, config_check, preflight, run_cmd};
+use dmloc_supervisor::{client, config_check, preflight, record, run_cmd};
 use std::ffi::OsString;
 use std::path::PathBuf;
 
@@ -46,6 +46,8 @@ enum Command {
     Relocalise(client::ControlArgs),
     /// Ask the running grid for its current estimate.
     Status(client::ControlArgs),
+    /// Record every topic into an MCAP file (Foxglove's schemas), until a signal.
+    Record(record::RecordArgs),
     /// Inspect configuration files.
     Config {
         #[command(subcommand)]
@@ -80,6 +82,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::SetPose(args) => client::set_pose(&args),
         Command::Relocalise(args) => client::relocalise(&args),
         Command::Status(args) => client::status(&args),
+        Command::Record(args) => record::record(&args),
         Command::Lab(args) => lab(&args),
     }
 }
@@ -93,7 +96,7 @@ fn lab(args: &[OsString]) -> Result<()> {
         .unwrap_or_default();
     if !LAB_COMMANDS.contains(&name.as_ref()) {
         bail!(
-            "unknown command `{name}`: dmloc has run, echo, set-pose, relocalise, status and config; the lab has {} (`dmloc --help`)",
+            "unknown command `{name}`: dmloc has run, echo, set-pose, relocalise, status, record and config; the lab has {} (`dmloc --help`)",
             LAB_COMMANDS.join(", ")
         );
     }

@@ -63,7 +63,7 @@ pub use services::{
     HealthService, LIKELIHOOD_QOS, LikelihoodService, MAX_NODES, ODOMETRY_QOS, OdometryService,
     POSE_QOS, PoseService, PubSub, PubSubQos, SlicePubSub, cleanup_dead_nodes, create_node,
     create_node_with_config, default_config, open_belief, open_control, open_events, open_frames,
-    open_ground_truth, open_health, open_likelihood, open_odometry, open_pose,
+    open_ground_truth, open_health, open_likelihood, open_listeners, open_odometry, open_pose,
 };
 pub use topics::{DEFAULT_PREFIX, PREFIX_ENV, Topic, Topics};
 

@@ -571,6 +571,19 @@ pub fn open_events(
     Ok(Events { topic, service })
 }
 
+/// A listener on the event service of each of `topics_of_interest`: what a client that
+/// follows several streams sleeps on.
+pub fn open_listeners(
+    node: &Node<ipc::Service>,
+    topics: &Topics,
+    topics_of_interest: &[Topic],
+) -> Result<Vec<iceoryx2::port::listener::Listener<ipc::Service>>, MsgError> {
+    topics_of_interest
+        .iter()
+        .map(|&t| open_events(node, topics, t).and_then(|e| e.listener()))
+        .collect()
+}
+
 /// Opens `control`. QoS: [`CONTROL_QOS`].
 pub fn open_control(
     node: &Node<ipc::Service>,

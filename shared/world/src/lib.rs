@@ -8,6 +8,7 @@ pub mod layout;
 pub mod odometry;
 pub mod params;
 pub mod pictures;
+pub mod recording;
 pub mod render;
 pub mod rng;
 pub mod routes;

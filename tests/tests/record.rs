@@ -1,0 +1,175 @@
+//! `dmloc record` against the real graph: a lossless demo is recorded into MCAP; the file
+//! holds every channel with as many messages as the services published, an independent
+//! reader (PyPI `mcap`, `DMLOC_PYTHON` else `python3`) finds every channel, schema and
+//! count; and the recording replayed through `dmloc-ingest` re-localises to the very same
+//! trajectory. The Python check fails without `mcap` unless `DMLOC_SKIP_PYTHON_TESTS=1`.
+
+use dmloc_tests::{bin, fixture, unique_prefix, workspace_root};
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Command, Stdio};
+
+/// The value of `key=N` in the last log line that contains `marker`.
+fn logged(log: &str, marker: &str, key: &str) -> u64 {
+    let line = log
+        .lines()
+        .rfind(|l| l.contains(marker))
+        .unwrap_or_else(|| panic!("no `{marker}` in the log:\n{log}"));
+    line.split_whitespace()
+        .find_map(|w| w.strip_prefix(&format!("{key}=")))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no {key}= in {line}"))
+}
+
+fn demo(cfg: &Path, out: &Path, prefix: &str) -> (String, String) {
+    let (ok, stdout, stderr) = dmloc_tests::output(
+        Command::new(bin("dmloc"))
+            .current_dir(workspace_root())
+            .args(["demo", "--rtf", "0", "--json", "--config"])
+            .arg(cfg)
+            .arg("--out")
+            .arg(out)
+            .env("DMLOC_PREFIX", prefix),
+    );
+    assert!(ok, "{stderr}");
+    (stdout, stderr)
+}
+
+/// What PyPI's reader makes of the file: per channel its schema, encoding and count;
+/// every message parsed as JSON and holding what its schema requires.
+const READER: &str = r#"
+import json, sys
+from mcap.reader import make_reader
+with open(sys.argv[1], "rb") as f:
+    r = make_reader(f)
+    summary = r.get_summary()
+    out = {c.topic: {"schema": summary.schemas[c.schema_id].name,
+                     "schema_encoding": summary.schemas[c.schema_id].encoding,
+                     "encoding": c.message_encoding, "count": 0}
+           for c in summary.channels.values()}
+    for schema, channel, message in r.iter_messages():
+        body = json.loads(message.data)
+        spec = json.loads(schema.data)
+        assert spec["type"] == "object" and spec["title"] == schema.name
+        missing = [k for k in spec["required"] if k not in body]
+        assert not missing, (channel.topic, missing)
+        out[channel.topic]["count"] += 1
+print(json.dumps(out))
+"#;
+
+#[test]
+fn a_recorded_demo_has_every_channel_and_replays_to_the_same_trajectory() {
+    let f = fixture();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let mcap = d.join("run.mcap");
+    let cfg = |name: &str, dataset: &Path| {
+        let p = d.join(name);
+        std::fs::write(
+            &p,
+            format!(
+                "[model]\npath = {:?}\n[grid]\nbackend = \"cpu\"\n[source]\nkind = \"replay\"\n\
+                 dataset = {:?}\nack_timeout_s = 120.0\n[supervisor]\nready_timeout_s = 120.0\n",
+                f.model.display().to_string(),
+                dataset.display().to_string()
+            ),
+        )
+        .unwrap();
+        p
+    };
+    let live_cfg = cfg("live.toml", &f.root.join("data/traj2"));
+    let prefix = unique_prefix("record");
+
+    let mut recorder = Command::new(bin("dmloc"))
+        .args(["record", "--idle-stop-s", "3", "--config"])
+        .arg(&live_cfg)
+        .arg("--out")
+        .arg(&mcap)
+        .env("DMLOC_PREFIX", &prefix)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Subscribed once it says where it records.
+    // (The reader stays open until the recorder exits: it may still write there.)
+    let mut stderr = BufReader::new(recorder.stderr.take().unwrap());
+    let mut line = String::new();
+    stderr.read_line(&mut line).unwrap();
+    assert!(line.contains("dmloc record"), "{line}");
+
+    let (summary, log) = demo(&live_cfg, &d.join("live"), &prefix);
+    let out = recorder.wait_with_output().unwrap();
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut stderr, &mut rest).unwrap();
+    assert!(out.status.success(), "{rest}");
+    let counts: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let summary: serde_json::Value = serde_json::from_str(&summary).unwrap();
+    let poses = summary["poses"].as_u64().unwrap();
+    assert_eq!(poses, 30, "{summary}");
+    // As many messages as the services published, channel by channel.
+    for (channel, published) in [
+        (
+            "/camera/image",
+            logged(&log, "camera-ingest done", "frames"),
+        ),
+        ("/odom", logged(&log, "camera-ingest done", "odometry")),
+        (
+            "/ground_truth",
+            logged(&log, "camera-ingest done", "ground_truth"),
+        ),
+        (
+            "/likelihood",
+            logged(&log, "heatmap-inference done", "planes"),
+        ),
+        ("/pose", poses),
+        ("/pose_estimate", poses),
+        ("/tf", poses),
+        ("/belief", poses),
+    ] {
+        assert_eq!(counts[channel], published, "{channel}: {counts}");
+    }
+    assert!(counts["/health"].as_u64().unwrap() > 0, "{counts}");
+
+    if let Some(python) = dmloc_tests::python_with("mcap", "mcap==1.6.0") {
+        let out = Command::new(python)
+            .args(["-c", READER])
+            .arg(&mcap)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let read: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        for (topic, schema) in [
+            ("/camera/image", "foxglove.RawImage"),
+            ("/likelihood", "foxglove.Grid"),
+            ("/belief", "foxglove.Grid"),
+            ("/pose", "foxglove.PoseInFrame"),
+            ("/odom", "foxglove.PoseInFrame"),
+            ("/ground_truth", "foxglove.PoseInFrame"),
+            ("/tf", "foxglove.FrameTransform"),
+            ("/pose_estimate", "dmloc.PoseEstimate"),
+            ("/health", "dmloc.Health"),
+        ] {
+            let c = &read[topic];
+            assert_eq!(c["schema"], schema, "{read}");
+            assert_eq!(c["schema_encoding"], "jsonschema", "{read}");
+            assert_eq!(c["encoding"], "json", "{read}");
+            assert_eq!(c["count"], counts[topic], "{topic}: {read}");
+        }
+    }
+
+    // The recording as the source: the same frames, odometry and start give the same
+    // estimate, pose for pose.
+    let replay_cfg = cfg("replay.toml", &mcap);
+    demo(&replay_cfg, &d.join("replay"), &unique_prefix("replay"));
+    let live = std::fs::read_to_string(d.join("live/estimate.tum")).unwrap();
+    let replay = std::fs::read_to_string(d.join("replay/estimate.tum")).unwrap();
+    assert_eq!(live.lines().count(), poses as usize + 1);
+    assert_eq!(
+        live, replay,
+        "the replayed recording re-localised differently"
+    );
+}

@@ -15,8 +15,11 @@ use std::path::PathBuf;
 /// One thing to publish, in stamp order.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Event {
+    /// Odometry reading `i` of [`Source::odometry`].
     Odometry(usize),
+    /// Ground-truth pose `i` of [`Source::ground_truth`].
     GroundTruth(usize),
+    /// Camera frame `i` of [`Source::frames`].
     Frame(usize),
 }
 
@@ -37,10 +40,15 @@ enum Pixels {
 
 /// A source, fully planned: every pose and stamp is known before the first is published.
 pub struct Source {
+    /// What it is, for the log ("sim trajectory 2", "replay data/traj2", …).
     pub name: String,
+    /// Frame width, pixels.
     pub width: u32,
+    /// Frame height, pixels.
     pub height: u32,
+    /// Odometry poses in the odom frame, in stamp order.
     pub odometry: Vec<Sample>,
+    /// Ground-truth poses in the map frame, in stamp order.
     pub ground_truth: Vec<Sample>,
     /// Per frame: (stamp_ns, ground-truth pose at the frame).
     pub frames: Vec<(u64, Sample)>,
@@ -58,6 +66,8 @@ fn planar(p: &dmloc_eval::TumPose) -> Sample {
 }
 
 impl Source {
+    /// The source `source.kind` names, opened and checked (trajectory, dataset files,
+    /// frame size) before anything is published.
     pub fn from_config(cfg: &Config) -> Result<Self> {
         let s = &cfg.source;
         let [width, height] = s.frame_size;
@@ -192,6 +202,7 @@ impl Source {
         Ok(src)
     }
 
+    /// Bytes of one packed RGB8 frame.
     pub fn frame_bytes(&self) -> usize {
         self.width as usize * self.height as usize * 3
     }

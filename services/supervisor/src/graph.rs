@@ -202,7 +202,8 @@ pub struct Tick {
     /// A service spent its restart budget: the graph cannot go on.
     pub failed: Option<String>,
     /// For poses whose camera frame the supervisor saw: seconds from seeing the frame to
-    /// seeing its pose (the whole pipeline's latency, as a client sees it).
+    /// seeing its pose (the whole pipeline's latency, as a client sees it); measured only
+    /// when `supervisor.metrics_addr` is set, as nothing else reads it.
     pub frame_to_pose_s: Vec<f64>,
 }
 
@@ -229,8 +230,9 @@ pub struct Graph {
     /// Stamp of the newest frame seen: where a restarted source resumes.
     last_frame_ns: Option<u64>,
     /// When recent frames were seen, by seq (bounded: frames whose pose never comes age
-    /// out).
+    /// out); kept only when something reads the latency (`supervisor.metrics_addr`).
     frames_seen: VecDeque<(u64, Instant)>,
+    measure_latency: bool,
     /// Poses read while starting, handed out by the first tick.
     early_poses: Vec<PoseEstimate>,
 }
@@ -320,6 +322,7 @@ impl Graph {
             last_pose: None,
             last_frame_ns: None,
             frames_seen: VecDeque::with_capacity(FRAMES_REMEMBERED),
+            measure_latency: cfg.supervisor.metrics_addr.is_some(),
             early_poses: Vec::new(),
         };
         if let Err(e) = graph.bring_up() {
@@ -623,10 +626,12 @@ impl Graph {
             }
             let stamp_ns = h.header.stamp_ns;
             self.last_frame_ns = Some(self.last_frame_ns.map_or(stamp_ns, |t| t.max(stamp_ns)));
-            if self.frames_seen.len() == FRAMES_REMEMBERED {
-                self.frames_seen.pop_front();
+            if self.measure_latency {
+                if self.frames_seen.len() == FRAMES_REMEMBERED {
+                    self.frames_seen.pop_front();
+                }
+                self.frames_seen.push_back((h.header.seq, now));
             }
-            self.frames_seen.push_back((h.header.seq, now));
             frames += 1;
         }
         let mut planes = 0;

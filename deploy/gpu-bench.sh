@@ -36,7 +36,7 @@ if command -v vulkaninfo >/dev/null 2>&1; then
 fi
 
 echo "== build"
-cargo build --release -p dmloc-supervisor
+cargo build --release
 DMLOC=target/release/dmloc
 
 if [[ "${SKIP_TESTS:-0}" != 1 ]]; then

@@ -1,4 +1,5 @@
-//! Helpers for the integration tests: find (and if needed build) the real `dmloc` binary.
+//! Helpers for the integration tests (the root package's): the binaries' paths, the
+//! tiny dataset and model they share, a running daemon.
 
 // kill(2) on the daemon a test started.
 #![allow(unsafe_code)]
@@ -15,83 +16,44 @@ pub fn workspace_root() -> PathBuf {
         .unwrap_or_default()
 }
 
-/// Path of a binary of this workspace, built with the same profile as the running test.
-///
-/// Cargo only builds the binaries of the package under test, and the binaries live in
-/// other packages, so the first call runs `cargo build` for them (a no-op when fresh).
+/// Where cargo put the binaries for the running test: the profile directory above the
+/// test executable (`target/<profile>/deps/<test>`). The tests belong to the root
+/// package, which owns the binaries, so cargo builds them first (and names them in
+/// `CARGO_BIN_EXE_*`; `cli.rs` checks the two agree).
+fn profile_dir() -> PathBuf {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let exe = std::env::current_exe().expect("the test executable's path");
+        exe.parent()
+            .and_then(Path::parent)
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| panic!("unexpected test binary location {}", exe.display()))
+    })
+    .clone()
+}
+
+/// Path of a binary of the workspace (`dmloc`, `dmloc-lab`, the three services), built
+/// by cargo before the tests with the tests' profile.
 pub fn bin(name: &str) -> PathBuf {
-    static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-    let dir = BUILT
-        .get_or_init(build_bins)
-        .as_ref()
-        .unwrap_or_else(|e| panic!("{e}"));
-    dir.join(name)
+    let p = profile_dir().join(name);
+    assert!(
+        p.is_file(),
+        "{} not found: run the tests through `cargo test`, which builds the binaries first",
+        p.display()
+    );
+    p
 }
 
-fn build_bins() -> Result<PathBuf, String> {
-    let exe = std::env::current_exe().map_err(|e| format!("current_exe: {e}"))?;
-    // target/<profile>/deps/<test> → target/<profile>
-    let profile_dir = exe
-        .parent()
-        .and_then(Path::parent)
-        .ok_or_else(|| format!("unexpected test binary location {}", exe.display()))?
-        .to_path_buf();
-    cargo_build(
-        &profile_dir,
-        &[
-            "-p",
-            "dmloc-supervisor",
-            "-p",
-            "dmloc-lab",
-            "-p",
-            "dmloc-ingest",
-            "-p",
-            "dmloc-inference",
-            "-p",
-            "dmloc-markov-grid",
-            "--bins",
-        ],
-    )?;
-    Ok(profile_dir)
-}
-
-/// `cargo build --quiet ARGS` from the workspace root, in release when `profile_dir` is
-/// the release directory.
-fn cargo_build(profile_dir: &Path, args: &[&str]) -> Result<(), String> {
-    let release = profile_dir.file_name().is_some_and(|n| n == "release");
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let mut cmd = Command::new(cargo);
-    cmd.current_dir(workspace_root())
-        .args(["build", "--quiet"])
-        .args(args);
-    if release {
-        cmd.arg("--release");
-    }
-    let status = cmd
-        .status()
-        .map_err(|e| format!("running cargo build: {e}"))?;
-    if !status.success() {
-        return Err(format!("cargo build {args:?} failed: {status}"));
-    }
-    Ok(())
-}
-
-/// Path of an example of `dmloc-msgs` (the client examples), built on first use with the
-/// running test's profile.
+/// Path of a client example (`pose_listener`, `set_pose`, `health_monitor`), built by
+/// cargo before the tests.
 pub fn example(name: &str) -> PathBuf {
-    static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-    let dir = BUILT
-        .get_or_init(|| {
-            let profile_dir = bin("dmloc")
-                .parent()
-                .map(Path::to_path_buf)
-                .ok_or("no profile directory")?;
-            cargo_build(&profile_dir, &["-p", "dmloc-msgs", "--examples"])?;
-            Ok(profile_dir.join("examples"))
-        })
-        .as_ref()
-        .unwrap_or_else(|e| panic!("{e}"));
-    dir.join(name)
+    let p = profile_dir().join("examples").join(name);
+    assert!(
+        p.is_file(),
+        "{} not found: run the tests through `cargo test`, which builds the examples first",
+        p.display()
+    );
+    p
 }
 
 /// A Python (`DMLOC_PYTHON`, else `python3`) that can import `module`, or None when

@@ -248,3 +248,17 @@ fn simulate_writes_the_default_set_and_its_pictures() {
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert!(v["ape_m"]["rmse"].as_f64().unwrap() < 1e-9, "{v}");
 }
+
+/// The helpers run exactly the binaries cargo built for these tests.
+#[test]
+fn the_binaries_run_are_the_ones_cargo_built_for_the_tests() {
+    for (name, built) in [
+        ("dmloc", env!("CARGO_BIN_EXE_dmloc")),
+        ("dmloc-lab", env!("CARGO_BIN_EXE_dmloc-lab")),
+        ("dmloc-ingest", env!("CARGO_BIN_EXE_dmloc-ingest")),
+        ("dmloc-inference", env!("CARGO_BIN_EXE_dmloc-inference")),
+        ("dmloc-markov-grid", env!("CARGO_BIN_EXE_dmloc-markov-grid")),
+    ] {
+        assert_eq!(dmloc_tests::bin(name), std::path::Path::new(built));
+    }
+}

@@ -530,7 +530,7 @@ fn log_contains(run: &Run, text: &str) -> bool {
 
 /// The chaos run: a random service SIGKILLed every 5 s for 5 minutes. The daemon never
 /// gives up and no gap in the pose stream exceeds a second. Minutes long, so ignored by
-/// default: `cargo test --release -p dmloc-tests --test hardening -- --ignored chaos`.
+/// default: `cargo test --release -p dmloc --test hardening -- --ignored chaos`.
 /// `deploy/chaos.sh` does the same against any build and config.
 #[test]
 #[ignore]

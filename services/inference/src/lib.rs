@@ -4,6 +4,9 @@
 //! iceoryx2.
 
 pub mod node;
+mod shell;
+
+pub use shell::main;
 
 use dmloc_config::Config;
 use dmloc_heatmap::{HeatmapError, MapFrame, SensorModel};

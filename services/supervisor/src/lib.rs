@@ -4,6 +4,7 @@
 //! (`dmloc-lab`: demo, simulate, train, evaluate, benchmarks) drives the same graph.
 
 pub mod child;
+pub mod cli;
 pub mod client;
 pub mod graph;
 pub mod metrics;

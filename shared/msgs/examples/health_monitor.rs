@@ -1,6 +1,6 @@
 //! A client of a running dmloc: prints each health report, one line per service.
 //!
-//! `cargo run -p dmloc-msgs --example health_monitor -- [COUNT]` (the topic prefix from
+//! `cargo run --example health_monitor -- [COUNT]` (the topic prefix from
 //! `DMLOC_PREFIX`, default `dmloc`). The supervisor reports once a second and on every
 //! change; the topic keeps the last report for a monitor that joins late.
 

@@ -2,8 +2,8 @@
 //! event service until the grid publishes, print each pose.
 //!
 //! ```sh
-//! cargo run --release -p dmloc-msgs --example pose_listener        # prefix from DMLOC_PREFIX or "dmloc"
-//! cargo run --release -p dmloc-msgs --example pose_listener -- 10  # stop after 10 poses
+//! cargo run --release --example pose_listener        # prefix from DMLOC_PREFIX or "dmloc"
+//! cargo run --release --example pose_listener -- 10  # stop after 10 poses
 //! ```
 
 use core::time::Duration;

@@ -1,7 +1,7 @@
 //! A client of a running dmloc: sets the vehicle's pose (nav2's "initial pose") and prints
 //! the grid's answer.
 //!
-//! `cargo run -p dmloc-msgs --example set_pose -- X_M Y_M YAW_RAD` (the topic prefix from
+//! `cargo run --example set_pose -- X_M Y_M YAW_RAD` (the topic prefix from
 //! `DMLOC_PREFIX`, default `dmloc`); σ 1 m in x and y, 0.2 rad in yaw.
 
 use dmloc_msgs::{

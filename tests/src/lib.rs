@@ -212,7 +212,29 @@ impl Daemon {
             .stderr(std::fs::File::create(&log).unwrap())
             .spawn()
             .unwrap();
-        Self { child, log }
+        let mut daemon = Self { child, log };
+        daemon.wait_ready();
+        daemon
+    }
+
+    /// Until the daemon says its pose stream is live (clients started before that would
+    /// find no topics); panics with the log if it exits or takes over 180 s.
+    fn wait_ready(&mut self) {
+        let until = std::time::Instant::now() + std::time::Duration::from_secs(180);
+        while !self.log().contains("ready: the pose stream is live") {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                panic!(
+                    "dmloc run exited with {status} before ready:\n{}",
+                    self.log()
+                );
+            }
+            assert!(
+                std::time::Instant::now() < until,
+                "dmloc run not ready within 180 s:\n{}",
+                self.log()
+            );
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
     }
 
     /// Its log so far.

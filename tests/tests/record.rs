@@ -4,6 +4,9 @@
 //! count; and the recording replayed through `dmloc-ingest` re-localises to the very same
 //! trajectory. The Python check fails without `mcap` unless `DMLOC_SKIP_PYTHON_TESTS=1`.
 
+// kill(2) on the recorder this test started.
+#![allow(unsafe_code)]
+
 use dmloc_tests::{bin, fixture, unique_prefix, workspace_root};
 use std::io::{BufRead, BufReader};
 use std::path::Path;
@@ -172,4 +175,101 @@ fn a_recorded_demo_has_every_channel_and_replays_to_the_same_trajectory() {
         live, replay,
         "the replayed recording re-localised differently"
     );
+}
+
+/// `dmloc record --live` speaks Foxglove's WebSocket protocol to a running daemon's
+/// topics: a viewer offered `foxglove.websocket.v1` gets it back, then `serverInfo` and
+/// the advertisement of every channel; subscribed to `/pose` and `/camera/image`, it
+/// receives their messages as binary frames under its subscription ids.
+#[test]
+fn a_live_viewer_gets_the_channels_and_the_messages_it_subscribes_to() {
+    use tungstenite::Message;
+    use tungstenite::client::IntoClientRequest;
+    let prefix = unique_prefix("live");
+    let daemon = dmloc_tests::Daemon::start("live", &prefix);
+    let mut recorder = Command::new(bin("dmloc"))
+        .args(["record", "--live", "127.0.0.1:0", "--duration-s", "120"])
+        .env("DMLOC_PREFIX", &prefix)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stderr = BufReader::new(recorder.stderr.take().unwrap());
+    let addr = loop {
+        let mut line = String::new();
+        assert!(
+            stderr.read_line(&mut line).unwrap() > 0,
+            "the recorder ended"
+        );
+        if let Some(a) = line.split("live at ws://").nth(1) {
+            break a.trim().to_string();
+        }
+    };
+    let mut req = format!("ws://{addr}").into_client_request().unwrap();
+    req.headers_mut().insert(
+        "Sec-WebSocket-Protocol",
+        "foxglove.websocket.v1".parse().unwrap(),
+    );
+    let (mut ws, resp) = tungstenite::connect(req).unwrap();
+    assert_eq!(
+        resp.headers()["Sec-WebSocket-Protocol"],
+        "foxglove.websocket.v1"
+    );
+    let text = |ws: &mut tungstenite::WebSocket<_>| -> serde_json::Value {
+        match ws.read().unwrap() {
+            Message::Text(t) => serde_json::from_str(t.as_str()).unwrap(),
+            other => panic!("expected text, got {other:?}"),
+        }
+    };
+    let info = text(&mut ws);
+    assert_eq!(info["op"], "serverInfo", "{info}");
+    let ad = text(&mut ws);
+    assert_eq!(ad["op"], "advertise", "{ad}");
+    let id_of = |topic: &str| {
+        ad["channels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["topic"] == topic)
+            .unwrap_or_else(|| panic!("{topic} not advertised: {ad}"))["id"]
+            .as_u64()
+            .unwrap()
+    };
+    for c in ad["channels"].as_array().unwrap() {
+        let schema: serde_json::Value =
+            serde_json::from_str(c["schema"].as_str().unwrap()).unwrap();
+        assert_eq!(schema["title"], c["schemaName"], "{c}");
+    }
+    let sub = serde_json::json!({"op": "subscribe", "subscriptions": [
+        {"id": 11, "channelId": id_of("/pose")},
+        {"id": 12, "channelId": id_of("/camera/image")},
+    ]});
+    ws.send(Message::text(sub.to_string())).unwrap();
+    let (mut poses, mut images) = (0, 0);
+    while poses < 5 || images < 1 {
+        let Message::Binary(b) = ws.read().unwrap() else {
+            continue;
+        };
+        assert_eq!(b[0], 1, "message data opcode");
+        let id = u32::from_le_bytes(b[1..5].try_into().unwrap());
+        let body: serde_json::Value = serde_json::from_slice(&b[13..]).unwrap();
+        match id {
+            11 => {
+                assert_eq!(body["frame_id"], "map", "{body}");
+                assert!(body["pose"]["position"]["x"].is_f64(), "{body}");
+                poses += 1;
+            }
+            12 => {
+                assert_eq!(body["encoding"], "rgb8");
+                images += 1;
+            }
+            other => panic!("subscription {other} was never asked for"),
+        }
+    }
+    // SAFETY: the PID of a child this test spawned and has not reaped.
+    unsafe {
+        libc::kill(recorder.id() as libc::pid_t, libc::SIGTERM);
+    }
+    assert!(recorder.wait().unwrap().success());
+    assert!(daemon.stop());
 }

@@ -7,6 +7,7 @@ pub mod child;
 pub mod cli;
 pub mod client;
 pub mod graph;
+pub mod live;
 pub mod metrics;
 pub mod policy;
 pub mod preflight;

@@ -30,8 +30,12 @@ pub struct RecordArgs {
     #[command(flatten)]
     config: ConfigArg,
     /// The MCAP file to write (replaced if it exists).
+    #[arg(long, required_unless_present = "live")]
+    out: Option<PathBuf>,
+    /// Also serve every channel live over the Foxglove WebSocket protocol at this
+    /// address (e.g. 127.0.0.1:8765; Foxglove: open connection → ws://127.0.0.1:8765).
     #[arg(long)]
-    out: PathBuf,
+    live: Option<String>,
     /// Stop after this many seconds (0: until SIGINT / SIGTERM).
     #[arg(long, default_value_t = 0.0)]
     duration_s: f64,
@@ -157,14 +161,38 @@ fn grid_json(stamp_ns: u64, g: &dmloc_msgs::PlaneGeometry, data: &[f32]) -> Valu
 /// What a recording held, per channel, for the closing line (and the tests).
 pub type Counts = BTreeMap<String, u64>;
 
+/// Where the messages go: the MCAP file, the live viewers, or both.
 struct Mcap {
-    writer: mcap::Writer<BufWriter<std::fs::File>>,
+    writer: Option<mcap::Writer<BufWriter<std::fs::File>>>,
     channels: BTreeMap<&'static str, u16>,
+    live: Option<crate::live::Live>,
     counts: Counts,
 }
 
 impl Mcap {
-    fn create(out: &std::path::Path) -> Result<Self> {
+    fn new(out: Option<&std::path::Path>, live: Option<crate::live::Live>) -> Result<Self> {
+        let (writer, channels) = match out {
+            Some(out) => {
+                let (w, c) = Self::create(out)?;
+                (Some(w), c)
+            }
+            None => (None, BTreeMap::new()),
+        };
+        Ok(Self {
+            writer,
+            channels,
+            live,
+            counts: CHANNELS.iter().map(|(t, _)| (t.to_string(), 0)).collect(),
+        })
+    }
+
+    #[allow(clippy::type_complexity)]
+    fn create(
+        out: &std::path::Path,
+    ) -> Result<(
+        mcap::Writer<BufWriter<std::fs::File>>,
+        BTreeMap<&'static str, u16>,
+    )> {
         let file =
             std::fs::File::create(out).with_context(|| format!("creating {}", out.display()))?;
         let mut writer = mcap::WriteOptions::new()
@@ -192,11 +220,7 @@ impl Mcap {
                 .with_context(|| format!("adding channel {topic}"))?;
             channels.insert(topic, ch);
         }
-        Ok(Self {
-            writer,
-            channels,
-            counts: CHANNELS.iter().map(|(t, _)| (t.to_string(), 0)).collect(),
-        })
+        Ok((writer, channels))
     }
 
     /// Writes `msg` on `topic`, logged at the wall time it arrived and published at its
@@ -206,15 +230,23 @@ impl Mcap {
             .duration_since(UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos() as u64);
         let count = self.counts.entry(topic.to_string()).or_default();
-        let header = mcap::records::MessageHeader {
-            channel_id: self.channels[topic],
-            sequence: *count as u32,
-            log_time,
-            publish_time: stamp_ns,
-        };
-        self.writer
-            .write_to_known_channel(&header, &serde_json::to_vec(msg)?)
-            .with_context(|| format!("writing a message on {topic}"))?;
+        let data = serde_json::to_vec(msg)?;
+        if let Some(writer) = &mut self.writer {
+            let header = mcap::records::MessageHeader {
+                channel_id: self.channels[topic],
+                sequence: *count as u32,
+                log_time,
+                publish_time: stamp_ns,
+            };
+            writer
+                .write_to_known_channel(&header, &data)
+                .with_context(|| format!("writing a message on {topic}"))?;
+        }
+        if let Some(live) = &self.live
+            && let Some(k) = CHANNELS.iter().position(|(t, _)| *t == topic)
+        {
+            live.publish(k, log_time, &data);
+        }
         *count += 1;
         Ok(())
     }
@@ -250,8 +282,21 @@ pub fn record(args: &RecordArgs) -> Result<()> {
     let refs: Vec<_> = listeners.iter().collect();
     let waitset = dmloc_runtime::waitset()?;
     let waker = dmloc_runtime::Waker::attach(&waitset, &refs)?;
-    let mut mcap = Mcap::create(&args.out)?;
-    eprintln!("dmloc record: {} → {}", topics.prefix(), args.out.display());
+    let live = args
+        .live
+        .as_deref()
+        .map(crate::live::Live::serve)
+        .transpose()?;
+    let live_addr = live.as_ref().map(|l| l.addr());
+    let mut mcap = Mcap::new(args.out.as_deref(), live)?;
+    eprintln!(
+        "dmloc record: {} → {}{}",
+        topics.prefix(),
+        args.out
+            .as_ref()
+            .map_or("(no file)".to_string(), |p| p.display().to_string()),
+        live_addr.map_or(String::new(), |a| format!(", live at ws://{a}"))
+    );
     let started = Instant::now();
     let mut last: Option<Instant> = None;
     loop {
@@ -281,7 +326,9 @@ pub fn record(args: &RecordArgs) -> Result<()> {
             break;
         }
     }
-    mcap.writer.finish().context("finishing the MCAP file")?;
+    if let Some(w) = &mut mcap.writer {
+        w.finish().context("finishing the MCAP file")?;
+    }
     println!("{}", serde_json::to_string(&mcap.counts)?);
     Ok(())
 }

@@ -83,29 +83,33 @@ fn a_recorded_demo_has_every_channel_and_replays_to_the_same_trajectory() {
     let live_cfg = cfg("live.toml", &f.root.join("data/traj2"));
     let prefix = unique_prefix("record");
 
-    let mut recorder = Command::new(bin("dmloc"))
-        .args(["record", "--idle-stop-s", "3", "--config"])
-        .arg(&live_cfg)
-        .arg("--out")
-        .arg(&mcap)
-        .env("DMLOC_PREFIX", &prefix)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut recorder = dmloc_tests::Reaped(
+        Command::new(bin("dmloc"))
+            .args(["record", "--idle-stop-s", "3", "--config"])
+            .arg(&live_cfg)
+            .arg("--out")
+            .arg(&mcap)
+            .env("DMLOC_PREFIX", &prefix)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
     // Subscribed once it says where it records.
     // (The reader stays open until the recorder exits: it may still write there.)
-    let mut stderr = BufReader::new(recorder.stderr.take().unwrap());
+    let mut stderr = BufReader::new(recorder.0.stderr.take().unwrap());
     let mut line = String::new();
     stderr.read_line(&mut line).unwrap();
     assert!(line.contains("dmloc record"), "{line}");
 
     let (summary, log) = demo(&live_cfg, &d.join("live"), &prefix);
-    let out = recorder.wait_with_output().unwrap();
-    let mut rest = String::new();
+    let mut stdout = recorder.0.stdout.take().unwrap();
+    let status = recorder.0.wait().unwrap();
+    let (mut rest, mut out) = (String::new(), String::new());
     std::io::Read::read_to_string(&mut stderr, &mut rest).unwrap();
-    assert!(out.status.success(), "{rest}");
-    let counts: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    std::io::Read::read_to_string(&mut stdout, &mut out).unwrap();
+    assert!(status.success(), "{rest}");
+    let counts: serde_json::Value = serde_json::from_str(&out).unwrap();
     let summary: serde_json::Value = serde_json::from_str(&summary).unwrap();
     let poses = summary["poses"].as_u64().unwrap();
     assert_eq!(poses, 30, "{summary}");
@@ -187,14 +191,16 @@ fn a_live_viewer_gets_the_channels_and_the_messages_it_subscribes_to() {
     use tungstenite::client::IntoClientRequest;
     let prefix = unique_prefix("live");
     let daemon = dmloc_tests::Daemon::start("live", &prefix);
-    let mut recorder = Command::new(bin("dmloc"))
-        .args(["record", "--live", "127.0.0.1:0", "--duration-s", "120"])
-        .env("DMLOC_PREFIX", &prefix)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut stderr = BufReader::new(recorder.stderr.take().unwrap());
+    let mut recorder = dmloc_tests::Reaped(
+        Command::new(bin("dmloc"))
+            .args(["record", "--live", "127.0.0.1:0", "--duration-s", "120"])
+            .env("DMLOC_PREFIX", &prefix)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let mut stderr = BufReader::new(recorder.0.stderr.take().unwrap());
     let addr = loop {
         let mut line = String::new();
         assert!(
@@ -268,8 +274,8 @@ fn a_live_viewer_gets_the_channels_and_the_messages_it_subscribes_to() {
     }
     // SAFETY: the PID of a child this test spawned and has not reaped.
     unsafe {
-        libc::kill(recorder.id() as libc::pid_t, libc::SIGTERM);
+        libc::kill(recorder.0.id() as libc::pid_t, libc::SIGTERM);
     }
-    assert!(recorder.wait().unwrap().success());
+    assert!(recorder.0.wait().unwrap().success());
     assert!(daemon.stop());
 }

@@ -10,7 +10,7 @@ use dmloc_world::odometry::noisy_odometry;
 use dmloc_world::trajectory::Sample;
 use dmloc_world::{CameraParams, Layout, Scene};
 use std::io::BufReader;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// One thing to publish, in stamp order.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -124,72 +124,9 @@ impl Source {
                     .as_ref()
                     .context("source.dataset is required for replay")?;
                 if dmloc_world::recording::is_recording(dir) {
-                    let r = dmloc_world::recording::read(dir, s.frame_size)
-                        .with_context(|| format!("source.dataset = {}", dir.display()))?;
-                    let frames = r
-                        .frames
-                        .iter()
-                        .map(|(t, _)| (*t, nearest(&r.ground_truth, *t)))
-                        .collect();
-                    Source {
-                        name: format!("recording {}", dir.display()),
-                        width,
-                        height,
-                        odometry: r.odometry,
-                        ground_truth: r.ground_truth,
-                        frames,
-                        pixels: Pixels::Recorded {
-                            frames: r.frames.into_iter().map(|(_, px)| px).collect(),
-                        },
-                    }
+                    Self::from_recording(dir, s.frame_size)?
                 } else {
-                    let ds = Dataset::open(dir)
-                        .with_context(|| format!("source.dataset = {}", dir.display()))?;
-                    for f in &ds.frames {
-                        if !f.path.exists() {
-                            bail!(
-                                "frame {} listed in {} is missing: {}",
-                                f.seq,
-                                dir.join("frames.csv").display(),
-                                f.path.display()
-                            );
-                        }
-                        Dataset::check_frame_file(&f.path).with_context(|| {
-                            format!(
-                                "frame {} listed in {}",
-                                f.seq,
-                                dir.join("frames.csv").display()
-                            )
-                        })?;
-                    }
-                    // A size mismatch is a configuration error: refuse it before publishing.
-                    if let Some(first) = ds.frames.first() {
-                        let (w, h) = image::image_dimensions(&first.path)
-                            .with_context(|| format!("reading frame {}", first.path.display()))?;
-                        if (w, h) != (width, height) {
-                            bail!(
-                                "frame {} is {w} × {h}, but source.frame_size is [{width}, {height}]",
-                                first.path.display()
-                            );
-                        }
-                    }
-                    let gt: Vec<Sample> = ds.ground_truth.iter().map(planar).collect();
-                    let frames = ds
-                        .frames
-                        .iter()
-                        .map(|f| (f.stamp_ns, nearest(&gt, f.stamp_ns)))
-                        .collect();
-                    Source {
-                        name: format!("replay {}", dir.display()),
-                        width,
-                        height,
-                        odometry: ds.odometry.iter().map(planar).collect(),
-                        ground_truth: gt,
-                        frames,
-                        pixels: Pixels::Replay {
-                            files: ds.frames.iter().map(|f| f.path.clone()).collect(),
-                        },
-                    }
+                    Self::from_dataset(dir, s.frame_size)?
                 }
             }
         };
@@ -200,6 +137,82 @@ impl Source {
             src.ground_truth.retain(|g| g.stamp_ns <= last);
         }
         Ok(src)
+    }
+
+    /// An MCAP recording (`dmloc record`): its frames, odometry and ground truth.
+    fn from_recording(dir: &Path, frame_size: [u32; 2]) -> Result<Self> {
+        let [width, height] = frame_size;
+        let r = dmloc_world::recording::read(dir, frame_size)
+            .with_context(|| format!("source.dataset = {}", dir.display()))?;
+        let frames = r
+            .frames
+            .iter()
+            .map(|(t, _)| (*t, nearest(&r.ground_truth, *t)))
+            .collect();
+        Ok(Source {
+            name: format!("recording {}", dir.display()),
+            width,
+            height,
+            odometry: r.odometry,
+            ground_truth: r.ground_truth,
+            frames,
+            pixels: Pixels::Recorded {
+                frames: r.frames.into_iter().map(|(_, px)| px).collect(),
+            },
+        })
+    }
+
+    /// A dataset directory: every listed frame present and a PNG, the first of
+    /// `frame_size`.
+    fn from_dataset(dir: &Path, frame_size: [u32; 2]) -> Result<Self> {
+        let [width, height] = frame_size;
+        let ds =
+            Dataset::open(dir).with_context(|| format!("source.dataset = {}", dir.display()))?;
+        for f in &ds.frames {
+            if !f.path.exists() {
+                bail!(
+                    "frame {} listed in {} is missing: {}",
+                    f.seq,
+                    dir.join("frames.csv").display(),
+                    f.path.display()
+                );
+            }
+            Dataset::check_frame_file(&f.path).with_context(|| {
+                format!(
+                    "frame {} listed in {}",
+                    f.seq,
+                    dir.join("frames.csv").display()
+                )
+            })?;
+        }
+        // A size mismatch is a configuration error: refuse it before publishing.
+        if let Some(first) = ds.frames.first() {
+            let (w, h) = image::image_dimensions(&first.path)
+                .with_context(|| format!("reading frame {}", first.path.display()))?;
+            if (w, h) != (width, height) {
+                bail!(
+                    "frame {} is {w} × {h}, but source.frame_size is [{width}, {height}]",
+                    first.path.display()
+                );
+            }
+        }
+        let gt: Vec<Sample> = ds.ground_truth.iter().map(planar).collect();
+        let frames = ds
+            .frames
+            .iter()
+            .map(|f| (f.stamp_ns, nearest(&gt, f.stamp_ns)))
+            .collect();
+        Ok(Source {
+            name: format!("replay {}", dir.display()),
+            width,
+            height,
+            odometry: ds.odometry.iter().map(planar).collect(),
+            ground_truth: gt,
+            frames,
+            pixels: Pixels::Replay {
+                files: ds.frames.iter().map(|f| f.path.clone()).collect(),
+            },
+        })
     }
 
     /// Bytes of one packed RGB8 frame.

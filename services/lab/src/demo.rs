@@ -116,12 +116,7 @@ fn start_pose(cfg: &dmloc_config::Config) -> Result<[f64; 3]> {
                 .as_ref()
                 .context("source.dataset is required for replay")?;
             if dmloc_world::recording::is_recording(dir) {
-                let r = dmloc_world::recording::read(dir, cfg.source.frame_size)?;
-                let t = r.frames.first().map_or(0, |f| f.0);
-                let g = r
-                    .ground_truth
-                    .iter()
-                    .min_by_key(|g| g.stamp_ns.abs_diff(t))
+                let g = dmloc_world::recording::start_pose(dir)?
                     .context("the recording has no ground truth")?;
                 return Ok([g.x_m, g.y_m, g.yaw_rad]);
             }

@@ -70,10 +70,13 @@ impl Live {
     }
 
     /// Hands a message to every viewer; a full queue drops it for that viewer, a gone
-    /// viewer is forgotten.
-    pub fn publish(&self, channel: usize, log_time_ns: u64, json: &[u8]) {
-        let msg = Arc::new(json.to_vec());
+    /// viewer is forgotten. The bytes are shared, not copied, between viewers.
+    pub fn publish(&self, channel: usize, log_time_ns: u64, json: Vec<u8>) {
         let mut viewers = self.viewers.lock().unwrap_or_else(|p| p.into_inner());
+        if viewers.is_empty() {
+            return;
+        }
+        let msg = Arc::new(json);
         viewers.retain(
             |tx| match tx.try_send((channel, log_time_ns, Arc::clone(&msg))) {
                 Ok(()) | Err(TrySendError::Full(_)) => true,

@@ -131,11 +131,21 @@ fn time(stamp_ns: u64) -> Value {
     json!({"sec": stamp_ns / 1_000_000_000, "nsec": stamp_ns % 1_000_000_000})
 }
 
+/// A heading as a rotation about +z (unit quaternion).
+fn yaw_quaternion(yaw_rad: f64) -> Value {
+    let (s, c) = (0.5 * yaw_rad).sin_cos();
+    json!({"x": 0.0, "y": 0.0, "z": s, "w": c})
+}
+
 /// A planar pose as Foxglove's 3-D pose (z = 0, yaw about +z).
 fn pose3(x_m: f64, y_m: f64, yaw_rad: f64) -> Value {
-    let (s, c) = (0.5 * yaw_rad).sin_cos();
-    json!({"position": {"x": x_m, "y": y_m, "z": 0.0},
-           "orientation": {"x": 0.0, "y": 0.0, "z": s, "w": c}})
+    json!({"position": {"x": x_m, "y": y_m, "z": 0.0}, "orientation": yaw_quaternion(yaw_rad)})
+}
+
+/// A `foxglove.PoseInFrame` of a wire pose stamped `stamp_ns` in `frame_id`.
+fn pose_in_frame(stamp_ns: u64, frame_id: &str, p: &dmloc_msgs::Pose2) -> Value {
+    json!({"timestamp": time(stamp_ns), "frame_id": frame_id,
+           "pose": pose3(p.x_m, p.y_m, p.yaw_rad)})
 }
 
 fn b64(bytes: &[u8]) -> String {
@@ -161,38 +171,15 @@ fn grid_json(stamp_ns: u64, g: &dmloc_msgs::PlaneGeometry, data: &[f32]) -> Valu
 /// What a recording held, per channel, for the closing line (and the tests).
 pub type Counts = BTreeMap<String, u64>;
 
-/// Where the messages go: the MCAP file, the live viewers, or both.
-struct Mcap {
-    writer: Option<mcap::Writer<BufWriter<std::fs::File>>>,
+/// An MCAP file being written and its channel ids by topic.
+struct McapFile {
+    writer: mcap::Writer<BufWriter<std::fs::File>>,
     channels: BTreeMap<&'static str, u16>,
-    live: Option<crate::live::Live>,
-    counts: Counts,
 }
 
-impl Mcap {
-    fn new(out: Option<&std::path::Path>, live: Option<crate::live::Live>) -> Result<Self> {
-        let (writer, channels) = match out {
-            Some(out) => {
-                let (w, c) = Self::create(out)?;
-                (Some(w), c)
-            }
-            None => (None, BTreeMap::new()),
-        };
-        Ok(Self {
-            writer,
-            channels,
-            live,
-            counts: CHANNELS.iter().map(|(t, _)| (t.to_string(), 0)).collect(),
-        })
-    }
-
-    #[allow(clippy::type_complexity)]
-    fn create(
-        out: &std::path::Path,
-    ) -> Result<(
-        mcap::Writer<BufWriter<std::fs::File>>,
-        BTreeMap<&'static str, u16>,
-    )> {
+impl McapFile {
+    /// Starts `out` with every schema and channel of [`CHANNELS`].
+    fn create(out: &std::path::Path) -> Result<Self> {
         let file =
             std::fs::File::create(out).with_context(|| format!("creating {}", out.display()))?;
         let mut writer = mcap::WriteOptions::new()
@@ -220,7 +207,24 @@ impl Mcap {
                 .with_context(|| format!("adding channel {topic}"))?;
             channels.insert(topic, ch);
         }
-        Ok((writer, channels))
+        Ok(Self { writer, channels })
+    }
+}
+
+/// Where the messages go: the MCAP file, the live viewers, or both.
+struct Sink {
+    file: Option<McapFile>,
+    live: Option<crate::live::Live>,
+    counts: Counts,
+}
+
+impl Sink {
+    fn new(out: Option<&std::path::Path>, live: Option<crate::live::Live>) -> Result<Self> {
+        Ok(Self {
+            file: out.map(McapFile::create).transpose()?,
+            live,
+            counts: CHANNELS.iter().map(|(t, _)| (t.to_string(), 0)).collect(),
+        })
     }
 
     /// Writes `msg` on `topic`, logged at the wall time it arrived and published at its
@@ -231,21 +235,21 @@ impl Mcap {
             .map_or(0, |d| d.as_nanos() as u64);
         let count = self.counts.entry(topic.to_string()).or_default();
         let data = serde_json::to_vec(msg)?;
-        if let Some(writer) = &mut self.writer {
+        if let Some(file) = &mut self.file {
             let header = mcap::records::MessageHeader {
-                channel_id: self.channels[topic],
+                channel_id: file.channels[topic],
                 sequence: *count as u32,
                 log_time,
                 publish_time: stamp_ns,
             };
-            writer
+            file.writer
                 .write_to_known_channel(&header, &data)
                 .with_context(|| format!("writing a message on {topic}"))?;
         }
         if let Some(live) = &self.live
             && let Some(k) = CHANNELS.iter().position(|(t, _)| *t == topic)
         {
-            live.publish(k, log_time, &data);
+            live.publish(k, log_time, data);
         }
         *count += 1;
         Ok(())
@@ -288,7 +292,7 @@ pub fn record(args: &RecordArgs) -> Result<()> {
         .map(crate::live::Live::serve)
         .transpose()?;
     let live_addr = live.as_ref().map(|l| l.addr());
-    let mut mcap = Mcap::new(args.out.as_deref(), live)?;
+    let mut mcap = Sink::new(args.out.as_deref(), live)?;
     eprintln!(
         "dmloc record: {} → {}{}",
         topics.prefix(),
@@ -326,8 +330,8 @@ pub fn record(args: &RecordArgs) -> Result<()> {
             break;
         }
     }
-    if let Some(w) = &mut mcap.writer {
-        w.finish().context("finishing the MCAP file")?;
+    if let Some(f) = &mut mcap.file {
+        f.writer.finish().context("finishing the MCAP file")?;
     }
     println!("{}", serde_json::to_string(&mcap.counts)?);
     Ok(())
@@ -352,7 +356,7 @@ struct Subs<'a> {
 
 /// Everything waiting on every topic, into the file. Malformed samples are skipped (a
 /// recorder must not stop on another process's bad output).
-fn drain(mcap: &mut Mcap, s: &Subs) -> Result<()> {
+fn drain(mcap: &mut Sink, s: &Subs) -> Result<()> {
     while let Some(f) = s.frames.receive().context("receiving a frame")? {
         let h = *f.user_header();
         let Ok(format) = h.validate(f.payload().len()) else {
@@ -391,21 +395,15 @@ fn drain(mcap: &mut Mcap, s: &Subs) -> Result<()> {
             continue;
         }
         let t = p.header.stamp_ns;
-        let m = p.pose_in_map;
-        mcap.write(
-            "/pose",
-            t,
-            &json!({"timestamp": time(t), "frame_id": "map", "pose": pose3(m.x_m, m.y_m, m.yaw_rad)}),
-        )?;
+        mcap.write("/pose", t, &pose_in_frame(t, "map", &p.pose_in_map))?;
         mcap.write("/pose_estimate", t, &crate::client::pose_json(&p))?;
         let c = p.map_to_odom;
-        let (sy, cy) = (0.5 * c.yaw_rad).sin_cos();
         mcap.write(
             "/tf",
             t,
             &json!({"timestamp": time(t), "parent_frame_id": "map", "child_frame_id": "odom",
                     "translation": {"x": c.x_m, "y": c.y_m, "z": 0.0},
-                    "rotation": {"x": 0.0, "y": 0.0, "z": sy, "w": cy}}),
+                    "rotation": yaw_quaternion(c.yaw_rad)}),
         )?;
     }
     while let Some(o) = s.odometry.receive().context("receiving odometry")? {
@@ -414,12 +412,7 @@ fn drain(mcap: &mut Mcap, s: &Subs) -> Result<()> {
             continue;
         }
         let t = o.header.stamp_ns;
-        let q = o.pose_in_odom;
-        mcap.write(
-            "/odom",
-            t,
-            &json!({"timestamp": time(t), "frame_id": "odom", "pose": pose3(q.x_m, q.y_m, q.yaw_rad)}),
-        )?;
+        mcap.write("/odom", t, &pose_in_frame(t, "odom", &o.pose_in_odom))?;
     }
     while let Some(g) = s.truth.receive().context("receiving ground truth")? {
         let g = *g.payload();
@@ -427,12 +420,7 @@ fn drain(mcap: &mut Mcap, s: &Subs) -> Result<()> {
             continue;
         }
         let t = g.header.stamp_ns;
-        let q = g.pose_in_map;
-        mcap.write(
-            "/ground_truth",
-            t,
-            &json!({"timestamp": time(t), "frame_id": "map", "pose": pose3(q.x_m, q.y_m, q.yaw_rad)}),
-        )?;
+        mcap.write("/ground_truth", t, &pose_in_frame(t, "map", &g.pose_in_map))?;
     }
     while let Some(h) = s.health.receive().context("receiving health")? {
         let h = *h.payload();

@@ -91,6 +91,22 @@ fn planar(msg: &Value, stamp_ns: u64) -> Option<Sample> {
 /// Reads the recording at `path`; every frame must be `frame_size` RGB8 (the error names
 /// the file and the message).
 pub fn read(path: &Path, frame_size: [u32; 2]) -> Result<Recording, RecordingError> {
+    read_frames(path, Some(frame_size))
+}
+
+/// The ground truth nearest the recording's first frame: where a replay starts, read
+/// without decoding a single image.
+pub fn start_pose(path: &Path) -> Result<Option<Sample>, RecordingError> {
+    let r = read_frames(path, None)?;
+    let t = r.frames.first().map_or(0, |f| f.0);
+    Ok(r.ground_truth
+        .iter()
+        .min_by_key(|g| g.stamp_ns.abs_diff(t))
+        .copied())
+}
+
+/// [`read`]; with `frame_size` `None` the frames keep their stamps but no pixels.
+fn read_frames(path: &Path, frame_size: Option<[u32; 2]>) -> Result<Recording, RecordingError> {
     let bytes = dmloc_config::read_bytes_limited(path, MAX_RECORDING_BYTES).map_err(|error| {
         RecordingError::Read {
             path: path.into(),
@@ -121,7 +137,13 @@ pub fn read(path: &Path, frame_size: [u32; 2]) -> Result<Recording, RecordingErr
             serde_json::from_slice(&m.data).map_err(|e| bad(format!("not JSON: {e}")))?;
         let t = stamp_ns(&msg).ok_or_else(|| bad("no timestamp".into()))?;
         match topic {
-            "/camera/image" => out.frames.push((t, image(&msg, frame_size).map_err(bad)?)),
+            "/camera/image" => {
+                let pixels = match frame_size {
+                    Some(size) => image(&msg, size).map_err(bad)?,
+                    None => Vec::new(),
+                };
+                out.frames.push((t, pixels));
+            }
             "/odom" => out
                 .odometry
                 .push(planar(&msg, t).ok_or_else(|| bad("no pose".into()))?),

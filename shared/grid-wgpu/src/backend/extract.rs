@@ -71,18 +71,13 @@ impl WgpuBackend {
         self.ctx.check()?;
         let (total, sum_vlnv) = self.marginal()?;
         let geom = self.geom;
-        if !(total.is_finite() && total > 0.0) {
-            return Ok(estimate_from_moments(
-                &geom,
-                params,
-                &[],
-                &[],
-                total,
-                sum_vlnv,
-            ));
-        }
-        // The mode search: non-maximum suppression over the read-back marginal, on the host.
-        let centres = mode_centres(&geom, params, &self.marg_host);
+        // The mode search: non-maximum suppression over the read-back marginal, on the host
+        // (none in a belief without mass).
+        let centres = if total.is_finite() && total > 0.0 {
+            mode_centres(&geom, params, &self.marg_host)
+        } else {
+            Vec::new()
+        };
         if centres.is_empty() {
             return Ok(estimate_from_moments(
                 &geom,

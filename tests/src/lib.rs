@@ -191,13 +191,23 @@ impl Daemon {
 
     /// As [`Daemon::start`], with `supervisor` appended to the `[supervisor]` table.
     pub fn start_with(name: &str, prefix: &str, supervisor: &str) -> Self {
+        Self::start_source(
+            name,
+            prefix,
+            "kind = \"sim\"\ntrajectory = 2\nreal_time_factor = 1.0\n",
+            supervisor,
+        )
+    }
+
+    /// As [`Daemon::start_with`], with `source` as the `[source]` table's body.
+    pub fn start_source(name: &str, prefix: &str, source: &str, supervisor: &str) -> Self {
         let f = fixture();
         let cfg = f.root.join(format!("{name}.toml"));
         std::fs::write(
             &cfg,
             format!(
                 "[model]\npath = {:?}\n\n[grid]\nbackend = \"cpu\"\ninitial_pose = [70.95, 9.55, 3.14159]\n\n\
-                 [source]\nkind = \"sim\"\ntrajectory = 2\nreal_time_factor = 1.0\n\n\
+                 [source]\n{source}\n\
                  [supervisor]\nready_timeout_s = 120.0\n{supervisor}\n",
                 f.model.display().to_string()
             ),
@@ -235,6 +245,32 @@ impl Daemon {
             );
             std::thread::sleep(std::time::Duration::from_millis(50));
         }
+    }
+
+    /// The supervisor's PID.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// The PIDs of the supervisor's children running `binary` (`/proc`'s comm, 15
+    /// bytes at most).
+    pub fn children_named(&self, binary: &str) -> Vec<u32> {
+        let comm: String = binary.chars().take(15).collect();
+        let tasks = std::fs::read_dir(format!("/proc/{}/task", self.pid()))
+            .map(|d| d.flatten().map(|e| e.path()).collect::<Vec<_>>())
+            .unwrap_or_default();
+        tasks
+            .iter()
+            .filter_map(|t| std::fs::read_to_string(t.join("children")).ok())
+            .flat_map(|c| {
+                c.split_whitespace()
+                    .filter_map(|p| p.parse::<u32>().ok())
+                    .collect::<Vec<_>>()
+            })
+            .filter(|p| {
+                std::fs::read_to_string(format!("/proc/{p}/comm")).is_ok_and(|c| c.trim() == comm)
+            })
+            .collect()
     }
 
     /// Its log so far.

@@ -28,7 +28,7 @@ struct Cli {
     #[arg(long, short)]
     config: Option<PathBuf>,
     /// Override source.kind.
-    #[arg(long, value_parser = ["sim", "replay"])]
+    #[arg(long, value_parser = ["sim", "replay", "ros2"])]
     source: Option<String>,
     /// Override source.dataset (implies replay).
     #[arg(long)]
@@ -123,10 +123,10 @@ fn wait_for_ack(
 fn load_config(cli: &Cli) -> Result<Config> {
     let mut cfg = dmloc_runtime::load_config(cli.config.as_deref())?;
     if let Some(s) = &cli.source {
-        cfg.source.kind = if s == "replay" {
-            SourceKind::Replay
-        } else {
-            SourceKind::Sim
+        cfg.source.kind = match s.as_str() {
+            "replay" => SourceKind::Replay,
+            "ros2" => SourceKind::Ros2,
+            _ => SourceKind::Sim,
         };
     }
     if let Some(d) = &cli.dataset {
@@ -171,6 +171,9 @@ struct Counters {
 
 fn run(cli: &Cli) -> Result<()> {
     let cfg = load_config(cli)?;
+    if cfg.source.kind == SourceKind::Ros2 {
+        return crate::ros2::run(&cfg, cli.check);
+    }
     let source = Source::from_config(&cfg)?;
     if cli.check {
         return Ok(());

@@ -118,6 +118,9 @@ impl Source {
                     },
                 }
             }
+            SourceKind::Ros2 => {
+                bail!("source.kind = \"ros2\" is a live source, not a planned one")
+            }
             SourceKind::Replay => {
                 let dir = s
                     .dataset

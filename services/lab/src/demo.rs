@@ -126,6 +126,9 @@ fn start_pose(cfg: &dmloc_config::Config) -> Result<[f64; 3]> {
                 .context("the dataset has no ground truth")?;
             Ok(p.to_planar().to_array())
         }
+        SourceKind::Ros2 => {
+            bail!("a ROS 2 source has no known start: give grid.initial_pose, or --unknown-start")
+        }
     }
 }
 
@@ -159,6 +162,7 @@ fn demo_config(args: &DemoArgs) -> Result<Config> {
 fn source_name(cfg: &Config) -> String {
     match cfg.source.kind {
         SourceKind::Sim => format!("sim trajectory {}", cfg.source.trajectory),
+        SourceKind::Ros2 => format!("ROS 2 sensors on {}", cfg.ros2.image_topic),
         SourceKind::Replay => format!(
             "replay of {}",
             cfg.source

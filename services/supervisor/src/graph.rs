@@ -50,11 +50,21 @@ pub enum Role {
     Inference,
     /// camera-ingest (`dmloc-ingest`): the source; publishes frames and odometry.
     Ingest,
+    /// The ROS 2 bridge (`dmloc-ros2`), when `ros2.enabled`: a client of the pose, the
+    /// belief and `control`; its outputs are on DDS, out of the supervisor's sight, so it
+    /// is watched as a process (up once it subscribes to the pose), not for progress.
+    Bridge,
 }
 
 impl Role {
-    /// Every role, in the order the graph starts them (the reverse of the data flow).
-    pub const START_ORDER: [Role; 3] = [Role::Grid, Role::Inference, Role::Ingest];
+    /// Every role, in the order the graph starts them (the reverse of the data flow; the
+    /// bridge right after the grid, so it forwards the first pose).
+    pub const START_ORDER: [Role; 4] = [Role::Grid, Role::Bridge, Role::Inference, Role::Ingest];
+
+    /// Whether `cfg` runs this role (every role but the optional bridge always).
+    pub fn enabled(self, cfg: &Config) -> bool {
+        self != Role::Bridge || cfg.ros2.enabled
+    }
 
     /// The service's name on the health topic, in metrics and in logs.
     pub fn name(self) -> &'static str {
@@ -62,6 +72,7 @@ impl Role {
             Role::Grid => "grid",
             Role::Inference => "inference",
             Role::Ingest => "ingest",
+            Role::Bridge => "ros2",
         }
     }
 
@@ -70,6 +81,7 @@ impl Role {
             Role::Grid => "dmloc-markov-grid",
             Role::Inference => "dmloc-inference",
             Role::Ingest => "dmloc-ingest",
+            Role::Bridge => "dmloc-ros2",
         }
     }
 
@@ -78,6 +90,7 @@ impl Role {
             Role::Grid => &cfg.supervisor.grid,
             Role::Inference => &cfg.supervisor.inference,
             Role::Ingest => &cfg.supervisor.ingest,
+            Role::Bridge => &cfg.supervisor.ros2,
         }
     }
 }
@@ -276,6 +289,7 @@ impl Graph {
 
         let services = Role::START_ORDER
             .iter()
+            .filter(|r| r.enabled(cfg))
             .map(|&role| Service {
                 role,
                 policy: role.policy(cfg).clone(),
@@ -425,6 +439,8 @@ impl Graph {
                 s.dynamic_config().list_publishers(&mut visit);
                 s.name().to_string()
             }
+            // Its output is on DDS: no iceoryx2 publisher to find or to hold it back.
+            Role::Bridge => String::new(),
         };
         (name, found)
     }
@@ -443,17 +459,47 @@ impl Graph {
     }
 
     fn service_mut(&mut self, role: Role) -> &mut Service {
-        // Every role has exactly one entry (built from START_ORDER).
-        let k = Role::START_ORDER
+        // Every role asked for here (grid, inference, ingest) has exactly one entry.
+        let k = self
+            .services
             .iter()
-            .position(|r| *r == role)
+            .position(|s| s.role == role)
             .unwrap_or(0);
         &mut self.services[k]
     }
 
-    /// Whether a role's ports are in place (its output topic has a publisher).
+    /// Whether a role's ports are in place (its output topic has a publisher; the
+    /// bridge: a node with its PID subscribes to the pose).
     fn is_up(&self, role: Role) -> bool {
         let publishers = match role {
+            Role::Bridge => {
+                let Some(pid) = self
+                    .services
+                    .iter()
+                    .find(|s| s.role == Role::Bridge)
+                    .map(Service::pid)
+                    .filter(|&p| p != 0)
+                else {
+                    return false;
+                };
+                let mut found = false;
+                self.pose_service
+                    .service()
+                    .dynamic_config()
+                    .list_subscribers(|d| {
+                        found |= d
+                            .node_id
+                            .pid::<ipc::Service>()
+                            .ok()
+                            .is_some_and(|p| u32::try_from(p.value()).ok() == Some(pid));
+                        if found {
+                            CallbackProgression::Stop
+                        } else {
+                            CallbackProgression::Continue
+                        }
+                    });
+                usize::from(found)
+            }
             Role::Ingest => self
                 .frame_service
                 .service()
@@ -686,6 +732,8 @@ impl Graph {
                 Role::Grid => (!tick.poses.is_empty(), planes > 0),
                 Role::Inference => (planes > 0, frames > 0),
                 Role::Ingest => (frames > 0, false),
+                // Nothing owed that the supervisor could see.
+                Role::Bridge => (false, false),
             };
             if output {
                 s.last_output = Some(now);

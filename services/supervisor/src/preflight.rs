@@ -17,7 +17,7 @@ pub fn preflight(cfg: &Config) -> Result<PathBuf> {
     // A caller's overrides (`dmloc demo --rtf`) pass the same checks as a file.
     cfg.validate()?;
     let bin_dir = bin_dir()?;
-    for role in Role::START_ORDER {
+    for role in Role::START_ORDER.into_iter().filter(|r| r.enabled(cfg)) {
         let p = bin_dir.join(role.binary());
         if !p.is_file() {
             bail!(

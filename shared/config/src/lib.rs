@@ -102,7 +102,9 @@ pub fn duration_s(key: &str, v: f64) -> Result<std::time::Duration, ConfigError>
 pub const DEFAULT_TOML: &str = include_str!("../../../config/default.toml");
 
 pub mod files;
+mod ros2;
 pub use files::{random_u64, read_bytes_limited, read_limited, write_replacing};
+pub use ros2::{Durability, Reliability, Ros2, Ros2Qos, ServiceMapping, is_ros2_topic_name};
 
 /// `path` against `base` when it is relative (an empty base leaves it as it is).
 fn resolve(base: &Path, path: &Path) -> PathBuf {
@@ -215,6 +217,8 @@ pub struct Config {
     pub model: Model,
     /// `[supervisor]`: shutdown, readiness, metrics and restart policies.
     pub supervisor: Supervisor,
+    /// `[ros2]`: the optional ROS 2 bridge.
+    pub ros2: Ros2,
 }
 
 /// Names of the shared-memory topics.
@@ -356,6 +360,9 @@ pub enum SourceKind {
     Sim,
     /// Replays a dataset directory.
     Replay,
+    /// A ROS 2 robot's own sensors: `ros2.image_topic` (`sensor_msgs/msg/Image`) and
+    /// `ros2.odom_topic` (`nav_msgs/msg/Odometry`), live over DDS.
+    Ros2,
 }
 
 /// The sensor source: what the ingest service publishes, and how fast.
@@ -505,6 +512,8 @@ pub struct Supervisor {
     pub inference: ServicePolicy,
     /// Restart policy of the grid service.
     pub grid: ServicePolicy,
+    /// Restart policy of the ROS 2 bridge (when `ros2.enabled`).
+    pub ros2: ServicePolicy,
 }
 
 impl Default for Supervisor {
@@ -516,6 +525,7 @@ impl Default for Supervisor {
             ingest: ServicePolicy::default(),
             inference: ServicePolicy::default(),
             grid: ServicePolicy::default(),
+            ros2: ServicePolicy::default(),
         }
     }
 }
@@ -649,6 +659,7 @@ impl Config {
         self.validate_grid()?;
         self.validate_source()?;
         self.validate_supervisor()?;
+        self.ros2.validate()?;
         self.validate_library()?;
         Ok(())
     }
@@ -935,6 +946,13 @@ impl Config {
                 "required when source.kind = \"replay\"",
             ));
         }
+        if s.kind == SourceKind::Ros2 && self.ros2.image_topic.is_empty() {
+            return Err(invalid(
+                "ros2.image_topic",
+                "\"\"",
+                "required when source.kind = \"ros2\"",
+            ));
+        }
         if let Some(reason) = real_time_factor_problem(s.real_time_factor) {
             return Err(invalid(
                 "source.real_time_factor",
@@ -1008,6 +1026,7 @@ impl Config {
             ("ingest", &sup.ingest),
             ("inference", &sup.inference),
             ("grid", &sup.grid),
+            ("ros2", &sup.ros2),
         ] {
             if !(pol.window_s.is_finite() && pol.window_s > 0.0 && pol.window_s <= MAX_DURATION_S) {
                 return Err(invalid(

@@ -37,10 +37,13 @@ pub enum StartError {
     },
 }
 
-/// Logs to stderr at `info` unless `DMLOC_LOG` says otherwise. Call once, first.
+/// Logs to stderr at `info` unless `DMLOC_LOG` says otherwise (the DDS stack of the ROS
+/// 2 bridge at `warn`: its `info` is per socket and per discovered peer). Call once,
+/// first.
 pub fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_env(LOG_ENV)
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let filter = tracing_subscriber::EnvFilter::try_from_env(LOG_ENV).unwrap_or_else(|_| {
+        tracing_subscriber::EnvFilter::new("info,rustdds=warn,ros2_client=warn")
+    });
     // A second call (tests) keeps the first subscriber.
     // Colour only on a terminal: the supervisor reads its children's logs through a pipe.
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());

@@ -4,8 +4,8 @@ use anyhow::Result;
 use clap::Args;
 use dmloc_grid::motion::{StackedKernel, apply_dense, apply_separable};
 use dmloc_grid::{
-    FilterParams, GridGeometry, Kernel1d, MarkovFilter, MotionStep, OdometryDelta, PlaneView,
-    Pose2, VolumeBackend,
+    CellRect, FilterParams, Floors, GridGeometry, Kernel1d, MarkovFilter, MotionStep,
+    OdometryDelta, PlaneView, Pose2, Ramp, Uphill, VolumeBackend,
 };
 use dmloc_grid_wgpu::{BackendChoice, GpuContext, device_type_name, open_volume};
 use dmloc_supervisor::ConfigArg;
@@ -24,9 +24,24 @@ pub struct GridArgs {
     #[arg(long, default_value_t = 30, allow_hyphen_values = true,
           value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=100_000))]
     iters: usize,
+    /// Also time the full cycle on 1..=N floors (one volume each, a ramp between
+    /// consecutive floors), to show the cost per floor.
+    #[arg(long, default_value_t = 1,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=16))]
+    floors: usize,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     json: bool,
+}
+
+/// The full cycle on several floors.
+#[derive(Serialize)]
+struct FloorRow {
+    floors: usize,
+    ramps: usize,
+    cycle_median_ms: f64,
+    /// This cycle ÷ the one-floor cycle.
+    ratio: f64,
 }
 
 #[derive(Serialize)]
@@ -49,6 +64,8 @@ struct Report {
     rows: Vec<Row>,
     dense_vs_separable: DenseComparison,
     memory: Memory,
+    /// `--floors`: the full cycle per number of floors.
+    floors: Vec<FloorRow>,
 }
 
 #[derive(Serialize)]
@@ -219,6 +236,7 @@ pub fn grid(args: &GridArgs) -> Result<()> {
     if let Some(e) = err {
         return Err(e.into());
     }
+    let floors = floor_rows(backend, &params, args.floors, args.iters)?;
     let dense = dense_comparison(&cfg.filter_params(), args.iters.min(5));
     let bw = copy_bandwidth_gb_s();
     let pass_ms = (2 * geom.volume_bytes()) as f64 / (bw * 1e9) * 1e3;
@@ -237,6 +255,7 @@ pub fn grid(args: &GridArgs) -> Result<()> {
             volume_pass_ms: pass_ms,
             cycle_in_passes: cycle_ms / pass_ms,
         },
+        floors,
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -244,6 +263,109 @@ pub fn grid(args: &GridArgs) -> Result<()> {
         print_table(&report);
     }
     Ok(())
+}
+
+/// Ramps between consecutive floors of a bench grid: a fifth of the map long in x, an
+/// eighth wide, at alternating sides (as a car park's ramps alternate ends).
+fn bench_ramps(geom: &GridGeometry, floors: usize) -> Vec<Ramp> {
+    let (x0, x1) = (geom.nx * 2 / 5, geom.nx * 3 / 5);
+    let band = (geom.ny / 8).max(1);
+    (0..floors.saturating_sub(1))
+        .map(|k| Ramp {
+            lower: k,
+            region: if k % 2 == 0 {
+                CellRect {
+                    ix0: x0,
+                    ix1: x1,
+                    iy0: 0,
+                    iy1: band,
+                }
+            } else {
+                CellRect {
+                    ix0: x0,
+                    ix1: x1,
+                    iy0: geom.ny - band,
+                    iy1: geom.ny,
+                }
+            },
+            uphill: if k % 2 == 0 {
+                Uphill::PlusX
+            } else {
+                Uphill::MinusX
+            },
+        })
+        .collect()
+}
+
+/// The full cycle (predict, correct with a plane per floor, extract) on 1 and on
+/// `max_floors` floors (every count in between up to 4).
+fn floor_rows(
+    backend: BackendChoice,
+    params: &FilterParams,
+    max_floors: usize,
+    iters: usize,
+) -> Result<Vec<FloorRow>> {
+    if max_floors < 2 {
+        return Ok(Vec::new());
+    }
+    let geom = params.geometry;
+    let plane_data = synthetic_plane(&geom);
+    let plane = PlaneView::covering(&geom, 64, 64, &plane_data);
+    let delta = OdometryDelta {
+        rot1_rad: 0.01,
+        trans_m: 0.3,
+        rot2_rad: 0.025,
+    };
+    let (w_m, h_m) = geom.extent_m();
+    let centre = Pose2::new(
+        geom.origin_x_m + 0.5 * w_m,
+        geom.origin_y_m + 0.5 * h_m,
+        0.3,
+    );
+    let counts: Vec<usize> = (1..=max_floors)
+        .filter(|&f| f <= 4 || f == max_floors)
+        .collect();
+    let mut rows: Vec<FloorRow> = Vec::new();
+    for n in counts {
+        let mut volumes = Vec::with_capacity(n);
+        let mut gpus = Vec::new();
+        for _ in 0..n {
+            let (b, g) = open_backend(backend, params)?;
+            volumes.push(b);
+            gpus.extend(g);
+        }
+        let ramps = bench_ramps(&geom, n);
+        let nramps = ramps.len();
+        let mut filter = MarkovFilter::with_floors(*params, volumes, Floors { count: n, ramps })?;
+        filter.init_gaussian(centre, [[4.0, 0.0, 0.0], [0.0, 4.0, 0.0], [0.0, 0.0, 0.5]])?;
+        let planes = vec![plane; n];
+        let mut err = None;
+        let (median, _) = time(iters, || {
+            let r = filter
+                .predict(&delta)
+                .and_then(|()| filter.correct_floors(&planes).map(|_| ()))
+                .and_then(|()| filter.extract().map(|_| ()));
+            if let Err(e) = r {
+                err.get_or_insert(e);
+            }
+            for g in &gpus {
+                if let Err(e) = g.wait() {
+                    err.get_or_insert(e);
+                }
+            }
+        });
+        if let Some(e) = err {
+            return Err(e.into());
+        }
+        let one = rows.first().map_or(median, |r| r.cycle_median_ms);
+        rows.push(FloorRow {
+            floors: n,
+            ramps: nramps,
+            cycle_median_ms: median,
+            ratio: median / one,
+        });
+    }
+    Ok(rows)
 }
 
 /// Dense (the paper's single stacked-kernel convolution) against the separable form at a
@@ -359,4 +481,19 @@ fn print_table(r: &Report) {
         "memory{host}: copy {:.1} GB/s → one read+write pass over the volume {:.2} ms; full cycle = {:.1} passes",
         m.copy_gb_per_s, m.volume_pass_ms, m.cycle_in_passes
     );
+    if !r.floors.is_empty() {
+        println!();
+        println!(
+            "{:<34} {:>10} {:>10}",
+            "full cycle on floors (ramps)", "median ms", "÷ 1 floor"
+        );
+        for f in &r.floors {
+            println!(
+                "{:<34} {:>10.3} {:>10.2}",
+                format!("{} floors ({} ramps)", f.floors, f.ramps),
+                f.cycle_median_ms,
+                f.ratio
+            );
+        }
+    }
 }

@@ -3,6 +3,7 @@
 
 use crate::extract::{self, ExtractParams, PoseEstimate};
 use crate::filter::VolumeBackend;
+use crate::floors::CellRect;
 use crate::geometry::GridGeometry;
 use crate::motion;
 use crate::odometry::MotionStep;
@@ -18,6 +19,9 @@ pub struct CpuBackend {
     tmp: Vec<f32>,
     marg: Vec<f32>,
     scale: f32,
+    /// Σ stored × scale when known: 1 after a load, a correction or a transfer; unknown
+    /// after motion (mass leaves at the borders) until a transfer sums it.
+    held: Option<f64>,
 }
 
 impl CpuBackend {
@@ -32,6 +36,7 @@ impl CpuBackend {
             tmp: vec![0.0; n],
             marg: vec![0.0; geom.plane_len()],
             scale: 1.0,
+            held: Some(1.0),
         })
     }
 }
@@ -63,12 +68,14 @@ impl VolumeBackend for CpuBackend {
                 *d = if v < FLUSH_BELOW { 0.0 } else { v };
             });
         self.scale = (1.0 / sum) as f32;
+        self.held = None;
         Ok(())
     }
 
     fn motion(&mut self, step: &MotionStep) -> Result<(), GridError> {
         motion::apply_separable(&self.geom, step, &mut self.vol, &mut self.tmp, self.scale);
         self.scale = 1.0;
+        self.held = None;
         Ok(())
     }
 
@@ -91,6 +98,8 @@ impl VolumeBackend for CpuBackend {
         if mass.is_finite() && mass > 0.0 {
             self.scale = (1.0 / mass) as f32;
         }
+        // The f32 scale rounds: the exact total is summed when a transfer needs it.
+        self.held = None;
         Ok(mass)
     }
 
@@ -108,6 +117,86 @@ impl VolumeBackend for CpuBackend {
         Ok(self.vol.par_iter().map(|&v| v * s).collect())
     }
 
+    // The ramps' transfer, in place: only the rectangle is touched, the rest keeps its
+    // values and the deferred scale absorbs the renormalisation (one sum to know the
+    // belief's total exactly, as the default through read / load does).
+    fn take_region(&mut self, rect: &CellRect) -> Result<Vec<f32>, GridError> {
+        check_rect(&self.geom, rect)?;
+        let total = self.held_total();
+        if !(total.is_finite() && total > 0.0) {
+            return Err(GridError::InitialPose(format!("belief sums to {total}")));
+        }
+        let g = self.geom;
+        let norm = (f64::from(self.scale) / total) as f32;
+        let mut out = Vec::with_capacity(rect.plane_len() * g.ntheta);
+        let mut taken = 0.0f64;
+        for c in 0..g.ntheta {
+            for iy in rect.iy0..rect.iy1 {
+                let row = g.index(c, iy, 0);
+                for v in &mut self.vol[row + rect.ix0..row + rect.ix1] {
+                    let b = *v * norm;
+                    taken += f64::from(b);
+                    out.push(b);
+                    *v = 0.0;
+                }
+            }
+        }
+        let left = 1.0 - taken;
+        if left > 1e-12 {
+            self.scale = (f64::from(norm) / left) as f32;
+            // Σ stored·norm = 1 − taken: now 1, up to the f32 rounding of the scale.
+            self.held = Some(f64::from(self.scale) * (left / f64::from(norm)));
+        } else {
+            self.load(&vec![1.0; g.len()])?;
+        }
+        Ok(out)
+    }
+
+    fn add_region(&mut self, rect: &CellRect, values: &[f32], keep: f32) -> Result<(), GridError> {
+        check_rect(&self.geom, rect)?;
+        let g = self.geom;
+        if values.len() != rect.plane_len() * g.ntheta {
+            return Err(GridError::BeliefSize {
+                got: values.len(),
+                want: rect.plane_len() * g.ntheta,
+            });
+        }
+        let added: f64 = values.iter().map(|&v| f64::from(v)).sum();
+        let total = self.held_total();
+        // Stored values × norm = the normalised belief; × keep, plus the values.
+        let norm = if total > 0.0 {
+            f64::from(self.scale) / total
+        } else {
+            0.0
+        };
+        let kept = f64::from(keep) * norm;
+        let sum = f64::from(keep) * f64::from(total > 0.0) + added;
+        if !(sum.is_finite() && sum > 0.0) {
+            return Err(GridError::InitialPose(format!("belief sums to {sum}")));
+        }
+        // New stored values v' with v'·s' = (keep·b + values) / sum: keep the stored
+        // values (s' = kept / sum) and add values / kept, unless nothing is kept.
+        let (inv_kept, scale) = if kept > 1e-30 {
+            (1.0 / kept, kept / sum)
+        } else {
+            self.vol.par_iter_mut().for_each(|v| *v = 0.0);
+            (1.0, 1.0 / sum)
+        };
+        let mut k = 0;
+        for c in 0..g.ntheta {
+            for iy in rect.iy0..rect.iy1 {
+                let row = g.index(c, iy, 0);
+                for v in &mut self.vol[row + rect.ix0..row + rect.ix1] {
+                    *v += (f64::from(values[k]) * inv_kept) as f32;
+                    k += 1;
+                }
+            }
+        }
+        self.scale = scale as f32;
+        self.held = Some(f64::from(self.scale) / scale);
+        Ok(())
+    }
+
     fn xy_marginal(&mut self) -> Result<Vec<f32>, GridError> {
         let (total, _) = extract::marginal_and_entropy_terms(&self.geom, &self.vol, &mut self.marg);
         let s = if total > 0.0 {
@@ -117,6 +206,31 @@ impl VolumeBackend for CpuBackend {
         };
         Ok(self.marg.iter().map(|&v| v * s).collect())
     }
+}
+
+impl CpuBackend {
+    /// Σ stored value × scale: the belief's total as held (1 after a load or a
+    /// correction, less what motion carried off the map since).
+    fn held_total(&mut self) -> f64 {
+        if let Some(t) = self.held {
+            return t;
+        }
+        let sum: f64 = self.vol.par_iter().map(|&v| f64::from(v)).sum();
+        let t = sum * f64::from(self.scale);
+        self.held = Some(t);
+        t
+    }
+}
+
+/// A rectangle inside the grid, or the error.
+fn check_rect(g: &GridGeometry, r: &CellRect) -> Result<(), GridError> {
+    if r.ix0 > r.ix1 || r.iy0 > r.iy1 || r.ix1 > g.nx || r.iy1 > g.ny {
+        return Err(GridError::Floors(format!(
+            "cells {r:?} are not inside the {} × {} grid",
+            g.nx, g.ny
+        )));
+    }
+    Ok(())
 }
 
 /// `plane = (plane · scale · keep + add) · lik`, written as `v·l·scale·keep + add·l` in the

@@ -78,6 +78,8 @@ pub struct Mode {
     /// Mean resultant length of the heading at the mode, in [0, 1]: 1 when every bit of mass
     /// points the same way, near 0 when the heading is unknown (then the yaw means little).
     pub heading_concentration: f64,
+    /// The floor the mode is on (0 = the lowest; always 0 on a single level).
+    pub floor: usize,
 }
 
 /// What the filter believes, in map units.
@@ -93,6 +95,10 @@ pub struct PoseEstimate {
     pub entropy_nats: f64,
     /// Strongest first; `modes[0]` is the dominant mode.
     pub modes: Vec<Mode>,
+    /// The floor of the dominant mode.
+    pub floor: usize,
+    /// Each floor's probability (one entry, 1, on a single level).
+    pub floor_probabilities: Vec<f64>,
 }
 
 /// ln(x) for x > 0 to about 1e-7 relative, branch-free so the entropy pass vectorises.
@@ -369,6 +375,8 @@ pub fn estimate_from_moments(
             status: PoseStatus::Lost,
             entropy_nats: f64::NAN,
             modes: Vec::new(),
+            floor: 0,
+            floor_probabilities: vec![1.0],
         };
     }
     assert_eq!(moments.len(), centres.len() * geom.ntheta);
@@ -383,6 +391,7 @@ pub fn estimate_from_moments(
                 pose_in_map: pose,
                 mass,
                 heading_concentration,
+                floor: 0,
             };
             (mode, cov)
         })
@@ -398,21 +407,30 @@ pub fn estimate_from_moments(
         *v *= params.covariance_scale;
     }
     let modes: Vec<Mode> = found.into_iter().map(|(m, _)| m).collect();
-    let m1 = modes.first().map_or(0.0, |m| m.mass);
-    let m2 = modes.get(1).map_or(0.0, |m| m.mass);
-    let status = if m1 < params.lost_mass {
-        PoseStatus::Lost
-    } else if m2 >= params.ambiguous_ratio * m1 || m1 < params.ok_mass {
-        PoseStatus::Ambiguous
-    } else {
-        PoseStatus::Ok
-    };
+    let status = status_of(params, &modes);
     PoseEstimate {
         pose_in_map,
         covariance,
         status,
         entropy_nats,
         modes,
+        floor: 0,
+        floor_probabilities: vec![1.0],
+    }
+}
+
+/// The status the modes (strongest first) allow: `lost` below `lost_mass`, `ambiguous`
+/// when the runner-up reaches `ambiguous_ratio` of the dominant mode or the dominant
+/// mode has less than `ok_mass`, else `ok`.
+pub fn status_of(params: &ExtractParams, modes: &[Mode]) -> PoseStatus {
+    let m1 = modes.first().map_or(0.0, |m| m.mass);
+    let m2 = modes.get(1).map_or(0.0, |m| m.mass);
+    if m1 < params.lost_mass {
+        PoseStatus::Lost
+    } else if m2 >= params.ambiguous_ratio * m1 || m1 < params.ok_mass {
+        PoseStatus::Ambiguous
+    } else {
+        PoseStatus::Ok
     }
 }
 

@@ -2,7 +2,8 @@
 //! the pose, over any [`VolumeBackend`].
 
 use crate::GridError;
-use crate::extract::{ExtractParams, PoseEstimate};
+use crate::extract::{self, ExtractParams, PoseEstimate};
+use crate::floors::{CellRect, Floors};
 use crate::geometry::{GridGeometry, Pose2, wrap_angle};
 use crate::odometry::{KernelLimits, MotionAccumulator, MotionNoise, MotionStep, OdometryDelta};
 use crate::sensor::{self, PlaneView, ResampleStats};
@@ -32,6 +33,55 @@ pub trait VolumeBackend: Send {
     fn read(&mut self) -> Result<Vec<f32>, GridError>;
     /// The normalised xy marginal, `X × Y`.
     fn xy_marginal(&mut self) -> Result<Vec<f32>, GridError>;
+
+    /// Takes the belief out of `rect` (every channel): returns it, normalised as the
+    /// belief was, `[Θ × h × w]`; the rest is renormalised (uniform if nothing is left).
+    /// The ramps' transfer between floors. The default goes through [`Self::read`] and
+    /// [`Self::load`], exact on any backend.
+    fn take_region(&mut self, rect: &CellRect) -> Result<Vec<f32>, GridError> {
+        let g = *self.geometry();
+        let mut v = self.read()?;
+        let mut out = Vec::with_capacity(rect.plane_len() * g.ntheta);
+        for c in 0..g.ntheta {
+            for iy in rect.iy0..rect.iy1 {
+                let row = g.index(c, iy, 0);
+                out.extend_from_slice(&v[row + rect.ix0..row + rect.ix1]);
+                v[row + rect.ix0..row + rect.ix1].fill(0.0);
+            }
+        }
+        let left: f64 = v.iter().map(|&x| f64::from(x)).sum();
+        if left > 0.0 && left.is_finite() {
+            self.load(&v)?;
+        } else {
+            self.load(&vec![1.0; g.len()])?;
+        }
+        Ok(out)
+    }
+
+    /// `belief ← keep · belief + values` in `rect` (`[Θ × h × w]`, as
+    /// [`Self::take_region`] returns), then renormalised. Default through read / load.
+    fn add_region(&mut self, rect: &CellRect, values: &[f32], keep: f32) -> Result<(), GridError> {
+        let g = *self.geometry();
+        if values.len() != rect.plane_len() * g.ntheta {
+            return Err(GridError::BeliefSize {
+                got: values.len(),
+                want: rect.plane_len() * g.ntheta,
+            });
+        }
+        let mut v = self.read()?;
+        v.iter_mut().for_each(|x| *x *= keep);
+        let mut k = 0;
+        for c in 0..g.ntheta {
+            for iy in rect.iy0..rect.iy1 {
+                let row = g.index(c, iy, 0);
+                for x in &mut v[row + rect.ix0..row + rect.ix1] {
+                    *x += values[k];
+                    k += 1;
+                }
+            }
+        }
+        self.load(&v)
+    }
 }
 
 /// Everything the filter needs besides its backend.
@@ -171,31 +221,60 @@ struct Agreement {
 /// belief is needed (before a correction, or on [`MarkovFilter::apply_motion`]), so a
 /// 50 Hz odometry stream costs one volume pass per camera frame, and the noise of the
 /// whole interval is computed from the whole motion (as nav2 does between updates).
+///
+/// On several floors it holds one volume per floor and each floor's probability; the
+/// same motion moves every floor, the ramps then move mass between floors (see
+/// [`crate::floors`]), and a sensor update multiplies each floor by its own plane (or one
+/// plane for all: a sensor that cannot tell floors apart).
 pub struct MarkovFilter {
     params: FilterParams,
-    backend: Box<dyn VolumeBackend>,
+    backends: Vec<Box<dyn VolumeBackend>>,
+    floors: Floors,
+    /// Each floor's probability, summing to 1.
+    weights: Vec<f64>,
     acc: MotionAccumulator,
     pending: Pose2,
     has_pending: bool,
-    lik: Vec<f32>,
+    /// One resampled plane per floor.
+    lik: Vec<Vec<f32>>,
     resets: u64,
     agreement: Option<Agreement>,
 }
 
 impl MarkovFilter {
-    /// A filter with a uniform belief.
+    /// A filter with a uniform belief on one level.
     pub fn new(params: FilterParams, backend: Box<dyn VolumeBackend>) -> Result<Self, GridError> {
+        Self::with_floors(params, vec![backend], Floors::single())
+    }
+
+    /// A filter over `floors.count` floors, one backend (volume) each, uniform.
+    pub fn with_floors(
+        params: FilterParams,
+        backends: Vec<Box<dyn VolumeBackend>>,
+        floors: Floors,
+    ) -> Result<Self, GridError> {
         params.validate()?;
-        if *backend.geometry() != params.geometry {
+        floors.validate(&params.geometry)?;
+        if backends.len() != floors.count {
+            return Err(GridError::Floors(format!(
+                "{} floors need as many volumes, got {}",
+                floors.count,
+                backends.len()
+            )));
+        }
+        if backends.iter().any(|b| *b.geometry() != params.geometry) {
             return Err(GridError::Geometry(
                 "backend geometry differs from the filter's".into(),
             ));
         }
+        let n = floors.count;
         let mut f = Self {
             acc: MotionAccumulator::new(params.geometry.ntheta),
-            lik: vec![0.0; params.geometry.plane_len()],
+            lik: vec![vec![0.0; params.geometry.plane_len()]; n],
             params,
-            backend,
+            backends,
+            floors,
+            weights: vec![1.0 / n as f64; n],
             pending: Pose2::default(),
             has_pending: false,
             resets: 0,
@@ -205,6 +284,16 @@ impl MarkovFilter {
         Ok(f)
     }
 
+    /// The storeys and their ramps.
+    pub fn floors(&self) -> &Floors {
+        &self.floors
+    }
+
+    /// Each floor's probability.
+    pub fn floor_probabilities(&self) -> &[f64] {
+        &self.weights
+    }
+
     /// The parameters the filter was built with.
     pub fn params(&self) -> &FilterParams {
         &self.params
@@ -212,7 +301,7 @@ impl MarkovFilter {
 
     /// The name of the backend holding the volume ([`VolumeBackend::name`]).
     pub fn backend_name(&self) -> &'static str {
-        self.backend.name()
+        self.backends[0].name()
     }
 
     /// How often the belief collapsed and was reset to uniform.
@@ -220,15 +309,19 @@ impl MarkovFilter {
         self.resets
     }
 
-    /// Global (re-)localisation: every pose equally likely.
+    /// Global (re-)localisation: every pose on every floor equally likely.
     pub fn init_uniform(&mut self) -> Result<(), GridError> {
         let n = self.params.geometry.len();
         self.clear_motion();
-        self.backend.load(&vec![1.0; n])
+        let floors = self.backends.len();
+        self.weights = vec![1.0 / floors as f64; floors];
+        let ones = vec![1.0; n];
+        self.backends.iter_mut().try_for_each(|b| b.load(&ones))
     }
 
     /// A Gaussian around `pose_in_map` with covariance over (x, y, yaw) in m², rad²
-    /// (row-major, symmetric positive definite). Heading distance is circular.
+    /// (row-major, symmetric positive definite), on every floor alike (the floor is not
+    /// known). Heading distance is circular.
     pub fn init_gaussian(
         &mut self,
         pose_in_map: Pose2,
@@ -236,7 +329,34 @@ impl MarkovFilter {
     ) -> Result<(), GridError> {
         let values = gaussian_volume(&self.params.geometry, pose_in_map, covariance)?;
         self.clear_motion();
-        self.backend.load(&values)
+        let floors = self.backends.len();
+        self.weights = vec![1.0 / floors as f64; floors];
+        self.backends.iter_mut().try_for_each(|b| b.load(&values))
+    }
+
+    /// As [`Self::init_gaussian`], on floor `floor` only.
+    pub fn init_gaussian_on_floor(
+        &mut self,
+        floor: usize,
+        pose_in_map: Pose2,
+        covariance: [[f64; 3]; 3],
+    ) -> Result<(), GridError> {
+        if floor >= self.backends.len() {
+            return Err(GridError::Floors(format!(
+                "floor {floor}: there are {}",
+                self.backends.len()
+            )));
+        }
+        let values = gaussian_volume(&self.params.geometry, pose_in_map, covariance)?;
+        self.clear_motion();
+        let ones = vec![1.0; values.len()];
+        for (f, b) in self.backends.iter_mut().enumerate() {
+            b.load(if f == floor { &values } else { &ones })?;
+        }
+        self.weights = (0..self.backends.len())
+            .map(|f| if f == floor { 1.0 } else { 0.0 })
+            .collect();
+        Ok(())
     }
 
     fn clear_motion(&mut self) {
@@ -274,19 +394,87 @@ impl MarkovFilter {
         let p = &self.params;
         let step = self.acc.step(&p.geometry, &p.noise, &p.kernel, &delta);
         if !step.is_identity() {
-            self.backend.motion(&step)?;
+            for b in &mut self.backends {
+                b.motion(&step)?;
+            }
+            self.cross_ramps()?;
         }
         Ok(Some(step))
     }
 
-    /// The sensor update: applies pending motion, then multiplies by the floored plane.
+    /// Moves the mass that motion carried across a ramp's midpoint to the floor that
+    /// position belongs to (mass-conserving; floor probabilities follow).
+    fn cross_ramps(&mut self) -> Result<(), GridError> {
+        for k in 0..self.floors.ramps.len() {
+            let ramp = self.floors.ramps[k];
+            let (lo, hi) = (ramp.lower, ramp.lower + 1);
+            let (upper_half, lower_half) = ramp.halves();
+            // Out of the wrong floor: the lower floor's upper half, the upper floor's
+            // lower half, in absolute (floor-weighted) mass.
+            let up = self.take(lo, &upper_half)?;
+            let down = self.take(hi, &lower_half)?;
+            self.add(hi, &upper_half, &up)?;
+            self.add(lo, &lower_half, &down)?;
+        }
+        Ok(())
+    }
+
+    /// Floor `f`'s belief in `rect`, as absolute mass, taken out of the floor.
+    fn take(&mut self, f: usize, rect: &CellRect) -> Result<Vec<f32>, GridError> {
+        let w = self.weights[f];
+        if w <= 0.0 {
+            return Ok(Vec::new());
+        }
+        let mut t = self.backends[f].take_region(rect)?;
+        let taken: f64 = t.iter().map(|&v| f64::from(v)).sum();
+        self.weights[f] = w * (1.0 - taken).max(0.0);
+        t.iter_mut().for_each(|v| *v = (f64::from(*v) * w) as f32);
+        Ok(t)
+    }
+
+    /// Adds absolute mass `values` (from [`Self::take`]) to floor `f` in `rect`.
+    fn add(&mut self, f: usize, rect: &CellRect, values: &[f32]) -> Result<(), GridError> {
+        let added: f64 = values.iter().map(|&v| f64::from(v)).sum();
+        if values.is_empty() || added <= 0.0 {
+            return Ok(());
+        }
+        let w = self.weights[f];
+        let total = w + added;
+        let scaled: Vec<f32> = values
+            .iter()
+            .map(|&v| (f64::from(v) / total) as f32)
+            .collect();
+        self.backends[f].add_region(rect, &scaled, (w / total) as f32)?;
+        self.weights[f] = total;
+        Ok(())
+    }
+
+    /// The sensor update: applies pending motion, then multiplies by the floored plane
+    /// (on every floor alike: a sensor that cannot tell floors apart).
     pub fn correct(&mut self, plane: &PlaneView<'_>) -> Result<CorrectReport, GridError> {
-        let resample = sensor::resample(
-            plane,
-            &self.params.geometry,
-            self.params.sensor_floor,
-            &mut self.lik,
-        )?;
+        self.correct_floors(std::slice::from_ref(plane))
+    }
+
+    /// The sensor update with one plane per floor (`planes.len()` = floors), or one plane
+    /// for every floor. The uniform mass of recovery is mixed over all floors.
+    pub fn correct_floors(&mut self, planes: &[PlaneView<'_>]) -> Result<CorrectReport, GridError> {
+        let floors = self.backends.len();
+        if planes.len() != 1 && planes.len() != floors {
+            return Err(GridError::Floors(format!(
+                "{} planes for {floors} floors: give one, or one per floor",
+                planes.len()
+            )));
+        }
+        let (geom, floor) = (self.params.geometry, self.params.sensor_floor);
+        let resample = sensor::resample(&planes[0], &geom, floor, &mut self.lik[0])?;
+        for f in 1..floors {
+            if planes.len() == 1 {
+                let (first, rest) = self.lik.split_at_mut(1);
+                rest[f - 1].copy_from_slice(&first[0]);
+            } else {
+                sensor::resample(&planes[f], &geom, floor, &mut self.lik[f])?;
+            }
+        }
         self.apply_motion()?;
         let r = self.params.recovery;
         let injected = match self.agreement {
@@ -296,10 +484,30 @@ impl MarkovFilter {
             _ => r.base_weight,
         }
         .min(1.0);
-        let agreement = self.backend.correct(&self.lik, injected as f32)?;
+        // The global mixture (1 − w)·b + w·U, U uniform over every floor, is per floor
+        // a prior weight (1 − w)·w_f + w/F and a share of uniform (w/F) over that weight.
+        let mut masses = vec![0.0; floors];
+        for f in 0..floors {
+            let prior = (1.0 - injected) * self.weights[f] + injected / floors as f64;
+            if prior <= 0.0 {
+                continue;
+            }
+            let share = (injected / floors as f64 / prior).min(1.0);
+            let m = self.backends[f].correct(&self.lik[f], share as f32)?;
+            masses[f] = if m.is_finite() && m > 0.0 {
+                prior * m
+            } else {
+                0.0
+            };
+        }
+        let agreement: f64 = masses.iter().sum();
         let reset = !(agreement.is_finite() && agreement > 0.0);
-        let uniform_agreement =
-            self.lik.iter().map(|&l| l as f64).sum::<f64>() / self.lik.len().max(1) as f64;
+        let uniform_agreement = self
+            .lik
+            .iter()
+            .map(|l| l.iter().map(|&v| v as f64).sum::<f64>() / l.len().max(1) as f64)
+            .sum::<f64>()
+            / floors as f64;
         let ratio = if uniform_agreement > 0.0 {
             agreement / uniform_agreement
         } else {
@@ -308,17 +516,22 @@ impl MarkovFilter {
         if reset {
             self.resets += 1;
             self.init_uniform()?;
-        } else if ratio.is_finite() {
-            self.agreement = Some(match self.agreement {
-                None => Agreement {
-                    slow: ratio,
-                    fast: ratio,
-                },
-                Some(a) => Agreement {
-                    slow: a.slow + r.alpha_slow * (ratio - a.slow),
-                    fast: a.fast + r.alpha_fast * (ratio - a.fast),
-                },
-            });
+        } else {
+            for (w, m) in self.weights.iter_mut().zip(&masses) {
+                *w = m / agreement;
+            }
+            if ratio.is_finite() {
+                self.agreement = Some(match self.agreement {
+                    None => Agreement {
+                        slow: ratio,
+                        fast: ratio,
+                    },
+                    Some(a) => Agreement {
+                        slow: a.slow + r.alpha_slow * (ratio - a.slow),
+                        fast: a.fast + r.alpha_fast * (ratio - a.fast),
+                    },
+                });
+            }
         }
         Ok(CorrectReport {
             resample,
@@ -329,22 +542,59 @@ impl MarkovFilter {
         })
     }
 
-    /// The current estimate (pending odometry is applied first).
+    /// The current estimate (pending odometry is applied first). On several floors:
+    /// every floor's modes weighted by its probability, strongest first; the pose is the
+    /// dominant mode's floor's; the entropy is the floors' plus their mean.
     pub fn extract(&mut self) -> Result<PoseEstimate, GridError> {
         self.apply_motion()?;
-        self.backend.extract(&self.params.extract)
+        let params = self.params.extract;
+        if self.backends.len() == 1 {
+            return self.backends[0].extract(&params);
+        }
+        let mut per_floor = Vec::with_capacity(self.backends.len());
+        for b in &mut self.backends {
+            per_floor.push(b.extract(&params)?);
+        }
+        Ok(combine_floors(&params, &self.weights, per_floor))
     }
 
-    /// The normalised volume (a copy, `[Θ × Y × X]`).
+    /// The normalised belief (a copy, `[F × Θ × Y × X]`; `[Θ × Y × X]` on one level).
     pub fn belief(&mut self) -> Result<Vec<f32>, GridError> {
         self.apply_motion()?;
-        self.backend.read()
+        let mut out = Vec::with_capacity(self.params.geometry.len() * self.backends.len());
+        for (b, &w) in self.backends.iter_mut().zip(&self.weights) {
+            out.extend(b.read()?.into_iter().map(|v| (f64::from(v) * w) as f32));
+        }
+        Ok(out)
     }
 
-    /// The normalised xy marginal (`X × Y`).
+    /// The normalised xy marginal over every floor (`X × Y`).
     pub fn xy_marginal(&mut self) -> Result<Vec<f32>, GridError> {
         self.apply_motion()?;
-        self.backend.xy_marginal()
+        if self.backends.len() == 1 {
+            return self.backends[0].xy_marginal();
+        }
+        let mut out = vec![0.0f32; self.params.geometry.plane_len()];
+        for (b, &w) in self.backends.iter_mut().zip(&self.weights) {
+            for (o, v) in out.iter_mut().zip(b.xy_marginal()?) {
+                *o += (f64::from(v) * w) as f32;
+            }
+        }
+        Ok(out)
+    }
+
+    /// Each floor's normalised xy marginal times the floor's probability (`F × X × Y`).
+    pub fn floor_marginals(&mut self) -> Result<Vec<f32>, GridError> {
+        self.apply_motion()?;
+        let mut out = Vec::with_capacity(self.params.geometry.plane_len() * self.backends.len());
+        for (b, &w) in self.backends.iter_mut().zip(&self.weights) {
+            out.extend(
+                b.xy_marginal()?
+                    .into_iter()
+                    .map(|v| (f64::from(v) * w) as f32),
+            );
+        }
+        Ok(out)
     }
 }
 
@@ -390,6 +640,55 @@ pub fn gaussian_volume(
         out[geom.index(c, iy, ix)] = 1.0;
     }
     Ok(out)
+}
+
+/// One estimate from each floor's (each normalised on its floor) and the floors'
+/// probabilities.
+fn combine_floors(
+    params: &ExtractParams,
+    weights: &[f64],
+    per_floor: Vec<PoseEstimate>,
+) -> PoseEstimate {
+    let mut modes: Vec<(extract::Mode, usize)> = Vec::new();
+    let mut entropy = 0.0;
+    for (f, (e, &w)) in per_floor.iter().zip(weights).enumerate() {
+        if w > 0.0 {
+            entropy += w * (e.entropy_nats - w.ln());
+        }
+        modes.extend(e.modes.iter().map(|m| {
+            (
+                extract::Mode {
+                    mass: m.mass * w,
+                    floor: f,
+                    ..*m
+                },
+                f,
+            )
+        }));
+    }
+    modes.sort_by(|a, b| b.0.mass.total_cmp(&a.0.mass));
+    modes.truncate(params.top_k);
+    let floor = modes.first().map_or_else(
+        || {
+            weights
+                .iter()
+                .enumerate()
+                .max_by(|a, b| a.1.total_cmp(b.1))
+                .map_or(0, |(f, _)| f)
+        },
+        |m| m.1,
+    );
+    let modes: Vec<extract::Mode> = modes.into_iter().map(|(m, _)| m).collect();
+    let dominant = &per_floor[floor];
+    PoseEstimate {
+        pose_in_map: dominant.pose_in_map,
+        covariance: dominant.covariance,
+        status: extract::status_of(params, &modes),
+        entropy_nats: entropy,
+        modes,
+        floor,
+        floor_probabilities: weights.to_vec(),
+    }
 }
 
 /// Inverse of a symmetric positive definite 3 × 3 matrix (None otherwise).

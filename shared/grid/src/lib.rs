@@ -16,6 +16,7 @@
 pub mod cpu;
 pub mod extract;
 pub mod filter;
+pub mod floors;
 pub mod geometry;
 pub mod localiser;
 pub mod motion;
@@ -26,6 +27,7 @@ mod simd;
 pub use cpu::CpuBackend;
 pub use extract::{ExtractParams, Mode, PoseEstimate, PoseStatus};
 pub use filter::{CorrectReport, FilterParams, MarkovFilter, RecoveryParams, VolumeBackend};
+pub use floors::{CellRect, Floors, Ramp, Uphill};
 pub use geometry::{GridGeometry, Pose2, wrap_angle};
 pub use localiser::{
     Applied, Drops, Localiser, MAX_ODOMETRY_COORDINATE_M, OdometryLimits, Rejected,
@@ -94,6 +96,10 @@ pub enum GridError {
     /// cell size or origin is not usable.
     #[error("likelihood plane: {0}")]
     Plane(String),
+    /// Storeys that cannot be: no floor, a ramp to a floor that does not exist, outside
+    /// the grid, too short, or overlapping another on a floor they share.
+    #[error("floors: {0}")]
+    Floors(String),
     /// `sensor_floor` outside `(0, 1]` (the value given).
     #[error("sensor floor must be in (0, 1], got {0}")]
     Floor(f32),

@@ -1,0 +1,128 @@
+//! Storeys on the GPU backend against the CPU backend: three floors joined by two ramps,
+//! 40 cycles of random odometry and per-floor likelihood planes give the same floor
+//! probabilities (within 1e-5), the same estimate (`common::assert_same_estimate`'s
+//! tolerances) and the same belief marginal on every floor (1e-5). The ramps' transfer
+//! goes through the backends' `take_region` / `add_region`.
+
+mod common;
+
+use common::*;
+use dmloc_grid::{
+    CellRect, CpuBackend, ExtractParams, FilterParams, Floors, GridGeometry, KernelLimits,
+    MarkovFilter, MotionNoise, OdometryDelta, PlaneView, Pose2, Ramp, RecoveryParams, Uphill,
+    VolumeBackend,
+};
+use dmloc_grid_wgpu::WgpuBackend;
+
+#[test]
+fn three_floors_and_two_ramps_give_the_same_belief_on_both_backends() {
+    let Some(ctx) = gpu() else { return };
+    let mut rng = Rng::new(11);
+    let geometry = GridGeometry::new(0.0, 0.0, 0.5, 40, 24, 12).unwrap();
+    let params = FilterParams {
+        geometry,
+        noise: MotionNoise::default(),
+        kernel: KernelLimits {
+            theta: 5,
+            y: 9,
+            x: 9,
+        },
+        sensor_floor: 0.2,
+        extract: ExtractParams::default(),
+        recovery: RecoveryParams {
+            base_weight: 0.01,
+            ..RecoveryParams::default()
+        },
+    };
+    let floors = Floors {
+        count: 3,
+        ramps: vec![
+            Ramp {
+                lower: 0,
+                region: CellRect {
+                    ix0: 10,
+                    ix1: 30,
+                    iy0: 0,
+                    iy1: 8,
+                },
+                uphill: Uphill::PlusX,
+            },
+            Ramp {
+                lower: 1,
+                region: CellRect {
+                    ix0: 10,
+                    ix1: 30,
+                    iy0: 16,
+                    iy1: 24,
+                },
+                uphill: Uphill::MinusX,
+            },
+        ],
+    };
+    let gpu: Vec<Box<dyn VolumeBackend>> = (0..3)
+        .map(|_| {
+            Box::new(WgpuBackend::new(&ctx, geometry, params.kernel).unwrap())
+                as Box<dyn VolumeBackend>
+        })
+        .collect();
+    let cpu: Vec<Box<dyn VolumeBackend>> = (0..3)
+        .map(|_| Box::new(CpuBackend::new(geometry).unwrap()) as Box<dyn VolumeBackend>)
+        .collect();
+    let mut fg = MarkovFilter::with_floors(params, gpu, floors.clone()).unwrap();
+    let mut fc = MarkovFilter::with_floors(params, cpu, floors).unwrap();
+    let start = Pose2::new(3.0, 2.0, 0.0);
+    let cov = [[0.5, 0.0, 0.0], [0.0, 0.5, 0.0], [0.0, 0.0, 0.05]];
+    fg.init_gaussian_on_floor(0, start, cov).unwrap();
+    fc.init_gaussian_on_floor(0, start, cov).unwrap();
+    // The most each upper floor held: the ramps were used.
+    let mut reached = [0.0f64; 3];
+    for cycle in 0..40 {
+        let d = OdometryDelta {
+            rot1_rad: rng.range(-0.05, 0.05),
+            trans_m: rng.range(0.2, 0.6),
+            rot2_rad: rng.range(-0.05, 0.05),
+        };
+        fg.predict(&d).unwrap();
+        fc.predict(&d).unwrap();
+        let planes: Vec<Vec<f32>> = (0..3)
+            .map(|_| {
+                (0..geometry.plane_len())
+                    .map(|_| rng.range(0.5, 1.0) as f32)
+                    .collect()
+            })
+            .collect();
+        let views: Vec<PlaneView> = planes
+            .iter()
+            .map(|p| PlaneView::covering(&geometry, geometry.nx, geometry.ny, p))
+            .collect();
+        let (rg, rc) = (
+            fg.correct_floors(&views).unwrap(),
+            fc.correct_floors(&views).unwrap(),
+        );
+        assert!(rel_diff(rg.agreement, rc.agreement) < 1e-5, "cycle {cycle}");
+        for (a, b) in fg
+            .floor_probabilities()
+            .iter()
+            .zip(fc.floor_probabilities())
+        {
+            assert!(
+                (a - b).abs() < 1e-5,
+                "cycle {cycle}: {:?} vs {:?}",
+                fg.floor_probabilities(),
+                fc.floor_probabilities()
+            );
+        }
+        for (r, w) in reached.iter_mut().zip(fc.floor_probabilities()) {
+            *r = r.max(*w);
+        }
+        let (eg, ec) = (fg.extract().unwrap(), fc.extract().unwrap());
+        assert_eq!(eg.floor, ec.floor, "cycle {cycle}");
+        assert_same_estimate(&eg, &ec, &geometry, &format!("cycle {cycle}"));
+    }
+    assert!(
+        reached[1] > 0.2 && reached[2] > 0.05,
+        "the ramps were not used: {reached:?}"
+    );
+    let (mg, mc) = (fg.floor_marginals().unwrap(), fc.floor_marginals().unwrap());
+    assert_close(&mg, &mc, 1e-5, "per-floor marginals");
+}

@@ -1,0 +1,329 @@
+//! Storeys on the CPU backend: a second floor without ramps changes nothing but the
+//! floor probabilities; ramps move the vehicle between floors by odometry alone (the
+//! sensor says nothing: flat planes); mass is conserved; per-floor planes decide the
+//! floor.
+
+use dmloc_grid::*;
+
+fn geom() -> GridGeometry {
+    // 60 × 30 cells of 0.5 m, 16 headings.
+    GridGeometry::new(0.0, 0.0, 0.5, 60, 30, 16).unwrap()
+}
+
+fn params() -> FilterParams {
+    FilterParams {
+        geometry: geom(),
+        noise: MotionNoise {
+            alpha1: 0.01,
+            alpha2: 0.001,
+            alpha3: 0.01,
+            alpha4: 0.001,
+        },
+        kernel: KernelLimits {
+            theta: 5,
+            y: 9,
+            x: 9,
+        },
+        sensor_floor: 0.05,
+        extract: ExtractParams::default(),
+        recovery: RecoveryParams::OFF,
+    }
+}
+
+fn backends(n: usize) -> Vec<Box<dyn VolumeBackend>> {
+    (0..n)
+        .map(|_| Box::new(CpuBackend::new(geom()).unwrap()) as Box<dyn VolumeBackend>)
+        .collect()
+}
+
+/// A ramp from floor 0 up to floor 1 over cells x 20..40 (10..20 m), the grid's whole
+/// width in y (so no heading drifts past its side), climbing toward +x.
+fn ramp_floors() -> Floors {
+    Floors {
+        count: 2,
+        ramps: vec![Ramp {
+            lower: 0,
+            region: CellRect {
+                ix0: 20,
+                ix1: 40,
+                iy0: 0,
+                iy1: 30,
+            },
+            uphill: Uphill::PlusX,
+        }],
+    }
+}
+
+fn cov() -> [[f64; 3]; 3] {
+    [[0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.01]]
+}
+
+fn forward(m: f64) -> OdometryDelta {
+    OdometryDelta {
+        rot1_rad: 0.0,
+        trans_m: m,
+        rot2_rad: 0.0,
+    }
+}
+
+fn flat(g: &GridGeometry) -> Vec<f32> {
+    vec![1.0; g.plane_len()]
+}
+
+#[test]
+fn a_second_floor_without_ramps_leaves_the_estimate_alone() {
+    let g = geom();
+    let mut one = MarkovFilter::new(params(), backends(1).pop().unwrap()).unwrap();
+    let mut two = MarkovFilter::with_floors(
+        params(),
+        backends(2),
+        Floors {
+            count: 2,
+            ramps: vec![],
+        },
+    )
+    .unwrap();
+    let start = Pose2::new(8.0, 7.5, 0.3);
+    one.init_gaussian(start, cov()).unwrap();
+    two.init_gaussian(start, cov()).unwrap();
+    let mut peak = vec![0.05f32; g.plane_len()];
+    for iy in 12..18 {
+        for ix in 18..30 {
+            peak[iy * g.nx + ix] = 1.0;
+        }
+    }
+    for _ in 0..10 {
+        one.predict(&forward(0.6)).unwrap();
+        two.predict(&forward(0.6)).unwrap();
+        let p = PlaneView::covering(&g, g.nx, g.ny, &peak);
+        one.correct(&p).unwrap();
+        two.correct(&p).unwrap();
+    }
+    let (a, b) = (one.xy_marginal().unwrap(), two.xy_marginal().unwrap());
+    let worst = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-6, "marginals differ by {worst}");
+    let w = two.floor_probabilities();
+    assert!(
+        (w[0] - 0.5).abs() < 1e-9 && (w[1] - 0.5).abs() < 1e-9,
+        "{w:?}"
+    );
+    let (ea, eb) = (one.extract().unwrap(), two.extract().unwrap());
+    assert!((ea.pose_in_map.x_m - eb.pose_in_map.x_m).abs() < 1e-9);
+    // The two floors look alike: the entropy gains ln 2, the modes split.
+    assert!((eb.entropy_nats - ea.entropy_nats - 2f64.ln()).abs() < 1e-6);
+    assert_eq!(eb.status, PoseStatus::Ambiguous);
+}
+
+#[test]
+fn driving_up_and_down_a_ramp_changes_floor_by_odometry_alone() {
+    let g = geom();
+    let mut f = MarkovFilter::with_floors(params(), backends(2), ramp_floors()).unwrap();
+    // On floor 0, west of the ramp, heading +x (up the ramp).
+    f.init_gaussian_on_floor(0, Pose2::new(5.0, 7.5, 0.0), cov())
+        .unwrap();
+    let plane = flat(&g);
+    let mut trace = Vec::new();
+    for _ in 0..30 {
+        f.predict(&forward(0.5)).unwrap();
+        f.correct(&PlaneView::covering(&g, g.nx, g.ny, &plane))
+            .unwrap();
+        let total: f64 = f.belief().unwrap().iter().map(|&v| f64::from(v)).sum();
+        assert!((total - 1.0).abs() < 1e-3, "mass {total}");
+        let e = f.extract().unwrap();
+        trace.push((e.pose_in_map.x_m, f.floor_probabilities()[1], e.floor));
+    }
+    // x 5 → 20 m: the ramp's midpoint is at 15 m.
+    for &(x, up, floor) in &trace {
+        if x < 13.0 {
+            assert!(up < 0.01, "on floor 1 with {up} at x {x}: {trace:?}");
+            assert_eq!(floor, 0);
+        }
+        if x > 17.0 {
+            assert!(up > 0.99, "still on floor 0 at x {x}: {trace:?}");
+            assert_eq!(floor, 1);
+        }
+    }
+    // And down again: back past the midpoint, on floor 0.
+    for _ in 0..20 {
+        f.predict(&forward(-0.5)).unwrap();
+        f.correct(&PlaneView::covering(&g, g.nx, g.ny, &plane))
+            .unwrap();
+    }
+    let e = f.extract().unwrap();
+    assert!(e.pose_in_map.x_m < 12.0, "{:?}", e.pose_in_map);
+    assert!(
+        f.floor_probabilities()[0] > 0.99,
+        "{:?}",
+        f.floor_probabilities()
+    );
+    assert_eq!(e.floor, 0);
+    assert_eq!(e.modes[0].floor, 0);
+}
+
+#[test]
+fn per_floor_planes_decide_between_floors_that_look_alike() {
+    let g = geom();
+    let mut f = MarkovFilter::with_floors(
+        params(),
+        backends(3),
+        Floors {
+            count: 3,
+            ramps: vec![],
+        },
+    )
+    .unwrap();
+    f.init_uniform().unwrap();
+    let lik: Vec<Vec<f32>> = [0.2f32, 0.6, 0.2]
+        .iter()
+        .map(|&v| vec![v; g.plane_len()])
+        .collect();
+    for _ in 0..4 {
+        let planes: Vec<PlaneView> = lik
+            .iter()
+            .map(|l| PlaneView::covering(&g, g.nx, g.ny, l))
+            .collect();
+        f.correct_floors(&planes).unwrap();
+    }
+    let w = f.floor_probabilities();
+    // Each update multiplies the odds by 3: (1/3, 81/83·…): floor 1 holds 81 / 83.
+    assert!((w[1] - 81.0 / 83.0).abs() < 1e-6, "{w:?}");
+    assert!((w[0] - w[2]).abs() < 1e-9);
+    let wrong = [
+        PlaneView::covering(&g, g.nx, g.ny, &lik[0]),
+        PlaneView::covering(&g, g.nx, g.ny, &lik[1]),
+    ];
+    assert!(
+        f.correct_floors(&wrong)
+            .unwrap_err()
+            .to_string()
+            .contains("2 planes for 3 floors")
+    );
+}
+
+#[test]
+fn recovery_mixes_uniform_mass_over_every_floor() {
+    let g = geom();
+    let mut p = params();
+    p.recovery = RecoveryParams {
+        base_weight: 0.1,
+        ..RecoveryParams::default()
+    };
+    let mut f = MarkovFilter::with_floors(
+        p,
+        backends(2),
+        Floors {
+            count: 2,
+            ramps: vec![],
+        },
+    )
+    .unwrap();
+    f.init_gaussian_on_floor(1, Pose2::new(10.0, 7.5, 0.0), cov())
+        .unwrap();
+    f.correct(&PlaneView::covering(&g, g.nx, g.ny, &flat(&g)))
+        .unwrap();
+    // (1 − 0.1)·(0, 1) + 0.1·(½, ½), a flat plane changes nothing else.
+    let w = f.floor_probabilities();
+    assert!(
+        (w[0] - 0.05).abs() < 1e-6 && (w[1] - 0.95).abs() < 1e-6,
+        "{w:?}"
+    );
+}
+
+/// The CPU backend with the trait's reference `take_region` / `add_region` (through
+/// read / load) instead of its own in-place ones.
+struct Reference(CpuBackend);
+
+impl VolumeBackend for Reference {
+    fn name(&self) -> &'static str {
+        "reference"
+    }
+    fn geometry(&self) -> &GridGeometry {
+        self.0.geometry()
+    }
+    fn load(&mut self, values: &[f32]) -> Result<(), GridError> {
+        self.0.load(values)
+    }
+    fn motion(&mut self, step: &MotionStep) -> Result<(), GridError> {
+        self.0.motion(step)
+    }
+    fn correct(&mut self, l: &[f32], w: f32) -> Result<f64, GridError> {
+        self.0.correct(l, w)
+    }
+    fn extract(&mut self, p: &ExtractParams) -> Result<PoseEstimate, GridError> {
+        self.0.extract(p)
+    }
+    fn read(&mut self) -> Result<Vec<f32>, GridError> {
+        self.0.read()
+    }
+    fn xy_marginal(&mut self) -> Result<Vec<f32>, GridError> {
+        self.0.xy_marginal()
+    }
+}
+
+/// The in-place transfer against the reference on random beliefs, rectangles and
+/// weights, after motion (so the belief has lost border mass and the deferred scale is
+/// not 1): values and the resulting belief within 1e-6 of the total.
+#[test]
+fn the_in_place_transfer_matches_the_reference() {
+    let g = GridGeometry::new(0.0, 0.0, 0.5, 24, 18, 8).unwrap();
+    let mut seed = 0x1234_5678_u64;
+    let mut unit = || {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for trial in 0..20 {
+        let values: Vec<f32> = (0..g.len()).map(|_| unit() as f32).collect();
+        let (mut fast, mut slow) = (
+            CpuBackend::new(g).unwrap(),
+            Reference(CpuBackend::new(g).unwrap()),
+        );
+        fast.load(&values).unwrap();
+        slow.load(&values).unwrap();
+        let mut step = MotionStep::identity(g.ntheta);
+        step.shift_x = vec![2; g.ntheta];
+        step.kernel_x = vec![Kernel1d::gaussian(0.8, 2); g.ntheta];
+        fast.motion(&step).unwrap();
+        slow.motion(&step).unwrap();
+        let ix0 = (unit() * 12.0) as usize;
+        let iy0 = (unit() * 9.0) as usize;
+        let rect = CellRect {
+            ix0,
+            ix1: ix0 + 1 + (unit() * 11.0) as usize,
+            iy0,
+            iy1: iy0 + 1 + (unit() * 8.0) as usize,
+        };
+        let max_diff = |a: &[f32], b: &[f32]| {
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0f32, f32::max)
+        };
+        let taken = fast.take_region(&rect).unwrap();
+        let worst = max_diff(&taken, &slow.take_region(&rect).unwrap());
+        assert!(
+            worst < 1e-6,
+            "trial {trial}: taken values differ by {worst}"
+        );
+        let add: Vec<f32> = taken.iter().map(|v| v * 0.5).collect();
+        let keep = unit() as f32;
+        fast.add_region(&rect, &add, keep).unwrap();
+        slow.add_region(&rect, &add, keep).unwrap();
+        let worst = max_diff(&fast.read().unwrap(), &slow.read().unwrap());
+        assert!(worst < 1e-6, "trial {trial}: beliefs differ by {worst}");
+        // A second transfer from the state the first left (the kept total included).
+        let worst = max_diff(
+            &fast.take_region(&rect).unwrap(),
+            &slow.take_region(&rect).unwrap(),
+        );
+        assert!(
+            worst < 1e-6,
+            "trial {trial}: second take differs by {worst}"
+        );
+    }
+}

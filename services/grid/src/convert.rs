@@ -30,6 +30,9 @@ pub fn estimate(e: &dmloc_grid::PoseEstimate, known: bool) -> PoseEstimate {
         }
         .code(),
         entropy_nats: e.entropy_nats,
+        floor: e.floor as u32,
+        floor_count: e.floor_probabilities.len().max(1) as u32,
+        floor_probability: e.floor_probabilities.get(e.floor).copied().unwrap_or(1.0),
         ..PoseEstimate::default()
     };
     let modes: Vec<Mode> = e
@@ -40,6 +43,8 @@ pub fn estimate(e: &dmloc_grid::PoseEstimate, known: bool) -> PoseEstimate {
             y_m: m.pose_in_map.y_m,
             yaw_rad: m.pose_in_map.yaw_rad,
             mass: m.mass,
+            floor: m.floor as u32,
+            _pad: 0,
         })
         .collect();
     out.set_modes(&modes);

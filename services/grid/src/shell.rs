@@ -5,7 +5,7 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use dmloc_config::Config;
 use dmloc_grid::{Localiser, MarkovFilter, OdometryLimits};
-use dmloc_grid_wgpu::open_volume;
+use dmloc_grid_wgpu::open_volumes;
 use dmloc_msgs::iceoryx2::identifiers::UniquePublisherId;
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
 use dmloc_msgs::{
@@ -117,8 +117,10 @@ fn run(cli: &Cli) -> Result<()> {
     let cfg = load_config(cli.config.as_deref())?;
     let params = cfg.filter_params();
     let geom = params.geometry;
-    let (backend, _ctx) = open_volume(cfg.grid.backend, &params).context("grid.backend")?;
-    let filter = MarkovFilter::new(params, backend)?;
+    let floors = cfg.floors();
+    let (volumes, _ctx) =
+        open_volumes(cfg.grid.backend, &params, floors.count).context("grid.backend")?;
+    let filter = MarkovFilter::with_floors(params, volumes, floors)?;
     info!(
         backend = filter.backend_name(),
         "belief volume {} × {} × {}", geom.ntheta, geom.ny, geom.nx

@@ -148,12 +148,17 @@ pub fn diagnostics(est: &PoseEstimate, hardware_id: &str) -> DiagnosticArray {
         kv("x_m", format!("{:.3}", p.x_m)),
         kv("y_m", format!("{:.3}", p.y_m)),
         kv("yaw_rad", format!("{:.4}", p.yaw_rad)),
+        kv("floor", est.floor.to_string()),
+        kv("floor_probability", format!("{:.4}", est.floor_probability)),
         kv("mode_count", est.modes().len().to_string()),
     ];
     for (k, m) in est.modes().iter().enumerate() {
         values.push(kv(
             &format!("mode_{k}"),
-            format!("{:.3} {:.3} {:.4} {:.4}", m.x_m, m.y_m, m.yaw_rad, m.mass),
+            format!(
+                "{:.3} {:.3} {:.4} {:.4} {}",
+                m.x_m, m.y_m, m.yaw_rad, m.mass, m.floor
+            ),
         ));
     }
     values.extend([
@@ -343,12 +348,15 @@ mod tests {
                 y_m: -3.25,
                 yaw_rad: 2.0,
                 mass: 0.6,
+                ..Mode::default()
             },
             Mode {
                 x_m: 40.0,
                 y_m: 8.0,
                 yaw_rad: -1.0,
                 mass: 0.3,
+                floor: 2,
+                _pad: 0,
             },
         ]);
         est
@@ -440,7 +448,7 @@ mod tests {
         assert_eq!(get("mode_count").as_deref(), Some("2"));
         assert_eq!(
             get("mode_1").as_deref(),
-            Some("40.000 8.000 -1.0000 0.3000")
+            Some("40.000 8.000 -1.0000 0.3000 2")
         );
         assert_eq!(get("entropy_nats").as_deref(), Some("4.5000"));
     }

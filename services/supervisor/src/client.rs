@@ -73,8 +73,11 @@ pub fn pose_json(p: &PoseEstimate) -> Value {
         "covariance": p.covariance,
         "status": p.status().map_or_else(|e| e.to_string(), |s| format!("{s:?}").to_lowercase()),
         "entropy_nats": p.entropy_nats,
+        "floor": p.floor,
+        "floor_count": p.floor_count,
+        "floor_probability": p.floor_probability,
         "modes": p.modes().iter().map(|m| json!({
-            "x_m": m.x_m, "y_m": m.y_m, "yaw_rad": m.yaw_rad, "mass": m.mass
+            "x_m": m.x_m, "y_m": m.y_m, "yaw_rad": m.yaw_rad, "mass": m.mass, "floor": m.floor
         })).collect::<Vec<_>>(),
         "map_to_odom": {
             "x_m": p.map_to_odom.x_m, "y_m": p.map_to_odom.y_m, "yaw_rad": p.map_to_odom.yaw_rad

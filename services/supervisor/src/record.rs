@@ -117,6 +117,8 @@ pub fn schema(name: &str) -> Value {
                    "covariance": {"type": "array", "items": {"type": "number"},
                                   "minItems": 9, "maxItems": 9},
                    "status": {"type": "string"}, "entropy_nats": {"type": "number"},
+                   "floor": {"type": "integer", "minimum": 0},
+                   "floor_probability": {"type": "number"},
                    "modes": {"type": "array"}}),
         ),
         _ => object(

@@ -7,14 +7,16 @@
 #![warn(missing_docs)]
 
 use dmloc_grid::{
-    BackendChoice, ExtractParams, FilterParams, GridGeometry, KernelLimits, MotionNoise,
-    RecoveryParams,
+    BackendChoice, CellRect, ExtractParams, FilterParams, Floors, GridGeometry, KernelLimits,
+    MotionNoise, Ramp, RecoveryParams,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// Longest duration any `*_s` key accepts: a day.
 const MAX_DURATION_S: f64 = 86_400.0;
+/// The most storeys a belief may have.
+const MAX_FLOORS: usize = 64;
 /// The same, for `*_ms` keys.
 const MAX_DURATION_MS: u64 = 86_400_000;
 /// Bounds of the map: a cell from a millimetre to 100 m, at most 65536 cells a side,
@@ -249,6 +251,44 @@ pub struct Map {
     pub size_cells: [usize; 2],
     /// Heading channels Θ over 360°.
     pub theta_bins: usize,
+    /// Storeys on the same structural grid (1: a single level). The belief holds one
+    /// `[Θ × Y × X]` volume per floor.
+    pub floors: usize,
+    /// The ramps between consecutive floors.
+    pub ramps: Vec<RampConfig>,
+}
+
+/// Which way a ramp climbs, in the map frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Uphill {
+    /// Toward +x.
+    #[serde(rename = "+x")]
+    PlusX,
+    /// Toward −x.
+    #[serde(rename = "-x")]
+    MinusX,
+    /// Toward +y.
+    #[serde(rename = "+y")]
+    PlusY,
+    /// Toward −y.
+    #[serde(rename = "-y")]
+    MinusY,
+}
+
+/// One ramp: its footprint in the map frame (the same on both floors), the floor at its
+/// foot and the way up. On it the floor is a function of the position: past the
+/// midpoint toward the top, the upper floor.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RampConfig {
+    /// The floor at its foot (0 = the lowest); it climbs to `lower + 1`.
+    pub lower: usize,
+    /// The footprint's corner with the smallest x and y, m.
+    pub min_m: [f64; 2],
+    /// The opposite corner, m.
+    pub max_m: [f64; 2],
+    /// `"+x"`, `"-x"`, `"+y"` or `"-y"`.
+    pub uphill: Uphill,
 }
 
 impl Default for Map {
@@ -258,6 +298,8 @@ impl Default for Map {
             cell_m: 0.5,
             size_cells: [160, 160],
             theta_bins: 36,
+            floors: 1,
+            ramps: Vec::new(),
         }
     }
 }
@@ -627,6 +669,40 @@ impl Config {
         }
     }
 
+    /// The storeys and their ramps in grid cells: each ramp's footprint covers the
+    /// cells whose centres lie inside it.
+    pub fn floors(&self) -> Floors {
+        let g = self.geometry();
+        let to_cells = |lo: f64, hi: f64, origin: f64, n: usize| {
+            let a = ((lo - origin) / g.cell_m - 0.5).ceil().max(0.0) as usize;
+            let b = (((hi - origin) / g.cell_m - 0.5).floor() + 1.0).clamp(0.0, n as f64) as usize;
+            (a.min(n), b)
+        };
+        let ramps = self
+            .map
+            .ramps
+            .iter()
+            .map(|r| {
+                let (ix0, ix1) = to_cells(r.min_m[0], r.max_m[0], g.origin_x_m, g.nx);
+                let (iy0, iy1) = to_cells(r.min_m[1], r.max_m[1], g.origin_y_m, g.ny);
+                Ramp {
+                    lower: r.lower,
+                    region: CellRect { ix0, ix1, iy0, iy1 },
+                    uphill: match r.uphill {
+                        Uphill::PlusX => dmloc_grid::Uphill::PlusX,
+                        Uphill::MinusX => dmloc_grid::Uphill::MinusX,
+                        Uphill::PlusY => dmloc_grid::Uphill::PlusY,
+                        Uphill::MinusY => dmloc_grid::Uphill::MinusY,
+                    },
+                }
+            })
+            .collect();
+        Floors {
+            count: self.map.floors,
+            ramps,
+        }
+    }
+
     /// Everything the Markov filter needs, from `[map]`, `[motion]`, `[sensor]`, `[extract]`
     /// and `[recovery]`.
     pub fn filter_params(&self) -> FilterParams {
@@ -718,9 +794,17 @@ impl Config {
         }
         // The belief and its scratch copy, with checked arithmetic (a product that
         // overflows is as refused as one over the budget).
+        if !(1..=MAX_FLOORS).contains(&m.floors) {
+            return Err(invalid(
+                "map.floors",
+                m.floors,
+                format!("must be 1..={MAX_FLOORS}"),
+            ));
+        }
         let need_bytes = m.size_cells[0]
             .checked_mul(m.size_cells[1])
             .and_then(|n| n.checked_mul(m.theta_bins))
+            .and_then(|n| n.checked_mul(m.floors))
             .and_then(|n| n.checked_mul(2 * std::mem::size_of::<f32>()));
         let budget_bytes = self.grid.memory_budget_mib.saturating_mul(1 << 20);
         if need_bytes.is_none_or(|b| b > budget_bytes) {
@@ -730,13 +814,29 @@ impl Config {
             );
             return Err(invalid(
                 "map.size_cells",
-                format!("{:?} × {} bins", m.size_cells, m.theta_bins),
+                format!(
+                    "{:?} × {} bins × {} floors",
+                    m.size_cells, m.theta_bins, m.floors
+                ),
                 format!(
                     "the belief and its scratch copy need {need}, over grid.memory_budget_mib = {}",
                     self.grid.memory_budget_mib
                 ),
             ));
         }
+        for (k, r) in m.ramps.iter().enumerate() {
+            let finite = r.min_m.iter().chain(&r.max_m).all(|v| v.is_finite());
+            if !finite || r.min_m[0] >= r.max_m[0] || r.min_m[1] >= r.max_m[1] {
+                return Err(invalid(
+                    &format!("map.ramps[{k}]"),
+                    format!("min_m {:?}, max_m {:?}", r.min_m, r.max_m),
+                    "min_m must be below max_m in x and y, both finite",
+                ));
+            }
+        }
+        self.floors()
+            .validate(&self.geometry())
+            .map_err(|e| invalid("map.ramps", m.ramps.len(), e.to_string()))?;
         Ok(())
     }
 
@@ -1336,5 +1436,44 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("no/such/dmloc.toml"), "{e}");
+    }
+
+    #[test]
+    fn floors_and_ramps_parse_into_cells_and_bad_ones_name_their_key() {
+        let cfg = Config::from_toml_str(
+            "[map]\nfloors = 3\nramps = [{ lower = 0, min_m = [30.0, 0.0], max_m = [50.0, 6.0], uphill = \"+x\" },\n\
+             { lower = 1, min_m = [30.0, 74.0], max_m = [50.0, 80.0], uphill = \"-x\" }]\n",
+            "t",
+        )
+        .unwrap();
+        let f = cfg.floors();
+        assert_eq!(f.count, 3);
+        // 0.5 m cells: centres 30.25 .. 49.75 m → columns 60..100; 0.25 .. 5.75 → rows 0..12.
+        assert_eq!(
+            f.ramps[0].region,
+            CellRect {
+                ix0: 60,
+                ix1: 100,
+                iy0: 0,
+                iy1: 12
+            }
+        );
+        assert_eq!(f.ramps[1].uphill, dmloc_grid::Uphill::MinusX);
+        for (text, key) in [
+            ("[map]\nfloors = 0\n", "map.floors"),
+            (
+                "[map]\nfloors = 2\nramps = [{ lower = 1, min_m = [0.0, 0.0], max_m = [5.0, 5.0], uphill = \"+y\" }]\n",
+                "map.ramps",
+            ),
+            (
+                "[map]\nfloors = 2\nramps = [{ lower = 0, min_m = [5.0, 0.0], max_m = [1.0, 5.0], uphill = \"+y\" }]\n",
+                "map.ramps[0]",
+            ),
+        ] {
+            let e = Config::from_toml_str(text, "t").unwrap_err().to_string();
+            assert!(e.contains(key), "{e}");
+        }
+        let e = Config::from_toml_str("[map]\nramps = [{ lower = 0, min_m = [0.0, 0.0], max_m = [5.0, 5.0], uphill = \"up\" }]\n", "t").unwrap_err().to_string();
+        assert!(e.contains("uphill") || e.contains("up"), "{e}");
     }
 }

@@ -29,6 +29,22 @@ pub fn open_volume(
     choice: BackendChoice,
     params: &dmloc_grid::FilterParams,
 ) -> Result<(Box<dyn dmloc_grid::VolumeBackend>, Option<GpuContext>), dmloc_grid::GridError> {
+    let (mut volumes, ctx) = open_volumes(choice, params, 1)?;
+    let volume = volumes
+        .pop()
+        .ok_or_else(|| dmloc_grid::GridError::Geometry("no volume was opened".into()))?;
+    Ok((volume, ctx))
+}
+
+/// Volumes, one per floor.
+pub type Volumes = Vec<Box<dyn dmloc_grid::VolumeBackend>>;
+
+/// Volumes (one per floor) for `choice`, on one GPU context when wgpu was picked.
+pub fn open_volumes(
+    choice: BackendChoice,
+    params: &dmloc_grid::FilterParams,
+    count: usize,
+) -> Result<(Volumes, Option<GpuContext>), dmloc_grid::GridError> {
     let geom = params.geometry;
     let ctx = match choice {
         BackendChoice::Cpu => None,
@@ -45,11 +61,12 @@ pub fn open_volume(
             ctx
         }
     };
-    Ok(match ctx {
-        Some(ctx) => (
-            Box::new(WgpuBackend::new(&ctx, geom, params.kernel)?),
-            Some(ctx),
-        ),
-        None => (Box::new(dmloc_grid::CpuBackend::new(geom)?), None),
-    })
+    let mut volumes: Volumes = Vec::with_capacity(count);
+    for _ in 0..count {
+        volumes.push(match &ctx {
+            Some(ctx) => Box::new(WgpuBackend::new(ctx, geom, params.kernel)?),
+            None => Box::new(dmloc_grid::CpuBackend::new(geom)?),
+        });
+    }
+    Ok((volumes, ctx))
 }

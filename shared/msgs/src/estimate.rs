@@ -248,9 +248,15 @@ pub struct PoseEstimate {
     /// Of those, the inputs refused as malformed or implausible (non-finite or huge
     /// values, impossible motion, bad plane geometry or likelihoods), cumulative.
     pub inputs_rejected: u64,
+    /// The floor of the pose (the dominant mode's; 0 = the lowest, 0 on a single level).
+    pub floor: u32,
+    /// Floors the belief spans (1: a single level).
+    pub floor_count: u32,
+    /// Probability of `floor`, 0..=1 (1 on a single level).
+    pub floor_probability: f64,
 }
 
-const _: () = assert!(size_of::<PoseEstimate>() == 328);
+const _: () = assert!(size_of::<PoseEstimate>() == 376);
 
 impl_stamped!(PoseEstimate => Topic::Pose);
 

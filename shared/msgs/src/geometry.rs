@@ -56,9 +56,13 @@ pub struct Mode {
     pub yaw_rad: f64,
     /// Probability mass of the mode, 0..=1.
     pub mass: f64,
+    /// The floor the mode is on (0 = the lowest; 0 on a single level).
+    pub floor: u32,
+    /// Explicit padding, always 0.
+    pub _pad: u32,
 }
 
-const _: () = assert!(size_of::<Mode>() == 32);
+const _: () = assert!(size_of::<Mode>() == 40);
 
 /// Row-major 3×3 covariance over (x, y, yaw): m², m·rad, rad².
 pub type Covariance3 = [f64; 9];

@@ -117,11 +117,12 @@ pub const POSE_QOS: PubSubQos = PubSubQos {
 // Late joiners of `pose` must get the last pose.
 const _: () = assert!(POSE_QOS.history_size >= 1);
 
-/// `belief`: for viewers only; the newest marginal replaces any unread one.
+/// `belief`: for viewers and recorders; a subscriber more than four marginals behind
+/// loses the oldest (a recorder keeps up, a viewer takes the newest of what it finds).
 pub const BELIEF_QOS: PubSubQos = PubSubQos {
     safe_overflow: true,
     history_size: 0,
-    subscriber_max_buffer_size: 1,
+    subscriber_max_buffer_size: 4,
     subscriber_max_borrowed_samples: 2,
     max_publishers: 4,
     max_subscribers: 8,

@@ -40,6 +40,9 @@ fn sample_pose(seq: u64) -> PoseEstimate {
         entropy_nats: 3.5,
         map_to_odom: Pose2::new(0.5, 0.25, -0.1),
         odom_age_ns: 42,
+        floor: 1,
+        floor_count: 3,
+        floor_probability: 0.75,
         ..PoseEstimate::default()
     };
     estimate.set_modes(&[
@@ -48,12 +51,15 @@ fn sample_pose(seq: u64) -> PoseEstimate {
             y_m: -2.25,
             yaw_rad: 0.75,
             mass: 0.6,
+            ..Mode::default()
         },
         Mode {
             x_m: 40.0,
             y_m: 3.0,
             yaw_rad: -2.0,
             mass: 0.3,
+            floor: 1,
+            _pad: 0,
         },
     ]);
     estimate

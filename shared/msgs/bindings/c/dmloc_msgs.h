@@ -16,7 +16,7 @@
 extern "C" {
 #endif
 
-#define DMLOC_LAYOUT_VERSION 3u
+#define DMLOC_LAYOUT_VERSION 4u
 #define DMLOC_MAX_MODES 4
 #define DMLOC_SERVICE_NAME_BYTES 32
 #define DMLOC_LAST_ERROR_BYTES 128
@@ -60,6 +60,8 @@ typedef struct DmlocMode {
     double y_m;
     double yaw_rad;
     double mass;
+    uint32_t floor;   /* the mode's floor, 0 = the lowest */
+    uint32_t _pad;
 } DmlocMode;
 
 /* User header of `likelihood` (payload: width × height float, row-major, y up). */
@@ -100,6 +102,9 @@ typedef struct DmlocPoseEstimate {
     uint64_t odom_age_ns;
     uint64_t inputs_dropped;
     uint64_t inputs_rejected;
+    uint32_t floor;             /* the pose's floor, 0 = the lowest */
+    uint32_t floor_count;       /* floors the belief spans */
+    double floor_probability;   /* probability of `floor` */
 } DmlocPoseEstimate;
 
 /* User header of `frames` (payload: the pixels, rows stride_bytes apart). */

@@ -19,7 +19,7 @@ import os
 import sys
 import time
 
-LAYOUT_VERSION = 3
+LAYOUT_VERSION = 4
 MAX_MODES = 4
 SERVICE_NAME_BYTES = 32
 LAST_ERROR_BYTES = 128
@@ -69,6 +69,8 @@ class Mode(ctypes.Structure):
         ("y_m", ctypes.c_double),
         ("yaw_rad", ctypes.c_double),
         ("mass", ctypes.c_double),
+        ("floor", ctypes.c_uint32),
+        ("_pad", ctypes.c_uint32),
     ]
 
 
@@ -113,6 +115,9 @@ class PoseEstimate(ctypes.Structure):
         ("odom_age_ns", ctypes.c_uint64),
         ("inputs_dropped", ctypes.c_uint64),
         ("inputs_rejected", ctypes.c_uint64),
+        ("floor", ctypes.c_uint32),
+        ("floor_count", ctypes.c_uint32),
+        ("floor_probability", ctypes.c_double),
     ]
 
 
@@ -327,7 +332,8 @@ def _pose_line(p):
     return (
         f"seq {p.header.seq} x_m {p.pose_in_map.x_m:.3f} y_m {p.pose_in_map.y_m:.3f} "
         f"yaw_rad {p.pose_in_map.yaw_rad:.3f} status {POSE_STATUS.get(p.status, p.status)} "
-        f"modes {p.mode_count} entropy_nats {p.entropy_nats:.2f}"
+        f"modes {p.mode_count} entropy_nats {p.entropy_nats:.2f} "
+        f"floor {p.floor} floor_probability {p.floor_probability:.3f}"
     )
 
 

@@ -1,0 +1,33 @@
+//! The daemon on a belief over floors: `map.floors = 3` with two ramps runs the real
+//! graph, and every pose says how many floors its belief spans and how sure it is of the
+//! one it names. The single-level car park's camera cannot tell floors apart and the
+//! drive stays off the ramps, so the floors keep their equal share (1/3 each).
+
+use dmloc_tests::{Daemon, unique_prefix};
+
+#[test]
+fn poses_carry_the_floor_and_its_probability() {
+    let prefix = unique_prefix("floors");
+    let daemon = Daemon::start_with(
+        "floors",
+        &prefix,
+        "\n[map]\nfloors = 3\nramps = [\n  { lower = 0, min_m = [30.0, 74.0], max_m = [50.0, 80.0], uphill = \"+x\" },\n  \
+         { lower = 1, min_m = [30.0, 0.0], max_m = [50.0, 4.0], uphill = \"-x\" },\n]\n",
+    );
+    let (ok, out, err) = dmloc_tests::output(
+        std::process::Command::new(dmloc_tests::bin("dmloc"))
+            .args(["echo", "pose", "-n", "5", "--idle-timeout-s", "30"])
+            .env("DMLOC_PREFIX", &prefix),
+    );
+    assert!(ok, "{err}\n{}", daemon.log());
+    for line in out.lines() {
+        let p: serde_json::Value = serde_json::from_str(line).unwrap();
+        assert_eq!(p["floor_count"], 3, "{line}");
+        let prob = p["floor_probability"].as_f64().unwrap();
+        assert!((prob - 1.0 / 3.0).abs() < 0.02, "{line}");
+        assert!(p["floor"].as_u64().unwrap() < 3, "{line}");
+        assert!(p["modes"][0]["floor"].as_u64().is_some(), "{line}");
+    }
+    assert_eq!(out.lines().count(), 5, "{out}");
+    assert!(daemon.stop(), "dmloc run did not stop cleanly");
+}

@@ -247,6 +247,11 @@ impl Daemon {
         }
     }
 
+    /// The config file it runs on.
+    pub fn config_path(&self) -> PathBuf {
+        self.log.with_extension("toml")
+    }
+
     /// The supervisor's PID.
     pub fn pid(&self) -> u32 {
         self.child.id()

@@ -29,5 +29,32 @@ fn poses_carry_the_floor_and_its_probability() {
         assert!(p["modes"][0]["floor"].as_u64().is_some(), "{line}");
     }
     assert_eq!(out.lines().count(), 5, "{out}");
+
+    // Told the floor, the belief is on it alone; a floor the map lacks is refused.
+    let dmloc = |args: &[&str]| {
+        dmloc_tests::output(
+            std::process::Command::new(dmloc_tests::bin("dmloc"))
+                .args(args)
+                .env("DMLOC_PREFIX", &prefix),
+        )
+    };
+    let cfg = daemon.config_path();
+    let cfg = cfg.to_str().unwrap();
+    let (ok, out, err) = dmloc(&[
+        "set-pose", "70.9", "9.5", "3.1416", "--floor", "2", "--config", cfg,
+    ]);
+    assert!(ok && out.contains("on floor 2"), "{out}{err}");
+    let (ok, out, err) = dmloc(&["echo", "pose", "-n", "3", "--idle-timeout-s", "30"]);
+    assert!(ok, "{err}");
+    let last: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(last["floor"], 2, "{last}");
+    assert!(last["floor_probability"].as_f64().unwrap() > 0.99, "{last}");
+    let (ok, _, err) = dmloc(&[
+        "set-pose", "70.9", "9.5", "3.1416", "--floor", "3", "--config", cfg,
+    ]);
+    assert!(
+        !ok && err.contains("--floor") && err.contains("map.floors"),
+        "{err}"
+    );
     assert!(daemon.stop(), "dmloc run did not stop cleanly");
 }

@@ -374,10 +374,19 @@ pub fn handle_control(loc: &mut Localiser, cfg: &Config, req: &ControlRequest) -
             } else {
                 convert::matrix(&req.covariance)
             };
-            loc.set_pose(p.into(), cov)
+            let floors = cfg.map.floors;
+            let on = if req.floor == dmloc_msgs::ANY_FLOOR {
+                None
+            } else if (req.floor as usize) < floors {
+                Some(req.floor as usize)
+            } else {
+                anyhow::bail!("set_pose: floor {}: the map has {floors}", req.floor);
+            };
+            loc.set_pose_on(on, p.into(), cov)
                 .context("set_pose: the covariance must be symmetric positive definite")?;
+            let floor = on.map_or_else(|| "any floor".to_string(), |f| format!("floor {f}"));
             Ok(format!(
-                "pose set to ({:.2}, {:.2}, {:.3})",
+                "pose set to ({:.2}, {:.2}, {:.3}) on {floor}",
                 p.x_m, p.y_m, p.yaw_rad
             ))
         }

@@ -253,6 +253,9 @@ pub struct SetPoseArgs {
     /// σ in heading, rad (default: grid.initial_sigma_yaw_rad).
     #[arg(long, allow_hyphen_values = true)]
     sigma_yaw_rad: Option<f64>,
+    /// The floor the vehicle is on (0 = the lowest; default: not known, every floor).
+    #[arg(long)]
+    floor: Option<u32>,
     #[command(flatten)]
     control: ControlArgs,
 }
@@ -342,6 +345,14 @@ fn check_set_pose(args: &SetPoseArgs) -> Result<()> {
             bail!("`{flag}` = {v}: must be > 0 and at most {hi}");
         }
     }
+    if let Some(f) = args.floor
+        && f as usize >= cfg.map.floors
+    {
+        bail!(
+            "`--floor` = {f}: the map has {} floors (map.floors)",
+            cfg.map.floors
+        );
+    }
     Ok(())
 }
 
@@ -353,10 +364,11 @@ pub fn set_pose(args: &SetPoseArgs) -> Result<()> {
     request(&args.control, |h, cfg| {
         let s = args.sigma_m.unwrap_or(cfg.grid.initial_sigma_m);
         let t = args.sigma_yaw_rad.unwrap_or(cfg.grid.initial_sigma_yaw_rad);
-        ControlRequest::set_pose(
+        ControlRequest::set_pose_on_floor(
             h,
             dmloc_msgs::Pose2::new(args.x_m, args.y_m, args.theta_rad),
             [s * s, 0.0, 0.0, 0.0, s * s, 0.0, 0.0, 0.0, t * t],
+            args.floor.unwrap_or(dmloc_msgs::ANY_FLOOR),
         )
     })
 }

@@ -288,6 +288,23 @@ impl Localiser {
         Ok(())
     }
 
+    /// As [`Self::set_pose`], on floor `floor` only (None: every floor alike).
+    pub fn set_pose_on(
+        &mut self,
+        floor: Option<usize>,
+        pose_in_map: Pose2,
+        covariance: [[f64; 3]; 3],
+    ) -> Result<(), GridError> {
+        match floor {
+            None => self.filter.init_gaussian(pose_in_map, covariance)?,
+            Some(f) => self
+                .filter
+                .init_gaussian_on_floor(f, pose_in_map, covariance)?,
+        }
+        self.rebase_odometry();
+        Ok(())
+    }
+
     /// Global re-localisation: a uniform belief (motion so far dropped, as for `set_pose`).
     pub fn relocalise(&mut self) -> Result<(), GridError> {
         self.filter.init_uniform()?;

@@ -19,6 +19,9 @@ code_enum! {
     }
 }
 
+/// [`ControlRequest::floor`] when the floor is not known.
+pub const ANY_FLOOR: u32 = u32::MAX;
+
 /// A request to the grid.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("DmlocControlRequest")]
@@ -28,8 +31,9 @@ pub struct ControlRequest {
     pub header: Header,
     /// [`ControlKind`] code.
     pub kind: u32,
-    /// Explicit padding, always 0.
-    pub _pad: u32,
+    /// For [`ControlKind::SetPose`]: the floor the pose is on, or [`ANY_FLOOR`] (not
+    /// known: the same Gaussian on every floor). 0 for the other kinds.
+    pub floor: u32,
     /// Initial pose for [`ControlKind::SetPose`], map frame.
     pub pose_in_map: Pose2,
     /// Row-major covariance of `pose_in_map` over (x, y, yaw): m², m·rad, rad².
@@ -41,12 +45,22 @@ const _: () = assert!(size_of::<ControlRequest>() == 144);
 impl_stamped!(ControlRequest => Topic::Control);
 
 impl ControlRequest {
-    /// Set the pose (nav2's "initial pose").
+    /// Set the pose (nav2's "initial pose"), floor not known.
     pub fn set_pose(header: Header, pose_in_map: Pose2, covariance: Covariance3) -> Self {
+        Self::set_pose_on_floor(header, pose_in_map, covariance, ANY_FLOOR)
+    }
+
+    /// Set the pose on floor `floor` ([`ANY_FLOOR`]: not known).
+    pub fn set_pose_on_floor(
+        header: Header,
+        pose_in_map: Pose2,
+        covariance: Covariance3,
+        floor: u32,
+    ) -> Self {
         Self {
             header,
             kind: ControlKind::SetPose.code(),
-            _pad: 0,
+            floor,
             pose_in_map,
             covariance,
         }

@@ -44,7 +44,7 @@ mod sensors;
 mod services;
 mod topics;
 
-pub use control::{CONTROL_MESSAGE_BYTES, ControlKind, ControlRequest, ControlResponse};
+pub use control::{ANY_FLOOR, CONTROL_MESSAGE_BYTES, ControlKind, ControlRequest, ControlResponse};
 pub use error::MsgError;
 pub use estimate::{
     BeliefHeader, LikelihoodHeader, MAX_COORDINATE_M, MAX_LIKELIHOOD, MAX_MODES, MAX_PLANE_CELL_M,

@@ -44,7 +44,7 @@ fn rust() -> Layouts {
         GroundTruth { header, pose_in_map }
         ServiceHealth { name, state, restarts, drops, rejected, last_error, pid, _pad }
         Health { header, count, _pad, services }
-        ControlRequest { header, kind, _pad, pose_in_map, covariance }
+        ControlRequest { header, kind, floor, pose_in_map, covariance }
         ControlResponse { header, ok, status, pose_in_map, covariance, entropy_nats, message }
     }
 }

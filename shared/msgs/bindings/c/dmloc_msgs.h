@@ -17,6 +17,7 @@ extern "C" {
 #endif
 
 #define DMLOC_LAYOUT_VERSION 4u
+#define DMLOC_ANY_FLOOR 0xFFFFFFFFu
 #define DMLOC_MAX_MODES 4
 #define DMLOC_SERVICE_NAME_BYTES 32
 #define DMLOC_LAST_ERROR_BYTES 128
@@ -161,7 +162,7 @@ typedef struct DmlocHealth {
 typedef struct DmlocControlRequest {
     DmlocHeader header;
     uint32_t kind;
-    uint32_t _pad;
+    uint32_t floor;   /* set pose: the floor, or DMLOC_ANY_FLOOR (not known) */
     DmlocPose2 pose_in_map;
     double covariance[9];
 } DmlocControlRequest;

@@ -7,7 +7,7 @@ of the Rust crate checks every size and field offset here against Rust's.
 Run as a script::
 
     python3 dmloc_msgs.py poses [-n COUNT]        # follow the pose, one line each
-    python3 dmloc_msgs.py set-pose X_M Y_M YAW_RAD  # nav2's initial pose
+    python3 dmloc_msgs.py set-pose X_M Y_M YAW_RAD [--floor N]  # nav2's initial pose
     python3 dmloc_msgs.py belief [--out FILE.pgm]  # draw the belief's xy marginal
 
 The topic prefix comes from ``DMLOC_PREFIX`` (default ``dmloc``).
@@ -31,6 +31,7 @@ PREFIX_ENV = "DMLOC_PREFIX"
 POSE_STATUS = {0: "unknown", 1: "ok", 2: "ambiguous", 3: "lost"}
 SERVICE_STATE = {0: "unknown", 1: "starting", 2: "running", 3: "restarting", 4: "failed", 5: "stopped"}
 CONTROL_SET_POSE, CONTROL_RELOCALISE, CONTROL_STATUS = 1, 2, 3
+ANY_FLOOR = 0xFFFF_FFFF  # ControlRequest.floor: not known
 PIXEL_RGB8, PIXEL_GRAY8 = 1, 2
 ODOMETRY_LINEAR_VELOCITY_VALID, ODOMETRY_ANGULAR_VELOCITY_VALID = 1, 2
 
@@ -180,7 +181,7 @@ class ControlRequest(ctypes.Structure):
     _fields_ = [
         ("header", Header),
         ("kind", ctypes.c_uint32),
-        ("_pad", ctypes.c_uint32),
+        ("floor", ctypes.c_uint32),
         ("pose_in_map", Pose2),
         ("covariance", Covariance3),
     ]
@@ -262,8 +263,9 @@ def poses(n, prefix=None):
             return
 
 
-def set_pose(x_m, y_m, yaw_rad, sigma_m=1.0, sigma_yaw_rad=0.2, prefix=None, timeout_s=5.0):
-    """Sends nav2's initial pose to the grid; returns its ControlResponse."""
+def set_pose(x_m, y_m, yaw_rad, sigma_m=1.0, sigma_yaw_rad=0.2, prefix=None, timeout_s=5.0, floor=None):
+    """Sends nav2's initial pose to the grid (on ``floor``, or every floor when None);
+    returns its ControlResponse."""
     import iceoryx2 as iox2
 
     me = node(f"py-set-pose-{os.getpid()}")
@@ -281,6 +283,7 @@ def set_pose(x_m, y_m, yaw_rad, sigma_m=1.0, sigma_yaw_rad=0.2, prefix=None, tim
     req.header.seq = os.getpid()
     req.header.stamp_ns = time.time_ns()
     req.kind = CONTROL_SET_POSE
+    req.floor = ANY_FLOOR if floor is None else floor
     req.pose_in_map = Pose2(x_m, y_m, yaw_rad)
     cov = [0.0] * 9
     cov[0] = cov[4] = sigma_m**2
@@ -345,6 +348,7 @@ def main(argv=None):
     s = sub.add_parser("set-pose")
     for a in ("x_m", "y_m", "yaw_rad"):
         s.add_argument(a, type=float)
+    s.add_argument("--floor", type=int, default=None, help="the floor (default: not known)")
     b = sub.add_parser("belief")
     b.add_argument("--out", default="belief.pgm")
     args = ap.parse_args(argv)
@@ -352,7 +356,7 @@ def main(argv=None):
         for pose in poses(args.count):
             print(_pose_line(pose), flush=True)
     elif args.cmd == "set-pose":
-        r = set_pose(args.x_m, args.y_m, args.yaw_rad)
+        r = set_pose(args.x_m, args.y_m, args.yaw_rad, floor=args.floor)
         print(
             f"ok {bool(r.ok)} x_m {r.pose_in_map.x_m:.3f} y_m {r.pose_in_map.y_m:.3f} "
             f"status {POSE_STATUS.get(r.status, r.status)}: {text(r.message)}"

@@ -126,3 +126,58 @@ fn three_floors_and_two_ramps_give_the_same_belief_on_both_backends() {
     let (mg, mc) = (fg.floor_marginals().unwrap(), fc.floor_marginals().unwrap());
     assert_close(&mg, &mc, 1e-5, "per-floor marginals");
 }
+
+/// The device's transfer (fold, rectangle rows, mask) against the CPU backend's on
+/// random beliefs after motion and random rectangles: taken values and the beliefs left
+/// within 1e-6 of the total.
+#[test]
+fn the_device_transfer_matches_the_cpu_backend() {
+    use dmloc_grid::{Kernel1d, MotionStep};
+    let Some(ctx) = gpu() else { return };
+    let mut rng = Rng::new(5);
+    let g = GridGeometry::new(0.0, 0.0, 0.5, 30, 20, 8).unwrap();
+    let max_diff = |a: &[f32], b: &[f32]| {
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max)
+    };
+    for trial in 0..10 {
+        let values: Vec<f32> = (0..g.len()).map(|_| rng.unit() as f32).collect();
+        let mut dev = WgpuBackend::new(&ctx, g, KernelLimits::default()).unwrap();
+        let mut cpu = CpuBackend::new(g).unwrap();
+        dev.load(&values).unwrap();
+        cpu.load(&values).unwrap();
+        let mut step = MotionStep::identity(g.ntheta);
+        step.shift_x = vec![3; g.ntheta];
+        step.kernel_x = vec![Kernel1d::gaussian(0.8, 2); g.ntheta];
+        dev.motion(&step).unwrap();
+        cpu.motion(&step).unwrap();
+        let ix0 = rng.int(0, 20) as usize;
+        let iy0 = rng.int(0, 12) as usize;
+        let rect = CellRect {
+            ix0,
+            ix1: ix0 + rng.int(1, 10) as usize,
+            iy0,
+            iy1: iy0 + rng.int(1, 8) as usize,
+        };
+        let taken = cpu.take_region(&rect).unwrap();
+        let d = max_diff(&dev.take_region(&rect).unwrap(), &taken);
+        assert!(d < 1e-6, "trial {trial}: taken values differ by {d}");
+        let add: Vec<f32> = taken.iter().map(|v| v * 0.7).collect();
+        let keep = rng.unit() as f32;
+        dev.add_region(&rect, &add, keep).unwrap();
+        cpu.add_region(&rect, &add, keep).unwrap();
+        let d = max_diff(&dev.read().unwrap(), &cpu.read().unwrap());
+        assert!(d < 1e-6, "trial {trial}: beliefs differ by {d}");
+        // Nothing kept: the belief is the values alone.
+        dev.add_region(&rect, &add, 0.0).unwrap();
+        cpu.add_region(&rect, &add, 0.0).unwrap();
+        let d = max_diff(&dev.read().unwrap(), &cpu.read().unwrap());
+        assert!(
+            d < 1e-6,
+            "trial {trial}: beliefs (nothing kept) differ by {d}"
+        );
+    }
+}

@@ -215,11 +215,29 @@ impl CpuBackend {
         if let Some(t) = self.held {
             return t;
         }
-        let sum: f64 = self.vol.par_iter().map(|&v| f64::from(v)).sum();
+        let sum: f64 = self.vol.par_chunks(1 << 14).map(sum_lanes).sum();
         let t = sum * f64::from(self.scale);
         self.held = Some(t);
         t
     }
+}
+
+/// Σ values: eight f32 lanes per 1024 values (so the loop vectorises), f64 across.
+fn sum_lanes(values: &[f32]) -> f64 {
+    values
+        .chunks(1024)
+        .map(|block| {
+            let mut lanes = [0.0f32; 8];
+            let mut c = block.chunks_exact(8);
+            for v8 in &mut c {
+                for k in 0..8 {
+                    lanes[k] += v8[k];
+                }
+            }
+            let rest: f32 = c.remainder().iter().sum();
+            lanes.iter().map(|&l| f64::from(l)).sum::<f64>() + f64::from(rest)
+        })
+        .sum()
 }
 
 /// A rectangle inside the grid, or the error.

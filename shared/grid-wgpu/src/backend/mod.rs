@@ -11,6 +11,7 @@ use std::sync::mpsc;
 mod correct;
 mod extract;
 mod motion;
+mod transfer;
 
 use extract::{decode_f32, mode_buffers, moment_groups, read_back_with};
 use motion::motion_groups;
@@ -514,6 +515,19 @@ impl VolumeBackend for WgpuBackend {
 
     fn xy_marginal(&mut self) -> Result<Vec<f32>, GridError> {
         self.xy_marginal_pass()
+    }
+
+    fn take_region(&mut self, rect: &dmloc_grid::CellRect) -> Result<Vec<f32>, GridError> {
+        self.take_region_pass(rect)
+    }
+
+    fn add_region(
+        &mut self,
+        rect: &dmloc_grid::CellRect,
+        values: &[f32],
+        keep: f32,
+    ) -> Result<(), GridError> {
+        self.add_region_pass(rect, values, keep)
     }
 }
 

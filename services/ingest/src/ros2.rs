@@ -4,12 +4,10 @@
 //! message (wrong size, encoding, frame, non-finite) is logged at a limited rate and
 //! skipped.
 
+use crate::shell::SourcePorts;
 use anyhow::{Context, Result};
 use dmloc_config::Config;
-use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
-use dmloc_msgs::{
-    FrameHeader, Header, Odometry, PixelFormat, Topic, open_events, open_frames, open_odometry,
-};
+use dmloc_msgs::{FrameHeader, Header, Odometry, PixelFormat};
 use dmloc_ros2::sensors::Sensors;
 use dmloc_runtime::LogLimiter;
 use std::time::{Duration, Instant};
@@ -24,23 +22,13 @@ pub fn run(cfg: &Config, check: bool) -> Result<()> {
     if check {
         return Ok(());
     }
-    let (node, topics) = dmloc_runtime::start_node("dmloc-ingest", cfg)?;
     let frame_bytes = cfg.source.frame_bytes();
-    let frames = open_frames(&node, &topics, frame_bytes)?;
-    dmloc_runtime::refuse_second_instance(
-        "camera-ingest",
-        frames.name(),
-        frames.service().dynamic_config().number_of_publishers(),
-    )?;
-    let frame_pub = frames.publisher()?;
-    let odom_pub = open_odometry(&node, &topics)?.publisher()?;
-    let frame_events = open_events(&node, &topics, Topic::Frames)?.notifier()?;
-    let odom_events = open_events(&node, &topics, Topic::Odometry)?.notifier()?;
+    let ports = SourcePorts::open(cfg, frame_bytes)?;
     let [width, height] = cfg.source.frame_size;
     let r = &cfg.ros2;
     info!(
         image = r.image_topic, odometry = r.odom_topic, domain = r.domain_id,
-        size = %format!("{width} × {height}"), prefix = topics.prefix(),
+        size = %format!("{width} × {height}"), prefix = ports.topics.prefix(),
         "camera-ingest starting on ROS 2 sensors"
     );
     let mut pixels = vec![0u8; frame_bytes];
@@ -63,8 +51,12 @@ pub fn run(cfg: &Config, check: bool) -> Result<()> {
                             finite(o.linear_velocity_mps),
                             finite(o.angular_velocity_radps),
                         );
-                    odom_pub.send_copy(msg).context("publishing odometry")?;
-                    odom_events
+                    ports
+                        .odom_pub
+                        .send_copy(msg)
+                        .context("publishing odometry")?;
+                    ports
+                        .odom_events
                         .notify()
                         .context("waking odometry subscribers")?;
                     n_odometry += 1;
@@ -75,7 +67,8 @@ pub fn run(cfg: &Config, check: bool) -> Result<()> {
         while let Some(read) = sensors.next_image(&mut pixels) {
             match read {
                 Ok(stamp_ns) => {
-                    let mut sample = frame_pub
+                    let mut sample = ports
+                        .frame_pub
                         .loan_slice_uninit(frame_bytes)
                         .context("loaning a frame")?;
                     *sample.user_header_mut() = FrameHeader::packed(
@@ -87,7 +80,10 @@ pub fn run(cfg: &Config, check: bool) -> Result<()> {
                     );
                     let sample = sample.write_from_slice(&pixels);
                     sample.send().context("publishing a frame")?;
-                    frame_events.notify().context("waking frame subscribers")?;
+                    ports
+                        .frame_events
+                        .notify()
+                        .context("waking frame subscribers")?;
                     n_frames += 1;
                     if n_frames % 100 == 0 {
                         info!(
@@ -101,7 +97,7 @@ pub fn run(cfg: &Config, check: bool) -> Result<()> {
                 Err(why) => refuse(&r.image_topic, why, &mut n_refused),
             }
         }
-        if node.wait(POLL).is_err() {
+        if ports.node.wait(POLL).is_err() {
             info!("termination requested: stopping");
             break;
         }

@@ -6,6 +6,7 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use dmloc_config::{Config, SourceKind};
 use dmloc_msgs::iceoryx2::node::Node;
+use dmloc_msgs::iceoryx2::port::publisher::Publisher;
 use dmloc_msgs::iceoryx2::port::subscriber::Subscriber;
 use dmloc_msgs::iceoryx2::prelude::ipc;
 use dmloc_msgs::iceoryx2::service::port_factory::PortFactory;
@@ -160,6 +161,43 @@ pub fn main() -> std::process::ExitCode {
     dmloc_runtime::exit_code(run(&Cli::parse()).map_err(|e| format!("{e:#}")))
 }
 
+type Notifier = dmloc_msgs::iceoryx2::port::notifier::Notifier<ipc::Service>;
+
+/// The ports every source publishes on: frames and odometry, and their events; the
+/// node is refused when another camera-ingest already publishes frames on the prefix.
+pub(crate) struct SourcePorts {
+    pub node: Node<ipc::Service>,
+    pub topics: dmloc_msgs::Topics,
+    pub frame_pub: Publisher<ipc::Service, [u8], FrameHeader>,
+    pub odom_pub: Publisher<ipc::Service, Odometry, ()>,
+    pub frame_events: Notifier,
+    pub odom_events: Notifier,
+}
+
+impl SourcePorts {
+    pub fn open(cfg: &Config, frame_bytes: usize) -> Result<Self> {
+        let (node, topics) = dmloc_runtime::start_node("dmloc-ingest", cfg)?;
+        let frames = open_frames(&node, &topics, frame_bytes)?;
+        dmloc_runtime::refuse_second_instance(
+            "camera-ingest",
+            frames.name(),
+            frames.service().dynamic_config().number_of_publishers(),
+        )?;
+        let frame_pub = frames.publisher()?;
+        let odom_pub = open_odometry(&node, &topics)?.publisher()?;
+        let frame_events = open_events(&node, &topics, Topic::Frames)?.notifier()?;
+        let odom_events = open_events(&node, &topics, Topic::Odometry)?.notifier()?;
+        Ok(Self {
+            node,
+            topics,
+            frame_pub,
+            odom_pub,
+            frame_events,
+            odom_events,
+        })
+    }
+}
+
 /// What the run did, for the closing log line.
 #[derive(Debug, Default)]
 struct Counters {
@@ -178,18 +216,15 @@ fn run(cli: &Cli) -> Result<()> {
     if cli.check {
         return Ok(());
     }
-    let (node, topics) = dmloc_runtime::start_node("dmloc-ingest", &cfg)?;
-    let frames = open_frames(&node, &topics, source.frame_bytes())?;
-    dmloc_runtime::refuse_second_instance(
-        "camera-ingest",
-        frames.name(),
-        frames.service().dynamic_config().number_of_publishers(),
-    )?;
-    let frame_pub = frames.publisher()?;
-    let odom_pub = open_odometry(&node, &topics)?.publisher()?;
+    let SourcePorts {
+        node,
+        topics,
+        frame_pub,
+        odom_pub,
+        frame_events,
+        odom_events,
+    } = SourcePorts::open(&cfg, source.frame_bytes())?;
     let gt_pub = open_ground_truth(&node, &topics)?.publisher()?;
-    let frame_events = open_events(&node, &topics, Topic::Frames)?.notifier()?;
-    let odom_events = open_events(&node, &topics, Topic::Odometry)?.notifier()?;
     let rtf = cfg.source.real_time_factor;
     // Lossless pacing: the consumer's planes (or the grid's poses) say how far it has got.
     let acks = if rtf == 0.0 && cfg.source.wait_for_pose {

@@ -53,7 +53,7 @@ fn poses_carry_the_floor_and_its_probability() {
         "set-pose", "70.9", "9.5", "3.1416", "--floor", "3", "--config", cfg,
     ]);
     assert!(
-        !ok && err.contains("--floor") && err.contains("map.floors"),
+        !ok && err.contains("floor 3") && err.contains("map.floors"),
         "{err}"
     );
     assert!(daemon.stop(), "dmloc run did not stop cleanly");

@@ -90,6 +90,55 @@ fn a_cyclone_dds_peer_reads_the_pose_and_moves_it_with_an_initial_pose() {
         daemon.log().contains("[ros2]"),
         "the bridge runs under the supervisor"
     );
+
+    // Supervised like the others: killed, it is restarted and the poses flow again.
+    let bridge = daemon.children_named("dmloc-ros2");
+    assert_eq!(
+        bridge.len(),
+        1,
+        "one bridge under the supervisor: {bridge:?}"
+    );
+    // SAFETY: kill(2) on the bridge that the daemon this test started has spawned.
+    unsafe {
+        libc::kill(bridge[0] as libc::pid_t, libc::SIGKILL);
+    }
+    let until = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    loop {
+        let now = daemon.children_named("dmloc-ros2");
+        if !now.is_empty() && !now.contains(&bridge[0]) {
+            break;
+        }
+        assert!(
+            std::time::Instant::now() < until,
+            "the bridge was not restarted:\n{}",
+            daemon.log()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let (ok, out, err) = dmloc_tests::output(
+        Command::new(&python)
+            .arg(&peer)
+            .args([
+                "--domain",
+                &domain.to_string(),
+                "--poses",
+                "10",
+                "--only-poses",
+            ])
+            .args(["--initial-pose", "30.0", "50.0", "0.0", "--timeout-s", "60"])
+            .env("DMLOC_PREFIX", &prefix),
+    );
+    assert!(
+        ok && out.contains("\nOK"),
+        "after the restart: {out}\n{err}\n{}",
+        daemon.log()
+    );
+    assert!(
+        daemon.log().contains("service=\"ros2\"")
+            && daemon.log().matches("started service=\"ros2\"").count() >= 2,
+        "the supervisor logged the restart:\n{}",
+        daemon.log()
+    );
     assert!(daemon.stop(), "dmloc run did not stop cleanly");
 }
 
@@ -170,7 +219,7 @@ fn the_graph_localises_on_ros2_odometry_and_camera_images() {
     let frames: Vec<u64> = ds.frames.iter().map(|e| e.stamp_ns).collect();
     let on_frames = poses.iter().filter(|p| frames.contains(&p.0)).count();
     assert!(
-        on_frames * 10 >= frames.len() * 8,
+        on_frames * 10 >= frames.len() * 9,
         "{on_frames} of {} frames answered:\n{stdout}",
         frames.len()
     );
@@ -188,7 +237,8 @@ fn the_graph_localises_on_ros2_odometry_and_camera_images() {
         "{on_frames} of {} frames answered, worst error {worst:.2} m",
         frames.len()
     );
-    assert!(worst < 10.0, "off the drive by {worst:.1} m:\n{stdout}");
+    // Measured: 30 of 30, worst 0.23 m (the known start and the odometry carry it).
+    assert!(worst < 1.5, "off the drive by {worst:.1} m:\n{stdout}");
     assert!(
         daemon
             .log()

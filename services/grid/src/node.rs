@@ -380,7 +380,10 @@ pub fn handle_control(loc: &mut Localiser, cfg: &Config, req: &ControlRequest) -
             } else if (req.floor as usize) < floors {
                 Some(req.floor as usize)
             } else {
-                anyhow::bail!("set_pose: floor {}: the map has {floors}", req.floor);
+                anyhow::bail!(
+                    "set_pose: floor {}: the map has {floors} (map.floors)",
+                    req.floor
+                );
             };
             loc.set_pose_on(on, p.into(), cov)
                 .context("set_pose: the covariance must be symmetric positive definite")?;

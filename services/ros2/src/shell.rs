@@ -142,12 +142,27 @@ impl Dds {
 
 type Pending = PendingResponse<ipc::Service, ControlRequest, (), ControlResponse, ()>;
 
-/// A request to the grid in flight, and the ROS 2 service call waiting for it.
+/// A request to the grid in flight, and the ROS 2 service calls waiting for it.
 struct InFlight {
     what: &'static str,
     pending: Pending,
     sent: Instant,
-    reply_to: Option<RmwRequestId>,
+    reply_to: Vec<RmwRequestId>,
+}
+
+/// Requests to the grid waiting for an answer at once: a peer flooding the inputs gets
+/// the rest dropped (and its service calls answered), not an unbounded queue.
+const MAX_IN_FLIGHT: usize = 16;
+
+/// Answers the service calls `ids` (`std_srvs/Empty` carries nothing back).
+fn answer(dds: &Dds, ids: &[RmwRequestId], service: &str) {
+    if let Some(server) = &dds.relocalise_service {
+        for &id in ids {
+            if let Err(e) = server.send_response(id, Empty::default()) {
+                warn!("{service}: answering the service call: {e:?}");
+            }
+        }
+    }
 }
 
 /// Publishing failures are logged at a limited rate: DDS going away (no network) must
@@ -208,30 +223,25 @@ fn run(cli: &Cli) -> Result<()> {
     let mut in_flight: Vec<InFlight> = Vec::new();
     let mut publish_log = LogLimiter::default();
     let mut input_log = LogLimiter::default();
+    let mut request_log = LogLimiter::default();
     let mut seq = 0u64;
-    let send =
-        |what: &'static str, req: ControlRequest, reply_to: Option<RmwRequestId>| match client
-            .send_copy(req)
-        {
-            Ok(pending) => {
-                let _ = wake_grid.notify();
-                Some(InFlight {
-                    what,
-                    pending,
-                    sent: Instant::now(),
-                    reply_to,
-                })
-            }
-            Err(e) => {
-                warn!("{what}: sending to the grid's control service: {e}");
-                None
-            }
-        };
     loop {
         // Out: every new pose; the newest belief at most once per period.
         while let Some(sample) = poses.receive().context("reading poses")? {
             let est = *sample.payload();
             if est.check_version().is_err() || !est.pose_in_map.is_finite() {
+                continue;
+            }
+            // Status first (it says why the rest is missing); no pose and no map → odom
+            // until the filter has one (as amcl, which publishes nothing uninitialised).
+            if let Some(p) = &dds.status {
+                published(
+                    "the status",
+                    p.publish(convert::diagnostics(&est, &r.node_name)),
+                    &mut publish_log,
+                );
+            }
+            if est.status() == Ok(dmloc_msgs::PoseStatus::Unknown) {
                 continue;
             }
             if let Some(p) = &dds.pose {
@@ -244,13 +254,6 @@ fn run(cli: &Cli) -> Result<()> {
             if let Some(p) = &dds.tf {
                 let tf = convert::tf_message(&est, &r.map_frame, &r.odom_frame, tolerance_ns);
                 published("map → odom", p.publish(tf), &mut publish_log);
-            }
-            if let Some(p) = &dds.status {
-                published(
-                    "the status",
-                    p.publish(convert::diagnostics(&est, &r.node_name)),
-                    &mut publish_log,
-                );
             }
         }
         let mut newest = None;
@@ -272,24 +275,18 @@ fn run(cli: &Cli) -> Result<()> {
             }
         }
 
-        // In: initial poses and re-localisation requests, to the grid.
-        let mut header = || {
-            seq += 1;
-            Header::new(seq, now_ns())
-        };
+        // In: initial poses and re-localisation requests, to the grid. Every
+        // re-localisation asked for in one look (topic and service) is one request.
+        let mut requests: Vec<(&'static str, ControlRequest)> = Vec::new();
+        let mut relocalise_calls: Vec<RmwRequestId> = Vec::new();
+        let mut relocalise = false;
         if let Some(sub) = &dds.initial_pose {
             while let Some((msg, _)) = take_logged(sub, "an initial pose", &mut input_log) {
                 match convert::initial_pose(&msg, &r.map_frame) {
                     Ok((pose, cov)) => {
-                        info!(
-                            "initial pose ({:.2}, {:.2}, {:.3}) from ROS 2",
-                            pose.x_m, pose.y_m, pose.yaw_rad
-                        );
-                        in_flight.extend(send(
-                            "set pose",
-                            ControlRequest::set_pose(header(), pose, cov),
-                            None,
-                        ));
+                        seq += 1;
+                        let h = Header::new(seq, now_ns());
+                        requests.push(("set pose", ControlRequest::set_pose(h, pose, cov)));
                     }
                     Err(e) => {
                         if let Some(more) = input_log.allow() {
@@ -304,25 +301,13 @@ fn run(cli: &Cli) -> Result<()> {
         }
         if let Some(sub) = &dds.relocalise {
             while take_logged(sub, "a re-localisation", &mut input_log).is_some() {
-                info!("global re-localisation requested on {}", r.relocalise_topic);
-                in_flight.extend(send(
-                    "re-localise",
-                    ControlRequest::relocalise(header()),
-                    None,
-                ));
+                relocalise = true;
             }
         }
         if let Some(server) = &dds.relocalise_service {
             loop {
                 match server.receive_request() {
-                    Ok(Some((id, _))) => {
-                        info!("global re-localisation called on {}", r.relocalise_service);
-                        in_flight.extend(send(
-                            "re-localise",
-                            ControlRequest::relocalise(header()),
-                            Some(id),
-                        ));
-                    }
+                    Ok(Some((id, _))) => relocalise_calls.push(id),
                     Ok(None) => break,
                     Err(e) => {
                         if let Some(more) = input_log.allow() {
@@ -336,38 +321,78 @@ fn run(cli: &Cli) -> Result<()> {
                 }
             }
         }
-        // Answers: logged; a service call is answered once the grid has acted.
-        in_flight.retain(|f| match f.pending.receive() {
-            Ok(Some(answer)) => {
-                let a = answer.payload();
-                if a.is_ok() {
-                    info!("{}: {}", f.what, a.message());
-                } else {
-                    warn!("{}: the grid refused: {}", f.what, a.message());
-                }
-                if let (Some(id), Some(server)) = (f.reply_to, &dds.relocalise_service)
-                    && let Err(e) = server.send_response(id, Empty::default())
-                {
+        if relocalise || !relocalise_calls.is_empty() {
+            seq += 1;
+            requests.push((
+                "re-localise",
+                ControlRequest::relocalise(Header::new(seq, now_ns())),
+            ));
+        }
+        for (what, req) in requests {
+            let reply_to = if req.kind == dmloc_msgs::ControlKind::Relocalise.code() {
+                std::mem::take(&mut relocalise_calls)
+            } else {
+                Vec::new()
+            };
+            if in_flight.len() >= MAX_IN_FLIGHT {
+                if let Some(more) = request_log.allow() {
                     warn!(
-                        "{}: answering the service call: {e:?}",
-                        r.relocalise_service
+                        "{what}: {MAX_IN_FLIGHT} requests already wait for the grid: dropped ({more} more since the last report)"
                     );
                 }
-                false
+                answer(&dds, &reply_to, &r.relocalise_service);
+                continue;
             }
-            Ok(None) if f.sent.elapsed() < CONTROL_TIMEOUT => true,
-            Ok(None) => {
-                warn!(
-                    "{}: no answer from the grid within {} s",
-                    f.what,
-                    CONTROL_TIMEOUT.as_secs()
-                );
-                false
+            if let Some(more) = request_log.allow() {
+                info!("{what} from ROS 2 ({more} more requests since the last report)");
             }
-            Err(e) => {
-                warn!("{}: reading the grid's answer: {e}", f.what);
-                false
+            match client.send_copy(req) {
+                Ok(pending) => {
+                    let _ = wake_grid.notify();
+                    in_flight.push(InFlight {
+                        what,
+                        pending,
+                        sent: Instant::now(),
+                        reply_to,
+                    });
+                }
+                Err(e) => {
+                    warn!("{what}: sending to the grid's control service: {e}");
+                    answer(&dds, &reply_to, &r.relocalise_service);
+                }
             }
+        }
+        // Answers: logged; a service call is answered once the grid has acted (or given
+        // up on: a ROS 2 caller must never wait forever).
+        in_flight.retain(|f| {
+            let done = match f.pending.receive() {
+                Ok(Some(answer)) => {
+                    let a = answer.payload();
+                    if a.is_ok() {
+                        info!("{}: {}", f.what, a.message());
+                    } else {
+                        warn!("{}: the grid refused: {}", f.what, a.message());
+                    }
+                    true
+                }
+                Ok(None) if f.sent.elapsed() < CONTROL_TIMEOUT => false,
+                Ok(None) => {
+                    warn!(
+                        "{}: no answer from the grid within {} s",
+                        f.what,
+                        CONTROL_TIMEOUT.as_secs()
+                    );
+                    true
+                }
+                Err(e) => {
+                    warn!("{}: reading the grid's answer: {e}", f.what);
+                    true
+                }
+            };
+            if done {
+                answer(&dds, &f.reply_to, &r.relocalise_service);
+            }
+            !done
         });
         // DDS has no iceoryx2 event to wake on: its inputs are looked at every 10 ms,
         // poses are forwarded as soon as they are published.

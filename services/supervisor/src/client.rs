@@ -254,6 +254,7 @@ pub struct SetPoseArgs {
     #[arg(long, allow_hyphen_values = true)]
     sigma_yaw_rad: Option<f64>,
     /// The floor the vehicle is on (0 = the lowest; default: not known, every floor).
+    /// The grid refuses a floor its map lacks.
     #[arg(long)]
     floor: Option<u32>,
     #[command(flatten)]
@@ -344,14 +345,6 @@ fn check_set_pose(args: &SetPoseArgs) -> Result<()> {
         {
             bail!("`{flag}` = {v}: must be > 0 and at most {hi}");
         }
-    }
-    if let Some(f) = args.floor
-        && f as usize >= cfg.map.floors
-    {
-        bail!(
-            "`--floor` = {f}: the map has {} floors (map.floors)",
-            cfg.map.floors
-        );
     }
     Ok(())
 }

@@ -250,6 +250,17 @@ pub struct Graph {
     early_poses: Vec<PoseEstimate>,
 }
 
+/// A service given up on: the daemon stops (`tick.failed`), except for the optional
+/// bridge, whose failure leaves the localisation running (logged, `failed` in health).
+fn fail_graph(role: Role, why: String, tick: &mut Tick) {
+    error!("{why}");
+    if role == Role::Bridge {
+        warn!("the ROS 2 bridge stays down; localisation goes on without it");
+    } else {
+        tick.failed = Some(why);
+    }
+}
+
 fn now_ns() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -379,6 +390,10 @@ impl Graph {
                 }
             }
             self.services[k].state = ServiceState::Running;
+            if self.services[k].role == Role::Bridge {
+                // Its output is out of sight: healthy from when it is up.
+                self.services[k].first_output = Some(Instant::now());
+            }
             info!(
                 service = self.services[k].role.name(),
                 pid = self.services[k].pid(),
@@ -386,7 +401,10 @@ impl Graph {
             );
         }
         self.publish_health()?;
-        // Ready means the pose stream is live: the whole pipeline works.
+        // Ready means the pose stream is live: the whole pipeline works. A live ROS 2
+        // camera has no deadline: the robot may not be driving yet.
+        let live = self.cfg.source.kind == dmloc_config::SourceKind::Ros2;
+        let mut waiting_logged = Instant::now();
         while self.last_pose.is_none() {
             let tick = self.tick()?;
             self.early_poses.extend(tick.poses);
@@ -396,7 +414,15 @@ impl Graph {
             if self.last_pose.is_some() {
                 break;
             }
-            if Instant::now() > deadline {
+            if live {
+                if waiting_logged.elapsed() >= Duration::from_secs(10) {
+                    info!(
+                        "waiting for the first image on {} (source.kind = \"ros2\")",
+                        self.cfg.ros2.image_topic
+                    );
+                    waiting_logged = Instant::now();
+                }
+            } else if Instant::now() > deadline {
                 bail!(
                     "no pose within supervisor.ready_timeout_s = {} s (is the source publishing?)",
                     timeout.as_secs_f64()
@@ -784,6 +810,10 @@ impl Graph {
                 // Progress is owed from now on, not from the spawn (start-up is not a stall).
                 s.last_output = Some(now);
                 s.owed_since = None;
+                // The bridge's output is out of sight: it is healthy from when it is up.
+                if role == Role::Bridge {
+                    s.first_output = Some(now);
+                }
                 info!(service = s.role.name(), pid = s.pid(), "running again");
                 return true;
             }
@@ -811,6 +841,8 @@ impl Graph {
         // A stall: no output since the first unanswered input (ingest: no frame at all).
         if s.state == ServiceState::Running {
             let stalled = match s.role {
+                // A live ROS 2 camera may be silent (the robot is parked): not a stall.
+                Role::Ingest if self.cfg.source.kind == dmloc_config::SourceKind::Ros2 => false,
                 Role::Ingest => {
                     now.duration_since(s.last_output.unwrap_or(s.spawned_at)) > deadline
                 }
@@ -868,13 +900,14 @@ impl Graph {
                     ServiceState::Stopped
                 };
                 if failed {
-                    tick.failed = Some(format!(
+                    let why = format!(
                         "{} failed ({status}) and supervisor.{}.restart = {:?}: {}",
                         s.role.name(),
                         s.role.name(),
                         s.policy.restart,
                         s.error()
-                    ));
+                    );
+                    fail_graph(s.role, why, tick);
                 }
                 return Ok(Some(true));
             }
@@ -891,8 +924,7 @@ impl Graph {
                         s.role.name(),
                         s.error()
                     );
-                    error!("{why}");
-                    tick.failed = Some(why);
+                    fail_graph(s.role, why, tick);
                     return Ok(Some(true));
                 }
             };

@@ -118,6 +118,7 @@ pub fn schema(name: &str) -> Value {
                                   "minItems": 9, "maxItems": 9},
                    "status": {"type": "string"}, "entropy_nats": {"type": "number"},
                    "floor": {"type": "integer", "minimum": 0},
+                   "floor_count": {"type": "integer", "minimum": 1},
                    "floor_probability": {"type": "number"},
                    "modes": {"type": "array"}}),
         ),

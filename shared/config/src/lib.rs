@@ -824,6 +824,8 @@ impl Config {
                 ),
             ));
         }
+        let (w_m, h_m) = self.geometry().extent_m();
+        let (x0, y0) = (m.origin_m[0], m.origin_m[1]);
         for (k, r) in m.ramps.iter().enumerate() {
             let finite = r.min_m.iter().chain(&r.max_m).all(|v| v.is_finite());
             if !finite || r.min_m[0] >= r.max_m[0] || r.min_m[1] >= r.max_m[1] {
@@ -831,6 +833,21 @@ impl Config {
                     &format!("map.ramps[{k}]"),
                     format!("min_m {:?}, max_m {:?}", r.min_m, r.max_m),
                     "min_m must be below max_m in x and y, both finite",
+                ));
+            }
+            let inside = r.min_m[0] >= x0
+                && r.min_m[1] >= y0
+                && r.max_m[0] <= x0 + w_m
+                && r.max_m[1] <= y0 + h_m;
+            if !inside {
+                return Err(invalid(
+                    &format!("map.ramps[{k}]"),
+                    format!("min_m {:?}, max_m {:?}", r.min_m, r.max_m),
+                    format!(
+                        "must lie inside the map, [{x0}, {}] × [{y0}, {}] m",
+                        x0 + w_m,
+                        y0 + h_m
+                    ),
                 ));
             }
         }
@@ -1474,6 +1491,6 @@ mod tests {
             assert!(e.contains(key), "{e}");
         }
         let e = Config::from_toml_str("[map]\nramps = [{ lower = 0, min_m = [0.0, 0.0], max_m = [5.0, 5.0], uphill = \"up\" }]\n", "t").unwrap_err().to_string();
-        assert!(e.contains("uphill") || e.contains("up"), "{e}");
+        assert!(e.contains("unknown variant") && e.contains("+x"), "{e}");
     }
 }

@@ -220,6 +220,13 @@ impl Ros2 {
                 "must differ from ros2.map_frame",
             ));
         }
+        if self.base_frame == self.odom_frame || self.base_frame == self.map_frame {
+            return Err(invalid(
+                "ros2.base_frame",
+                &self.base_frame,
+                "must differ from ros2.odom_frame and ros2.map_frame",
+            ));
+        }
         for (key, v) in [
             ("ros2.transform_tolerance_s", self.transform_tolerance_s),
             ("ros2.belief_period_s", self.belief_period_s),

@@ -19,8 +19,9 @@ pub struct CpuBackend {
     tmp: Vec<f32>,
     marg: Vec<f32>,
     scale: f32,
-    /// Σ stored × scale when known: 1 after a load, a correction or a transfer; unknown
-    /// after motion (mass leaves at the borders) until a transfer sums it.
+    /// Σ stored × scale when known (1 after a transfer); unknown after a load, a
+    /// correction (the f32 scale rounds) or motion (mass leaves at the borders) until a
+    /// transfer sums it.
     held: Option<f64>,
 }
 
@@ -123,10 +124,13 @@ impl VolumeBackend for CpuBackend {
     fn take_region(&mut self, rect: &CellRect) -> Result<Vec<f32>, GridError> {
         check_rect(&self.geom, rect)?;
         let total = self.held_total();
-        if !(total.is_finite() && total > 0.0) {
-            return Err(GridError::InitialPose(format!("belief sums to {total}")));
-        }
         let g = self.geom;
+        if !(total.is_finite() && total > 0.0) {
+            // Every bit of the floor's mass has left the map: nothing to take; the floor
+            // restarts uniform (its weight is the filter's to keep or drop).
+            self.load(&vec![1.0; g.len()])?;
+            return Ok(vec![0.0; rect.plane_len() * g.ntheta]);
+        }
         let norm = (f64::from(self.scale) / total) as f32;
         let mut out = Vec::with_capacity(rect.plane_len() * g.ntheta);
         let mut taken = 0.0f64;

@@ -643,30 +643,52 @@ pub fn gaussian_volume(
 }
 
 /// One estimate from each floor's (each normalised on its floor) and the floors'
-/// probabilities.
+/// probabilities. Modes at the same place on several floors (within
+/// `mode_separation_m`) are one position with the floors' summed mass, on the floor
+/// that holds most of it: the status says how sure the position is, `floor_probability`
+/// how sure its floor (an unknown floor must not make a known position `ambiguous`).
 fn combine_floors(
     params: &ExtractParams,
     weights: &[f64],
     per_floor: Vec<PoseEstimate>,
 ) -> PoseEstimate {
-    let mut modes: Vec<(extract::Mode, usize)> = Vec::new();
+    let mut weighted: Vec<extract::Mode> = Vec::new();
     let mut entropy = 0.0;
     for (f, (e, &w)) in per_floor.iter().zip(weights).enumerate() {
         if w > 0.0 {
             entropy += w * (e.entropy_nats - w.ln());
         }
-        modes.extend(e.modes.iter().map(|m| {
-            (
-                extract::Mode {
-                    mass: m.mass * w,
-                    floor: f,
-                    ..*m
-                },
-                f,
-            )
+        weighted.extend(e.modes.iter().map(|m| extract::Mode {
+            mass: m.mass * w,
+            floor: f,
+            ..*m
         }));
     }
-    modes.sort_by(|a, b| b.0.mass.total_cmp(&a.0.mass));
+    weighted.sort_by(|a, b| b.mass.total_cmp(&a.mass));
+    // Strongest first, so each merged mode keeps its strongest floor's pose; a mode
+    // joins the nearest merged one within reach that has nothing from its floor yet.
+    let mut modes: Vec<(extract::Mode, Vec<usize>)> = Vec::new();
+    for m in weighted {
+        let p = m.pose_in_map;
+        let target = modes
+            .iter_mut()
+            .filter(|(_, floors)| !floors.contains(&m.floor))
+            .map(|o| {
+                let d = (o.0.pose_in_map.x_m - p.x_m).hypot(o.0.pose_in_map.y_m - p.y_m);
+                (d, o)
+            })
+            .filter(|(d, _)| *d < params.mode_separation_m)
+            .min_by(|a, b| a.0.total_cmp(&b.0));
+        match target {
+            Some((_, (o, floors))) => {
+                o.mass += m.mass;
+                floors.push(m.floor);
+            }
+            None => modes.push((m, vec![m.floor])),
+        }
+    }
+    let mut modes: Vec<extract::Mode> = modes.into_iter().map(|(m, _)| m).collect();
+    modes.sort_by(|a, b| b.mass.total_cmp(&a.mass));
     modes.truncate(params.top_k);
     let floor = modes.first().map_or_else(
         || {
@@ -676,9 +698,8 @@ fn combine_floors(
                 .max_by(|a, b| a.1.total_cmp(b.1))
                 .map_or(0, |(f, _)| f)
         },
-        |m| m.1,
+        |m| m.floor,
     );
-    let modes: Vec<extract::Mode> = modes.into_iter().map(|(m, _)| m).collect();
     let dominant = &per_floor[floor];
     PoseEstimate {
         pose_in_map: dominant.pose_in_map,

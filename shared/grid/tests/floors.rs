@@ -6,8 +6,9 @@
 use dmloc_grid::*;
 
 fn geom() -> GridGeometry {
-    // 60 × 30 cells of 0.5 m, 16 headings.
-    GridGeometry::new(0.0, 0.0, 0.5, 60, 30, 16).unwrap()
+    // 60 × 60 cells of 0.5 m, 16 headings: the drives stay clear of the borders (mass
+    // that motion carries off the map is not what these tests are about).
+    GridGeometry::new(0.0, 0.0, 0.5, 60, 60, 16).unwrap()
 }
 
 fn params() -> FilterParams {
@@ -47,7 +48,7 @@ fn ramp_floors() -> Floors {
                 ix0: 20,
                 ix1: 40,
                 iy0: 0,
-                iy1: 30,
+                iy1: 60,
             },
             uphill: Uphill::PlusX,
         }],
@@ -113,9 +114,12 @@ fn a_second_floor_without_ramps_leaves_the_estimate_alone() {
     );
     let (ea, eb) = (one.extract().unwrap(), two.extract().unwrap());
     assert!((ea.pose_in_map.x_m - eb.pose_in_map.x_m).abs() < 1e-9);
-    // The two floors look alike: the entropy gains ln 2, the modes split.
+    // The two floors look alike: the entropy gains ln 2; the position is as sure as on
+    // one level (the same place on both floors is one mode), its floor a coin toss.
     assert!((eb.entropy_nats - ea.entropy_nats - 2f64.ln()).abs() < 1e-6);
-    assert_eq!(eb.status, PoseStatus::Ambiguous);
+    assert_eq!(eb.status, ea.status);
+    assert_eq!(eb.modes.len(), ea.modes.len());
+    assert!((eb.modes[0].mass - ea.modes[0].mass).abs() < 1e-6);
 }
 
 #[test]
@@ -123,16 +127,32 @@ fn driving_up_and_down_a_ramp_changes_floor_by_odometry_alone() {
     let g = geom();
     let mut f = MarkovFilter::with_floors(params(), backends(2), ramp_floors()).unwrap();
     // On floor 0, west of the ramp, heading +x (up the ramp).
-    f.init_gaussian_on_floor(0, Pose2::new(5.0, 7.5, 0.0), cov())
+    f.init_gaussian_on_floor(0, Pose2::new(5.0, 15.0, 0.0), cov())
+        .unwrap();
+    // The same drive on one level: the ramps only move mass between floors at the same
+    // cell, so the floors' summed marginal is this one's, cell by cell.
+    let mut level = MarkovFilter::new(params(), backends(1).pop().unwrap()).unwrap();
+    level
+        .init_gaussian(Pose2::new(5.0, 15.0, 0.0), cov())
         .unwrap();
     let plane = flat(&g);
     let mut trace = Vec::new();
-    for _ in 0..30 {
+    for step in 0..30 {
         f.predict(&forward(0.5)).unwrap();
-        f.correct(&PlaneView::covering(&g, g.nx, g.ny, &plane))
-            .unwrap();
-        let total: f64 = f.belief().unwrap().iter().map(|&v| f64::from(v)).sum();
-        assert!((total - 1.0).abs() < 1e-3, "mass {total}");
+        level.predict(&forward(0.5)).unwrap();
+        let view = PlaneView::covering(&g, g.nx, g.ny, &plane);
+        f.correct(&view).unwrap();
+        level.correct(&view).unwrap();
+        let (a, b) = (f.xy_marginal().unwrap(), level.xy_marginal().unwrap());
+        let moved = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
+        assert!(
+            moved < 1e-5,
+            "step {step}: the floors' marginal differs by {moved}"
+        );
         let e = f.extract().unwrap();
         trace.push((e.pose_in_map.x_m, f.floor_probabilities()[1], e.floor));
     }

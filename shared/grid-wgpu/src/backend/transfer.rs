@@ -62,7 +62,10 @@ impl WgpuBackend {
         let runs = self.rect_runs(rect)?;
         let total = self.fold_scale()?;
         if !(total.is_finite() && total > 0.0) {
-            return Err(GridError::InitialPose(format!("belief sums to {total}")));
+            // As the CPU backend: nothing to take, the floor restarts uniform.
+            let g = self.geom;
+            self.load(&vec![1.0; g.len()])?;
+            return Ok(vec![0.0; rect.plane_len() * g.ntheta]);
         }
         let mut out = self.read_rect(&runs, rect.width())?;
         let mut taken = 0.0f64;

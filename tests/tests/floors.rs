@@ -3,6 +3,9 @@
 //! one it names. The single-level car park's camera cannot tell floors apart and the
 //! drive stays off the ramps, so the floors keep their equal share (1/3 each).
 
+// kill(2) on the grid, to see it resume on its floor.
+#![allow(unsafe_code)]
+
 use dmloc_tests::{Daemon, unique_prefix};
 
 #[test]
@@ -56,5 +59,32 @@ fn poses_carry_the_floor_and_its_probability() {
         !ok && err.contains("floor 3") && err.contains("map.floors"),
         "{err}"
     );
+
+    // A crashed grid resumes on the floor it knew (the warm start carries it).
+    let grid = daemon.children_named("dmloc-markov-grid");
+    assert_eq!(grid.len(), 1, "{grid:?}");
+    // SAFETY: kill(2) on the grid that the daemon this test started has spawned.
+    unsafe {
+        libc::kill(grid[0] as libc::pid_t, libc::SIGKILL);
+    }
+    let until = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    while daemon
+        .log()
+        .matches("resuming from the last published pose")
+        .count()
+        < 1
+    {
+        assert!(
+            std::time::Instant::now() < until,
+            "no warm start:\n{}",
+            daemon.log()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let (ok, out, err) = dmloc(&["echo", "pose", "-n", "3", "--idle-timeout-s", "30"]);
+    assert!(ok, "{err}");
+    let last: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(last["floor"], 2, "{last}");
+    assert!(last["floor_probability"].as_f64().unwrap() > 0.99, "{last}");
     assert!(daemon.stop(), "dmloc run did not stop cleanly");
 }

@@ -322,14 +322,17 @@ pub fn initial_belief(loc: &mut Localiser, cfg: &Config, warm: Option<&WarmStart
         cov[1][1] += g.cell_m * g.cell_m;
         cov[2][2] += g.theta_step_rad() * g.theta_step_rad();
         let pose = Pose2::new(x, y, yaw);
-        if loc.set_pose(pose, cov).is_err() {
+        // The floor it was known to be on, if this map has it; else every floor.
+        let floor = w.floor.map(|f| f as usize).filter(|&f| f < cfg.map.floors);
+        if loc.set_pose_on(floor, pose, cov).is_err() {
             // Not positive definite (a hand-edited argument): the configured spread.
-            loc.set_pose(pose, cfg.grid.initial_covariance())?;
+            loc.set_pose_on(floor, pose, cfg.grid.initial_covariance())?;
         }
         info!(
             x_m = x,
             y_m = y,
             yaw_rad = yaw,
+            floor = ?floor,
             seq = w.seq,
             stamp_ns = w.stamp_ns,
             "resuming from the last published pose"

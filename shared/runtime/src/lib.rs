@@ -307,9 +307,15 @@ pub struct WarmStart {
     pub pose_in_map: [f64; 3],
     /// Row-major covariance over (x, y, yaw).
     pub covariance: [f64; 9],
+    /// The floor, when the pose's floor was known (probability ≥
+    /// [`WarmStart::FLOOR_KNOWN`] on a belief over several floors); None: every floor.
+    pub floor: Option<u32>,
 }
 
 impl WarmStart {
+    /// A floor this probable is resumed on alone; a less certain one, on every floor.
+    pub const FLOOR_KNOWN: f64 = 0.9;
+
     /// From a pose sample.
     pub fn from_pose(p: &dmloc_msgs::PoseEstimate) -> Self {
         Self {
@@ -318,6 +324,8 @@ impl WarmStart {
             status: p.status,
             pose_in_map: [p.pose_in_map.x_m, p.pose_in_map.y_m, p.pose_in_map.yaw_rad],
             covariance: p.covariance,
+            floor: (p.floor_count > 1 && p.floor_probability >= Self::FLOOR_KNOWN)
+                .then_some(p.floor),
         }
     }
 
@@ -368,7 +376,8 @@ impl WarmStart {
     }
 
     /// The command-line form: 15 comma-separated numbers (seq, stamp, status, pose,
-    /// covariance); floats in Rust's shortest round-trip form, so nothing is lost.
+    /// covariance), and a 16th, the floor, when it is known; floats in Rust's shortest
+    /// round-trip form, so nothing is lost.
     pub fn to_arg(&self) -> String {
         let mut parts = vec![
             self.seq.to_string(),
@@ -377,15 +386,16 @@ impl WarmStart {
         ];
         parts.extend(self.pose_in_map.iter().map(|v| format!("{v:?}")));
         parts.extend(self.covariance.iter().map(|v| format!("{v:?}")));
+        parts.extend(self.floor.map(|f| f.to_string()));
         parts.join(",")
     }
 
     /// Parses [`WarmStart::to_arg`]'s form; the error says which element is wrong.
     pub fn parse(arg: &str) -> Result<Self, String> {
         let parts: Vec<&str> = arg.split(',').map(str::trim).collect();
-        if parts.len() != 15 {
+        if parts.len() != 15 && parts.len() != 16 {
             return Err(format!(
-                "expected 15 comma-separated numbers (seq, stamp_ns, status, x, y, yaw, 9 covariance), got {}",
+                "expected 15 comma-separated numbers (seq, stamp_ns, status, x, y, yaw, 9 covariance) and perhaps the floor, got {}",
                 parts.len()
             ));
         }
@@ -407,12 +417,18 @@ impl WarmStart {
         let mut covariance = [0.0; 9];
         covariance.copy_from_slice(&floats[3..]);
         let status = u32::try_from(int(2, "status")?).map_err(|e| format!("status: {e}"))?;
+        let floor = if parts.len() == 16 {
+            Some(u32::try_from(int(15, "floor")?).map_err(|e| format!("floor: {e}"))?)
+        } else {
+            None
+        };
         Ok(Self {
             seq: int(0, "seq")?,
             stamp_ns: int(1, "stamp_ns")?,
             status,
             pose_in_map: [floats[0], floats[1], floats[2]],
             covariance,
+            floor,
         })
     }
 }
@@ -458,6 +474,7 @@ mod tests {
             status: dmloc_msgs::PoseStatus::Ok.code(),
             pose_in_map: [10.0, 20.0, 0.5],
             covariance: [0.1, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 0.01],
+            floor: None,
         };
         assert_eq!(ok.check(&g), Ok(()));
         let outside = WarmStart {
@@ -482,9 +499,37 @@ mod tests {
             status: dmloc_msgs::PoseStatus::Ambiguous.code(),
             pose_in_map: [12.345678901234567, -0.1, std::f64::consts::PI],
             covariance: [0.1, 1e-9, 0.0, 1e-9, 0.2, 0.0, 0.0, 0.0, 0.03],
+            floor: None,
         };
         assert_eq!(WarmStart::parse(&w.to_arg()), Ok(w));
         assert!(w.is_known());
+        // On a known floor the 16th number carries it; a pose file without it still reads.
+        let on = WarmStart {
+            floor: Some(2),
+            ..w
+        };
+        assert_eq!(on.to_arg().split(',').count(), 16);
+        assert_eq!(WarmStart::parse(&on.to_arg()), Ok(on));
+        let mut p = dmloc_msgs::PoseEstimate {
+            floor: 2,
+            floor_count: 3,
+            floor_probability: 0.95,
+            ..Default::default()
+        };
+        assert_eq!(WarmStart::from_pose(&p).floor, Some(2));
+        p.floor_probability = 0.6;
+        assert_eq!(
+            WarmStart::from_pose(&p).floor,
+            None,
+            "an unsure floor: every floor"
+        );
+        p.floor_count = 1;
+        p.floor_probability = 1.0;
+        assert_eq!(
+            WarmStart::from_pose(&p).floor,
+            None,
+            "a single level has no floor to carry"
+        );
         assert!(WarmStart::parse("1,2,3").unwrap_err().contains("15"));
         let bad = w.to_arg().replacen("-0.1", "NaN", 1);
         assert!(WarmStart::parse(&bad).unwrap_err().contains("element 4"));

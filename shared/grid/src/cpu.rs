@@ -121,6 +121,10 @@ impl VolumeBackend for CpuBackend {
     // The ramps' transfer, in place: only the rectangle is touched, the rest keeps its
     // values and the deferred scale absorbs the renormalisation (one sum to know the
     // belief's total exactly, as the default through read / load does).
+    fn held_mass(&mut self) -> Result<f64, GridError> {
+        Ok(self.held_total())
+    }
+
     fn take_region(&mut self, rect: &CellRect) -> Result<Vec<f32>, GridError> {
         check_rect(&self.geom, rect)?;
         let total = self.held_total();

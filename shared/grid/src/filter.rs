@@ -34,6 +34,14 @@ pub trait VolumeBackend: Send {
     /// The normalised xy marginal, `X × Y`.
     fn xy_marginal(&mut self) -> Result<Vec<f32>, GridError>;
 
+    /// The belief's total as held, relative to its last normalisation: below 1 once
+    /// motion has carried mass off the map. The ramps' transfer renormalises the floors
+    /// it touches and must not forgive that loss there only. The default says 1 (a
+    /// backend that cannot tell forgives it).
+    fn held_mass(&mut self) -> Result<f64, GridError> {
+        Ok(1.0)
+    }
+
     /// Takes the belief out of `rect` (every channel): returns it, normalised as the
     /// belief was, `[Θ × h × w]`; the rest is renormalised (uniform if nothing is left).
     /// The ramps' transfer between floors. The default goes through [`Self::read`] and
@@ -425,10 +433,14 @@ impl MarkovFilter {
         if w <= 0.0 {
             return Ok(Vec::new());
         }
+        // The floor's mass as held (what motion carried off the map is gone, as on one
+        // level); the backend renormalises what is left.
+        let held = w * self.backends[f].held_mass()?;
         let mut t = self.backends[f].take_region(rect)?;
         let taken: f64 = t.iter().map(|&v| f64::from(v)).sum();
-        self.weights[f] = w * (1.0 - taken).max(0.0);
-        t.iter_mut().for_each(|v| *v = (f64::from(*v) * w) as f32);
+        self.weights[f] = held * (1.0 - taken).max(0.0);
+        t.iter_mut()
+            .for_each(|v| *v = (f64::from(*v) * held) as f32);
         Ok(t)
     }
 

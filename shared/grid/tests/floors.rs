@@ -6,9 +6,9 @@
 use dmloc_grid::*;
 
 fn geom() -> GridGeometry {
-    // 60 × 60 cells of 0.5 m, 16 headings: the drives stay clear of the borders (mass
-    // that motion carries off the map is not what these tests are about).
-    GridGeometry::new(0.0, 0.0, 0.5, 60, 60, 16).unwrap()
+    // 60 × 30 cells of 0.5 m, 16 headings: headings that drift sideways reach the
+    // borders, so motion carries mass off the map (as on one level, it stays gone).
+    GridGeometry::new(0.0, 0.0, 0.5, 60, 30, 16).unwrap()
 }
 
 fn params() -> FilterParams {
@@ -48,7 +48,7 @@ fn ramp_floors() -> Floors {
                 ix0: 20,
                 ix1: 40,
                 iy0: 0,
-                iy1: 60,
+                iy1: 30,
             },
             uphill: Uphill::PlusX,
         }],
@@ -127,13 +127,13 @@ fn driving_up_and_down_a_ramp_changes_floor_by_odometry_alone() {
     let g = geom();
     let mut f = MarkovFilter::with_floors(params(), backends(2), ramp_floors()).unwrap();
     // On floor 0, west of the ramp, heading +x (up the ramp).
-    f.init_gaussian_on_floor(0, Pose2::new(5.0, 15.0, 0.0), cov())
+    f.init_gaussian_on_floor(0, Pose2::new(5.0, 7.5, 0.0), cov())
         .unwrap();
     // The same drive on one level: the ramps only move mass between floors at the same
     // cell, so the floors' summed marginal is this one's, cell by cell.
     let mut level = MarkovFilter::new(params(), backends(1).pop().unwrap()).unwrap();
     level
-        .init_gaussian(Pose2::new(5.0, 15.0, 0.0), cov())
+        .init_gaussian(Pose2::new(5.0, 7.5, 0.0), cov())
         .unwrap();
     let plane = flat(&g);
     let mut trace = Vec::new();

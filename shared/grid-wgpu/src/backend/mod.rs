@@ -517,6 +517,11 @@ impl VolumeBackend for WgpuBackend {
         self.xy_marginal_pass()
     }
 
+    fn held_mass(&mut self) -> Result<f64, GridError> {
+        // Folding the pending normalisation sums the belief on the device.
+        self.fold_scale()
+    }
+
     fn take_region(&mut self, rect: &dmloc_grid::CellRect) -> Result<Vec<f32>, GridError> {
         self.take_region_pass(rect)
     }

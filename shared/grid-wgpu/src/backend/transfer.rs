@@ -28,7 +28,7 @@ impl WgpuBackend {
 
     /// Folds the pending normalisation into the stored values and returns their total:
     /// the stored values ÷ the total are then the belief.
-    fn fold_scale(&mut self) -> Result<f64, GridError> {
+    pub(super) fn fold_scale(&mut self) -> Result<f64, GridError> {
         let ones = vec![1.0f32; self.geom.plane_len()];
         self.correct_pass(&ones, 0.0)
     }

@@ -327,13 +327,8 @@ fn floor_rows(
         .collect();
     let mut rows: Vec<FloorRow> = Vec::new();
     for n in counts {
-        let mut volumes = Vec::with_capacity(n);
-        let mut gpus = Vec::new();
-        for _ in 0..n {
-            let (b, g) = open_backend(backend, params)?;
-            volumes.push(b);
-            gpus.extend(g);
-        }
+        // As the daemon opens them: every floor's volume on one GPU context.
+        let (volumes, gpu) = dmloc_grid_wgpu::open_volumes(backend, params, n)?;
         let ramps = bench_ramps(&geom, n);
         let nramps = ramps.len();
         let mut filter = MarkovFilter::with_floors(*params, volumes, Floors { count: n, ramps })?;
@@ -348,10 +343,8 @@ fn floor_rows(
             if let Err(e) = r {
                 err.get_or_insert(e);
             }
-            for g in &gpus {
-                if let Err(e) = g.wait() {
-                    err.get_or_insert(e);
-                }
+            if let Some(Err(e)) = gpu.as_ref().map(GpuContext::wait) {
+                err.get_or_insert(e);
             }
         });
         if let Some(e) = err {

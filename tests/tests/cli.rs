@@ -110,6 +110,42 @@ fn grid_bench_reports_every_row_as_json() {
     assert!(d["max_abs_diff"].as_f64().unwrap() < 1e-4, "{d}");
     assert!(v["memory"]["copy_gb_per_s"].as_f64().unwrap() > 0.0);
     assert_eq!(v["volume"], serde_json::json!([8, 24, 32]));
+    assert_eq!(
+        v["floors"],
+        serde_json::json!([]),
+        "no --floors: no floor rows"
+    );
+}
+
+#[test]
+fn grid_bench_times_the_cycle_per_floor() {
+    let (ok, out, err) = dmloc(&[
+        "bench",
+        "grid",
+        "--config",
+        "tests/fixtures/tiny.toml",
+        "--backend",
+        "cpu",
+        "--iters",
+        "3",
+        "--floors",
+        "3",
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let v = bench_rows(&out);
+    let floors: Vec<(u64, u64)> = v["floors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| (f["floors"].as_u64().unwrap(), f["ramps"].as_u64().unwrap()))
+        .collect();
+    assert_eq!(floors, [(1, 0), (2, 1), (3, 2)]);
+    for f in v["floors"].as_array().unwrap() {
+        assert!(f["cycle_median_ms"].as_f64().unwrap() > 0.0, "{f}");
+    }
+    let (ok, _, err) = dmloc(&["bench", "grid", "--floors", "0"]);
+    assert!(!ok && err.contains("--floors"), "{err}");
 }
 
 fn bench_rows(out: &str) -> serde_json::Value {

@@ -88,9 +88,9 @@ fn bad_configs_name_the_file_and_key() {
     assert!(!ok && err.contains("no_such_file.toml"), "{err}");
 }
 
-#[test]
-fn grid_bench_reports_every_row_as_json() {
-    let (ok, out, err) = dmloc(&[
+/// `dmloc bench grid` on the tiny config, CPU, three repetitions, JSON; `extra` added.
+fn tiny_grid_bench(extra: &[&str]) -> serde_json::Value {
+    let mut args = vec![
         "bench",
         "grid",
         "--config",
@@ -100,9 +100,16 @@ fn grid_bench_reports_every_row_as_json() {
         "--iters",
         "3",
         "--json",
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let (ok, out, err) = dmloc(&args);
     assert!(ok, "{err}");
-    let v = bench_rows(&out);
+    bench_rows(&out)
+}
+
+#[test]
+fn grid_bench_reports_every_row_as_json() {
+    let v = tiny_grid_bench(&[]);
     let d = &v["dense_vs_separable"];
     // The ratio is a measurement (the README reports it), not a claim a test can make.
     let ratio = d["ratio"].as_f64().unwrap();
@@ -119,21 +126,7 @@ fn grid_bench_reports_every_row_as_json() {
 
 #[test]
 fn grid_bench_times_the_cycle_per_floor() {
-    let (ok, out, err) = dmloc(&[
-        "bench",
-        "grid",
-        "--config",
-        "tests/fixtures/tiny.toml",
-        "--backend",
-        "cpu",
-        "--iters",
-        "3",
-        "--floors",
-        "3",
-        "--json",
-    ]);
-    assert!(ok, "{err}");
-    let v = bench_rows(&out);
+    let v = tiny_grid_bench(&["--floors", "3"]);
     let floors: Vec<(u64, u64)> = v["floors"]
         .as_array()
         .unwrap()

@@ -14,12 +14,17 @@
 use dmloc_tests::{Daemon, unique_prefix, workspace_root};
 use std::process::Command;
 
-#[test]
-fn a_cyclone_dds_peer_reads_the_pose_and_moves_it_with_an_initial_pose() {
-    let Some(python) = dmloc_tests::python_with(
+/// Python with the independent DDS (PyPI Cyclone DDS) and dmloc's binding's iceoryx2.
+fn cyclone_python() -> Option<String> {
+    dmloc_tests::python_with(
         "cyclonedds, iceoryx2",
         "cyclonedds==11.0.1 iceoryx2==0.10.0",
-    ) else {
+    )
+}
+
+#[test]
+fn a_cyclone_dds_peer_reads_the_pose_and_moves_it_with_an_initial_pose() {
+    let Some(python) = cyclone_python() else {
         return;
     };
     let prefix = unique_prefix("ros2");
@@ -148,10 +153,7 @@ fn a_cyclone_dds_peer_reads_the_pose_and_moves_it_with_an_initial_pose() {
 /// stamped with it, on the drive.
 #[test]
 fn the_graph_localises_on_ros2_odometry_and_camera_images() {
-    let Some(python) = dmloc_tests::python_with(
-        "cyclonedds, iceoryx2",
-        "cyclonedds==11.0.1 iceoryx2==0.10.0",
-    ) else {
+    let Some(python) = cyclone_python() else {
         return;
     };
     let f = dmloc_tests::fixture();

@@ -243,7 +243,7 @@ pub struct MarkovFilter {
     acc: MotionAccumulator,
     pending: Pose2,
     has_pending: bool,
-    /// One resampled plane per floor.
+    /// The resampled planes: one per floor, or only the first when one plane serves all.
     lik: Vec<Vec<f32>>,
     resets: u64,
     agreement: Option<Agreement>,
@@ -477,16 +477,13 @@ impl MarkovFilter {
                 planes.len()
             )));
         }
+        // Each plane resampled once; floor f multiplies by plane min(f, planes − 1).
         let (geom, floor) = (self.params.geometry, self.params.sensor_floor);
         let resample = sensor::resample(&planes[0], &geom, floor, &mut self.lik[0])?;
-        for f in 1..floors {
-            if planes.len() == 1 {
-                let (first, rest) = self.lik.split_at_mut(1);
-                rest[f - 1].copy_from_slice(&first[0]);
-            } else {
-                sensor::resample(&planes[f], &geom, floor, &mut self.lik[f])?;
-            }
+        for (plane, lik) in planes.iter().zip(self.lik.iter_mut()).skip(1) {
+            sensor::resample(plane, &geom, floor, lik)?;
         }
+        let plane_of = |f: usize| f.min(planes.len() - 1);
         self.apply_motion()?;
         let r = self.params.recovery;
         let injected = match self.agreement {
@@ -505,7 +502,7 @@ impl MarkovFilter {
                 continue;
             }
             let share = (injected / floors as f64 / prior).min(1.0);
-            let m = self.backends[f].correct(&self.lik[f], share as f32)?;
+            let m = self.backends[f].correct(&self.lik[plane_of(f)], share as f32)?;
             masses[f] = if m.is_finite() && m > 0.0 {
                 prior * m
             } else {
@@ -514,10 +511,9 @@ impl MarkovFilter {
         }
         let agreement: f64 = masses.iter().sum();
         let reset = !(agreement.is_finite() && agreement > 0.0);
-        let uniform_agreement = self
-            .lik
-            .iter()
-            .map(|l| l.iter().map(|&v| v as f64).sum::<f64>() / l.len().max(1) as f64)
+        let mean = |l: &[f32]| l.iter().map(|&v| v as f64).sum::<f64>() / l.len().max(1) as f64;
+        let uniform_agreement = (0..floors)
+            .map(|f| mean(&self.lik[plane_of(f)]))
             .sum::<f64>()
             / floors as f64;
         let ratio = if uniform_agreement > 0.0 {

@@ -62,6 +62,7 @@ fn planar(p: &dmloc_eval::TumPose) -> Sample {
         x_m: q.x_m,
         y_m: q.y_m,
         yaw_rad: q.yaw_rad,
+        z_m: p.t[2],
     }
 }
 
@@ -257,7 +258,7 @@ impl Source {
         match &self.pixels {
             Pixels::Sim { scene, camera } => {
                 let g = self.frames[i].1;
-                scene.render_into(camera, g.x_m, g.y_m, g.yaw_rad, i as u64, out);
+                scene.render_at_into(camera, [g.x_m, g.y_m, g.z_m], g.yaw_rad, i as u64, out);
                 Ok(())
             }
             Pixels::Recorded { frames } => {
@@ -307,5 +308,6 @@ fn nearest(samples: &[Sample], stamp_ns: u64) -> Sample {
             x_m: f64::NAN,
             y_m: f64::NAN,
             yaw_rad: f64::NAN,
+            z_m: f64::NAN,
         })
 }

@@ -33,6 +33,10 @@ pub struct SimArgs {
     /// and ± this many degrees turned (`valview` always uses `DayPool::VIEW_JITTER`).
     #[arg(long, num_args = 2, value_names = ["LATERAL_M", "YAW_DEG"], allow_hyphen_values = true)]
     view_jitter: Option<Vec<f64>>,
+    /// Storeys of the car park (1 ..= 12), joined by the ramp; the drives cross floors
+    /// (trajectory 1 covers every floor both ways). Absent: the world's own (1).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=12))]
+    floors: Option<u32>,
 }
 
 fn bar(total: usize, label: &str) -> ProgressBar {
@@ -112,6 +116,9 @@ pub fn run(args: &SimArgs) -> Result<()> {
         if args.frames > 0 {
             spec.max_frames = args.frames;
         }
+        if let Some(floors) = args.floors {
+            spec.world.floors = floors;
+        }
         let label = dir.file_name().map_or_else(
             || format!("traj{}", spec.trajectory_id),
             |n| n.to_string_lossy().into_owned(),
@@ -153,7 +160,14 @@ pub fn run(args: &SimArgs) -> Result<()> {
             .map(|(l, _, w)| (l.as_str(), w.ground_truth.as_slice()))
             .collect();
         let overview = args.out.join("overview.png");
-        pictures::overview(&overview, &layout, scene.solids(), &trajs)?;
+        if layout.floors() >= 2 {
+            let per_floor: Vec<Vec<dmloc_world::Solid>> = (0..layout.floors())
+                .map(|f| scene.solids_on(f).copied().collect())
+                .collect();
+            pictures::storeys_overview(&overview, &layout, &per_floor, &trajs)?;
+        } else {
+            pictures::overview(&overview, &layout, scene.solids(), &trajs)?;
+        }
         let contact = args.out.join("contact_sheet.png");
         pictures::contact_sheet(
             &contact,

@@ -288,6 +288,19 @@ impl DatasetSpec {
                 self.map_cell_m
             )));
         }
+        let w = &self.world;
+        if !(1..=12).contains(&w.floors) {
+            return Err(WorldError::Invalid(format!(
+                "world.floors must be in 1 ..= 12, got {}",
+                w.floors
+            )));
+        }
+        if !(w.storey_m.is_finite() && w.storey_m > w.ceiling_m) {
+            return Err(WorldError::Invalid(format!(
+                "world.storey_m ({}) must be more than world.ceiling_m ({}): the slab between storeys",
+                w.storey_m, w.ceiling_m
+            )));
+        }
         if self.camera.width_px == 0 || self.camera.height_px == 0 {
             return Err(WorldError::Invalid("camera size must be ≥ 1 × 1".into()));
         }
@@ -367,9 +380,9 @@ pub struct MapInfo {
 /// Resamples a TUM path at `period_ns` by linear interpolation (heading along the shorter
 /// arc), from its first to its last stamp.
 pub fn resample(poses: &[TumPose], period_ns: u64) -> Vec<Sample> {
-    let planar: Vec<(u64, Pose2)> = poses
+    let planar: Vec<(u64, Pose2, f64)> = poses
         .iter()
-        .map(|p| (p.stamp_ns(), p.to_planar()))
+        .map(|p| (p.stamp_ns(), p.to_planar(), p.t[2]))
         .collect();
     let (Some(first), Some(last)) = (planar.first(), planar.last()) else {
         return Vec::new();
@@ -381,9 +394,9 @@ pub fn resample(poses: &[TumPose], period_ns: u64) -> Vec<Sample> {
         while j + 1 < planar.len() && planar[j + 1].0 <= t {
             j += 1;
         }
-        let (ta, a) = planar[j];
+        let (ta, a, za) = planar[j];
         let s = if j + 1 < planar.len() {
-            let (tb, b) = planar[j + 1];
+            let (tb, b, zb) = planar[j + 1];
             let f = (t - ta) as f64 / (tb - ta).max(1) as f64;
             Sample {
                 stamp_ns: t,
@@ -392,6 +405,7 @@ pub fn resample(poses: &[TumPose], period_ns: u64) -> Vec<Sample> {
                 yaw_rad: dmloc_geometry::wrap_angle(
                     a.yaw_rad + f * dmloc_geometry::wrap_angle(b.yaw_rad - a.yaw_rad),
                 ),
+                z_m: za + f * (zb - za),
             }
         } else {
             Sample {
@@ -399,6 +413,7 @@ pub fn resample(poses: &[TumPose], period_ns: u64) -> Vec<Sample> {
                 x_m: a.x_m,
                 y_m: a.y_m,
                 yaw_rad: a.yaw_rad,
+                z_m: za,
             }
         };
         out.push(s);
@@ -414,10 +429,15 @@ fn io_err(path: &Path, e: impl std::fmt::Display) -> WorldError {
     }
 }
 
+/// TUM poses of samples: planar, with the height (the floor, or a ramp's) as tz.
 fn to_tum(samples: &[Sample]) -> Vec<TumPose> {
     samples
         .iter()
-        .map(|s| TumPose::from_planar(s.stamp_ns, &Pose2::new(s.x_m, s.y_m, s.yaw_rad)))
+        .map(|s| {
+            let mut p = TumPose::from_planar(s.stamp_ns, &Pose2::new(s.x_m, s.y_m, s.yaw_rad));
+            p.t[2] = s.z_m;
+            p
+        })
         .collect()
 }
 
@@ -492,11 +512,12 @@ pub fn write_dataset(
         .enumerate()
         .map(|(seq, &i)| {
             let s = gt_used[i];
+            let floor = layout.floor_of_z(s.z_m);
             match &spec.day_pool {
                 Some(p) => {
                     let Pose2 { x_m, y_m, yaw_rad } =
                         p.jittered_view(seq, Pose2::new(s.x_m, s.y_m, s.yaw_rad), |x, y| {
-                            !scene.collides(x, y, 1.0)
+                            !scene.collides_on(x, y, floor, 1.0)
                                 && x > 1.0
                                 && y > 1.0
                                 && x < spec.world.size_m[0] - 1.0
@@ -506,6 +527,7 @@ pub fn write_dataset(
                         x_m,
                         y_m,
                         yaw_rad,
+                        z_m: layout.surface_z_m(x_m, y_m, s.z_m),
                         ..s
                     }
                 }
@@ -525,7 +547,10 @@ pub fn write_dataset(
                     let (sc, c) = &pool[p.pick(seq) as usize];
                     let (sy, cy) = s.yaw_rad.sin_cos();
                     let (camx, camy) = (s.x_m + c.forward_m * cy, s.y_m + c.forward_m * sy);
-                    if sc.collides(s.x_m, s.y_m, 1.0) || sc.collides(camx, camy, 0.3) {
+                    let floor = layout.floor_of_z(s.z_m);
+                    if sc.collides_on(s.x_m, s.y_m, floor, 1.0)
+                        || sc.collides_on(camx, camy, floor, 0.3)
+                    {
                         (&scene, cam)
                     } else {
                         (sc, c)
@@ -533,7 +558,7 @@ pub fn write_dataset(
                 }
                 None => (&scene, cam),
             };
-            sc.render(c, s.x_m, s.y_m, s.yaw_rad, seq as u64, buf);
+            sc.render_at(c, [s.x_m, s.y_m, s.z_m], s.yaw_rad, seq as u64, buf);
             let path = frames_dir.join(format!("{seq:06}.png"));
             image::save_buffer(
                 &path,

@@ -95,6 +95,11 @@ pub struct Layout {
     pub exits: Vec<Rect>,
     /// Ceiling light panel centres.
     pub lights: Vec<[f64; 2]>,
+    /// Solids that stand on one floor only, with that floor: with several storeys the
+    /// ramp lane is open at both ends but walled at its east end on the ground floor (the
+    /// space under the first ramp) and at its west end on the top floor (the drop to the
+    /// ramp below).
+    pub floor_solids: Vec<(u32, Solid)>,
 }
 
 /// Thickness of the outer walls, metres.
@@ -257,6 +262,25 @@ impl Layout {
 
         let ex = outer_walls(p, &aisles_x, cross_r, &ramp, &mut solids);
         let lights = aisle_lights(p, aisles_x.iter().chain(&aisles_y), &mut rng);
+        let mut floor_solids = Vec::new();
+        if p.floors >= 2 {
+            // The east end wall (the last ramp wall pushed) stands on the ground floor only;
+            // the top floor gets one at the west end.
+            if let Some(k) = solids.iter().rposition(|s| {
+                s.material == Material::RampWall && (s.min[0] - ramp.max[0]).abs() < 1e-9
+            }) {
+                floor_solids.push((0, solids.remove(k)));
+            }
+            floor_solids.push((
+                p.floors - 1,
+                Solid {
+                    min: [ramp.min[0] - 0.3, ramp.min[1] - 0.3],
+                    max: [ramp.min[0], h - WALL_M],
+                    height_m: p.ceiling_m,
+                    material: Material::RampWall,
+                },
+            ));
+        }
         Self {
             params: p.clone(),
             aisles_x,
@@ -267,11 +291,76 @@ impl Layout {
             ramp,
             exits: ex,
             lights,
+            floor_solids,
         }
+    }
+
+    /// Storeys of the building (≥ 1).
+    pub fn floors(&self) -> u32 {
+        self.params.floors.max(1)
+    }
+
+    /// Height of floor `floor`'s surface above the ground floor's, metres.
+    pub fn floor_z_m(&self, floor: u32) -> f64 {
+        floor as f64 * self.params.storey_m
+    }
+
+    /// How far a ramp has risen above the floor it leaves at x (0 at the ramp's west end,
+    /// a storey at its east end, clamped beyond), metres.
+    pub fn ramp_rise_m(&self, x: f64) -> f64 {
+        let r = &self.ramp;
+        ((x - r.min[0]) / (r.max[0] - r.min[0])).clamp(0.0, 1.0) * self.params.storey_m
+    }
+
+    /// Whether (x, y) lies over the ramp lane of a building with ramps (≥ 2 floors).
+    pub fn on_ramp(&self, x: f64, y: f64) -> bool {
+        self.floors() >= 2 && self.ramp.contains(x, y)
+    }
+
+    /// The driving surface at (x, y) nearest to height `z_hint` (a vehicle's last z), metres:
+    /// a floor, or over the ramp lane the ramp that passes there nearest to it.
+    pub fn surface_z_m(&self, x: f64, y: f64, z_hint: f64) -> f64 {
+        let s = self.params.storey_m;
+        let top = (self.floors() - 1) as f64;
+        if self.on_ramp(x, y) {
+            let rise = self.ramp_rise_m(x);
+            let j = ((z_hint - rise) / s)
+                .round()
+                .clamp(0.0, (top - 1.0).max(0.0));
+            j * s + rise
+        } else {
+            (z_hint / s).round().clamp(0.0, top) * s
+        }
+    }
+
+    /// The floor a vehicle at height `z_m` is on: the nearest floor (on a ramp, the one
+    /// whose level it is nearer, so the floor changes halfway up).
+    pub fn floor_of_z(&self, z_m: f64) -> u32 {
+        ((z_m / self.params.storey_m).round().max(0.0) as u32).min(self.floors() - 1)
+    }
+
+    /// The parked cars of one day on `floor`: each floor has its own (floor 0's are
+    /// [`Layout::with_cars`]'s).
+    pub fn cars_on(&self, day: &DayParams, floor: u32) -> Vec<Solid> {
+        let mut all = self.with_cars_seeded(floor_seed(day.seed, floor), day.occupancy);
+        all.split_off(self.solids.len())
+    }
+
+    /// Which ceiling lights are on, on this day, on `floor`.
+    pub fn lights_on_floor(&self, day: &DayParams, floor: u32) -> Vec<bool> {
+        let mut rng = Rng::derive(floor_seed(day.seed, floor), 3);
+        self.lights
+            .iter()
+            .map(|_| !rng.chance(day.lights_off))
+            .collect()
     }
 
     /// The solids of one day: the building plus parked cars in a random subset of bays.
     pub fn with_cars(&self, day: &DayParams) -> Vec<Solid> {
+        self.with_cars_seeded(day.seed, day.occupancy)
+    }
+
+    fn with_cars_seeded(&self, seed: u64, occupancy: f64) -> Vec<Solid> {
         const PALETTE: [[u8; 3]; 10] = [
             [200, 200, 205],
             [30, 30, 35],
@@ -284,10 +373,10 @@ impl Layout {
             [90, 40, 90],
             [70, 70, 80],
         ];
-        let mut rng = Rng::derive(day.seed, 2);
+        let mut rng = Rng::derive(seed, 2);
         let mut out = self.solids.clone();
         for bay in &self.bays {
-            if !rng.chance(day.occupancy) {
+            if !rng.chance(occupancy) {
                 continue;
             }
             let colour = PALETTE[rng.below(PALETTE.len())];
@@ -312,19 +401,25 @@ impl Layout {
         out
     }
 
-    /// Ceiling lights that are on, on this day.
+    /// Ceiling lights that are on, on this day (the ground floor's).
     pub fn lights_on(&self, day: &DayParams) -> Vec<bool> {
-        let mut rng = Rng::derive(day.seed, 3);
-        self.lights
-            .iter()
-            .map(|_| !rng.chance(day.lights_off))
-            .collect()
+        self.lights_on_floor(day, 0)
     }
 
     /// Is (x, y) on the drivable floor (inside the walls, not in a solid)?
     pub fn is_inside(&self, x: f64, y: f64) -> bool {
         let [w, h] = self.params.size_m;
         x > WALL_M && y > WALL_M && x < w - WALL_M && y < h - WALL_M
+    }
+}
+
+/// The seed of a day's cars and lights on `floor`: the day's own on the ground floor, so a
+/// one-storey building is what it always was.
+fn floor_seed(day_seed: u64, floor: u32) -> u64 {
+    if floor == 0 {
+        day_seed
+    } else {
+        day_seed ^ (0xF100_u64 + floor as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
     }
 }
 

@@ -21,7 +21,8 @@ pub fn noisy_odometry(ground_truth: &[Sample], noise: &MotionNoise, seed: u64) -
     };
     let mut odom = Pose2::new(first.x_m, first.y_m, first.yaw_rad);
     let mut out = Vec::with_capacity(ground_truth.len());
-    out.push(*first);
+    // Wheel odometry is planar: the odom frame is map's at the first pose, on its floor.
+    out.push(Sample { z_m: 0.0, ..*first });
     for w in ground_truth.windows(2) {
         let a = Pose2::new(w[0].x_m, w[0].y_m, w[0].yaw_rad);
         let b = Pose2::new(w[1].x_m, w[1].y_m, w[1].yaw_rad);
@@ -33,6 +34,8 @@ pub fn noisy_odometry(ground_truth: &[Sample], noise: &MotionNoise, seed: u64) -
             x_m: odom.x_m,
             y_m: odom.y_m,
             yaw_rad: odom.yaw_rad,
+            // Wheel odometry is planar.
+            z_m: 0.0,
         });
     }
     out
@@ -87,6 +90,7 @@ mod tests {
                 x_m: 3.0,
                 y_m: 4.0,
                 yaw_rad: 0.5,
+                z_m: 0.0,
             })
             .collect();
         let odom = noisy_odometry(&still, &MotionNoise::default(), 1);
@@ -100,6 +104,7 @@ mod tests {
                 x_m: 0.05 * k as f64,
                 y_m: 0.0,
                 yaw_rad: 0.0,
+                z_m: 0.0,
             })
             .collect();
         let odom = noisy_odometry(&moving, &MotionNoise::default(), 1);

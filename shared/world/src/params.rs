@@ -26,6 +26,11 @@ pub struct WorldParams {
     pub ceiling_m: f64,
     /// Distance between ceiling lights along an aisle, metres.
     pub light_spacing_m: f64,
+    /// Storeys on the same structural grid (1 ..= 12), joined by the ramp lane: from each
+    /// floor but the top it rises eastwards to the next. Absent in a file: 1.
+    pub floors: u32,
+    /// Floor-to-floor height, metres: the slab between storeys is `storey_m − ceiling_m`.
+    pub storey_m: f64,
 }
 
 impl Default for WorldParams {
@@ -40,6 +45,8 @@ impl Default for WorldParams {
             pillar_size_m: 0.6,
             ceiling_m: 2.6,
             light_spacing_m: 5.0,
+            floors: 1,
+            storey_m: 3.0,
         }
     }
 }

@@ -34,14 +34,85 @@ pub fn overview(
     trajectories: &[(&str, &[Sample])],
 ) -> Result<(), WorldError> {
     dmloc_eval::plot::ensure_font().map_err(|e| plot_err(path, e))?;
-    let [w, h] = layout.params.size_m;
     let root = BitMapBackend::new(path, (1000, 1040)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "dmloc car park: level overview and trajectories",
-            ("sans-serif", 24),
-        )
+    let all: Vec<Drawn<'_>> = trajectories
+        .iter()
+        .map(|(n, s)| (*n, vec![s.iter().map(|s| (s.x_m, s.y_m)).collect()], true))
+        .collect();
+    panel(
+        path,
+        &root,
+        layout,
+        solids,
+        &all,
+        "dmloc car park: level overview and trajectories",
+    )?;
+    root.present().map_err(|e| plot_err(path, e))?;
+    Ok(())
+}
+
+/// Top views of every floor of a building of several storeys, side by side: each floor
+/// with its own parked cars (`solids_per_floor`) and the stretches of the trajectories
+/// driven on it (a vehicle on a ramp counts on the floor it is nearer).
+pub fn storeys_overview(
+    path: &Path,
+    layout: &Layout,
+    solids_per_floor: &[Vec<Solid>],
+    trajectories: &[(&str, &[Sample])],
+) -> Result<(), WorldError> {
+    dmloc_eval::plot::ensure_font().map_err(|e| plot_err(path, e))?;
+    let floors = solids_per_floor.len().max(1);
+    let root = BitMapBackend::new(path, (640 * floors as u32, 680)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+    let panels = root.split_evenly((1, floors));
+    for (f, (area, solids)) in panels.iter().zip(solids_per_floor).enumerate() {
+        let on_floor: Vec<Drawn<'_>> = trajectories
+            .iter()
+            .map(|(n, samples)| {
+                // Runs of consecutive samples on this floor.
+                let mut runs: Vec<Vec<(f64, f64)>> = Vec::new();
+                let mut last = false;
+                for s in samples.iter() {
+                    let here = layout.floor_of_z(s.z_m) as usize == f;
+                    if here && !last {
+                        runs.push(Vec::new());
+                    }
+                    if here && let Some(r) = runs.last_mut() {
+                        r.push((s.x_m, s.y_m));
+                    }
+                    last = here;
+                }
+                let starts_here = samples
+                    .first()
+                    .is_some_and(|s| layout.floor_of_z(s.z_m) as usize == f);
+                (*n, runs, starts_here)
+            })
+            .collect();
+        let title = format!("floor {} of {}", f + 1, floors);
+        panel(path, area, layout, solids, &on_floor, &title)?;
+    }
+    root.present().map_err(|e| plot_err(path, e))?;
+    Ok(())
+}
+
+/// A trajectory as drawn on one panel: its name, its runs of points, and whether it
+/// starts there (a dot marks the start).
+type Drawn<'a> = (&'a str, Vec<Vec<(f64, f64)>>, bool);
+
+/// One floor's top view into `root`: bay rows, ramp, solids, lights, and each named
+/// trajectory as runs of points.
+fn panel(
+    path: &Path,
+    root: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    layout: &Layout,
+    solids: &[Solid],
+    trajectories: &[Drawn<'_>],
+    caption: &str,
+) -> Result<(), WorldError> {
+    let [w, h] = layout.params.size_m;
+    let mut chart = ChartBuilder::on(root)
+        .caption(caption, ("sans-serif", 24))
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(44)
@@ -98,25 +169,25 @@ pub fn overview(
         RGBColor(20, 150, 60),
         RGBColor(140, 0, 160),
     ];
-    for (k, (name, samples)) in trajectories.iter().enumerate() {
+    for (k, (name, runs, starts_here)) in trajectories.iter().enumerate() {
         let colour = COLOURS[k % COLOURS.len()];
-        chart
-            .draw_series(LineSeries::new(
-                samples.iter().map(|s| (s.x_m, s.y_m)),
-                colour.stroke_width(2),
-            ))
-            .map_err(|e| plot_err(path, e))?
-            .label(*name)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(3))
-            });
-        if let Some(s) = samples.first() {
+        for (i, run) in runs.iter().enumerate() {
+            let series = chart
+                .draw_series(LineSeries::new(run.iter().copied(), colour.stroke_width(2)))
+                .map_err(|e| plot_err(path, e))?;
+            if i == 0 {
+                series.label(*name).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(3))
+                });
+            }
+        }
+        if let Some(&p) = runs
+            .first()
+            .and_then(|r| r.first())
+            .filter(|_| *starts_here)
+        {
             chart
-                .draw_series(std::iter::once(Circle::new(
-                    (s.x_m, s.y_m),
-                    5,
-                    colour.filled(),
-                )))
+                .draw_series(std::iter::once(Circle::new(p, 5, colour.filled())))
                 .map_err(|e| plot_err(path, e))?;
         }
     }
@@ -128,7 +199,6 @@ pub fn overview(
         .position(SeriesLabelPosition::UpperLeft)
         .draw()
         .map_err(|e| plot_err(path, e))?;
-    root.present().map_err(|e| plot_err(path, e))?;
     Ok(())
 }
 

@@ -85,6 +85,7 @@ fn planar(msg: &Value, stamp_ns: u64) -> Option<Sample> {
         x_m: pos.get("x")?.as_f64()?,
         y_m: pos.get("y")?.as_f64()?,
         yaw_rad: dmloc_geometry::wrap_angle(2.0 * z.atan2(w)),
+        z_m: pos.get("z").and_then(Value::as_f64).unwrap_or(0.0),
     })
 }
 

@@ -8,12 +8,32 @@ use crate::rng::Rng;
 
 const GRID_CELL_M: f64 = 0.5;
 
+/// The floor tag of a solid that stands on every floor (walls, pillars, lift cores).
+const ALL_FLOORS: u32 = u32::MAX;
+
+/// Half the wheelbase: the vehicle's pitch on a ramp is the slope between its axles.
+const HALF_WHEELBASE_M: f64 = 1.35;
+
+/// Each floor's colour band on walls and pillars (the ground floor's is the one-storey
+/// building's blue), so floors look alike but not the same.
+const FLOOR_BANDS: [[f64; 3]; 6] = [
+    [40.0, 80.0, 160.0],
+    [40.0, 140.0, 70.0],
+    [170.0, 50.0, 50.0],
+    [130.0, 60.0, 160.0],
+    [200.0, 120.0, 30.0],
+    [30.0, 140.0, 150.0],
+];
+
 /// The solids of one day, indexed for ray casting, with that day's lights.
 pub struct Scene {
     layout: Layout,
     solids: Vec<Solid>,
+    /// Per solid, the floor it stands on, or `ALL_FLOORS`.
+    solid_floor: Vec<u32>,
     day: DayParams,
-    lights: Vec<[f64; 2]>,
+    /// Per floor, the ceiling lights that are on.
+    lights: Vec<Vec<[f64; 2]>>,
     /// Per grid cell, the range of `items` holding the solids that overlap it.
     cell_start: Vec<u32>,
     items: Vec<u32>,
@@ -24,8 +44,10 @@ pub struct Scene {
 /// What a pixel shows.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Surface {
-    /// The floor.
+    /// The floor (or a ramp's surface).
     Floor,
+    /// The edge of a slab between storeys, seen from a ramp.
+    Slab,
     /// The ceiling.
     Ceiling,
     /// A face of a box of this material.
@@ -43,19 +65,44 @@ struct Hit {
     u_m: f64,
     /// The face is perpendicular to x (true) or y.
     x_face: bool,
+    /// `u_m` grows to the viewer's left on this face (signs are drawn mirrored back).
+    u_leftward: bool,
 }
 
 impl Scene {
     /// The building of `layout` with `day`'s parked cars and lights, indexed for ray casting.
+    /// With several storeys each floor has its own parked cars and lights off.
     pub fn new(layout: &Layout, day: &DayParams) -> Self {
-        let solids = layout.with_cars(day);
-        let on = layout.lights_on(day);
-        let lights = layout
-            .lights
-            .iter()
-            .zip(on)
-            .filter(|(_, on)| *on)
-            .map(|(l, _)| *l)
+        let floors = layout.floors();
+        let mut solids = layout.with_cars(day);
+        let mut solid_floor: Vec<u32> = (0..solids.len())
+            .map(|i| {
+                if i < layout.solids.len() {
+                    ALL_FLOORS
+                } else {
+                    0
+                }
+            })
+            .collect();
+        for f in 1..floors {
+            let cars = layout.cars_on(day, f);
+            solid_floor.extend(std::iter::repeat_n(f, cars.len()));
+            solids.extend(cars);
+        }
+        for (f, s) in &layout.floor_solids {
+            solids.push(*s);
+            solid_floor.push(*f);
+        }
+        let lights = (0..floors)
+            .map(|f| {
+                layout
+                    .lights
+                    .iter()
+                    .zip(layout.lights_on_floor(day, f))
+                    .filter(|(_, on)| *on)
+                    .map(|(l, _)| *l)
+                    .collect()
+            })
             .collect();
         let [w, h] = layout.params.size_m;
         let nx = (w / GRID_CELL_M).ceil() as usize + 1;
@@ -86,6 +133,7 @@ impl Scene {
         Self {
             layout: layout.clone(),
             solids,
+            solid_floor,
             day: day.clone(),
             lights,
             cell_start,
@@ -100,18 +148,43 @@ impl Scene {
         &self.layout
     }
 
-    /// Every solid of the day: the building's and the parked cars.
+    /// Every solid of the day on every floor: the building's and the parked cars.
     pub fn solids(&self) -> &[Solid] {
         &self.solids
     }
 
-    /// Does the footprint of a vehicle (a disc of `radius_m`) at (x, y) touch a solid?
+    /// The solids that stand on `floor`: the building's and that floor's cars.
+    pub fn solids_on(&self, floor: u32) -> impl Iterator<Item = &Solid> {
+        self.solids
+            .iter()
+            .zip(&self.solid_floor)
+            .filter(move |(_, f)| **f == ALL_FLOORS || **f == floor)
+            .map(|(s, _)| s)
+    }
+
+    /// Does the footprint of a vehicle (a disc of `radius_m`) at (x, y) on the ground
+    /// floor touch a solid?
     pub fn collides(&self, x: f64, y: f64, radius_m: f64) -> bool {
-        self.solids.iter().any(|s| {
+        self.collides_on(x, y, 0, radius_m)
+    }
+
+    /// [`Scene::collides`] on `floor`.
+    pub fn collides_on(&self, x: f64, y: f64, floor: u32, radius_m: f64) -> bool {
+        self.solids_on(floor).any(|s| {
             let dx = (s.min[0] - x).max(0.0).max(x - s.max[0]);
             let dy = (s.min[1] - y).max(0.0).max(y - s.max[1]);
             dx * dx + dy * dy < radius_m * radius_m
         })
+    }
+
+    /// The vehicle's pitch at (x, y, z) heading `yaw_rad` (the slope between its axles;
+    /// 0 on a flat floor), radians, positive nose up.
+    pub fn vehicle_pitch_rad(&self, x_m: f64, y_m: f64, z_m: f64, yaw_rad: f64) -> f64 {
+        let (sy, cy) = yaw_rad.sin_cos();
+        let (h, lay) = (HALF_WHEELBASE_M, &self.layout);
+        let front = lay.surface_z_m(x_m + h * cy, y_m + h * sy, z_m);
+        let rear = lay.surface_z_m(x_m - h * cy, y_m - h * sy, z_m);
+        (front - rear).atan2(2.0 * h)
     }
 
     /// Casts one 2-D ray; returns the hits sorted by distance, up to the first full-height one.
@@ -186,8 +259,9 @@ impl Scene {
                     solid: si,
                     u_m,
                     x_face,
+                    u_leftward: if x_face { dx > 0.0 } else { dy < 0.0 },
                 });
-                if s.height_m >= ceiling - 1e-9 {
+                if s.height_m >= ceiling - 1e-9 && self.solid_floor[si as usize] == ALL_FLOORS {
                     blocked_at = blocked_at.min(t_near);
                 }
             }
@@ -202,20 +276,21 @@ impl Scene {
             }
         }
         hits.sort_by(|a, b| a.dist_m.total_cmp(&b.dist_m));
-        if let Some(k) = hits
-            .iter()
-            .position(|h| self.solids[h.solid as usize].height_m >= ceiling - 1e-9)
-        {
+        if let Some(k) = hits.iter().position(|h| {
+            self.solids[h.solid as usize].height_m >= ceiling - 1e-9
+                && self.solid_floor[h.solid as usize] == ALL_FLOORS
+        }) {
             hits.truncate(k + 1);
         }
     }
 
-    /// Brightness from the ceiling lights at a floor point (1 under a light).
-    fn light_at(&self, x: f64, y: f64) -> f64 {
+    /// Brightness from `floor`'s ceiling lights at a floor point (1 under a light).
+    fn light_at(&self, floor: u32, x: f64, y: f64) -> f64 {
         let mut l = 0.0;
         // Only nearby lights matter; the list is short enough to scan per call at this size,
         // but bound it by a quick distance test.
-        for p in &self.lights {
+        let lights = &self.lights[(floor as usize).min(self.lights.len() - 1)];
+        for p in lights {
             let d2 = (p[0] - x).powi(2) + (p[1] - y).powi(2);
             if d2 < 64.0 {
                 l += 1.0 / (1.0 + 0.25 * d2);
@@ -251,6 +326,34 @@ impl Scene {
         frame_seed: u64,
         out: &mut [u8],
     ) {
+        self.render_at_into(cam, [x_m, y_m, 0.0], yaw_rad, frame_seed, out);
+    }
+
+    /// [`Scene::render`] from a vehicle whose reference point is at `xyz_m` (z: height
+    /// above the ground floor, on a floor or a ramp; the vehicle pitches with a ramp).
+    pub fn render_at(
+        &self,
+        cam: &CameraParams,
+        xyz_m: [f64; 3],
+        yaw_rad: f64,
+        frame_seed: u64,
+        out: &mut Vec<u8>,
+    ) {
+        out.clear();
+        out.resize(cam.width_px as usize * cam.height_px as usize * 3, 0);
+        self.render_at_into(cam, xyz_m, yaw_rad, frame_seed, out);
+    }
+
+    /// [`Scene::render_at`] into a caller's buffer of exactly `width · height · 3` bytes.
+    pub fn render_at_into(
+        &self,
+        cam: &CameraParams,
+        xyz_m: [f64; 3],
+        yaw_rad: f64,
+        frame_seed: u64,
+        out: &mut [u8],
+    ) {
+        let [x_m, y_m, z_m] = xyz_m;
         let (w, h) = (cam.width_px as usize, cam.height_px as usize);
         assert_eq!(
             out.len(),
@@ -264,7 +367,14 @@ impl Scene {
         let (cx_px, cy_px) = (w as f64 / 2.0, h as f64 / 2.0);
         let gain = self.day.light_gain;
         let tint = self.day.tint;
-        let pitch_rise = cam.pitch_deg.to_radians().tan();
+        let storeys = self.layout.floors() >= 2;
+        let (z_cam, pitch) = if storeys {
+            let p = self.vehicle_pitch_rad(x_m, y_m, z_m, yaw_rad);
+            (z_m + cam.forward_m * p.sin() + cam.height_m * p.cos(), p)
+        } else {
+            (cam.height_m, 0.0)
+        };
+        let pitch_rise = (cam.pitch_deg.to_radians() + pitch).tan();
         let mut hits = Vec::with_capacity(16);
         // Floor and ceiling lighting is smooth: sample it once per (column, row) lazily.
         for col in 0..w {
@@ -276,7 +386,11 @@ impl Scene {
             for row in 0..h {
                 // Rise per unit forward; a small pitch shifts the horizon.
                 let zv = -((row as f64 + 0.5) - cy_px) / f + pitch_rise;
-                let (_, _, c) = self.pixel(cam, &hits, zv / norm, (ox, oy), (dx, dy));
+                let (_, _, c) = if storeys {
+                    self.pixel_storeys(cam, &hits, zv / norm, (ox, oy), (dx, dy), z_cam)
+                } else {
+                    self.pixel(cam, &hits, zv / norm, (ox, oy), (dx, dy))
+                };
                 let i = (row * w + col) * 3;
                 for k in 0..3 {
                     out[i + k] = (c[k] * gain * tint[k]).clamp(0.0, 255.0) as u8;
@@ -314,7 +428,7 @@ impl Scene {
                 return (
                     Surface::Solid(s.material),
                     hit.dist_m,
-                    self.shade_solid(s, hit, z, hit.dist_m),
+                    self.shade_solid(0, s, hit, z, hit.dist_m),
                 );
             }
         }
@@ -331,10 +445,120 @@ impl Scene {
         }
         let (x, y) = (o.0 + d.0 * dist, o.1 + d.1 * dist);
         if floor {
-            (Surface::Floor, dist, self.shade_floor(x, y, dist))
+            (Surface::Floor, dist, self.shade_floor(0, x, y, dist))
         } else {
-            (Surface::Ceiling, dist, self.shade_ceiling(x, y, dist))
+            (Surface::Ceiling, dist, self.shade_ceiling(0, x, y, dist))
         }
+    }
+
+    /// [`Scene::pixel`] in a building of several storeys, from a camera `z_cam` above the
+    /// ground floor. The column's ray is cut where it enters and leaves the ramp lane;
+    /// on each stretch it travels between a floor and a ceiling that are linear in the
+    /// distance — flat in a storey, sloped between two stacked ramps (the space over ramp
+    /// j is floor j's storey lifted by the ramp's rise) — and the first of: a box face,
+    /// that floor or ceiling, or the edge of a slab where it crosses into the next stretch.
+    fn pixel_storeys(
+        &self,
+        cam: &CameraParams,
+        hits: &[Hit],
+        slope: f64,
+        o: (f64, f64),
+        d: (f64, f64),
+        z_cam: f64,
+    ) -> (Surface, f64, [f64; 3]) {
+        const DARK: [f64; 3] = [8.0, 8.0, 9.0];
+        let lay = &self.layout;
+        let (storey, ceiling) = (lay.params.storey_m, lay.params.ceiling_m);
+        let top = lay.floors() as i64 - 1;
+        let roof = top as f64 * storey + ceiling;
+        let r = lay.ramp;
+        let rise_per_m = storey / (r.max[0] - r.min[0]);
+        // The ramp's rise along the ray: ra + rb · t.
+        let (ra, rb) = ((o.0 - r.min[0]) * rise_per_m, d.0 * rise_per_m);
+        let mut cuts = vec![0.0, cam.max_range_m];
+        if let Some((t_in, t_out)) = rect_interval(&r, o, d) {
+            cuts.extend(
+                [t_in, t_out]
+                    .into_iter()
+                    .filter(|t| *t > 0.0 && *t < cam.max_range_m),
+            );
+        }
+        cuts.sort_by(f64::total_cmp);
+        let z_at = |t: f64| z_cam + slope * t;
+        let mut hit_k = 0usize;
+        for w in cuts.windows(2) {
+            let (t0, t1) = (w[0], w[1]);
+            if t1 - t0 < 1e-9 {
+                continue;
+            }
+            let tm = 0.5 * (t0 + t1);
+            let inside = r.contains(o.0 + d.0 * tm, o.1 + d.1 * tm);
+            let z0 = z_at(t0);
+            // Floor and ceiling over this stretch as (a, b): z = a + b · t; the floor whose
+            // lights and textures apply.
+            let (lo, hi, floor) = if inside {
+                let j = ((z0 - (ra + rb * t0)) / storey).floor() as i64;
+                let j = j.clamp(-1, top - 1);
+                let jf = j as f64 * storey;
+                let lo = if j >= 0 { (jf + ra, rb) } else { (0.0, 0.0) };
+                let hi = if j < top - 1 {
+                    (jf + ra + ceiling, rb)
+                } else {
+                    (roof, 0.0)
+                };
+                (lo, hi, j.max(0) as u32)
+            } else {
+                let k = (z0 / storey).floor().clamp(0.0, top as f64);
+                ((k * storey, 0.0), (k * storey + ceiling, 0.0), k as u32)
+            };
+            let (lo0, hi0) = (lo.0 + lo.1 * t0, hi.0 + hi.1 * t0);
+            if t0 > 0.0 && (z0 < lo0 - 1e-6 || z0 > hi0 + 1e-6) {
+                let c = self.fog([105.0, 105.0, 102.0], t0);
+                return (Surface::Slab, t0, c);
+            }
+            // Where the ray meets this stretch's floor or ceiling.
+            let meet = |(a, b): (f64, f64), down: bool| {
+                let rel = slope - b;
+                if (down && rel < 0.0) || (!down && rel > 0.0) {
+                    ((a - z_cam) / rel).max(t0)
+                } else {
+                    f64::INFINITY
+                }
+            };
+            let (t_floor, t_ceil) = (meet(lo, true), meet(hi, false));
+            let t_end = t1.min(t_floor).min(t_ceil);
+            while hit_k < hits.len() && hits[hit_k].dist_m < t0 {
+                hit_k += 1;
+            }
+            for hit in hits[hit_k..].iter().take_while(|h| h.dist_m < t_end) {
+                let si = hit.solid as usize;
+                let s = &self.solids[si];
+                let z = z_at(hit.dist_m);
+                let k = (z / storey).floor().clamp(0.0, top as f64);
+                let z_rel = z - k * storey;
+                let tag = self.solid_floor[si];
+                // The lane's long side wall stands the building's full height.
+                let full = s.material == Material::RampWall && tag == ALL_FLOORS;
+                let here = tag == ALL_FLOORS || tag == k as u32;
+                if (full && (0.0..=roof).contains(&z)) || (here && z_rel <= s.height_m) {
+                    let c = self.shade_solid(k as u32, s, hit, z_rel.min(ceiling), hit.dist_m);
+                    return (Surface::Solid(s.material), hit.dist_m, c);
+                }
+            }
+            if t_end < t1 {
+                let (x, y) = (o.0 + d.0 * t_end, o.1 + d.1 * t_end);
+                return if t_floor <= t_ceil {
+                    (Surface::Floor, t_end, self.shade_floor(floor, x, y, t_end))
+                } else {
+                    (
+                        Surface::Ceiling,
+                        t_end,
+                        self.shade_ceiling(floor, x, y, t_end),
+                    )
+                };
+            }
+        }
+        (Surface::Dark, f64::INFINITY, DARK)
     }
 
     /// What pixel (`col`, `row`) of a camera on a vehicle at (x, y, yaw) sees, and how far.
@@ -347,6 +571,19 @@ impl Scene {
         col: u32,
         row: u32,
     ) -> (Surface, f64) {
+        self.probe_at(cam, [x_m, y_m, 0.0], yaw_rad, col, row)
+    }
+
+    /// [`Scene::probe`] from a vehicle at `xyz_m` (on any floor or ramp, pitched with it).
+    pub fn probe_at(
+        &self,
+        cam: &CameraParams,
+        xyz_m: [f64; 3],
+        yaw_rad: f64,
+        col: u32,
+        row: u32,
+    ) -> (Surface, f64) {
+        let [x_m, y_m, z_m] = xyz_m;
         let (sy, cy) = yaw_rad.sin_cos();
         let (ox, oy) = (x_m + cam.forward_m * cy, y_m + cam.forward_m * sy);
         let (w, h) = (cam.width_px as f64, cam.height_px as f64);
@@ -356,6 +593,13 @@ impl Scene {
         let (dx, dy) = ((cy - sy * yl) / norm, (sy + cy * yl) / norm);
         let mut hits = Vec::new();
         self.cast(ox, oy, dx, dy, cam.max_range_m, &mut hits);
+        if self.layout.floors() >= 2 {
+            let p = self.vehicle_pitch_rad(x_m, y_m, z_m, yaw_rad);
+            let z_cam = z_m + cam.forward_m * p.sin() + cam.height_m * p.cos();
+            let zv = -((row as f64 + 0.5) - h / 2.0) / f + (cam.pitch_deg.to_radians() + p).tan();
+            let (s, dist, _) = self.pixel_storeys(cam, &hits, zv / norm, (ox, oy), (dx, dy), z_cam);
+            return (s, dist);
+        }
         let zv = -((row as f64 + 0.5) - h / 2.0) / f + cam.pitch_deg.to_radians().tan();
         let (s, dist, _) = self.pixel(cam, &hits, zv / norm, (ox, oy), (dx, dy));
         (s, dist)
@@ -370,7 +614,7 @@ impl Scene {
         ]
     }
 
-    fn shade_floor(&self, x: f64, y: f64, d: f64) -> [f64; 3] {
+    fn shade_floor(&self, floor: u32, x: f64, y: f64, d: f64) -> [f64; 3] {
         let lay = &self.layout;
         let mut c = [70.0, 70.0, 74.0]; // asphalt
         if !lay.is_inside(x, y) {
@@ -411,15 +655,15 @@ impl Scene {
                 [85.0, 82.0, 80.0]
             };
         }
-        let light = 0.35 + 0.9 * self.light_at(x, y);
+        let light = 0.35 + 0.9 * self.light_at(floor, x, y);
         self.fog([c[0] * light, c[1] * light, c[2] * light], d)
     }
 
-    fn shade_ceiling(&self, x: f64, y: f64, d: f64) -> [f64; 3] {
+    fn shade_ceiling(&self, floor: u32, x: f64, y: f64, d: f64) -> [f64; 3] {
         if !self.layout.is_inside(x, y) {
             return self.fog([150.0, 160.0, 175.0], d * 0.3);
         }
-        for l in &self.lights {
+        for l in &self.lights[(floor as usize).min(self.lights.len() - 1)] {
             if (l[0] - x).abs() < 0.7 && (l[1] - y).abs() < 0.25 {
                 return self.fog([250.0, 250.0, 240.0], d * 0.5);
             }
@@ -427,19 +671,30 @@ impl Scene {
         // Beams every 7.5 m across x give the ceiling structure.
         let beam = (x - WALL_M).rem_euclid(7.5) < 0.4;
         let base = if beam { 95.0 } else { 120.0 };
-        let light = 0.5 + 0.5 * self.light_at(x, y).min(1.0);
+        let light = 0.5 + 0.5 * self.light_at(floor, x, y).min(1.0);
         self.fog([base * light, base * light, base * light * 1.03], d)
     }
 
-    fn shade_solid(&self, s: &Solid, hit: &Hit, z: f64, d: f64) -> [f64; 3] {
+    /// A face of `s` on `floor` at height `z` above that floor.
+    fn shade_solid(&self, floor: u32, s: &Solid, hit: &Hit, z: f64, d: f64) -> [f64; 3] {
         let face = if hit.x_face { 0.95 } else { 0.8 };
         let u = hit.u_m;
+        let band = FLOOR_BANDS[floor as usize % FLOOR_BANDS.len()];
+        // With several storeys the signs carry the floor's number.
+        let numbered = self.layout.floors() >= 2;
+        // A digit's box coordinate along the face, as the viewer reads it.
+        let read = |fu: f64| if hit.u_leftward { 1.0 - fu } else { fu };
         let c: [f64; 3] = match s.material {
             Material::Wall => {
                 if (0.9..1.3).contains(&z) {
-                    [40.0, 80.0, 160.0] // the level's blue band
+                    band // the level's colour band
                 } else if (1.7..2.2).contains(&z) && u.rem_euclid(15.0) < 1.2 {
-                    [230.0, 230.0, 230.0] // repeated level sign
+                    let (fu, fz) = (u.rem_euclid(15.0) / 1.2, (2.2 - z) / 0.5);
+                    if numbered && digit_lit(floor + 1, (read(fu) - 0.25) / 0.5, (fz - 0.1) / 0.8) {
+                        [30.0, 30.0, 60.0]
+                    } else {
+                        [230.0, 230.0, 230.0] // repeated level sign
+                    }
                 } else {
                     let panel = if u.rem_euclid(3.0) < 0.05 { 0.8 } else { 1.0 };
                     [150.0 * panel, 150.0 * panel, 145.0 * panel]
@@ -469,7 +724,7 @@ impl Scene {
                         [25.0, 25.0, 25.0]
                     }
                 } else if (1.0..1.4).contains(&z) {
-                    [40.0, 80.0, 160.0]
+                    band
                 } else if (1.65..2.05).contains(&z) && (u.rem_euclid(0.6) - 0.3).abs() < 0.2 {
                     [30.0, 60.0, 200.0] // the "P" sign on every face of every pillar
                 } else {
@@ -478,10 +733,29 @@ impl Scene {
             }
             Material::LiftCore => {
                 let door = u.rem_euclid(4.0);
-                if z < 2.1 && (1.2..2.8).contains(&door) {
+                if numbered && (1.3..2.2).contains(&z) && (0.2..1.1).contains(&door) {
+                    // The floor's number beside the doors.
+                    let (fu, fz) = ((door - 0.2) / 0.9, (2.2 - z) / 0.9);
+                    if digit_lit(floor + 1, (read(fu) - 0.2) / 0.6, (fz - 0.1) / 0.8) {
+                        [20.0, 20.0, 20.0]
+                    } else {
+                        [240.0, 240.0, 235.0]
+                    }
+                } else if z < 2.1 && (1.2..2.8).contains(&door) {
                     [175.0, 180.0, 190.0] // steel doors
                 } else {
                     [225.0, 190.0, 40.0]
+                }
+            }
+            Material::RampWall
+                if numbered && (1.3..2.1).contains(&z) && u.rem_euclid(6.0) < 0.8 =>
+            {
+                // The floor's number every 6 m along the ramp's walls.
+                let (fu, fz) = (u.rem_euclid(6.0) / 0.8, (2.1 - z) / 0.8);
+                if digit_lit(floor + 1, (read(fu) - 0.2) / 0.6, (fz - 0.1) / 0.8) {
+                    [20.0, 20.0, 20.0]
+                } else {
+                    [235.0, 200.0, 40.0]
                 }
             }
             Material::RampWall => {
@@ -507,7 +781,7 @@ impl Scene {
                 }
             }
         };
-        let light = 0.55 + 0.5 * self.light_at(hit_x(hit, s), hit_y(hit, s)).min(1.2);
+        let light = 0.55 + 0.5 * self.light_at(floor, hit_x(hit, s), hit_y(hit, s)).min(1.2);
         self.fog(
             [
                 c[0] * face * light,
@@ -517,6 +791,49 @@ impl Scene {
             d,
         )
     }
+}
+
+/// Whether the glyph of `number`'s last digit (3 × 5 cells) covers the point (`fx`, `fy`)
+/// of its box, both in [0, 1) from the top left; false outside the box.
+fn digit_lit(number: u32, fx: f64, fy: f64) -> bool {
+    const GLYPHS: [[u8; 5]; 10] = [
+        [0b111, 0b101, 0b101, 0b101, 0b111],
+        [0b010, 0b110, 0b010, 0b010, 0b111],
+        [0b111, 0b001, 0b111, 0b100, 0b111],
+        [0b111, 0b001, 0b111, 0b001, 0b111],
+        [0b101, 0b101, 0b111, 0b001, 0b001],
+        [0b111, 0b100, 0b111, 0b001, 0b111],
+        [0b111, 0b100, 0b111, 0b101, 0b111],
+        [0b111, 0b001, 0b001, 0b001, 0b001],
+        [0b111, 0b101, 0b111, 0b101, 0b111],
+        [0b111, 0b101, 0b111, 0b001, 0b111],
+    ];
+    if !((0.0..1.0).contains(&fx) && (0.0..1.0).contains(&fy)) {
+        return false;
+    }
+    let (col, row) = ((fx * 3.0) as usize, (fy * 5.0) as usize);
+    GLYPHS[(number % 10) as usize][row] & (0b100 >> col) != 0
+}
+
+/// Where a column's 2-D ray (origin `o`, unit direction `d`) is inside `r`: the distances
+/// it enters and leaves (the entry may be negative: it starts inside), or None.
+fn rect_interval(r: &crate::layout::Rect, o: (f64, f64), d: (f64, f64)) -> Option<(f64, f64)> {
+    let axis = |o: f64, d: f64, lo: f64, hi: f64| {
+        if d.abs() < 1e-12 {
+            if (lo..hi).contains(&o) {
+                (f64::NEG_INFINITY, f64::INFINITY)
+            } else {
+                (f64::INFINITY, f64::NEG_INFINITY)
+            }
+        } else {
+            let (a, b) = ((lo - o) / d, (hi - o) / d);
+            (a.min(b), a.max(b))
+        }
+    };
+    let (ax, bx) = axis(o.0, d.0, r.min[0], r.max[0]);
+    let (ay, by) = axis(o.1, d.1, r.min[1], r.max[1]);
+    let (t_in, t_out) = (ax.max(ay), bx.min(by));
+    (t_in < t_out && t_out > 0.0).then_some((t_in, t_out))
 }
 
 /// Approximate floor position of a hit (its face centre line), for lighting.

@@ -13,6 +13,7 @@ use Side::{Left as L, Right as R};
 /// the fraction `at` of the way.
 fn free_bay_on_right(
     scene: &Scene,
+    floor: u32,
     aisle: usize,
     eastbound: bool,
     at: f64,
@@ -29,7 +30,7 @@ fn free_bay_on_right(
         .iter()
         .filter(|b| b.aisle == aisle && (b.into_rad - want_into).abs() < 1e-6)
         .filter(|b| {
-            !scene.solids().iter().any(|s| {
+            !scene.solids_on(floor).any(|s| {
                 matches!(s.material, crate::Material::Car(_))
                     && b.centre[0] > s.min[0]
                     && b.centre[0] < s.max[0]
@@ -70,6 +71,9 @@ fn serpentine(d: &mut RouteDriver<'_>, up: bool, first_east: bool) {
 /// different lanes and a weave on the second pass, and one parking manoeuvre.
 pub fn training(scene: &Scene, period_ns: u64) -> Vec<Sample> {
     let lay: &Layout = scene.layout();
+    if lay.floors() >= 2 {
+        return training_storeys(scene, period_ns);
+    }
     let n = lay.aisles_x.len();
     // With an odd number of aisles the up pass ends eastbound on the top aisle; a three-point
     // turn there starts the down pass westbound, so every aisle is driven both ways.
@@ -83,7 +87,7 @@ pub fn training(scene: &Scene, period_ns: u64) -> Vec<Sample> {
     d.lane_m = 0.2;
     d.turtle.weave = (0.8, 23.0);
     d.turtle.v_cruise = 2.2;
-    if let Some((bay, into)) = free_bay_on_right(scene, 0, true, 0.3) {
+    if let Some((bay, into)) = free_bay_on_right(scene, 0, 0, true, 0.3) {
         d.park_and_leave(bay, into, 3.0);
     }
     serpentine(&mut d, true, true);
@@ -96,13 +100,16 @@ pub fn training(scene: &Scene, period_ns: u64) -> Vec<Sample> {
 /// parking on the way and reversing out.
 pub fn test_a(scene: &Scene, period_ns: u64) -> Vec<Sample> {
     let lay = scene.layout();
+    if lay.floors() >= 2 {
+        return test_a_storeys(scene, period_ns);
+    }
     let top = lay.aisles_x.len() - 1;
     let mut d = RouteDriver::new(lay, (0, R), (0, L), 2.9, 1.0);
     // Along the bottom aisle westwards, up the left cross aisle to the top, east.
     d.leg((0, L), Some((top, L)));
     d.leg((top, L), Some((top, R)));
     d.leg((top, R), Some((2, R)));
-    if let Some((bay, into)) = free_bay_on_right(scene, 2, false, 0.5) {
+    if let Some((bay, into)) = free_bay_on_right(scene, 0, 2, false, 0.5) {
         d.leg((2, R), Some((2, L)));
         d.park_and_leave(bay, into, 4.0);
     } else {
@@ -121,6 +128,9 @@ pub fn test_a(scene: &Scene, period_ns: u64) -> Vec<Sample> {
 /// that visits the aisles in yet another order.
 pub fn test_b(scene: &Scene, period_ns: u64) -> Vec<Sample> {
     let lay = scene.layout();
+    if lay.floors() >= 2 {
+        return test_b_storeys(scene, period_ns);
+    }
     let top = lay.aisles_x.len() - 1;
     let mut d = RouteDriver::new(lay, (1, L), (1, R), 2.4, 1.3);
     // East along aisle 1, stop halfway, turn round, back west.
@@ -136,5 +146,119 @@ pub fn test_b(scene: &Scene, period_ns: u64) -> Vec<Sample> {
     d.leg((0, R), Some((2, R)));
     d.leg((2, R), Some((2, L)));
     d.leg((2, L), None);
+    sample(&d.turtle.points, period_ns)
+}
+
+/// Turns round (a three-point turn) unless the vehicle already heads east (`east`) or west.
+fn face(d: &mut RouteDriver<'_>, east: bool) {
+    if (d.turtle.yaw_rad.cos() > 0.0) != east {
+        d.three_point_turn();
+    }
+}
+
+/// Every aisle of the current floor both ways, arriving westbound on the top aisle:
+/// top to bottom, a three-point turn, bottom to top; ends on the top aisle.
+fn cover_floor(d: &mut RouteDriver<'_>) {
+    serpentine(d, false, false);
+    d.three_point_turn();
+    serpentine(d, true, true);
+}
+
+/// Trajectory 1 in a building of several storeys: the ground floor bottom to top, then up
+/// the ramp floor by floor, each floor covered both ways (every other one near the aisle
+/// centre with a weave), down the ramps to the ground floor and its aisles the other way,
+/// with a parking stop. Every floor is seen in both directions, every ramp driven up and
+/// down.
+fn training_storeys(scene: &Scene, period_ns: u64) -> Vec<Sample> {
+    let lay = scene.layout();
+    let floors = lay.floors();
+    let mut d = RouteDriver::new(lay, (0, L), (0, R), 2.6, 1.3);
+    serpentine(&mut d, true, true);
+    for f in 1..floors {
+        face(&mut d, false);
+        d.ramp_up();
+        if f % 2 == 1 {
+            (d.lane_m, d.turtle.weave, d.turtle.v_cruise) = (0.2, (0.8, 23.0), 2.2);
+        }
+        cover_floor(&mut d);
+        if f % 2 == 1 {
+            (d.lane_m, d.turtle.weave, d.turtle.v_cruise) = (1.3, (0.0, 1.0), 2.6);
+            // Back into the right lane before the next ramp.
+            d.turtle.lane_change(1.1, 6.0);
+        }
+    }
+    face(&mut d, true);
+    for _ in 1..floors {
+        d.ramp_down();
+    }
+    face(&mut d, false);
+    serpentine(&mut d, false, false);
+    d.three_point_turn();
+    if let Some((bay, into)) = free_bay_on_right(scene, 0, 0, true, 0.3) {
+        d.park_and_leave(bay, into, 3.0);
+    }
+    d.leg((0, R), None);
+    sample(&d.turtle.points, period_ns)
+}
+
+/// Trajectory 2 with storeys: starts on floor 1, down to the ground floor, parks, up two
+/// floors, ends on floor 2 (floors 1 → 0 → 1 → 2).
+fn test_a_storeys(scene: &Scene, period_ns: u64) -> Vec<Sample> {
+    let lay = scene.layout();
+    let top = lay.aisles_x.len() - 1;
+    let mut d = RouteDriver::new(lay, (0, R), (0, L), 2.9, 1.0);
+    d.on_floor(1);
+    d.leg((0, L), Some((top, L)));
+    d.leg((top, L), Some((top, R)));
+    d.ramp_down();
+    d.leg((top, R), Some((2, R)));
+    d.leg((2, R), Some((2, L)));
+    if let Some((bay, into)) = free_bay_on_right(scene, 0, 2, false, 0.5) {
+        d.park_and_leave(bay, into, 4.0);
+    }
+    d.turtle.v_cruise = 2.0;
+    d.leg((2, L), Some((1, L)));
+    d.leg((1, L), Some((1, R)));
+    d.leg((1, R), Some((top, R)));
+    d.leg((top, R), Some((top, L)));
+    d.ramp_up();
+    if lay.floors() >= 3 {
+        d.ramp_up();
+    }
+    d.leg((top, L), Some((3.min(top), L)));
+    d.leg((3.min(top), L), Some((3.min(top), R)));
+    d.leg((3.min(top), R), Some((1, R)));
+    d.leg((1, R), Some((1, L)));
+    d.leg((1, L), None);
+    sample(&d.turtle.points, period_ns)
+}
+
+/// Trajectory 3 with storeys: starts on the top floor with a three-point turn mid-aisle,
+/// down every ramp to the ground floor, then up one (floors 2 → 1 → 0 → 1).
+fn test_b_storeys(scene: &Scene, period_ns: u64) -> Vec<Sample> {
+    let lay = scene.layout();
+    let top = lay.aisles_x.len() - 1;
+    let mut d = RouteDriver::new(lay, (1, L), (1, R), 2.4, 1.3);
+    d.on_floor(lay.floors() - 1);
+    let a = &lay.aisles_x[1];
+    d.turtle.forward_to(0.5 * (a.a[0] + a.b[0]));
+    d.three_point_turn();
+    d.leg((1, L), Some((3.min(top), L)));
+    d.leg((3.min(top), L), Some((top, L)));
+    d.leg((top, L), Some((top, R)));
+    for _ in 1..lay.floors() {
+        d.ramp_down();
+    }
+    d.leg((top, R), Some((0, R)));
+    d.leg((0, R), Some((0, L)));
+    d.leg((0, L), Some((2, L)));
+    d.leg((2, L), Some((2, R)));
+    d.leg((2, R), Some((top, R)));
+    d.leg((top, R), Some((top, L)));
+    d.ramp_up();
+    d.leg((top, L), Some((2, L)));
+    d.leg((2, L), Some((2, R)));
+    d.leg((2, R), Some((0, R)));
+    d.leg((0, R), None);
     sample(&d.turtle.points, period_ns)
 }

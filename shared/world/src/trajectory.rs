@@ -22,6 +22,9 @@ pub struct PathPoint {
     pub y_m: f64,
     /// Heading of the vehicle (not of the motion: reversing moves against it).
     pub yaw_rad: f64,
+    /// Height of the reference point above the ground floor (a floor's level, or on a
+    /// ramp between two), metres.
+    pub z_m: f64,
     /// +1 forward, −1 reverse.
     pub dir: f64,
     /// Speed limit at this point, m/s.
@@ -43,6 +46,8 @@ pub struct Sample {
     pub y_m: f64,
     /// Heading, radians.
     pub yaw_rad: f64,
+    /// Height above the ground floor, metres (0 in a one-storey building).
+    pub z_m: f64,
 }
 
 /// Builds a path by driving: every command continues from the current pose.
@@ -54,6 +59,9 @@ pub struct Turtle {
     pub y_m: f64,
     /// Current heading, radians.
     pub yaw_rad: f64,
+    /// Height of the floor it drives on, metres (ramps set it per point: see
+    /// [`RouteDriver::ramp_up`]).
+    pub z_m: f64,
     /// Speed limit on forward straights, m/s (reversing and turns are slower).
     pub v_cruise: f64,
     /// The path so far, a point every 5 cm or less.
@@ -71,6 +79,7 @@ impl Turtle {
             x_m,
             y_m,
             yaw_rad,
+            z_m: 0.0,
             v_cruise,
             points: Vec::new(),
             weave: (0.0, 1.0),
@@ -85,6 +94,7 @@ impl Turtle {
             x_m: self.x_m,
             y_m: self.y_m,
             yaw_rad: self.yaw_rad,
+            z_m: self.z_m,
             dir,
             v_max,
             curvature,
@@ -269,6 +279,70 @@ impl<'a> RouteDriver<'a> {
         self
     }
 
+    /// Starts the drive on `floor` instead of the ground floor.
+    pub fn on_floor(&mut self, floor: u32) -> &mut Self {
+        let z = self.layout.floor_z_m(floor);
+        self.turtle.z_m = z;
+        for p in &mut self.turtle.points {
+            p.z_m = z;
+        }
+        self
+    }
+
+    /// Up the ramp to the next floor. From the top aisle heading west (in its lane): a
+    /// U-turn to the right into the ramp lane west of the ramp, up the ramp eastwards
+    /// (z rising with it), a U-turn to the right at its east end onto the next floor's
+    /// top aisle, heading west again.
+    pub fn ramp_up(&mut self) -> &mut Self {
+        let r = self.layout.ramp;
+        let storey = self.layout.params.storey_m;
+        let lane_y = 0.5 * (r.min[1] + r.max[1]);
+        let t = &mut self.turtle;
+        let base = t.z_m;
+        t.forward_to(r.min[0] - 6.0);
+        let radius = 0.5 * (lane_y - t.y_m);
+        t.arc(radius, -PI, 1.0).square_up();
+        let start = t.points.len();
+        t.forward_to(r.max[0] + 4.0);
+        let lay = self.layout;
+        for p in &mut t.points[start..] {
+            p.z_m = base + lay.ramp_rise_m(p.x_m);
+        }
+        t.z_m = base + storey;
+        // Back down to the westbound lane of the top aisle (right of a westward heading).
+        let lane_west = lay.aisles_x[lay.aisles_x.len() - 1].a[1] + self.lane_m;
+        let t = &mut self.turtle;
+        t.arc(0.5 * (lane_y - lane_west), -PI, 1.0).square_up();
+        self.at = (lay.aisles_x.len() - 1, Side::Right);
+        self
+    }
+
+    /// Down the ramp to the floor below. From the top aisle heading east: a U-turn to the
+    /// left into the ramp lane east of the ramp, down it westwards, a U-turn to the left at
+    /// its west end onto the lower floor's top aisle, heading east again.
+    pub fn ramp_down(&mut self) -> &mut Self {
+        let r = self.layout.ramp;
+        let storey = self.layout.params.storey_m;
+        let lane_y = 0.5 * (r.min[1] + r.max[1]);
+        let lay = self.layout;
+        let t = &mut self.turtle;
+        let below = t.z_m - storey;
+        t.forward_to(r.max[0] + 4.0);
+        let radius = 0.5 * (lane_y - t.y_m);
+        t.arc(radius, PI, 1.0).square_up();
+        let start = t.points.len();
+        t.forward_to(r.min[0] - 6.0);
+        for p in &mut t.points[start..] {
+            p.z_m = below + lay.ramp_rise_m(p.x_m);
+        }
+        t.z_m = below;
+        let lane_east = lay.aisles_x[lay.aisles_x.len() - 1].a[1] - self.lane_m;
+        let t = &mut self.turtle;
+        t.arc(0.5 * (lane_y - lane_east), PI, 1.0).square_up();
+        self.at = (lay.aisles_x.len() - 1, Side::Left);
+        self
+    }
+
     /// Parks forward into `bay_centre` on the right of the current aisle, waits, reverses
     /// out the way it came and continues in the same direction. As a driver would, it
     /// first moves to the far side of the aisle so the turn-in clears the neighbours.
@@ -408,6 +482,7 @@ pub fn sample(points: &[PathPoint], period_ns: u64) -> Vec<Sample> {
                 x_m: p.x_m + f * (q.x_m - p.x_m),
                 y_m: p.y_m + f * (q.y_m - p.y_m),
                 yaw_rad: wrap_angle(p.yaw_rad + f * wrap_angle(q.yaw_rad - p.yaw_rad)),
+                z_m: p.z_m + f * (q.z_m - p.z_m),
             }
         } else {
             Sample {
@@ -415,6 +490,7 @@ pub fn sample(points: &[PathPoint], period_ns: u64) -> Vec<Sample> {
                 x_m: p.x_m,
                 y_m: p.y_m,
                 yaw_rad: wrap_angle(p.yaw_rad),
+                z_m: p.z_m,
             }
         };
         out.push(sample);

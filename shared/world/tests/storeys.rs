@@ -1,0 +1,216 @@
+//! The multi-storey car park: floors on one structural grid joined by a sloped ramp, the
+//! drives that cross them, what the camera sees on and beside the ramp, and the height in
+//! the ground truth.
+
+use dmloc_world::dataset::{Dataset, DatasetSpec, Route, write_dataset};
+use dmloc_world::trajectory::Sample;
+use dmloc_world::*;
+
+const PERIOD_NS: u64 = 20_000_000;
+
+fn building(floors: u32) -> (Layout, Scene) {
+    let params = WorldParams {
+        floors,
+        ..WorldParams::default()
+    };
+    let layout = Layout::generate(&params);
+    let scene = Scene::new(&layout, &DayParams::default());
+    (layout, scene)
+}
+
+/// The floors a drive visits, in order (consecutive repeats merged).
+fn floor_sequence(layout: &Layout, gt: &[Sample]) -> Vec<u32> {
+    let mut seq: Vec<u32> = gt.iter().map(|s| layout.floor_of_z(s.z_m)).collect();
+    seq.dedup();
+    seq
+}
+
+#[test]
+fn the_ramp_joins_each_floor_to_the_next_without_a_step() {
+    let (lay, _) = building(3);
+    let s = lay.params.storey_m;
+    let r = lay.ramp;
+    let y = 0.5 * (r.min[1] + r.max[1]);
+    for floor in 0..2u32 {
+        let z = lay.floor_z_m(floor);
+        // Level with the floor at the west end, with the next floor at the east end.
+        assert!((lay.surface_z_m(r.min[0] - 0.01, y, z) - z).abs() < 1e-9);
+        assert!((lay.surface_z_m(r.min[0] + 0.01, y, z) - z).abs() < 0.01);
+        assert!((lay.surface_z_m(r.max[0] - 0.01, y, z + s) - (z + s)).abs() < 0.01);
+        assert!((lay.surface_z_m(r.max[0] + 0.01, y, z + s) - (z + s)).abs() < 1e-9);
+        // Halfway up, half a storey: the floor changes there.
+        let mid = 0.5 * (r.min[0] + r.max[0]);
+        let zm = lay.surface_z_m(mid, y, z + 0.4 * s);
+        assert!((zm - (z + 0.5 * s)).abs() < 1e-9, "{zm}");
+        assert_eq!(lay.floor_of_z(z + 0.49 * s), floor);
+        assert_eq!(lay.floor_of_z(z + 0.51 * s), floor + 1);
+    }
+    // Off the ramp the surface is the nearest floor; a one-storey building has no ramp.
+    assert_eq!(lay.surface_z_m(10.0, 10.0, 3.4), 3.0);
+    let (flat, _) = building(1);
+    assert!(!flat.on_ramp(0.5 * (r.min[0] + r.max[0]), y));
+}
+
+#[test]
+fn trajectory_1_covers_every_floor_both_ways_and_drives_every_ramp_up_and_down() {
+    let (lay, scene) = building(3);
+    let s = lay.params.storey_m;
+    let gt = routes::training(&scene, PERIOD_NS);
+    for w in gt.windows(2) {
+        // 50 Hz at ≤ 3 m/s on an 8 % ramp: the height never jumps.
+        assert!(
+            (w[1].z_m - w[0].z_m).abs() < 0.05,
+            "{:?} → {:?}",
+            w[0],
+            w[1]
+        );
+    }
+    let r = lay.ramp;
+    for p in &gt {
+        let level = p.z_m / s;
+        // (Samples interpolate between path points 5 cm apart: a margin at the ramp's ends.)
+        let near_ramp = p.x_m > r.min[0] - 0.1
+            && p.x_m < r.max[0] + 0.1
+            && p.y_m > r.min[1]
+            && p.y_m < r.max[1];
+        if (level - level.round()).abs() > 1e-6 {
+            assert!(near_ramp, "between floors off the ramp: {p:?}");
+        }
+    }
+    for floor in 0..3u32 {
+        for (k, aisle) in lay.aisles_x.iter().enumerate() {
+            let mid = 0.5 * (aisle.a[0] + aisle.b[0]);
+            let here = |east: bool| {
+                gt.iter().any(|p| {
+                    lay.floor_of_z(p.z_m) == floor
+                        && (p.y_m - aisle.a[1]).abs() < 2.5
+                        && (p.x_m - mid).abs() < 5.0
+                        && (p.yaw_rad.cos() > 0.9) == east
+                        && p.yaw_rad.cos().abs() > 0.9
+                })
+            };
+            assert!(
+                here(true) && here(false),
+                "floor {floor} aisle {k}: east {} west {}",
+                here(true),
+                here(false)
+            );
+        }
+    }
+    // Each ramp's midpoint height is crossed going up and going down.
+    for j in 0..2 {
+        let mid = (j as f64 + 0.5) * s;
+        let up = gt.windows(2).any(|w| w[0].z_m < mid && w[1].z_m >= mid);
+        let down = gt.windows(2).any(|w| w[0].z_m >= mid && w[1].z_m < mid);
+        assert!(up && down, "ramp {j}: up {up} down {down}");
+    }
+    assert_eq!(floor_sequence(&lay, &gt), vec![0, 1, 2, 1, 0]);
+}
+
+#[test]
+fn the_test_drives_visit_the_floors_in_new_orders() {
+    let (lay, scene) = building(3);
+    let a = routes::test_a(&scene, PERIOD_NS);
+    let b = routes::test_b(&scene, PERIOD_NS);
+    assert_eq!(floor_sequence(&lay, &a), vec![1, 0, 1, 2]);
+    assert_eq!(floor_sequence(&lay, &b), vec![2, 1, 0, 1]);
+    for gt in [&a, &b] {
+        for p in gt.iter() {
+            let floor = lay.floor_of_z(p.z_m);
+            assert!(
+                !scene.collides_on(p.x_m, p.y_m, floor, 0.6),
+                "drives into a solid on floor {floor}: {p:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_camera_sees_the_ramp_rise_and_the_top_floor_walled_off() {
+    let (lay, scene) = building(3);
+    let (flat_lay, flat) = building(1);
+    let cam = CameraParams::default();
+    let r = lay.ramp;
+    let y = 0.5 * (r.min[1] + r.max[1]);
+    let x = r.min[0] - 8.0;
+    let (col, row) = (cam.width_px / 2, cam.height_px / 2 + 8);
+    // Looking east along the lane from the ground floor: the rising ramp meets the ray
+    // sooner than a flat floor would.
+    let (surface, d_ramp) = scene.probe_at(&cam, [x, y, 0.0], 0.0, col, row);
+    let (flat_surface, d_flat) = flat.probe_at(&cam, [x, y, 0.0], 0.0, col, row);
+    assert_eq!(surface, Surface::Floor);
+    assert_eq!(flat_surface, Surface::Floor);
+    assert!(d_ramp < d_flat - 0.5, "ramp {d_ramp} m, flat {d_flat} m");
+    assert!(flat_lay.floors() == 1);
+    // Floor 1 has the same view; the top floor has a wall where its ramp would go down.
+    let (_, d_one) = scene.probe_at(&cam, [x, y, lay.floor_z_m(1)], 0.0, col, row);
+    assert!((d_one - d_ramp).abs() < 1e-6, "{d_one} vs {d_ramp}");
+    let horizon = cam.height_px / 2;
+    let (top, d_top) = scene.probe_at(&cam, [x, y, lay.floor_z_m(2)], 0.0, col, horizon);
+    assert_eq!(top, Surface::Solid(Material::RampWall));
+    assert!(
+        (d_top - (8.0 - 0.3 - cam.forward_m)).abs() < 0.05,
+        "{d_top}"
+    );
+    // On the ramp the vehicle pitches with it: nose up heading east, down heading west.
+    let slope = (lay.params.storey_m / (r.max[0] - r.min[0])).atan();
+    let mid = 0.5 * (r.min[0] + r.max[0]);
+    let z_mid = lay.surface_z_m(mid, y, 1.5);
+    assert!((scene.vehicle_pitch_rad(mid, y, z_mid, 0.0) - slope).abs() < 1e-9);
+    assert!((scene.vehicle_pitch_rad(mid, y, z_mid, std::f64::consts::PI) + slope).abs() < 1e-9);
+    assert_eq!(scene.vehicle_pitch_rad(10.0, 8.5, 0.0, 0.3), 0.0);
+}
+
+#[test]
+fn floors_look_alike_but_not_the_same() {
+    let (lay, scene) = building(3);
+    let cam = CameraParams::default();
+    let aisle = lay.aisles_x[2];
+    let (x, y) = (0.5 * (aisle.a[0] + aisle.b[0]), aisle.a[1] - 1.3);
+    let frame = |floor: u32| {
+        let mut out = Vec::new();
+        scene.render_at(&cam, [x, y, lay.floor_z_m(floor)], 0.0, 7, &mut out);
+        out
+    };
+    let (f0, f1) = (frame(0), frame(1));
+    let differ = f0
+        .iter()
+        .zip(&f1)
+        .filter(|(a, b)| a.abs_diff(**b) > 12)
+        .count();
+    // The same structure (most pixels within sensor noise) with other cars and bands.
+    assert!(differ > 100, "{differ} pixels differ");
+    assert!(
+        differ < f0.len() / 2,
+        "{differ} of {} values differ",
+        f0.len()
+    );
+    // The ground floor of a 3-storey building keeps the cars of a one-storey building's day.
+    let (_, flat) = building(1);
+    let mut g = Vec::new();
+    flat.render_at(&cam, [x, y, 0.0], 0.0, 7, &mut g);
+    let same = f0.iter().zip(&g).filter(|(a, b)| a == b).count();
+    assert!(same > f0.len() * 9 / 10, "{same} of {}", f0.len());
+}
+
+#[test]
+fn ground_truth_carries_the_height_and_reads_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut spec = DatasetSpec::default_set().remove(2);
+    spec.world.floors = 3;
+    spec.route = Route::TestB;
+    spec.max_frames = 12;
+    write_dataset(dir.path(), &spec, &|_, _| {}).unwrap();
+    let ds = Dataset::open(dir.path()).unwrap();
+    // Trajectory 3 starts on the top floor: 6 m up.
+    assert!(ds.ground_truth.iter().all(|p| (p.t[2] - 6.0).abs() < 1e-9));
+    assert!(ds.odometry.iter().all(|p| p.t[2] == 0.0));
+    // A bad floor count is refused with the key named.
+    spec.world.floors = 0;
+    let err = write_dataset(dir.path(), &spec, &|_, _| {}).unwrap_err();
+    assert!(err.to_string().contains("world.floors"), "{err}");
+    spec.world.floors = 2;
+    spec.world.storey_m = 2.0;
+    let err = write_dataset(dir.path(), &spec, &|_, _| {}).unwrap_err();
+    assert!(err.to_string().contains("world.storey_m"), "{err}");
+}

@@ -37,6 +37,16 @@ pub struct SimArgs {
     /// (trajectory 1 covers every floor both ways). Absent: the world's own (1).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=12))]
     floors: Option<u32>,
+    /// The camera rig: `one` front camera, or `three` front-facing cameras (left, centre,
+    /// right, as the paper's vehicle), every time step one frame set.
+    #[arg(long, value_enum, default_value_t = RigArg::One)]
+    rig: RigArg,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RigArg {
+    One,
+    Three,
 }
 
 fn bar(total: usize, label: &str) -> ProgressBar {
@@ -119,6 +129,9 @@ pub fn run(args: &SimArgs) -> Result<()> {
         if let Some(floors) = args.floors {
             spec.world.floors = floors;
         }
+        if args.rig == RigArg::Three {
+            spec.rig = dmloc_world::RigCamera::three_front(&spec.camera);
+        }
         let label = dir.file_name().map_or_else(
             || format!("traj{}", spec.trajectory_id),
             |n| n.to_string_lossy().into_owned(),
@@ -139,14 +152,16 @@ pub fn run(args: &SimArgs) -> Result<()> {
             continue; // the pictures show the three trajectories
         }
         // Four frames spread over each trajectory for the contact sheet.
+        // (A rig's frame sets: each camera's view side by side.)
         let ds = dmloc_world::dataset::Dataset::open(&dir)?;
         let n = ds.frames.len();
+        let first = &spec.cameras()[0].camera;
         for k in 0..4 {
             if n > 0 {
-                sheet.push(ds.load_frame(
+                sheet.extend(ds.load_frame_set(
                     k * (n - 1) / 3,
-                    spec.camera.width_px,
-                    spec.camera.height_px,
+                    first.width_px,
+                    first.height_px,
                 )?);
             }
         }
@@ -169,12 +184,18 @@ pub fn run(args: &SimArgs) -> Result<()> {
             pictures::overview(&overview, &layout, scene.solids(), &trajs)?;
         }
         let contact = args.out.join("contact_sheet.png");
+        let cameras = spec.cameras();
+        let columns = if cameras.len() > 1 {
+            cameras.len() as u32
+        } else {
+            4
+        };
         pictures::contact_sheet(
             &contact,
             &sheet,
-            spec.camera.width_px,
-            spec.camera.height_px,
-            4,
+            cameras[0].camera.width_px,
+            cameras[0].camera.height_px,
+            columns,
         )?;
         println!("pictures: {} and {}", overview.display(), contact.display());
     }

@@ -4,16 +4,19 @@
 //! ```text
 //! DIR/frames/000000.png …   camera images (RGB8 PNG, all the same size)
 //! DIR/frames.csv             seq,stamp_ns,file
-//! DIR/groundtruth.tum        stamp tx ty tz qx qy qz qw (map frame)
-//! DIR/odometry.tum           the same for odometry (odom = map at the first pose)
+//! DIR/groundtruth.tum        stamp tx ty tz qx qy qz qw (map frame; tz the height)
+//! DIR/odometry.tum           the same for odometry (odom = map at the first pose, planar)
 //! DIR/map.toml               grid geometry: origin_m, cell_m, size_cells, extent_m
 //! DIR/world.toml             everything needed to regenerate the data (simulated sets)
 //! ```
+//!
+//! A rig's set has a folder per camera, `DIR/frames/NAME/000000.png`, and `frames.csv`
+//! names the cameras in its header (`seq,stamp_ns,left,centre,right`), one file each.
 
 use crate::WorldError;
 use crate::layout::Layout;
 use crate::odometry::noisy_odometry;
-use crate::params::{CameraParams, DayParams, WorldParams};
+use crate::params::{CameraParams, DayParams, RigCamera, WorldParams};
 use crate::render::Scene;
 use crate::routes;
 use crate::trajectory::Sample;
@@ -180,6 +183,11 @@ pub struct DatasetSpec {
     /// the drive itself is planned in `day`'s scene.
     #[serde(default)]
     pub day_pool: Option<DayPool>,
+    /// A rig of several cameras instead of `camera` (e.g. [`RigCamera::three_front`]):
+    /// every time step is a frame set, one image per camera, in `frames/NAME/`. Empty:
+    /// the one `camera`, its frames in `frames/`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub rig: Vec<RigCamera>,
 }
 
 impl DatasetSpec {
@@ -232,6 +240,7 @@ impl DatasetSpec {
             },
             max_frames: 0,
             day_pool: None,
+            rig: Vec::new(),
         };
         vec![
             DatasetSpec {
@@ -304,6 +313,41 @@ impl DatasetSpec {
         if self.camera.width_px == 0 || self.camera.height_px == 0 {
             return Err(WorldError::Invalid("camera size must be ≥ 1 × 1".into()));
         }
+        for (k, c) in self.rig.iter().enumerate() {
+            let name_ok = !c.name.is_empty()
+                && c.name.len() <= 32
+                && c.name
+                    .bytes()
+                    .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_');
+            if !name_ok || c.name == "file" {
+                return Err(WorldError::Invalid(format!(
+                    "rig[{k}].name = {:?}: 1 to 32 of [a-z0-9_], not \"file\"",
+                    c.name
+                )));
+            }
+            if self.rig[..k].iter().any(|o| o.name == c.name) {
+                return Err(WorldError::Invalid(format!(
+                    "rig[{k}].name = {:?} is used twice",
+                    c.name
+                )));
+            }
+            let (w, h) = (c.camera.width_px, c.camera.height_px);
+            if (w, h) != (self.rig[0].camera.width_px, self.rig[0].camera.height_px)
+                || w == 0
+                || h == 0
+            {
+                return Err(WorldError::Invalid(format!(
+                    "rig[{k}].camera is {w} × {h}: every camera of a rig has the first one's size (≥ 1 × 1)"
+                )));
+            }
+        }
+        if self.rig.len() > Self::MAX_CAMERAS {
+            return Err(WorldError::Invalid(format!(
+                "rig has {} cameras, at most {}",
+                self.rig.len(),
+                Self::MAX_CAMERAS
+            )));
+        }
         if let Some(pool) = &self.day_pool {
             if pool.days == 0 || pool.days > DayPool::MAX_DAYS {
                 return Err(WorldError::Invalid(format!(
@@ -327,6 +371,22 @@ impl DatasetSpec {
             }
         }
         Ok(())
+    }
+
+    /// The most cameras a rig may have.
+    pub const MAX_CAMERAS: usize = 8;
+
+    /// The cameras every frame set holds: the rig's, or the one `camera` (named `file`,
+    /// the column of a single-camera `frames.csv`).
+    pub fn cameras(&self) -> Vec<RigCamera> {
+        if self.rig.is_empty() {
+            vec![RigCamera {
+                name: "file".into(),
+                camera: self.camera.clone(),
+            }]
+        } else {
+            self.rig.clone()
+        }
     }
 
     fn odometry_period_ns(&self) -> u64 {
@@ -493,14 +553,32 @@ pub fn write_dataset(
     let odom = noisy_odometry(&gt_used, &noise, spec.odometry.seed);
     let total = frame_idx.len();
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let cam = &spec.camera;
-    // The pool's days: one scene and one camera mounting each.
-    let pool: Vec<(Scene, CameraParams)> = match &spec.day_pool {
+    let rig = spec.cameras();
+    let single = spec.rig.is_empty();
+    let cams: Vec<CameraParams> = rig.iter().map(|c| c.camera.clone()).collect();
+    // Where each camera's frames go: `frames/` for one camera, `frames/NAME/` in a rig.
+    let cam_dirs: Vec<(PathBuf, String)> = rig
+        .iter()
+        .map(|c| {
+            if single {
+                (frames_dir.clone(), "frames".to_string())
+            } else {
+                (frames_dir.join(&c.name), format!("frames/{}", c.name))
+            }
+        })
+        .collect();
+    for (d, _) in &cam_dirs {
+        std::fs::create_dir_all(d).map_err(|e| io_err(d, e))?;
+    }
+    // The pool's days: one scene and one rig mounting each (the rig moves as one: every
+    // camera gets the day's height and pitch offsets).
+    let pool: Vec<(Scene, Vec<CameraParams>)> = match &spec.day_pool {
         Some(p) => (0..p.days)
             .into_par_iter()
             .map(|k| {
-                let (day, c) = p.day(k, cam);
-                (Scene::new(&layout, &day), c)
+                let day = p.day(k, &cams[0]).0;
+                let mounted = cams.iter().map(|c| p.day(k, c).1).collect();
+                (Scene::new(&layout, &day), mounted)
             })
             .collect(),
         None => Vec::new(),
@@ -542,42 +620,45 @@ pub fn write_dataset(
             let s = &views[seq];
             // A pool day whose cars stand where the drive goes (it parks in a bay that is
             // free on the planning day) falls back to the planning day for that frame.
-            let (sc, c) = match &spec.day_pool {
+            let (sc, cs) = match &spec.day_pool {
                 Some(p) => {
-                    let (sc, c) = &pool[p.pick(seq) as usize];
+                    let (sc, cs) = &pool[p.pick(seq) as usize];
                     let (sy, cy) = s.yaw_rad.sin_cos();
-                    let (camx, camy) = (s.x_m + c.forward_m * cy, s.y_m + c.forward_m * sy);
                     let floor = layout.floor_of_z(s.z_m);
-                    if sc.collides_on(s.x_m, s.y_m, floor, 1.0)
-                        || sc.collides_on(camx, camy, floor, 0.3)
-                    {
-                        (&scene, cam)
-                    } else {
-                        (sc, c)
-                    }
+                    let blocked = sc.collides_on(s.x_m, s.y_m, floor, 1.0)
+                        || cs.iter().any(|c| {
+                            let camx = s.x_m + c.forward_m * cy - c.left_m * sy;
+                            let camy = s.y_m + c.forward_m * sy + c.left_m * cy;
+                            sc.collides_on(camx, camy, floor, 0.3)
+                        });
+                    if blocked { (&scene, &cams) } else { (sc, cs) }
                 }
-                None => (&scene, cam),
+                None => (&scene, &cams),
             };
-            sc.render_at(c, [s.x_m, s.y_m, s.z_m], s.yaw_rad, seq as u64, buf);
-            let path = frames_dir.join(format!("{seq:06}.png"));
-            image::save_buffer(
-                &path,
-                buf,
-                cam.width_px,
-                cam.height_px,
-                image::ColorType::Rgb8,
-            )
-            .map_err(|e| io_err(&path, e))?;
+            for (k, (c, (d, _))) in cs.iter().zip(&cam_dirs).enumerate() {
+                // Each camera's own sensor noise (camera 0's is the single camera's).
+                let noise_seed = seq as u64 ^ ((k as u64) << 40);
+                sc.render_at(c, [s.x_m, s.y_m, s.z_m], s.yaw_rad, noise_seed, buf);
+                let path = d.join(format!("{seq:06}.png"));
+                image::save_buffer(&path, buf, c.width_px, c.height_px, image::ColorType::Rgb8)
+                    .map_err(|e| io_err(&path, e))?;
+            }
             let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             progress(n, total);
             Ok::<(), WorldError>(())
         })?;
-    let mut csv = String::from("seq,stamp_ns,file\n");
+    let mut csv = String::from("seq,stamp_ns");
+    for c in &rig {
+        csv.push(',');
+        csv.push_str(&c.name);
+    }
+    csv.push('\n');
     for (seq, &i) in frame_idx.iter().enumerate() {
-        csv.push_str(&format!(
-            "{seq},{},frames/{seq:06}.png\n",
-            gt_used[i].stamp_ns
-        ));
+        csv.push_str(&format!("{seq},{}", gt_used[i].stamp_ns));
+        for (_, rel) in &cam_dirs {
+            csv.push_str(&format!(",{rel}/{seq:06}.png"));
+        }
+        csv.push('\n');
     }
     let p = dir.join("frames.csv");
     std::fs::write(&p, csv).map_err(|e| io_err(&p, e))?;
@@ -626,8 +707,10 @@ pub struct FrameEntry {
     pub seq: u64,
     /// Capture stamp, ns.
     pub stamp_ns: u64,
-    /// The image file: `dir` joined with the entry in `frames.csv`.
+    /// The image file: `dir` joined with the entry in `frames.csv` (the first camera's).
     pub path: PathBuf,
+    /// Every camera's image of this time step, in `Dataset::cameras` order (`path` first).
+    pub paths: Vec<PathBuf>,
 }
 
 /// A dataset directory, read.
@@ -637,6 +720,8 @@ pub struct Dataset {
     pub dir: PathBuf,
     /// The frames, in `frames.csv` order.
     pub frames: Vec<FrameEntry>,
+    /// The cameras, as `frames.csv`'s header names them (`file` for one camera).
+    pub cameras: Vec<String>,
     /// `groundtruth.tum`: the vehicle's poses, map frame.
     pub ground_truth: Vec<TumPose>,
     /// `odometry.tum`: the odometry poses, `odom` frame.
@@ -664,14 +749,36 @@ impl Dataset {
         let text = read(&csv_path, FRAMES_CSV_MAX_BYTES)?;
         let root = dir.canonicalize().map_err(|e| io_err(dir, e))?;
         let mut frames = Vec::new();
+        // The header names the cameras: `seq,stamp_ns,file` for one, `seq,stamp_ns,left,
+        // centre,right` for a rig; no header is one camera.
+        let mut cameras = vec!["file".to_string()];
         for (n, line) in text.lines().enumerate() {
             let line = line.trim();
-            if line.is_empty() || line.starts_with('#') || (n == 0 && line.starts_with("seq")) {
+            if n == 0 && line.starts_with("seq") {
+                let cols: Vec<&str> = line.split(',').map(str::trim).collect();
+                if cols.len() < 3
+                    || cols[1] != "stamp_ns"
+                    || cols[2..].iter().any(|c| c.is_empty())
+                    || cols.len() - 2 > DatasetSpec::MAX_CAMERAS
+                {
+                    return Err(WorldError::File {
+                        path: format!("{}:1", csv_path.display()),
+                        message: format!(
+                            "header {line:?}: expected seq,stamp_ns then one column per camera (at most {})",
+                            DatasetSpec::MAX_CAMERAS
+                        ),
+                    });
+                }
+                cameras = cols[2..].iter().map(|c| c.to_string()).collect();
                 continue;
             }
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let expected = format!("seq,stamp_ns,{}", cameras.join(","));
             let bad = |what: &str| WorldError::File {
                 path: format!("{}:{}", csv_path.display(), n + 1),
-                message: format!("{what} in {line:?} (expected seq,stamp_ns,file)"),
+                message: format!("{what} in {line:?} (expected {expected})"),
             };
             let mut it = line.split(',');
             let seq = it
@@ -682,11 +789,10 @@ impl Dataset {
                 .next()
                 .and_then(|v| v.trim().parse::<u64>().ok())
                 .ok_or_else(|| bad("bad stamp_ns"))?;
-            let file = it
-                .next()
-                .map(str::trim)
-                .filter(|f| !f.is_empty())
-                .ok_or_else(|| bad("missing file"))?;
+            let files: Vec<&str> = it.by_ref().take(cameras.len()).map(str::trim).collect();
+            if files.len() < cameras.len() || files.iter().any(|f| f.is_empty()) {
+                return Err(bad("missing file"));
+            }
             if it.next().is_some() {
                 return Err(bad("too many fields"));
             }
@@ -695,42 +801,47 @@ impl Dataset {
             {
                 return Err(bad("stamps go backwards"));
             }
-            // Inside the dataset directory, as written and as resolved: no absolute path,
-            // no `..`, no symlink (of the file or a directory on the way) leading out.
-            let rel = Path::new(file);
-            let outside = |why: &str| {
-                bad(&format!(
-                    "file {file:?} {why}: frames must stay inside {}",
-                    dir.display()
-                ))
-            };
-            if rel.is_absolute() {
-                return Err(outside("is an absolute path"));
-            }
-            if rel.components().any(|c| {
-                !matches!(
-                    c,
-                    std::path::Component::Normal(_) | std::path::Component::CurDir
-                )
-            }) {
-                return Err(outside("leaves the directory (`..`)"));
-            }
-            let path = dir.join(rel);
-            // What exists of it (the file, else the nearest directory above it) resolved.
-            let resolved = path
-                .ancestors()
-                .find_map(|a| a.canonicalize().ok())
-                .unwrap_or_else(|| root.clone());
-            if !resolved.starts_with(&root) {
-                return Err(outside(&format!(
-                    "resolves to {} through a symlink",
-                    resolved.display()
-                )));
+            let mut paths = Vec::with_capacity(files.len());
+            for file in files {
+                // Inside the dataset directory, as written and as resolved: no absolute path,
+                // no `..`, no symlink (of the file or a directory on the way) leading out.
+                let rel = Path::new(file);
+                let outside = |why: &str| {
+                    bad(&format!(
+                        "file {file:?} {why}: frames must stay inside {}",
+                        dir.display()
+                    ))
+                };
+                if rel.is_absolute() {
+                    return Err(outside("is an absolute path"));
+                }
+                if rel.components().any(|c| {
+                    !matches!(
+                        c,
+                        std::path::Component::Normal(_) | std::path::Component::CurDir
+                    )
+                }) {
+                    return Err(outside("leaves the directory (`..`)"));
+                }
+                let path = dir.join(rel);
+                // What exists of it (the file, else the nearest directory above it) resolved.
+                let resolved = path
+                    .ancestors()
+                    .find_map(|a| a.canonicalize().ok())
+                    .unwrap_or_else(|| root.clone());
+                if !resolved.starts_with(&root) {
+                    return Err(outside(&format!(
+                        "resolves to {} through a symlink",
+                        resolved.display()
+                    )));
+                }
+                paths.push(path);
             }
             frames.push(FrameEntry {
                 seq,
                 stamp_ns,
-                path,
+                path: paths[0].clone(),
+                paths,
             });
         }
         let tum = |name: &str| {
@@ -754,6 +865,7 @@ impl Dataset {
         Ok(Self {
             dir: dir.to_path_buf(),
             frames,
+            cameras,
             ground_truth,
             odometry,
             map,
@@ -762,13 +874,44 @@ impl Dataset {
     }
 
     /// Loads frame `i` as RGB8, refusing a file that is unreadable or not `width × height`.
-    /// Only a regular file of at most [`Dataset::FRAME_MAX_BYTES`] is decoded.
+    /// Only a regular file of at most [`Dataset::FRAME_MAX_BYTES`] is decoded. In a rig's
+    /// set this is the first camera's image; [`Dataset::load_frame_set`] loads them all.
     pub fn load_frame(&self, i: usize, width: u32, height: u32) -> Result<Vec<u8>, WorldError> {
+        self.load_camera_frame(i, 0, width, height)
+    }
+
+    /// Loads camera `camera`'s image of frame set `i` (see [`Dataset::load_frame`]).
+    pub fn load_camera_frame(
+        &self,
+        i: usize,
+        camera: usize,
+        width: u32,
+        height: u32,
+    ) -> Result<Vec<u8>, WorldError> {
         let f = self.frames.get(i).ok_or_else(|| {
             WorldError::Invalid(format!("no frame {i} in {}", self.dir.display()))
         })?;
-        Self::check_frame_file(&f.path)?;
-        load_rgb(&f.path, width, height)
+        let path = f.paths.get(camera).ok_or_else(|| {
+            WorldError::Invalid(format!(
+                "no camera {camera} in {} (its cameras: {})",
+                self.dir.display(),
+                self.cameras.join(", ")
+            ))
+        })?;
+        Self::check_frame_file(path)?;
+        load_rgb(path, width, height)
+    }
+
+    /// Every camera's image of frame set `i`, in `cameras` order.
+    pub fn load_frame_set(
+        &self,
+        i: usize,
+        width: u32,
+        height: u32,
+    ) -> Result<Vec<Vec<u8>>, WorldError> {
+        (0..self.cameras.len())
+            .map(|k| self.load_camera_frame(i, k, width, height))
+            .collect()
     }
 
     /// The largest frame file read: an uncompressed 4K RGB8 image is 25 MB.

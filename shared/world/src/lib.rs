@@ -15,7 +15,7 @@ pub mod routes;
 pub mod trajectory;
 
 pub use layout::{Layout, Material, Solid};
-pub use params::{CameraParams, DayParams, WorldParams};
+pub use params::{CameraParams, DayParams, RigCamera, WorldParams};
 pub use render::{Scene, Surface};
 
 /// Everything that can go wrong while generating, writing or reading a world or dataset.

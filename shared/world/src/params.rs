@@ -120,6 +120,11 @@ pub struct CameraParams {
     pub max_range_m: f64,
     /// Camera pitch, degrees, positive up (small angles: the horizon moves in the image).
     pub pitch_deg: f64,
+    /// Mounting yaw, degrees, positive to the left of the vehicle's heading (a rig's side
+    /// cameras).
+    pub yaw_deg: f64,
+    /// Left of the vehicle's centre line, metres.
+    pub left_m: f64,
 }
 
 impl CameraParams {
@@ -146,6 +151,44 @@ impl Default for CameraParams {
             noise_std: 2.0,
             max_range_m: 45.0,
             pitch_deg: 0.0,
+            yaw_deg: 0.0,
+            left_m: 0.0,
         }
+    }
+}
+
+/// One camera of a rig: its name (the folder of its frames and its column in
+/// `frames.csv`) and how it sees.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RigCamera {
+    /// Name, `[a-z0-9_]`, unique in the rig.
+    pub name: String,
+    /// Intrinsics and mounting.
+    pub camera: CameraParams,
+}
+
+impl RigCamera {
+    /// The paper's rig: three front-facing cameras, `left`, `centre` and `right`, each
+    /// with `base`'s intrinsics; the side ones at the front corners, turned 55° out, so
+    /// together they see ≈ 200° (their fields overlap by 35°).
+    pub fn three_front(base: &CameraParams) -> Vec<RigCamera> {
+        let side = |name: &str, sign: f64| RigCamera {
+            name: name.into(),
+            camera: CameraParams {
+                yaw_deg: sign * 55.0,
+                left_m: sign * 0.8,
+                forward_m: base.forward_m - 0.3,
+                ..base.clone()
+            },
+        };
+        vec![
+            side("left", 1.0),
+            RigCamera {
+                name: "centre".into(),
+                camera: base.clone(),
+            },
+            side("right", -1.0),
+        ]
     }
 }

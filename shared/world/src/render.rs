@@ -361,8 +361,11 @@ impl Scene {
             "render_into needs a width × height × 3 buffer"
         );
         let (sy, cy) = yaw_rad.sin_cos();
-        let ox = x_m + cam.forward_m * cy;
-        let oy = y_m + cam.forward_m * sy;
+        // The camera's place on the vehicle (ahead, to the left) and its own heading.
+        let ox = x_m + cam.forward_m * cy - cam.left_m * sy;
+        let oy = y_m + cam.forward_m * sy + cam.left_m * cy;
+        let mount_yaw = cam.yaw_deg.to_radians();
+        let (sy, cy) = (yaw_rad + mount_yaw).sin_cos();
         let f = (w as f64 / 2.0) / (cam.hfov_deg.to_radians() / 2.0).tan();
         let (cx_px, cy_px) = (w as f64 / 2.0, h as f64 / 2.0);
         let gain = self.day.light_gain;
@@ -370,7 +373,11 @@ impl Scene {
         let storeys = self.layout.floors() >= 2;
         let (z_cam, pitch) = if storeys {
             let p = self.vehicle_pitch_rad(x_m, y_m, z_m, yaw_rad);
-            (z_m + cam.forward_m * p.sin() + cam.height_m * p.cos(), p)
+            // A camera turned aside sees the vehicle's pitch foreshortened.
+            (
+                z_m + cam.forward_m * p.sin() + cam.height_m * p.cos(),
+                p * mount_yaw.cos(),
+            )
         } else {
             (cam.height_m, 0.0)
         };
@@ -585,7 +592,10 @@ impl Scene {
     ) -> (Surface, f64) {
         let [x_m, y_m, z_m] = xyz_m;
         let (sy, cy) = yaw_rad.sin_cos();
-        let (ox, oy) = (x_m + cam.forward_m * cy, y_m + cam.forward_m * sy);
+        let ox = x_m + cam.forward_m * cy - cam.left_m * sy;
+        let oy = y_m + cam.forward_m * sy + cam.left_m * cy;
+        let mount_yaw = cam.yaw_deg.to_radians();
+        let (sy, cy) = (yaw_rad + mount_yaw).sin_cos();
         let (w, h) = (cam.width_px as f64, cam.height_px as f64);
         let f = (w / 2.0) / (cam.hfov_deg.to_radians() / 2.0).tan();
         let yl = -((col as f64 + 0.5) - w / 2.0) / f;
@@ -596,7 +606,8 @@ impl Scene {
         if self.layout.floors() >= 2 {
             let p = self.vehicle_pitch_rad(x_m, y_m, z_m, yaw_rad);
             let z_cam = z_m + cam.forward_m * p.sin() + cam.height_m * p.cos();
-            let zv = -((row as f64 + 0.5) - h / 2.0) / f + (cam.pitch_deg.to_radians() + p).tan();
+            let pitch = cam.pitch_deg.to_radians() + p * mount_yaw.cos();
+            let zv = -((row as f64 + 0.5) - h / 2.0) / f + pitch.tan();
             let (s, dist, _) = self.pixel_storeys(cam, &hits, zv / norm, (ox, oy), (dx, dy), z_cam);
             return (s, dist);
         }

@@ -8,7 +8,9 @@ use clap::Args;
 use dmloc_config::Config;
 use dmloc_eval::plot::{PALETTE, Rgb, plot_status_errors, plot_trajectories};
 use dmloc_eval::{EvalOptions, Evaluation, TumPose, evaluate, nearest, write_tum};
-use dmloc_grid::{CpuBackend, Localiser, MarkovFilter, PlaneView, Pose2, PoseStatus};
+use dmloc_grid::{
+    CpuBackend, Localiser, MarkovFilter, PlaneView, Pose2, PoseStatus, VolumeBackend,
+};
 use dmloc_heatmap::data::Frames;
 use dmloc_heatmap::target::gaussian_target;
 use dmloc_heatmap::{MapFrame, PoseRegressor, SensorModel};
@@ -272,6 +274,9 @@ struct Step {
     pose: Pose2,
     covariance: [[f64; 3]; 3],
     status: PoseStatus,
+    /// The floor of the dominant mode, and how probable the filter holds that floor.
+    floor: usize,
+    floor_probability: f64,
 }
 
 /// The frames and odometry one filter run is fed: per frame (stamp, plane index), and the
@@ -282,19 +287,26 @@ struct Feed {
 }
 
 /// H+O: the Markov filter fed with every odometry reading and every plane, through the same
-/// sequencing the markov-grid process uses (`Localiser`).
+/// sequencing the markov-grid process uses (`Localiser`), over `cfg`'s floors (one plane
+/// for every floor). `start`: the known first pose and its floor.
 fn run_filter(
     cfg: &Config,
     planes: &[Vec<f32>],
     plane_geom: (usize, [f64; 2], f64),
     feed: &Feed,
-    start: Option<Pose2>,
+    start: Option<(Pose2, usize)>,
 ) -> Result<Vec<Step>> {
     let params = cfg.filter_params();
-    let f = MarkovFilter::new(params, Box::new(CpuBackend::new(params.geometry)?))?;
+    let floors = cfg.floors();
+    let volumes = (0..floors.count)
+        .map(|_| Ok(Box::new(CpuBackend::new(params.geometry)?) as Box<dyn VolumeBackend>))
+        .collect::<Result<Vec<_>>>()?;
+    let single = floors.count == 1;
+    let f = MarkovFilter::with_floors(params, volumes, floors)?;
     let mut loc = Localiser::new(f);
     match start {
-        Some(p) => loc.set_pose(p, cfg.grid.initial_covariance())?,
+        Some((p, _)) if single => loc.set_pose(p, cfg.grid.initial_covariance())?,
+        Some((p, floor)) => loc.set_pose_on(Some(floor), p, cfg.grid.initial_covariance())?,
         None => loc.relocalise()?,
     }
     let (m, origin, cell_m) = plane_geom;
@@ -324,6 +336,8 @@ fn run_filter(
             pose: e.pose_in_map,
             covariance: e.covariance,
             status: e.status,
+            floor: e.floor,
+            floor_probability: e.floor_probabilities.get(e.floor).copied().unwrap_or(1.0),
         });
     }
     Ok(out)
@@ -451,6 +465,7 @@ fn kidnap(
     plane_geom: (usize, [f64; 2], f64),
     stamps: &[u64],
     gt: &[Pose2],
+    floors_gt: &[usize],
     odom_all: &[TumPose],
     trials: usize,
     seed: u64,
@@ -517,7 +532,7 @@ fn kidnap(
             .chain(b..b + KIDNAP_AFTER)
             .map(|k| gt[k])
             .collect();
-        let start = gt[a];
+        let start = (gt[a], floors_gt.get(a).copied().unwrap_or(0));
         let steps = run_filter(
             cfg,
             planes,
@@ -589,6 +604,98 @@ struct TrajReport {
     plot: String,
     error_plot: String,
     kidnap_plot: Option<String>,
+    /// On a car park of several storeys: how well the floor is known.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    floors: Option<FloorReport>,
+}
+
+/// The floor-aware filter on a multi-storey drive (one plane for every floor: the sensor
+/// model does not tell floors apart, so the floor is carried by the ramps' geometry and
+/// odometry from the known start).
+#[derive(Serialize)]
+struct FloorReport {
+    floors: usize,
+    /// Share of frames whose estimated floor is the true one (known start, unknown start).
+    floor_correct: f64,
+    floor_correct_unknown_start: f64,
+    /// The same among `ok` poses (the target: ≥ 99 %).
+    floor_correct_ok: f64,
+    /// Mean probability the filter gives the floor it reports.
+    floor_probability_mean: f64,
+    /// H+O position error per true floor (known start).
+    per_floor: Vec<Row>,
+    /// H+O on a floor-collapsed grid (the paper's planar belief), the same drive.
+    collapsed: Row,
+}
+
+/// The floor-aware filter's figures on one drive.
+fn floor_report(
+    floors: usize,
+    truth: &[Pose2],
+    floors_gt: &[usize],
+    known: &[Step],
+    unknown: &[Step],
+    collapsed: &[Step],
+) -> FloorReport {
+    let share = |steps: &[Step], only_ok: bool| {
+        let picked: Vec<bool> = steps
+            .iter()
+            .zip(floors_gt)
+            .filter(|(s, _)| !only_ok || s.status == PoseStatus::Ok)
+            .map(|(s, &f)| s.floor == f)
+            .collect();
+        picked.iter().filter(|c| **c).count() as f64 / picked.len().max(1) as f64
+    };
+    let err = errors(truth, known);
+    let per_floor = (0..floors)
+        .filter_map(|f| {
+            let e: Vec<f64> = err
+                .iter()
+                .zip(floors_gt)
+                .filter(|(_, g)| **g == f)
+                .map(|(e, _)| *e)
+                .collect();
+            (!e.is_empty()).then(|| error_row(&format!("H+O on floor {}", f + 1), &e))
+        })
+        .collect();
+    FloorReport {
+        floors,
+        floor_correct: share(known, false),
+        floor_correct_unknown_start: share(unknown, false),
+        floor_correct_ok: share(known, true),
+        floor_probability_mean: known.iter().map(|s| s.floor_probability).sum::<f64>()
+            / known.len().max(1) as f64,
+        per_floor,
+        collapsed: error_row("H+O, floors collapsed", &errors(truth, collapsed)),
+    }
+}
+
+/// A table row from per-frame position errors.
+fn error_row(name: &str, e: &[f64]) -> Row {
+    let n = e.len().max(1) as f64;
+    let mean = e.iter().sum::<f64>() / n;
+    let rmse = (e.iter().map(|v| v * v).sum::<f64>() / n).sqrt();
+    let std = (e.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let mut sorted = e.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let k = sorted.len();
+    let median = match k {
+        0 => f64::NAN,
+        _ if k % 2 == 1 => sorted[k / 2],
+        _ => 0.5 * (sorted[k / 2 - 1] + sorted[k / 2]),
+    };
+    Row {
+        method: name.to_string(),
+        rmse_m: rmse,
+        mean_m: mean,
+        median_m: median,
+        std_m: std,
+        max_m: e.iter().copied().fold(0.0, f64::max),
+        recall_1m: share(e, 1.0),
+        recall_3m: share(e, 3.0),
+        recall_5m: share(e, 5.0),
+        frames: e.len(),
+    }
 }
 
 /// `2` → `traj2`; any other name is a directory under --data (e.g. `val`).
@@ -682,6 +789,30 @@ fn dominant_modes(stamps: &[u64], planes: &[Vec<f32>], map: &MapFrame, m: usize)
 }
 
 /// One trajectory's results as text.
+/// `cfg` with the storeys and ramps of the simulated building `world`: one ramp between
+/// each pair of consecutive floors, over its lane of the scissor pair.
+fn storeys_config(cfg: &Config, world: &dmloc_world::WorldParams) -> Config {
+    let layout = dmloc_world::Layout::generate(world);
+    let mut c = cfg.clone();
+    c.map.floors = world.floors as usize;
+    c.map.ramps = (0..world.floors - 1)
+        .map(|j| {
+            let lane = layout.ramp_lane(j);
+            dmloc_config::RampConfig {
+                lower: j as usize,
+                min_m: lane.rect.min,
+                max_m: lane.rect.max,
+                uphill: if lane.rises_east {
+                    dmloc_config::Uphill::PlusX
+                } else {
+                    dmloc_config::Uphill::MinusX
+                },
+            }
+        })
+        .collect();
+    c
+}
+
 fn print_report(r: &TrajReport) {
     println!(
         "\n{} — position error (m), per frame, not aligned",
@@ -720,6 +851,19 @@ fn print_report(r: &TrajReport) {
             k.max_frames.map_or("-".to_string(), |v| v.to_string()),
             100.0 * k.ok_wrong_share_after
         );
+    }
+    if let Some(f) = &r.floors {
+        println!(
+            "floors ({}): estimated floor right on {:.1} % of frames ({:.1} % of ok poses), {:.1} % from an unknown start; mean probability of the floor reported {:.2}",
+            f.floors,
+            100.0 * f.floor_correct,
+            100.0 * f.floor_correct_ok,
+            100.0 * f.floor_correct_unknown_start,
+            f.floor_probability_mean
+        );
+        let mut rows = f.per_floor.clone();
+        rows.push(f.collapsed.clone());
+        print_rows(&rows);
     }
     println!(
         "plots: {}, {}{}",
@@ -773,10 +917,49 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
                 .map(|o| (o.stamp_ns(), o.to_planar()))
                 .collect(),
         };
-        let start = gt[0].to_planar();
+        // A multi-storey drive: the filter gets the building's floors and ramps, and each
+        // frame's true floor comes from the ground truth's height.
+        let storeys = ds
+            .spec
+            .as_ref()
+            .map(|s| s.world.clone())
+            .filter(|w| w.floors >= 2);
+        let cfg_t = match &storeys {
+            Some(w) => storeys_config(&cfg, w),
+            None => cfg.clone(),
+        };
+        let floors_gt: Vec<usize> = match &storeys {
+            Some(w) => {
+                let layout = dmloc_world::Layout::generate(w);
+                stamps
+                    .iter()
+                    .map(|&s| {
+                        nearest(&ds.ground_truth, s)
+                            .map_or(0, |p| layout.floor_of_z(p.t[2]) as usize)
+                    })
+                    .collect()
+            }
+            None => vec![0; stamps.len()],
+        };
+        let start = (gt[0].to_planar(), floors_gt[0]);
         eprintln!("{label}: H+O from the known start and from an unknown start");
-        let ho_steps = run_filter(&cfg, &planes, plane_geom, &feed, Some(start))?;
-        let global_steps = run_filter(&cfg, &planes, plane_geom, &feed, None)?;
+        let ho_steps = run_filter(&cfg_t, &planes, plane_geom, &feed, Some(start))?;
+        let global_steps = run_filter(&cfg_t, &planes, plane_geom, &feed, None)?;
+        let floors = match &storeys {
+            Some(w) => {
+                eprintln!("{label}: H+O on a floor-collapsed grid");
+                let collapsed = run_filter(&cfg, &planes, plane_geom, &feed, Some(start))?;
+                Some(floor_report(
+                    w.floors as usize,
+                    &frames.poses,
+                    &floors_gt,
+                    &ho_steps,
+                    &global_steps,
+                    &collapsed,
+                ))
+            }
+            None => None,
+        };
         let ho = to_tum(stamps, &ho_steps);
         let ho_global = to_tum(stamps, &global_steps);
         for (name, series) in [
@@ -800,11 +983,12 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         let global_err = errors(truth, &global_steps);
         eprintln!("{label}: {} kidnappings", args.kidnap);
         let (kid, curves) = kidnap(
-            &cfg,
+            &cfg_t,
             &planes,
             plane_geom,
             stamps,
             truth,
+            &floors_gt,
             &odom_all,
             args.kidnap as usize,
             args.kidnap_seed.wrapping_add(ti as u64),
@@ -886,6 +1070,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             plot: plot.display().to_string(),
             error_plot: error_plot.display().to_string(),
             kidnap_plot,
+            floors,
         });
     }
     if args.json {
@@ -945,12 +1130,78 @@ mod tests {
     }
     use std::f64::consts::FRAC_PI_2;
 
+    /// The floor is carried up the ramp: a drive east along the ramp lane from the ground
+    /// floor, planes peaked at the true position (the same on every floor), reports floor 0
+    /// before the ramp's midpoint and floor 1 after it.
+    #[test]
+    fn the_floor_report_follows_a_drive_up_the_ramp() {
+        let world = dmloc_world::WorldParams {
+            floors: 3,
+            ..Default::default()
+        };
+        let layout = dmloc_world::Layout::generate(&world);
+        let cfg = storeys_config(&Config::embedded_default().unwrap(), &world);
+        cfg.validate().unwrap();
+        assert_eq!(cfg.floors().count, 3);
+        assert_eq!(cfg.floors().ramps.len(), 2);
+        let lane = layout.ramp_lane(0).rect;
+        let y = 0.5 * (lane.min[1] + lane.max[1]);
+        let m = 128usize;
+        let (mut stamps, mut truth, mut odom, mut planes, mut floors_gt) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for k in 0..170 {
+            let x = 20.0 + 0.3 * k as f64;
+            let s = 1_000_000_000 + k as u64 * 100_000_000;
+            stamps.push(s);
+            truth.push(Pose2::new(x, y, 0.0));
+            odom.push(TumPose::from_planar(s, &Pose2::new(x, y, 0.0)));
+            floors_gt.push(layout.floor_of_z(layout.ramp_rise_m(0, x)) as usize);
+            let cell = 80.0 / m as f64;
+            let mut p = vec![0.0f32; m * m];
+            for j in 0..m {
+                for i in 0..m {
+                    let d2 = ((i as f64 + 0.5) * cell - x).powi(2)
+                        + ((j as f64 + 0.5) * cell - y).powi(2);
+                    p[j * m + i] = (-0.5 * d2 / 4.0).exp() as f32;
+                }
+            }
+            planes.push(p);
+        }
+        assert!(floors_gt.contains(&0) && floors_gt.contains(&1));
+        let feed = Feed {
+            frames: stamps.iter().enumerate().map(|(k, &s)| (s, k)).collect(),
+            odometry: odom.iter().map(|o| (o.stamp_ns(), o.to_planar())).collect(),
+        };
+        let geom = (m, [0.0, 0.0], 80.0 / m as f64);
+        let known = run_filter(&cfg, &planes, geom, &feed, Some((truth[0], 0))).unwrap();
+        let unknown = run_filter(&cfg, &planes, geom, &feed, None).unwrap();
+        let flat = Config::embedded_default().unwrap();
+        let collapsed = run_filter(&flat, &planes, geom, &feed, Some((truth[0], 0))).unwrap();
+        let r = floor_report(3, &truth, &floors_gt, &known, &unknown, &collapsed);
+        assert!(r.floor_correct > 0.95, "{}", r.floor_correct);
+        assert!(
+            r.floor_probability_mean > 0.95,
+            "{}",
+            r.floor_probability_mean
+        );
+        // From an unknown start one plane for every floor cannot tell them apart: only
+        // the ramp's geometry narrows them (2 of 3 floors have mass on its lane), and the
+        // filter says so.
+        let p_unknown =
+            unknown.iter().map(|s| s.floor_probability).sum::<f64>() / unknown.len() as f64;
+        assert!(p_unknown < 0.8, "{p_unknown}");
+        assert_eq!(r.per_floor.iter().map(|row| row.frames).sum::<usize>(), 170);
+        assert!(r.per_floor[0].median_m < 1.0, "{}", r.per_floor[0].median_m);
+        assert_eq!(r.collapsed.frames, 170);
+    }
+
     #[test]
     fn kidnapping_trials_splice_continuous_odometry_and_recovery_shows() {
         let (stamps, gt, odom, planes) = circle(400);
         let geom = (128usize, [0.0, 0.0], 80.0 / 128.0);
         let cfg = Config::embedded_default().unwrap();
-        let (k, curves) = kidnap(&cfg, &planes, geom, &stamps, &gt, &odom, 4, 3).unwrap();
+        let floors = vec![0; gt.len()];
+        let (k, curves) = kidnap(&cfg, &planes, geom, &stamps, &gt, &floors, &odom, 4, 3).unwrap();
         assert_eq!(k.trials, 4);
         assert_eq!(curves.len(), 4);
         assert!(curves.iter().all(|c| c.len() == KIDNAP_AFTER));
@@ -968,7 +1219,7 @@ mod tests {
         let mut off = cfg.clone();
         off.recovery.base_weight = 0.0;
         off.recovery.max_weight = 0.0;
-        let (k_off, _) = kidnap(&off, &planes, geom, &stamps, &gt, &odom, 4, 3).unwrap();
+        let (k_off, _) = kidnap(&off, &planes, geom, &stamps, &gt, &floors, &odom, 4, 3).unwrap();
         assert!(k_off.recovered < 1.0, "{:?}", k_off.recovery_frames);
     }
 
@@ -983,6 +1234,8 @@ mod tests {
             pose: Pose2::new(1.0, 2.0, 0.1),
             covariance: [[4.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.01]],
             status: PoseStatus::Ok,
+            floor: 0,
+            floor_probability: 1.0,
         };
         // (2/2)² + (1/1)² + (0.1/0.1)² = 3
         let q = nees(&Pose2::new(-1.0, 1.0, 0.0), &s).unwrap();

@@ -95,11 +95,20 @@ pub struct Layout {
     pub exits: Vec<Rect>,
     /// Ceiling light panel centres.
     pub lights: Vec<[f64; 2]>,
-    /// Solids that stand on one floor only, with that floor: with several storeys the
-    /// ramp lane is open at both ends but walled at its east end on the ground floor (the
-    /// space under the first ramp) and at its west end on the top floor (the drop to the
-    /// ramp below).
+    /// Solids that stand on one floor only, with that floor: with several storeys each
+    /// floor meets its two ramps at one end of the ramp lanes (the west end on even
+    /// floors, the east end on odd ones) and the other end is walled.
     pub floor_solids: Vec<(u32, Solid)>,
+}
+
+/// Which half of the ramp zone carries ramp `j` (from floor j to j + 1), and which way it
+/// rises: a scissor pair, so the two ramps a floor meets never share a footprint.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RampLane {
+    /// The lane's footprint.
+    pub rect: Rect,
+    /// It rises towards +x (even ramps) or −x (odd ramps).
+    pub rises_east: bool,
 }
 
 /// Thickness of the outer walls, metres.
@@ -264,22 +273,37 @@ impl Layout {
         let lights = aisle_lights(p, aisles_x.iter().chain(&aisles_y), &mut rng);
         let mut floor_solids = Vec::new();
         if p.floors >= 2 {
-            // The east end wall (the last ramp wall pushed) stands on the ground floor only;
-            // the top floor gets one at the west end.
+            // The ramp zone's east end wall (the last ramp wall pushed) gives way to
+            // per-floor end walls; a divider splits the zone into the two lanes.
             if let Some(k) = solids.iter().rposition(|s| {
                 s.material == Material::RampWall && (s.min[0] - ramp.max[0]).abs() < 1e-9
             }) {
-                floor_solids.push((0, solids.remove(k)));
+                solids.remove(k);
             }
-            floor_solids.push((
-                p.floors - 1,
-                Solid {
-                    min: [ramp.min[0] - 0.3, ramp.min[1] - 0.3],
-                    max: [ramp.min[0], h - WALL_M],
-                    height_m: p.ceiling_m,
-                    material: Material::RampWall,
-                },
-            ));
+            let mid = 0.5 * (ramp.min[1] + ramp.max[1]);
+            solids.push(Solid {
+                min: [ramp.min[0], mid - 0.1],
+                max: [ramp.max[0], mid + 0.1],
+                height_m: p.ceiling_m,
+                material: Material::RampWall,
+            });
+            for f in 0..p.floors {
+                // Even floors meet both lanes at the west end, odd ones at the east end.
+                let (x0, x1) = if f % 2 == 0 {
+                    (ramp.max[0], ramp.max[0] + 0.3)
+                } else {
+                    (ramp.min[0] - 0.3, ramp.min[0])
+                };
+                floor_solids.push((
+                    f,
+                    Solid {
+                        min: [x0, ramp.min[1] - 0.3],
+                        max: [x1, h - WALL_M],
+                        height_m: p.ceiling_m,
+                        material: Material::RampWall,
+                    },
+                ));
+            }
         }
         Self {
             params: p.clone(),
@@ -305,29 +329,76 @@ impl Layout {
         floor as f64 * self.params.storey_m
     }
 
-    /// How far a ramp has risen above the floor it leaves at x (0 at the ramp's west end,
-    /// a storey at its east end, clamped beyond), metres.
-    pub fn ramp_rise_m(&self, x: f64) -> f64 {
-        let r = &self.ramp;
-        ((x - r.min[0]) / (r.max[0] - r.min[0])).clamp(0.0, 1.0) * self.params.storey_m
+    /// The lane of ramp `j` (from floor j to j + 1): even ramps in the zone's south half
+    /// rising east, odd ones in its north half rising west, stacked two storeys apart.
+    pub fn ramp_lane(&self, j: u32) -> RampLane {
+        let r = self.ramp;
+        let mid = 0.5 * (r.min[1] + r.max[1]);
+        if j.is_multiple_of(2) {
+            RampLane {
+                rect: Rect {
+                    min: r.min,
+                    max: [r.max[0], mid - 0.1],
+                },
+                rises_east: true,
+            }
+        } else {
+            RampLane {
+                rect: Rect {
+                    min: [r.min[0], mid + 0.1],
+                    max: r.max,
+                },
+                rises_east: false,
+            }
+        }
     }
 
-    /// Whether (x, y) lies over the ramp lane of a building with ramps (≥ 2 floors).
+    /// How far ramp `j` has risen above floor j at x (0 at its foot, a storey at its top,
+    /// clamped beyond), metres.
+    pub fn ramp_rise_m(&self, j: u32, x: f64) -> f64 {
+        let r = &self.ramp;
+        let f = ((x - r.min[0]) / (r.max[0] - r.min[0])).clamp(0.0, 1.0);
+        let f = if j.is_multiple_of(2) { f } else { 1.0 - f };
+        f * self.params.storey_m
+    }
+
+    /// Whether (x, y) lies over the ramp zone of a building with ramps (≥ 2 floors).
     pub fn on_ramp(&self, x: f64, y: f64) -> bool {
         self.floors() >= 2 && self.ramp.contains(x, y)
     }
 
+    /// The driving surfaces over lane `parity` (0: even ramps, 1: odd) at x, lowest
+    /// first: its ramps' tops, the ground under the first odd ramp, and the top floor over
+    /// the lane its missing ramp would take.
+    pub fn lane_surfaces_m(&self, parity: u32, x: f64) -> Vec<f64> {
+        let s = self.params.storey_m;
+        let top = self.floors() - 1;
+        let mut out = Vec::new();
+        if parity == 1 {
+            out.push(0.0);
+        }
+        let mut j = parity;
+        while j < top {
+            out.push(j as f64 * s + self.ramp_rise_m(j, x));
+            j += 2;
+        }
+        if top % 2 == parity {
+            out.push(top as f64 * s);
+        }
+        out
+    }
+
     /// The driving surface at (x, y) nearest to height `z_hint` (a vehicle's last z), metres:
-    /// a floor, or over the ramp lane the ramp that passes there nearest to it.
+    /// a floor, or over a ramp lane the surface there nearest to it.
     pub fn surface_z_m(&self, x: f64, y: f64, z_hint: f64) -> f64 {
         let s = self.params.storey_m;
         let top = (self.floors() - 1) as f64;
         if self.on_ramp(x, y) {
-            let rise = self.ramp_rise_m(x);
-            let j = ((z_hint - rise) / s)
-                .round()
-                .clamp(0.0, (top - 1.0).max(0.0));
-            j * s + rise
+            let parity = u32::from(!self.ramp_lane(0).rect.contains(x, y));
+            self.lane_surfaces_m(parity, x)
+                .into_iter()
+                .min_by(|a, b| (a - z_hint).abs().total_cmp(&(b - z_hint).abs()))
+                .unwrap_or(0.0)
         } else {
             (z_hint / s).round().clamp(0.0, top) * s
         }

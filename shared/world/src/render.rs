@@ -480,15 +480,24 @@ impl Scene {
         let roof = top as f64 * storey + ceiling;
         let r = lay.ramp;
         let rise_per_m = storey / (r.max[0] - r.min[0]);
-        // The ramp's rise along the ray: ra + rb · t.
-        let (ra, rb) = ((o.0 - r.min[0]) * rise_per_m, d.0 * rise_per_m);
+        let lanes = [lay.ramp_lane(0), lay.ramp_lane(1)];
+        // Ramp j's top along the ray: j·storey + ra + rb · t (its lane's rise).
+        let rise = |lane: &crate::layout::RampLane| {
+            if lane.rises_east {
+                ((o.0 - r.min[0]) * rise_per_m, d.0 * rise_per_m)
+            } else {
+                ((r.max[0] - o.0) * rise_per_m, -d.0 * rise_per_m)
+            }
+        };
         let mut cuts = vec![0.0, cam.max_range_m];
-        if let Some((t_in, t_out)) = rect_interval(&r, o, d) {
-            cuts.extend(
-                [t_in, t_out]
-                    .into_iter()
-                    .filter(|t| *t > 0.0 && *t < cam.max_range_m),
-            );
+        for lane in &lanes {
+            if let Some((t_in, t_out)) = rect_interval(&lane.rect, o, d) {
+                cuts.extend(
+                    [t_in, t_out]
+                        .into_iter()
+                        .filter(|t| *t > 0.0 && *t < cam.max_range_m),
+                );
+            }
         }
         cuts.sort_by(f64::total_cmp);
         let z_at = |t: f64| z_cam + slope * t;
@@ -499,25 +508,59 @@ impl Scene {
                 continue;
             }
             let tm = 0.5 * (t0 + t1);
-            let inside = r.contains(o.0 + d.0 * tm, o.1 + d.1 * tm);
+            let (xm, ym) = (o.0 + d.0 * tm, o.1 + d.1 * tm);
+            let lane = (0..2u32).find(|&p| lanes[p as usize].rect.contains(xm, ym));
             let z0 = z_at(t0);
             // Floor and ceiling over this stretch as (a, b): z = a + b · t; the floor whose
             // lights and textures apply.
-            let (lo, hi, floor) = if inside {
-                let j = ((z0 - (ra + rb * t0)) / storey).floor() as i64;
-                let j = j.clamp(-1, top - 1);
-                let jf = j as f64 * storey;
-                let lo = if j >= 0 { (jf + ra, rb) } else { (0.0, 0.0) };
-                let hi = if j < top - 1 {
-                    (jf + ra + ceiling, rb)
-                } else {
-                    (roof, 0.0)
+            let (lo, hi, floor) = if let Some(p) = lane {
+                // The lane's surfaces, lowest first (as `Layout::lane_surfaces_m`): the
+                // ray is in the space over the highest one below it, up to the underside
+                // of the next (or the roof).
+                let (ra, rb) = rise(&lanes[p as usize]);
+                let mut surfaces: Vec<(f64, f64)> = Vec::new();
+                if p == 1 {
+                    surfaces.push((0.0, 0.0));
+                }
+                let mut j = p as i64;
+                while j < top {
+                    surfaces.push((j as f64 * storey + ra, rb));
+                    j += 2;
+                }
+                if top % 2 == p as i64 {
+                    surfaces.push((top as f64 * storey, 0.0));
+                }
+                let at = |(a, b): (f64, f64)| a + b * t0;
+                let below = surfaces.iter().rposition(|&sf| at(sf) <= z0 + 1e-9);
+                let Some(i) = below else {
+                    let c = self.fog([105.0, 105.0, 102.0], t0);
+                    return (Surface::Slab, t0, c);
                 };
-                (lo, hi, j.max(0) as u32)
+                let lo = surfaces[i];
+                let hi = match surfaces.get(i + 1) {
+                    Some(&(a, b)) => (a - (storey - ceiling), b),
+                    None => (roof, 0.0),
+                };
+                let f = (at(lo) / storey).round().clamp(0.0, top as f64);
+                (lo, hi, f as u32)
             } else {
                 let k = (z0 / storey).floor().clamp(0.0, top as f64);
                 ((k * storey, 0.0), (k * storey + ceiling, 0.0), k as u32)
             };
+            // A wall where the stretch begins comes before the slab behind it.
+            let k0 = (z0 / storey).floor().clamp(0.0, top as f64);
+            if let Some(hit) = hits.iter().find(|h| {
+                let tag = self.solid_floor[h.solid as usize];
+                (h.dist_m - t0).abs() < 1e-6
+                    && self.solids[h.solid as usize].material == Material::RampWall
+                    && (tag == ALL_FLOORS || tag == k0 as u32)
+            }) && t0 > 0.0
+            {
+                let s = &self.solids[hit.solid as usize];
+                let (z, k) = (z0, k0);
+                let c = self.shade_solid(k as u32, s, hit, (z - k * storey).min(ceiling), t0);
+                return (Surface::Solid(s.material), t0, c);
+            }
             let (lo0, hi0) = (lo.0 + lo.1 * t0, hi.0 + hi.1 * t0);
             if t0 > 0.0 && (z0 < lo0 - 1e-6 || z0 > hi0 + 1e-6) {
                 let c = self.fog([105.0, 105.0, 102.0], t0);

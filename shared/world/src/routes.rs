@@ -175,19 +175,15 @@ fn training_storeys(scene: &Scene, period_ns: u64) -> Vec<Sample> {
     let mut d = RouteDriver::new(lay, (0, L), (0, R), 2.6, 1.3);
     serpentine(&mut d, true, true);
     for f in 1..floors {
-        face(&mut d, false);
         d.ramp_up();
+        face(&mut d, false);
         if f % 2 == 1 {
             (d.lane_m, d.turtle.weave, d.turtle.v_cruise) = (0.2, (0.8, 23.0), 2.2);
         }
         cover_floor(&mut d);
-        if f % 2 == 1 {
-            (d.lane_m, d.turtle.weave, d.turtle.v_cruise) = (1.3, (0.0, 1.0), 2.6);
-            // Back into the right lane before the next ramp.
-            d.turtle.lane_change(1.1, 6.0);
-        }
+        // (The next ramp's U-turn starts from whichever lane the floor ended in.)
+        (d.lane_m, d.turtle.weave, d.turtle.v_cruise) = (1.3, (0.0, 1.0), 2.6);
     }
-    face(&mut d, true);
     for _ in 1..floors {
         d.ramp_down();
     }
@@ -225,6 +221,7 @@ fn test_a_storeys(scene: &Scene, period_ns: u64) -> Vec<Sample> {
     if lay.floors() >= 3 {
         d.ramp_up();
     }
+    face(&mut d, false);
     d.leg((top, L), Some((3.min(top), L)));
     d.leg((3.min(top), L), Some((3.min(top), R)));
     d.leg((3.min(top), R), Some((1, R)));
@@ -244,11 +241,13 @@ fn test_b_storeys(scene: &Scene, period_ns: u64) -> Vec<Sample> {
     d.turtle.forward_to(0.5 * (a.a[0] + a.b[0]));
     d.three_point_turn();
     d.leg((1, L), Some((3.min(top), L)));
-    d.leg((3.min(top), L), Some((top, L)));
-    d.leg((top, L), Some((top, R)));
+    d.leg((3.min(top), L), Some((3.min(top), R)));
+    d.leg((3.min(top), R), Some((top, R)));
+    d.leg((top, R), Some((top, L)));
     for _ in 1..lay.floors() {
         d.ramp_down();
     }
+    face(&mut d, true);
     d.leg((top, R), Some((0, R)));
     d.leg((0, R), Some((0, L)));
     d.leg((0, L), Some((2, L)));
@@ -256,6 +255,7 @@ fn test_b_storeys(scene: &Scene, period_ns: u64) -> Vec<Sample> {
     d.leg((2, R), Some((top, R)));
     d.leg((top, R), Some((top, L)));
     d.ramp_up();
+    face(&mut d, false);
     d.leg((top, L), Some((2, L)));
     d.leg((2, L), Some((2, R)));
     d.leg((2, R), Some((0, R)));

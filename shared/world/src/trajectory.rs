@@ -289,57 +289,66 @@ impl<'a> RouteDriver<'a> {
         self
     }
 
-    /// Up the ramp to the next floor. From the top aisle heading west (in its lane): a
-    /// U-turn to the right into the ramp lane west of the ramp, up the ramp eastwards
-    /// (z rising with it), a U-turn to the right at its east end onto the next floor's
-    /// top aisle, heading west again.
+    /// Up the ramp to the next floor (see [`RouteDriver::ramp`]).
     pub fn ramp_up(&mut self) -> &mut Self {
-        let r = self.layout.ramp;
-        let storey = self.layout.params.storey_m;
-        let lane_y = 0.5 * (r.min[1] + r.max[1]);
-        let t = &mut self.turtle;
-        let base = t.z_m;
-        t.forward_to(r.min[0] - 6.0);
-        let radius = 0.5 * (lane_y - t.y_m);
-        t.arc(radius, -PI, 1.0).square_up();
-        let start = t.points.len();
-        t.forward_to(r.max[0] + 4.0);
-        let lay = self.layout;
-        for p in &mut t.points[start..] {
-            p.z_m = base + lay.ramp_rise_m(p.x_m);
-        }
-        t.z_m = base + storey;
-        // Back down to the westbound lane of the top aisle (right of a westward heading).
-        let lane_west = lay.aisles_x[lay.aisles_x.len() - 1].a[1] + self.lane_m;
-        let t = &mut self.turtle;
-        t.arc(0.5 * (lane_y - lane_west), -PI, 1.0).square_up();
-        self.at = (lay.aisles_x.len() - 1, Side::Right);
-        self
+        let floor = self.layout.floor_of_z(self.turtle.z_m);
+        self.ramp(floor)
     }
 
-    /// Down the ramp to the floor below. From the top aisle heading east: a U-turn to the
-    /// left into the ramp lane east of the ramp, down it westwards, a U-turn to the left at
-    /// its west end onto the lower floor's top aisle, heading east again.
+    /// Down the ramp to the floor below (see [`RouteDriver::ramp`]).
     pub fn ramp_down(&mut self) -> &mut Self {
-        let r = self.layout.ramp;
-        let storey = self.layout.params.storey_m;
-        let lane_y = 0.5 * (r.min[1] + r.max[1]);
+        let floor = self.layout.floor_of_z(self.turtle.z_m);
+        self.ramp(floor.saturating_sub(1))
+    }
+
+    /// Drives ramp `j` (between floors j and j + 1) from the end at the current floor's
+    /// level to the other, from the top aisle back to the top aisle. Ramps whose foot or
+    /// top is at the west end of the ramp zone (even floors) are driven eastwards from
+    /// the westbound lane: a U-turn to the right into the ramp's lane, along it (z
+    /// following the ramp), a U-turn to the right at the far end onto the other floor's
+    /// top aisle, westbound again; those at the east end mirror it from the eastbound
+    /// lane with left turns. Turns round first (three-point turn) if heading the other way.
+    pub fn ramp(&mut self, j: u32) -> &mut Self {
         let lay = self.layout;
-        let t = &mut self.turtle;
-        let below = t.z_m - storey;
-        t.forward_to(r.max[0] + 4.0);
-        let radius = 0.5 * (lane_y - t.y_m);
-        t.arc(radius, PI, 1.0).square_up();
-        let start = t.points.len();
-        t.forward_to(r.min[0] - 6.0);
-        for p in &mut t.points[start..] {
-            p.z_m = below + lay.ramp_rise_m(p.x_m);
+        let storey = lay.params.storey_m;
+        let lane = lay.ramp_lane(j);
+        let r = lay.ramp;
+        let lane_y = 0.5 * (lane.rect.min[1] + lane.rect.max[1]);
+        let z_west = j as f64 * storey + lay.ramp_rise_m(j, r.min[0]);
+        let eastwards = (self.turtle.z_m - z_west).abs() < 1e-6;
+        let aisle_y = lay.aisles_x[lay.aisles_x.len() - 1].a[1];
+        // Right of a westward heading is north (+y), of an eastward one south.
+        let (lane_back, turn, far_x, near_x) = if eastwards {
+            (aisle_y + self.lane_m, -PI, r.max[0] + 4.0, r.min[0] - 6.0)
+        } else {
+            (aisle_y - self.lane_m, PI, r.min[0] - 6.0, r.max[0] + 4.0)
+        };
+        if (self.turtle.yaw_rad.cos() < 0.0) != eastwards {
+            if !eastwards {
+                // Heading west near the east end: room first, so the U-turn clears the wall.
+                let x = self.turtle.x_m;
+                self.turtle.forward_to(x - 10.0);
+            }
+            self.three_point_turn();
         }
-        t.z_m = below;
-        let lane_east = lay.aisles_x[lay.aisles_x.len() - 1].a[1] - self.lane_m;
         let t = &mut self.turtle;
-        t.arc(0.5 * (lane_y - lane_east), PI, 1.0).square_up();
-        self.at = (lay.aisles_x.len() - 1, Side::Left);
+        if eastwards {
+            t.forward_to(near_x.min(t.x_m));
+        } else {
+            t.forward_to(near_x.max(t.x_m));
+        }
+        t.arc(0.5 * (lane_y - t.y_m), turn, 1.0).square_up();
+        let start = t.points.len();
+        t.forward_to(far_x);
+        for p in &mut t.points[start..] {
+            p.z_m = j as f64 * storey + lay.ramp_rise_m(j, p.x_m);
+        }
+        t.z_m = j as f64 * storey + lay.ramp_rise_m(j, t.x_m);
+        t.arc(0.5 * (lane_y - lane_back), turn, 1.0).square_up();
+        self.at = (
+            lay.aisles_x.len() - 1,
+            if eastwards { Side::Right } else { Side::Left },
+        );
         self
     }
 

@@ -18,7 +18,9 @@ fn a_rig_writes_one_frame_set_per_step_and_reads_back() {
     write_dataset(dir.path(), &spec, &|_, _| {}).unwrap();
     let csv = std::fs::read_to_string(dir.path().join("frames.csv")).unwrap();
     assert!(csv.starts_with("seq,stamp_ns,left,centre,right\n"), "{csv}");
-    assert!(csv.contains("0,0,frames/left/000000.png,frames/centre/000000.png,frames/right/000000.png"));
+    assert!(
+        csv.contains("0,0,frames/left/000000.png,frames/centre/000000.png,frames/right/000000.png")
+    );
     let ds = Dataset::open(dir.path()).unwrap();
     assert_eq!(ds.cameras, ["left", "centre", "right"]);
     assert_eq!(ds.frames.len(), 6);
@@ -28,7 +30,10 @@ fn a_rig_writes_one_frame_set_per_step_and_reads_back() {
     // The three look different ways: no two images alike.
     for (a, b) in [(0, 1), (1, 2), (0, 2)] {
         let same = set[a].iter().zip(&set[b]).filter(|(p, q)| p == q).count();
-        assert!(same < set[a].len() / 4, "cameras {a} and {b}: {same} equal values");
+        assert!(
+            same < set[a].len() / 4,
+            "cameras {a} and {b}: {same} equal values"
+        );
     }
     // The first camera's image is what single-camera readers get.
     assert_eq!(ds.load_frame(3, w, h).unwrap(), set[0]);
@@ -59,9 +64,16 @@ fn the_side_cameras_look_aside_from_the_corners() {
     let (x, y) = (0.5 * (aisle.a[0] + aisle.b[0]), aisle.a[1]);
     let horizon = rig[0].camera.height_px / 2;
     let centre_col = rig[0].camera.width_px / 2;
-    let dist = |k: usize| scene.probe(&rig[k].camera, x, y, 0.0, centre_col, horizon).1;
+    let dist = |k: usize| {
+        scene
+            .probe(&rig[k].camera, x, y, 0.0, centre_col, horizon)
+            .1
+    };
     let (left, centre, right) = (dist(0), dist(1), dist(2));
-    assert!(left < 10.0 && right < 10.0, "left {left} m, right {right} m");
+    assert!(
+        left < 10.0 && right < 10.0,
+        "left {left} m, right {right} m"
+    );
     assert!(centre > 20.0, "centre {centre} m");
     let row_side = |k: usize, probe_y: f64| {
         let c = &rig[k].camera;

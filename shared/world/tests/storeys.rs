@@ -26,29 +26,38 @@ fn floor_sequence(layout: &Layout, gt: &[Sample]) -> Vec<u32> {
 }
 
 #[test]
-fn the_ramp_joins_each_floor_to_the_next_without_a_step() {
+fn scissor_ramps_join_each_floor_to_the_next_without_a_step() {
     let (lay, _) = building(3);
     let s = lay.params.storey_m;
     let r = lay.ramp;
-    let y = 0.5 * (r.min[1] + r.max[1]);
-    for floor in 0..2u32 {
-        let z = lay.floor_z_m(floor);
-        // Level with the floor at the west end, with the next floor at the east end.
-        assert!((lay.surface_z_m(r.min[0] - 0.01, y, z) - z).abs() < 1e-9);
-        assert!((lay.surface_z_m(r.min[0] + 0.01, y, z) - z).abs() < 0.01);
-        assert!((lay.surface_z_m(r.max[0] - 0.01, y, z + s) - (z + s)).abs() < 0.01);
-        assert!((lay.surface_z_m(r.max[0] + 0.01, y, z + s) - (z + s)).abs() < 1e-9);
-        // Halfway up, half a storey: the floor changes there.
-        let mid = 0.5 * (r.min[0] + r.max[0]);
-        let zm = lay.surface_z_m(mid, y, z + 0.4 * s);
-        assert!((zm - (z + 0.5 * s)).abs() < 1e-9, "{zm}");
-        assert_eq!(lay.floor_of_z(z + 0.49 * s), floor);
-        assert_eq!(lay.floor_of_z(z + 0.51 * s), floor + 1);
+    let mid_x = 0.5 * (r.min[0] + r.max[0]);
+    for j in 0..2u32 {
+        let lane = lay.ramp_lane(j);
+        let y = 0.5 * (lane.rect.min[1] + lane.rect.max[1]);
+        let (foot_x, top_x) = if lane.rises_east {
+            (r.min[0], r.max[0])
+        } else {
+            (r.max[0], r.min[0])
+        };
+        let (zf, zt) = (lay.floor_z_m(j), lay.floor_z_m(j + 1));
+        // Level with floor j at its foot, with floor j + 1 at its top, half a storey at
+        // its middle (where the floor changes).
+        assert!((lay.surface_z_m(foot_x, y, zf) - zf).abs() < 1e-9);
+        assert!((lay.surface_z_m(top_x, y, zt) - zt).abs() < 1e-9);
+        let zm = lay.surface_z_m(mid_x, y, zf + 0.4 * s);
+        assert!((zm - (zf + 0.5 * s)).abs() < 1e-9, "ramp {j}: {zm}");
+        assert_eq!(lay.floor_of_z(zf + 0.49 * s), j);
+        assert_eq!(lay.floor_of_z(zf + 0.51 * s), j + 1);
     }
-    // Off the ramp the surface is the nearest floor; a one-storey building has no ramp.
+    // The two ramps a floor meets lie in different lanes (a scissor pair).
+    assert!(!lay.ramp_lane(0).rect.contains(
+        mid_x,
+        0.5 * (lay.ramp_lane(1).rect.min[1] + lay.ramp_lane(1).rect.max[1])
+    ));
+    // Off the ramps the surface is the nearest floor; a one-storey building has none.
     assert_eq!(lay.surface_z_m(10.0, 10.0, 3.4), 3.0);
     let (flat, _) = building(1);
-    assert!(!flat.on_ramp(0.5 * (r.min[0] + r.max[0]), y));
+    assert!(!flat.on_ramp(mid_x, 0.5 * (r.min[1] + r.max[1])));
 }
 
 #[test]
@@ -114,7 +123,8 @@ fn the_test_drives_visit_the_floors_in_new_orders() {
     let b = routes::test_b(&scene, PERIOD_NS);
     assert_eq!(floor_sequence(&lay, &a), vec![1, 0, 1, 2]);
     assert_eq!(floor_sequence(&lay, &b), vec![2, 1, 0, 1]);
-    for gt in [&a, &b] {
+    let training = routes::training(&scene, PERIOD_NS);
+    for gt in [&a, &b, &training] {
         for p in gt.iter() {
             let floor = lay.floor_of_z(p.z_m);
             assert!(
@@ -126,38 +136,45 @@ fn the_test_drives_visit_the_floors_in_new_orders() {
 }
 
 #[test]
-fn the_camera_sees_the_ramp_rise_and_the_top_floor_walled_off() {
+fn the_camera_sees_the_ramp_rise_and_the_walled_ends() {
     let (lay, scene) = building(3);
-    let (flat_lay, flat) = building(1);
+    let (_, flat) = building(1);
     let cam = CameraParams::default();
     let r = lay.ramp;
-    let y = 0.5 * (r.min[1] + r.max[1]);
+    let lane = lay.ramp_lane(0).rect;
+    let y = 0.5 * (lane.min[1] + lane.max[1]);
     let x = r.min[0] - 8.0;
     let (col, row) = (cam.width_px / 2, cam.height_px / 2 + 8);
-    // Looking east along the lane from the ground floor: the rising ramp meets the ray
-    // sooner than a flat floor would.
+    // Looking east along the first ramp's lane from the ground floor: the rising ramp
+    // meets the ray sooner than a flat floor would.
     let (surface, d_ramp) = scene.probe_at(&cam, [x, y, 0.0], 0.0, col, row);
     let (flat_surface, d_flat) = flat.probe_at(&cam, [x, y, 0.0], 0.0, col, row);
     assert_eq!(surface, Surface::Floor);
     assert_eq!(flat_surface, Surface::Floor);
     assert!(d_ramp < d_flat - 0.5, "ramp {d_ramp} m, flat {d_flat} m");
-    assert!(flat_lay.floors() == 1);
-    // Floor 1 has the same view; the top floor has a wall where its ramp would go down.
-    let (_, d_one) = scene.probe_at(&cam, [x, y, lay.floor_z_m(1)], 0.0, col, row);
-    assert!((d_one - d_ramp).abs() < 1e-6, "{d_one} vs {d_ramp}");
+    // On floor 1 (odd: it meets its ramps at the east end) the west end is walled; on the
+    // top floor the lane is a flat floor over the ramp below.
     let horizon = cam.height_px / 2;
-    let (top, d_top) = scene.probe_at(&cam, [x, y, lay.floor_z_m(2)], 0.0, col, horizon);
-    assert_eq!(top, Surface::Solid(Material::RampWall));
+    let (one, d_one) = scene.probe_at(&cam, [x, y, lay.floor_z_m(1)], 0.0, col, horizon);
+    assert_eq!(one, Surface::Solid(Material::RampWall));
     assert!(
-        (d_top - (8.0 - 0.3 - cam.forward_m)).abs() < 0.05,
-        "{d_top}"
+        (d_one - (8.0 - 0.3 - cam.forward_m)).abs() < 0.05,
+        "{d_one}"
     );
-    // On the ramp the vehicle pitches with it: nose up heading east, down heading west.
+    let (top, d_top) = scene.probe_at(&cam, [x, y, lay.floor_z_m(2)], 0.0, col, row);
+    assert_eq!(top, Surface::Floor);
+    assert!((d_top - d_flat).abs() < 1e-6, "{d_top} vs {d_flat}");
+    // On a ramp the vehicle pitches with it: nose up driving up either ramp.
     let slope = (lay.params.storey_m / (r.max[0] - r.min[0])).atan();
     let mid = 0.5 * (r.min[0] + r.max[0]);
     let z_mid = lay.surface_z_m(mid, y, 1.5);
     assert!((scene.vehicle_pitch_rad(mid, y, z_mid, 0.0) - slope).abs() < 1e-9);
     assert!((scene.vehicle_pitch_rad(mid, y, z_mid, std::f64::consts::PI) + slope).abs() < 1e-9);
+    let lane1 = lay.ramp_lane(1).rect;
+    let y1 = 0.5 * (lane1.min[1] + lane1.max[1]);
+    let z1 = lay.surface_z_m(mid, y1, 4.5);
+    assert!((z1 - 4.5).abs() < 1e-9, "{z1}");
+    assert!((scene.vehicle_pitch_rad(mid, y1, z1, std::f64::consts::PI) - slope).abs() < 1e-9);
     assert_eq!(scene.vehicle_pitch_rad(10.0, 8.5, 0.0, 0.3), 0.0);
 }
 

@@ -1098,6 +1098,20 @@ mod tests {
     /// the true position), 128 × 128 over the 80 m map.
     type Drive = (Vec<u64>, Vec<Pose2>, Vec<TumPose>, Vec<Vec<f32>>);
 
+    /// An `m × m` plane over the 80 m map peaked at (x, y) (σ = 2 m).
+    fn peaked_plane(m: usize, x: f64, y: f64) -> Vec<f32> {
+        let cell = 80.0 / m as f64;
+        let mut p = vec![0.0f32; m * m];
+        for j in 0..m {
+            for i in 0..m {
+                let d2 =
+                    ((i as f64 + 0.5) * cell - x).powi(2) + ((j as f64 + 0.5) * cell - y).powi(2);
+                p[j * m + i] = (-0.5 * d2 / 4.0).exp() as f32;
+            }
+        }
+        p
+    }
+
     fn circle(n: usize) -> Drive {
         let m = 128usize;
         let mut stamps = Vec::new();
@@ -1115,16 +1129,7 @@ mod tests {
             stamps.push(s);
             gt.push(Pose2::new(x, y, yaw));
             odom.push(TumPose::from_planar(s, &Pose2::new(x, y, yaw)));
-            let mut p = vec![0.0f32; m * m];
-            let cell = 80.0 / m as f64;
-            for j in 0..m {
-                for i in 0..m {
-                    let d2 = ((i as f64 + 0.5) * cell - x).powi(2)
-                        + ((j as f64 + 0.5) * cell - y).powi(2);
-                    p[j * m + i] = (-0.5 * d2 / 4.0).exp() as f32;
-                }
-            }
-            planes.push(p);
+            planes.push(peaked_plane(m, x, y));
         }
         (stamps, gt, odom, planes)
     }
@@ -1156,16 +1161,7 @@ mod tests {
             truth.push(Pose2::new(x, y, 0.0));
             odom.push(TumPose::from_planar(s, &Pose2::new(x, y, 0.0)));
             floors_gt.push(layout.floor_of_z(layout.ramp_rise_m(0, x)) as usize);
-            let cell = 80.0 / m as f64;
-            let mut p = vec![0.0f32; m * m];
-            for j in 0..m {
-                for i in 0..m {
-                    let d2 = ((i as f64 + 0.5) * cell - x).powi(2)
-                        + ((j as f64 + 0.5) * cell - y).powi(2);
-                    p[j * m + i] = (-0.5 * d2 / 4.0).exp() as f32;
-                }
-            }
-            planes.push(p);
+            planes.push(peaked_plane(m, x, y));
         }
         assert!(floors_gt.contains(&0) && floors_gt.contains(&1));
         let feed = Feed {

@@ -1,7 +1,8 @@
-//! The daemon on a belief over floors: `map.floors = 3` with two ramps runs the real
-//! graph, and every pose says how many floors its belief spans and how sure it is of the
-//! one it names. The single-level car park's camera cannot tell floors apart and the
-//! drive stays off the ramps, so the floors keep their equal share (1/3 each).
+//! The daemon on the three-storey car park (`config/storeys.toml`: the simulated building's
+//! storeys and scissor ramps, the belief over its floors) runs the real graph, and every
+//! pose says how many floors its belief spans and how sure it is of the one it names. The
+//! one-storey network cannot tell floors apart and the drive starts far from the ramps, so
+//! from a start pose without a floor the floors keep their equal share (1/3 each).
 
 // kill(2) on the grid, to see it resume on its floor.
 #![allow(unsafe_code)]
@@ -11,11 +12,15 @@ use dmloc_tests::{Daemon, unique_prefix};
 #[test]
 fn poses_carry_the_floor_and_its_probability() {
     let prefix = unique_prefix("floors");
-    let daemon = Daemon::start_with(
+    // The example's [map] here, its [source] storeys in the test's own [source].
+    let storeys = include_str!("../../config/storeys.toml");
+    let map = storeys.split("[source]").next().unwrap();
+    assert!(map.contains("[map]") && map.contains("floors = 3"), "{map}");
+    let daemon = Daemon::start_source(
         "floors",
         &prefix,
-        "\n[map]\nfloors = 3\nramps = [\n  { lower = 0, min_m = [30.0, 74.0], max_m = [50.0, 80.0], uphill = \"+x\" },\n  \
-         { lower = 1, min_m = [30.0, 0.0], max_m = [50.0, 4.0], uphill = \"-x\" },\n]\n",
+        "kind = \"sim\"\ntrajectory = 2\nreal_time_factor = 1.0\nfloors = 3\n",
+        &format!("\n{map}"),
     );
     let (ok, out, err) = dmloc_tests::output(
         std::process::Command::new(dmloc_tests::bin("dmloc"))

@@ -88,6 +88,7 @@ impl Source {
                 if let Some(seed) = s.seed {
                     spec.odometry.seed = seed;
                 }
+                spec.world.floors = s.floors;
                 spec.validate().context("source")?;
                 let layout = Layout::generate(&spec.world);
                 let scene = Scene::new(&layout, &spec.day);

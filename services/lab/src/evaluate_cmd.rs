@@ -1098,6 +1098,38 @@ mod tests {
     /// the true position), 128 × 128 over the 80 m map.
     type Drive = (Vec<u64>, Vec<Pose2>, Vec<TumPose>, Vec<Vec<f32>>);
 
+    /// `config/storeys.toml` describes the simulated three-storey building's ramps.
+    #[test]
+    fn the_storeys_example_has_the_simulated_buildings_ramps() {
+        let file =
+            Config::from_toml_str(include_str!("../../../config/storeys.toml"), "storeys.toml")
+                .unwrap();
+        let world = dmloc_world::WorldParams {
+            floors: 3,
+            ..Default::default()
+        };
+        let derived = storeys_config(&Config::embedded_default().unwrap(), &world);
+        assert_eq!(file.map.floors, derived.map.floors);
+        assert_eq!(file.map.ramps.len(), derived.map.ramps.len());
+        for (a, b) in file.map.ramps.iter().zip(&derived.map.ramps) {
+            assert_eq!((a.lower, a.uphill), (b.lower, b.uphill));
+            for k in 0..2 {
+                assert!(
+                    (a.min_m[k] - b.min_m[k]).abs() < 1e-9,
+                    "{:?} vs {:?}",
+                    a.min_m,
+                    b.min_m
+                );
+                assert!(
+                    (a.max_m[k] - b.max_m[k]).abs() < 1e-9,
+                    "{:?} vs {:?}",
+                    a.max_m,
+                    b.max_m
+                );
+            }
+        }
+    }
+
     /// An `m × m` plane over the 80 m map peaked at (x, y) (σ = 2 m).
     fn peaked_plane(m: usize, x: f64, y: f64) -> Vec<f32> {
         let cell = 80.0 / m as f64;

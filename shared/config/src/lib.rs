@@ -17,6 +17,8 @@ use std::path::{Path, PathBuf};
 const MAX_DURATION_S: f64 = 86_400.0;
 /// The most storeys a belief may have.
 const MAX_FLOORS: usize = 64;
+/// The most storeys the simulated car park builds.
+const MAX_SIM_FLOORS: u32 = 12;
 /// The same, for `*_ms` keys.
 const MAX_DURATION_MS: u64 = 86_400_000;
 /// Bounds of the map: a cell from a millimetre to 100 m, at most 65536 cells a side,
@@ -438,6 +440,10 @@ pub struct Source {
     pub wait_for_pose: bool,
     /// Longest wait for that plane before going on (with a warning), seconds.
     pub ack_timeout_s: f64,
+    /// Storeys of the simulated car park (sim only; 1 ..= 12): its drives cross floors
+    /// over the scissor ramps, so `map.floors` must be the same and `map.ramps` the
+    /// ramp lanes (`config/storeys.toml`).
+    pub floors: u32,
 }
 
 impl Source {
@@ -462,6 +468,7 @@ impl Default for Source {
             wait_for_likelihood: false,
             wait_for_pose: false,
             ack_timeout_s: 5.0,
+            floors: 1,
         }
     }
 }
@@ -1106,6 +1113,25 @@ impl Config {
                 ));
             }
         }
+        if !(1..=MAX_SIM_FLOORS).contains(&s.floors) {
+            return Err(invalid(
+                "source.floors",
+                s.floors,
+                format!("must be in 1..={MAX_SIM_FLOORS}"),
+            ));
+        }
+        // (A belief over more floors than a one-storey simulation is harmless: they keep
+        // their equal share. A multi-storey one needs its floors in the belief.)
+        if s.kind == SourceKind::Sim && s.floors >= 2 && s.floors as usize != self.map.floors {
+            return Err(invalid(
+                "source.floors",
+                s.floors,
+                format!(
+                    "the simulated car park has {} storeys but map.floors = {}: the belief needs one volume per floor (config/storeys.toml has both)",
+                    s.floors, self.map.floors
+                ),
+            ));
+        }
         if self.model.top_bands == 0 {
             return Err(invalid("model.top_bands", 0, "must be ≥ 1"));
         }
@@ -1284,6 +1310,24 @@ mod tests {
         let partial = Config::from_toml_str("[sensor]\nfloor = 0.3\n", "x").unwrap();
         assert_eq!(partial.motion, file.motion);
         assert_eq!(partial.sensor.floor, 0.3);
+    }
+
+    /// The three-storey example validates, and a simulated building whose storeys the
+    /// belief does not have is refused with both keys named.
+    #[test]
+    fn storeys_example_validates_and_a_floor_mismatch_names_both_keys() {
+        let text = include_str!("../../../config/storeys.toml");
+        let cfg = Config::from_toml_str(text, "storeys.toml").unwrap();
+        cfg.validate().unwrap();
+        assert_eq!((cfg.map.floors, cfg.source.floors), (3, 3));
+        assert_eq!(cfg.floors().ramps.len(), 2);
+        let e = err_of("[source]\nfloors = 3\n");
+        assert!(
+            e.contains("source.floors") && e.contains("map.floors"),
+            "{e}"
+        );
+        let e = err_of("[source]\nfloors = 13\n");
+        assert!(e.contains("source.floors") && e.contains("1..=12"), "{e}");
     }
 
     #[test]

@@ -63,7 +63,7 @@ impl Default for ExtractParams {
             ambiguous_ratio: 0.3,
             // Tuned on the validation drive (README; config/default.toml).
             ok_mass: 0.8,
-            covariance_scale: 1.4,
+            covariance_scale: 1.7,
         }
     }
 }

@@ -107,6 +107,21 @@ fn tiny_grid_bench(extra: &[&str]) -> serde_json::Value {
     bench_rows(&out)
 }
 
+/// `dmloc bench render` renders the multi-storey car park too (a measurement, no limit).
+#[test]
+fn render_bench_runs_on_storeys() {
+    let (ok, out, err) = dmloc(&[
+        "bench", "render", "--frames", "20", "--floors", "3", "--json",
+    ]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["floors"], 3, "{v}");
+    assert_eq!(v["frames"], 20, "{v}");
+    assert!(v["frames_per_s_one_core"].as_f64().unwrap() > 0.0, "{v}");
+    let (ok, _, err) = dmloc(&["bench", "render", "--floors", "0"]);
+    assert!(!ok && err.contains("--floors"), "{err}");
+}
+
 #[test]
 fn grid_bench_reports_every_row_as_json() {
     let v = tiny_grid_bench(&[]);

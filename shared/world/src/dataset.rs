@@ -11,7 +11,7 @@
 //! ```
 //!
 //! A rig's set has a folder per camera, `DIR/frames/NAME/000000.png`, and `frames.csv`
-//! names the cameras in its header (`seq,stamp_ns,left,centre,right`), one file each.
+//! names the cameras in its header (`seq,stamp_ns,centre,left,right`), one file each.
 
 use crate::WorldError;
 use crate::layout::Layout;

@@ -169,7 +169,8 @@ pub struct RigCamera {
 }
 
 impl RigCamera {
-    /// The paper's rig: three front-facing cameras, `left`, `centre` and `right`, each
+    /// The paper's rig: three front-facing cameras, `centre`, `left` and `right` (the
+    /// centre first: it is `base` itself, the image a single-camera reader gets), each
     /// with `base`'s intrinsics; the side ones at the front corners, turned 55° out, so
     /// together they see ≈ 200° (their fields overlap by 35°).
     pub fn three_front(base: &CameraParams) -> Vec<RigCamera> {
@@ -183,11 +184,11 @@ impl RigCamera {
             },
         };
         vec![
-            side("left", 1.0),
             RigCamera {
                 name: "centre".into(),
                 camera: base.clone(),
             },
+            side("left", 1.0),
             side("right", -1.0),
         ]
     }

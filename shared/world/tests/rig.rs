@@ -17,12 +17,12 @@ fn a_rig_writes_one_frame_set_per_step_and_reads_back() {
     let spec = rig_spec(6);
     write_dataset(dir.path(), &spec, &|_, _| {}).unwrap();
     let csv = std::fs::read_to_string(dir.path().join("frames.csv")).unwrap();
-    assert!(csv.starts_with("seq,stamp_ns,left,centre,right\n"), "{csv}");
+    assert!(csv.starts_with("seq,stamp_ns,centre,left,right\n"), "{csv}");
     assert!(
-        csv.contains("0,0,frames/left/000000.png,frames/centre/000000.png,frames/right/000000.png")
+        csv.contains("0,0,frames/centre/000000.png,frames/left/000000.png,frames/right/000000.png")
     );
     let ds = Dataset::open(dir.path()).unwrap();
-    assert_eq!(ds.cameras, ["left", "centre", "right"]);
+    assert_eq!(ds.cameras, ["centre", "left", "right"]);
     assert_eq!(ds.frames.len(), 6);
     let (w, h) = (spec.camera.width_px, spec.camera.height_px);
     let set = ds.load_frame_set(3, w, h).unwrap();
@@ -69,7 +69,7 @@ fn the_side_cameras_look_aside_from_the_corners() {
             .probe(&rig[k].camera, x, y, 0.0, centre_col, horizon)
             .1
     };
-    let (left, centre, right) = (dist(0), dist(1), dist(2));
+    let (centre, left, right) = (dist(0), dist(1), dist(2));
     assert!(
         left < 10.0 && right < 10.0,
         "left {left} m, right {right} m"
@@ -81,7 +81,7 @@ fn the_side_cameras_look_aside_from_the_corners() {
         let cam_y = y + c.left_m;
         (cam_y + dist(k) * yaw.sin() - probe_y).signum()
     };
-    assert_eq!(row_side(0, y), 1.0, "the left camera looks north");
+    assert_eq!(row_side(1, y), 1.0, "the left camera looks north");
     assert_eq!(row_side(2, y), -1.0, "the right camera looks south");
 }
 
@@ -89,7 +89,7 @@ fn the_side_cameras_look_aside_from_the_corners() {
 fn bad_rigs_and_bad_frame_lists_are_named() {
     let dir = tempfile::tempdir().unwrap();
     let mut spec = rig_spec(2);
-    spec.rig[2].name = "left".into();
+    spec.rig[2].name = "centre".into();
     let e = write_dataset(dir.path(), &spec, &|_, _| {}).unwrap_err();
     assert!(e.to_string().contains("rig[2].name"), "{e}");
     let mut spec = rig_spec(2);
@@ -108,7 +108,7 @@ fn bad_rigs_and_bad_frame_lists_are_named() {
     std::fs::write(&csv, cut).unwrap();
     let e = Dataset::open(dir.path()).unwrap_err().to_string();
     assert!(e.contains("frames.csv:3"), "{e}");
-    assert!(e.contains("expected seq,stamp_ns,left,centre,right"), "{e}");
+    assert!(e.contains("expected seq,stamp_ns,centre,left,right"), "{e}");
     std::fs::write(&csv, "seq,stamp\n0,0,a.png\n").unwrap();
     let e = Dataset::open(dir.path()).unwrap_err().to_string();
     assert!(e.contains("frames.csv:1") && e.contains("header"), "{e}");

@@ -644,7 +644,10 @@ fn floor_report(
             .filter(|(s, _)| !only_ok || s.status == PoseStatus::Ok)
             .map(|(s, &f)| s.floor == f)
             .collect();
-        picked.iter().filter(|c| **c).count() as f64 / picked.len().max(1) as f64
+        if picked.is_empty() {
+            return f64::NAN;
+        }
+        picked.iter().filter(|c| **c).count() as f64 / picked.len() as f64
     };
     let err = errors(truth, known);
     let per_floor = (0..floors)
@@ -788,7 +791,6 @@ fn dominant_modes(stamps: &[u64], planes: &[Vec<f32>], map: &MapFrame, m: usize)
         .collect()
 }
 
-/// One trajectory's results as text.
 /// `cfg` with the storeys and ramps of the simulated building `world`: one ramp between
 /// each pair of consecutive floors, over its lane of the scissor pair.
 fn storeys_config(cfg: &Config, world: &dmloc_world::WorldParams) -> Config {
@@ -813,6 +815,16 @@ fn storeys_config(cfg: &Config, world: &dmloc_world::WorldParams) -> Config {
     c
 }
 
+/// `cfg` on one level (the paper's planar grid): for one-storey sets and the
+/// floor-collapsed row, whatever floors the config file gives the daemon.
+fn flat_config(cfg: &Config) -> Config {
+    let mut c = cfg.clone();
+    c.map.floors = 1;
+    c.map.ramps.clear();
+    c
+}
+
+/// One trajectory's results as text.
 fn print_report(r: &TrajReport) {
     println!(
         "\n{} — position error (m), per frame, not aligned",
@@ -924,9 +936,10 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             .as_ref()
             .map(|s| s.world.clone())
             .filter(|w| w.floors >= 2);
+        let flat = flat_config(&cfg);
         let cfg_t = match &storeys {
             Some(w) => storeys_config(&cfg, w),
-            None => cfg.clone(),
+            None => flat.clone(),
         };
         let floors_gt: Vec<usize> = match &storeys {
             Some(w) => {
@@ -948,7 +961,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         let floors = match &storeys {
             Some(w) => {
                 eprintln!("{label}: H+O on a floor-collapsed grid");
-                let collapsed = run_filter(&cfg, &planes, plane_geom, &feed, Some(start))?;
+                let collapsed = run_filter(&flat, &planes, plane_geom, &feed, Some(start))?;
                 Some(floor_report(
                     w.floors as usize,
                     &frames.poses,

@@ -441,8 +441,9 @@ pub struct Source {
     /// Longest wait for that plane before going on (with a warning), seconds.
     pub ack_timeout_s: f64,
     /// Storeys of the simulated car park (sim only; 1 ..= 12): its drives cross floors
-    /// over the scissor ramps, so `map.floors` must be the same and `map.ramps` the
-    /// ramp lanes (`config/storeys.toml`).
+    /// over the scissor ramps, so with 2 or more `map.floors` must be the same and
+    /// `map.ramps` hold its ramps (`config/storeys.toml`); a one-storey simulation runs
+    /// under any `map.floors` (the extra floors keep their share).
     pub floors: u32,
 }
 
@@ -1132,6 +1133,18 @@ impl Config {
                 ),
             ));
         }
+        if s.kind == SourceKind::Sim && s.floors >= 2 && self.map.ramps.len() + 1 < self.map.floors
+        {
+            return Err(invalid(
+                "map.ramps",
+                self.map.ramps.len(),
+                format!(
+                    "the simulated car park of {} storeys has {} ramps; give each (config/storeys.toml)",
+                    s.floors,
+                    s.floors - 1
+                ),
+            ));
+        }
         if self.model.top_bands == 0 {
             return Err(invalid("model.top_bands", 0, "must be ≥ 1"));
         }
@@ -1326,6 +1339,8 @@ mod tests {
             e.contains("source.floors") && e.contains("map.floors"),
             "{e}"
         );
+        let e = err_of("[source]\nfloors = 3\n[map]\nfloors = 3\n");
+        assert!(e.contains("map.ramps") && e.contains("2 ramps"), "{e}");
         let e = err_of("[source]\nfloors = 13\n");
         assert!(e.contains("source.floors") && e.contains("1..=12"), "{e}");
     }

@@ -304,7 +304,7 @@ impl DatasetSpec {
                 w.floors
             )));
         }
-        if !(w.storey_m.is_finite() && w.storey_m > w.ceiling_m) {
+        if w.floors >= 2 && !(w.storey_m.is_finite() && w.storey_m > w.ceiling_m) {
             return Err(WorldError::Invalid(format!(
                 "world.storey_m ({}) must be more than world.ceiling_m ({}): the slab between storeys",
                 w.storey_m, w.ceiling_m
@@ -417,7 +417,18 @@ impl DatasetSpec {
                     path: p.display().to_string(),
                     message: e.to_string(),
                 })?;
-                resample(&poses, period)
+                // A path's height is snapped to the building's surfaces (a one-storey
+                // building has only its floor).
+                let lay = scene.layout();
+                let mut s = resample(&poses, period);
+                for p in &mut s {
+                    p.z_m = if lay.floors() >= 2 {
+                        lay.surface_z_m(p.x_m, p.y_m, p.z_m)
+                    } else {
+                        0.0
+                    };
+                }
+                s
             }
         })
     }
@@ -756,15 +767,26 @@ impl Dataset {
             let line = line.trim();
             if n == 0 && line.starts_with("seq") {
                 let cols: Vec<&str> = line.split(',').map(str::trim).collect();
+                if cols.len() == 3 {
+                    // One camera, whatever the header calls its columns (as always).
+                    continue;
+                }
+                let names = &cols[2.min(cols.len())..];
+                let repeated = names
+                    .iter()
+                    .enumerate()
+                    .any(|(k, c)| names[..k].contains(c));
                 if cols.len() < 3
+                    || cols[0] != "seq"
                     || cols[1] != "stamp_ns"
-                    || cols[2..].iter().any(|c| c.is_empty())
-                    || cols.len() - 2 > DatasetSpec::MAX_CAMERAS
+                    || names.iter().any(|c| c.is_empty())
+                    || repeated
+                    || names.len() > DatasetSpec::MAX_CAMERAS
                 {
                     return Err(WorldError::File {
                         path: format!("{}:1", csv_path.display()),
                         message: format!(
-                            "header {line:?}: expected seq,stamp_ns then one column per camera (at most {})",
+                            "header {line:?}: expected seq,stamp_ns then one column per camera, each named once (at most {})",
                             DatasetSpec::MAX_CAMERAS
                         ),
                     });

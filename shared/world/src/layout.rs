@@ -343,10 +343,11 @@ impl Layout {
                 rises_east: true,
             }
         } else {
+            // (Up to the top wall: the zone stops 0.3 m short of it on one storey.)
             RampLane {
                 rect: Rect {
                     min: [r.min[0], mid + 0.1],
-                    max: r.max,
+                    max: [r.max[0], self.params.size_m[1] - WALL_M],
                 },
                 rises_east: false,
             }
@@ -364,7 +365,8 @@ impl Layout {
 
     /// Whether (x, y) lies over the ramp zone of a building with ramps (≥ 2 floors).
     pub fn on_ramp(&self, x: f64, y: f64) -> bool {
-        self.floors() >= 2 && self.ramp.contains(x, y)
+        self.floors() >= 2
+            && (self.ramp_lane(0).rect.contains(x, y) || self.ramp_lane(1).rect.contains(x, y))
     }
 
     /// The driving surfaces over lane `parity` (0: even ramps, 1: odd) at x, lowest

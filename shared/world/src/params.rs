@@ -26,10 +26,13 @@ pub struct WorldParams {
     pub ceiling_m: f64,
     /// Distance between ceiling lights along an aisle, metres.
     pub light_spacing_m: f64,
-    /// Storeys on the same structural grid (1 ..= 12), joined by the ramp lane: from each
-    /// floor but the top it rises eastwards to the next. Absent in a file: 1.
+    /// Storeys on the same structural grid (1 ..= 12), joined by scissor ramps in the
+    /// ramp zone along the top wall: ramp j (floor j → j + 1) in its south lane rising
+    /// east for even j, in its north lane rising west for odd j. Absent in a file: 1.
+    #[serde(skip_serializing_if = "is_one")]
     pub floors: u32,
     /// Floor-to-floor height, metres: the slab between storeys is `storey_m − ceiling_m`.
+    #[serde(skip_serializing_if = "is_default_storey")]
     pub storey_m: f64,
 }
 
@@ -49,6 +52,20 @@ impl Default for WorldParams {
             storey_m: 3.0,
         }
     }
+}
+
+// Defaults left out of `world.toml`, so a one-storey, one-camera set's file reads as it
+// always did.
+fn is_one(v: &u32) -> bool {
+    *v == 1
+}
+
+fn is_default_storey(v: &f64) -> bool {
+    *v == WorldParams::default().storey_m
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 /// What changes from day to day: parked cars and lighting.
@@ -122,8 +139,10 @@ pub struct CameraParams {
     pub pitch_deg: f64,
     /// Mounting yaw, degrees, positive to the left of the vehicle's heading (a rig's side
     /// cameras).
+    #[serde(skip_serializing_if = "is_zero")]
     pub yaw_deg: f64,
     /// Left of the vehicle's centre line, metres.
+    #[serde(skip_serializing_if = "is_zero")]
     pub left_m: f64,
 }
 

@@ -459,11 +459,12 @@ impl Scene {
     }
 
     /// [`Scene::pixel`] in a building of several storeys, from a camera `z_cam` above the
-    /// ground floor. The column's ray is cut where it enters and leaves the ramp lane;
-    /// on each stretch it travels between a floor and a ceiling that are linear in the
-    /// distance — flat in a storey, sloped between two stacked ramps (the space over ramp
-    /// j is floor j's storey lifted by the ramp's rise) — and the first of: a box face,
-    /// that floor or ceiling, or the edge of a slab where it crosses into the next stretch.
+    /// ground floor. The column's ray is cut where it enters and leaves the two ramp
+    /// lanes; on each stretch it travels between a floor and a ceiling that are linear in
+    /// the distance — flat in a storey; over a lane, the surface below it (a ramp, the
+    /// ground, the top floor) and the underside of the one above — and the first of: a
+    /// box face, that floor or ceiling, or the edge of a slab where it crosses into the
+    /// next stretch.
     fn pixel_storeys(
         &self,
         cam: &CameraParams,

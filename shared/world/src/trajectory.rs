@@ -289,16 +289,24 @@ impl<'a> RouteDriver<'a> {
         self
     }
 
-    /// Up the ramp to the next floor (see [`RouteDriver::ramp`]).
+    /// Up the ramp to the next floor (see [`RouteDriver::ramp`]); on the top floor,
+    /// nothing.
     pub fn ramp_up(&mut self) -> &mut Self {
         let floor = self.layout.floor_of_z(self.turtle.z_m);
+        if floor + 1 >= self.layout.floors() {
+            return self;
+        }
         self.ramp(floor)
     }
 
-    /// Down the ramp to the floor below (see [`RouteDriver::ramp`]).
+    /// Down the ramp to the floor below (see [`RouteDriver::ramp`]); on the ground floor,
+    /// nothing.
     pub fn ramp_down(&mut self) -> &mut Self {
         let floor = self.layout.floor_of_z(self.turtle.z_m);
-        self.ramp(floor.saturating_sub(1))
+        if floor == 0 {
+            return self;
+        }
+        self.ramp(floor - 1)
     }
 
     /// Drives ramp `j` (between floors j and j + 1) from the end at the current floor's
@@ -308,6 +316,7 @@ impl<'a> RouteDriver<'a> {
     /// following the ramp), a U-turn to the right at the far end onto the other floor's
     /// top aisle, westbound again; those at the east end mirror it from the eastbound
     /// lane with left turns. Turns round first (three-point turn) if heading the other way.
+    /// Does nothing for a ramp that does not exist or does not start at this floor.
     pub fn ramp(&mut self, j: u32) -> &mut Self {
         let lay = self.layout;
         let storey = lay.params.storey_m;
@@ -315,7 +324,12 @@ impl<'a> RouteDriver<'a> {
         let r = lay.ramp;
         let lane_y = 0.5 * (lane.rect.min[1] + lane.rect.max[1]);
         let z_west = j as f64 * storey + lay.ramp_rise_m(j, r.min[0]);
+        let z_east = j as f64 * storey + lay.ramp_rise_m(j, r.max[0]);
         let eastwards = (self.turtle.z_m - z_west).abs() < 1e-6;
+        // A ramp that does not exist, or one neither end of which is at this floor: stay.
+        if j + 1 >= lay.floors() || (!eastwards && (self.turtle.z_m - z_east).abs() > 1e-6) {
+            return self;
+        }
         let aisle_y = lay.aisles_x[lay.aisles_x.len() - 1].a[1];
         // Right of a westward heading is north (+y), of an eastward one south.
         let (lane_back, turn, far_x, near_x) = if eastwards {

@@ -109,7 +109,20 @@ fn bad_rigs_and_bad_frame_lists_are_named() {
     let e = Dataset::open(dir.path()).unwrap_err().to_string();
     assert!(e.contains("frames.csv:3"), "{e}");
     assert!(e.contains("expected seq,stamp_ns,centre,left,right"), "{e}");
-    std::fs::write(&csv, "seq,stamp\n0,0,a.png\n").unwrap();
-    let e = Dataset::open(dir.path()).unwrap_err().to_string();
-    assert!(e.contains("frames.csv:1") && e.contains("header"), "{e}");
+    for bad in [
+        "seq,stamp\n0,0,a.png\n",
+        "seq,stamp_ns,a,a\n0,0,x.png,y.png\n",
+        "seqno,stamp_ns,a,b\n",
+    ] {
+        std::fs::write(&csv, bad).unwrap();
+        let e = Dataset::open(dir.path()).unwrap_err().to_string();
+        assert!(
+            e.contains("frames.csv:1") && e.contains("header"),
+            "{bad:?}: {e}"
+        );
+    }
+    // A single-camera header reads whatever it names its columns, as it always did.
+    std::fs::write(&csv, "seq,stamp,image\n0,0,frames/centre/000000.png\n").unwrap();
+    let ds = Dataset::open(dir.path()).unwrap();
+    assert_eq!((ds.cameras.len(), ds.frames.len()), (1, 1));
 }

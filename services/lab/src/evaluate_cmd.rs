@@ -675,25 +675,15 @@ fn floor_report(
 
 /// A table row from per-frame position errors.
 fn error_row(name: &str, e: &[f64]) -> Row {
-    let n = e.len().max(1) as f64;
-    let mean = e.iter().sum::<f64>() / n;
-    let rmse = (e.iter().map(|v| v * v).sum::<f64>() / n).sqrt();
-    let std = (e.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
-    let mut sorted = e.to_vec();
-    sorted.sort_by(f64::total_cmp);
-    let k = sorted.len();
-    let median = match k {
-        0 => f64::NAN,
-        _ if k % 2 == 1 => sorted[k / 2],
-        _ => 0.5 * (sorted[k / 2 - 1] + sorted[k / 2]),
-    };
+    let st = dmloc_eval::ErrorStats::from_errors(e);
+    let get = |f: fn(&dmloc_eval::ErrorStats) -> f64| st.as_ref().map_or(f64::NAN, f);
     Row {
         method: name.to_string(),
-        rmse_m: rmse,
-        mean_m: mean,
-        median_m: median,
-        std_m: std,
-        max_m: e.iter().copied().fold(0.0, f64::max),
+        rmse_m: get(|s| s.rmse),
+        mean_m: get(|s| s.mean),
+        median_m: get(|s| s.median),
+        std_m: get(|s| s.std),
+        max_m: get(|s| s.max),
         recall_1m: share(e, 1.0),
         recall_3m: share(e, 3.0),
         recall_5m: share(e, 5.0),
@@ -791,13 +781,12 @@ fn dominant_modes(stamps: &[u64], planes: &[Vec<f32>], map: &MapFrame, m: usize)
         .collect()
 }
 
-/// `cfg` with the storeys and ramps of the simulated building `world`: one ramp between
+/// `cfg` with the storeys and ramps of the simulated building `layout`: one ramp between
 /// each pair of consecutive floors, over its lane of the scissor pair.
-fn storeys_config(cfg: &Config, world: &dmloc_world::WorldParams) -> Config {
-    let layout = dmloc_world::Layout::generate(world);
+fn storeys_config(cfg: &Config, layout: &dmloc_world::Layout) -> Config {
     let mut c = cfg.clone();
-    c.map.floors = world.floors as usize;
-    c.map.ramps = (0..world.floors - 1)
+    c.map.floors = layout.floors() as usize;
+    c.map.ramps = (0..layout.floors() - 1)
         .map(|j| {
             let lane = layout.ramp_lane(j);
             dmloc_config::RampConfig {
@@ -934,24 +923,20 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         let storeys = ds
             .spec
             .as_ref()
-            .map(|s| s.world.clone())
-            .filter(|w| w.floors >= 2);
+            .filter(|s| s.world.floors >= 2)
+            .map(|s| dmloc_world::Layout::generate(&s.world));
         let flat = flat_config(&cfg);
         let cfg_t = match &storeys {
-            Some(w) => storeys_config(&cfg, w),
+            Some(layout) => storeys_config(&cfg, layout),
             None => flat.clone(),
         };
         let floors_gt: Vec<usize> = match &storeys {
-            Some(w) => {
-                let layout = dmloc_world::Layout::generate(w);
-                stamps
-                    .iter()
-                    .map(|&s| {
-                        nearest(&ds.ground_truth, s)
-                            .map_or(0, |p| layout.floor_of_z(p.t[2]) as usize)
-                    })
-                    .collect()
-            }
+            Some(layout) => stamps
+                .iter()
+                .map(|&s| {
+                    nearest(&ds.ground_truth, s).map_or(0, |p| layout.floor_of_z(p.t[2]) as usize)
+                })
+                .collect(),
             None => vec![0; stamps.len()],
         };
         let start = (gt[0].to_planar(), floors_gt[0]);
@@ -959,11 +944,11 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         let ho_steps = run_filter(&cfg_t, &planes, plane_geom, &feed, Some(start))?;
         let global_steps = run_filter(&cfg_t, &planes, plane_geom, &feed, None)?;
         let floors = match &storeys {
-            Some(w) => {
+            Some(layout) => {
                 eprintln!("{label}: H+O on a floor-collapsed grid");
                 let collapsed = run_filter(&flat, &planes, plane_geom, &feed, Some(start))?;
                 Some(floor_report(
-                    w.floors as usize,
+                    layout.floors() as usize,
                     &frames.poses,
                     &floors_gt,
                     &ho_steps,
@@ -1121,7 +1106,10 @@ mod tests {
             floors: 3,
             ..Default::default()
         };
-        let derived = storeys_config(&Config::embedded_default().unwrap(), &world);
+        let derived = storeys_config(
+            &Config::embedded_default().unwrap(),
+            &dmloc_world::Layout::generate(&world),
+        );
         assert_eq!(file.map.floors, derived.map.floors);
         assert_eq!(file.map.ramps.len(), derived.map.ramps.len());
         for (a, b) in file.map.ramps.iter().zip(&derived.map.ramps) {
@@ -1190,7 +1178,7 @@ mod tests {
             ..Default::default()
         };
         let layout = dmloc_world::Layout::generate(&world);
-        let cfg = storeys_config(&Config::embedded_default().unwrap(), &world);
+        let cfg = storeys_config(&Config::embedded_default().unwrap(), &layout);
         cfg.validate().unwrap();
         assert_eq!(cfg.floors().count, 3);
         assert_eq!(cfg.floors().ramps.len(), 2);

@@ -101,6 +101,15 @@ pub struct Layout {
     pub floor_solids: Vec<(u32, Solid)>,
 }
 
+/// One surface over a ramp lane: a ramp's top or a flat floor.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LaneLevel {
+    /// Its height at the ramp's foot (a flat floor's everywhere), metres.
+    pub base_z_m: f64,
+    /// The ramp it is, if it is one.
+    pub ramp: Option<u32>,
+}
+
 /// Which half of the ramp zone carries ramp `j` (from floor j to j + 1), and which way it
 /// rises: a scissor pair, so the two ramps a floor meets never share a footprint.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -373,19 +382,40 @@ impl Layout {
     /// first: its ramps' tops, the ground under the first odd ramp, and the top floor over
     /// the lane its missing ramp would take.
     pub fn lane_surfaces_m(&self, parity: u32, x: f64) -> Vec<f64> {
+        self.lane_levels(parity)
+            .into_iter()
+            .map(|l| match l.ramp {
+                Some(j) => l.base_z_m + self.ramp_rise_m(j, x),
+                None => l.base_z_m,
+            })
+            .collect()
+    }
+
+    /// The surfaces over lane `parity`, lowest first, as [`Layout::lane_surfaces_m`]
+    /// lists them: where each starts and whether it is a ramp (rising with its lane).
+    pub fn lane_levels(&self, parity: u32) -> Vec<LaneLevel> {
         let s = self.params.storey_m;
         let top = self.floors() - 1;
         let mut out = Vec::new();
         if parity == 1 {
-            out.push(0.0);
+            out.push(LaneLevel {
+                base_z_m: 0.0,
+                ramp: None,
+            });
         }
         let mut j = parity;
         while j < top {
-            out.push(j as f64 * s + self.ramp_rise_m(j, x));
+            out.push(LaneLevel {
+                base_z_m: j as f64 * s,
+                ramp: Some(j),
+            });
             j += 2;
         }
         if top % 2 == parity {
-            out.push(top as f64 * s);
+            out.push(LaneLevel {
+                base_z_m: top as f64 * s,
+                ramp: None,
+            });
         }
         out
     }

@@ -34,6 +34,8 @@ pub struct Scene {
     day: DayParams,
     /// Per floor, the ceiling lights that are on.
     lights: Vec<Vec<[f64; 2]>>,
+    /// Per ramp lane, its surfaces lowest first (`Layout::lane_levels`).
+    lane_levels: [Vec<crate::layout::LaneLevel>; 2],
     /// Per grid cell, the range of `items` holding the solids that overlap it.
     cell_start: Vec<u32>,
     items: Vec<u32>,
@@ -54,6 +56,37 @@ pub enum Surface {
     Solid(Material),
     /// Beyond the camera's range, or level with the horizon in open space.
     Dark,
+}
+
+/// A camera placed on the vehicle, ready to cast rays.
+struct Eye {
+    /// Its position in the map (x, y), metres.
+    o: (f64, f64),
+    /// (sin, cos) of its heading: the vehicle's plus its mounting yaw.
+    heading: (f64, f64),
+    focal_px: f64,
+    centre_px: (f64, f64),
+    /// Rise per unit forward of the image centre (camera and vehicle pitch).
+    pitch_rise: f64,
+    /// Its height above the ground floor in a building of storeys (None: one storey,
+    /// where it is the camera's own height).
+    z_cam: Option<f64>,
+}
+
+impl Eye {
+    /// Column `col`'s ray: its unit direction in the map and the norm that turns a row's
+    /// rise per unit forward into rise per metre along the ray.
+    fn column(&self, col: usize) -> ((f64, f64), f64) {
+        let (sy, cy) = self.heading;
+        let yl = -((col as f64 + 0.5) - self.centre_px.0) / self.focal_px;
+        let norm = (1.0 + yl * yl).sqrt();
+        (((cy - sy * yl) / norm, (sy + cy * yl) / norm), norm)
+    }
+
+    /// Row `row`'s rise per metre of horizontal distance (a small pitch shifts the horizon).
+    fn slope(&self, row: usize, norm: f64) -> f64 {
+        (-((row as f64 + 0.5) - self.centre_px.1) / self.focal_px + self.pitch_rise) / norm
+    }
 }
 
 /// One hit of a column's 2-D ray with a box.
@@ -134,6 +167,7 @@ impl Scene {
             layout: layout.clone(),
             solids,
             solid_floor,
+            lane_levels: [layout.lane_levels(0), layout.lane_levels(1)],
             day: day.clone(),
             lights,
             cell_start,
@@ -353,51 +387,22 @@ impl Scene {
         frame_seed: u64,
         out: &mut [u8],
     ) {
-        let [x_m, y_m, z_m] = xyz_m;
         let (w, h) = (cam.width_px as usize, cam.height_px as usize);
         assert_eq!(
             out.len(),
             w * h * 3,
             "render_into needs a width × height × 3 buffer"
         );
-        let (sy, cy) = yaw_rad.sin_cos();
-        // The camera's place on the vehicle (ahead, to the left) and its own heading.
-        let ox = x_m + cam.forward_m * cy - cam.left_m * sy;
-        let oy = y_m + cam.forward_m * sy + cam.left_m * cy;
-        let mount_yaw = cam.yaw_deg.to_radians();
-        let (sy, cy) = (yaw_rad + mount_yaw).sin_cos();
-        let f = (w as f64 / 2.0) / (cam.hfov_deg.to_radians() / 2.0).tan();
-        let (cx_px, cy_px) = (w as f64 / 2.0, h as f64 / 2.0);
+        let eye = self.eye(cam, xyz_m, yaw_rad);
         let gain = self.day.light_gain;
         let tint = self.day.tint;
-        let storeys = self.layout.floors() >= 2;
-        let (z_cam, pitch) = if storeys {
-            let p = self.vehicle_pitch_rad(x_m, y_m, z_m, yaw_rad);
-            // A camera turned aside sees the vehicle's pitch foreshortened.
-            (
-                z_m + cam.forward_m * p.sin() + cam.height_m * p.cos(),
-                p * mount_yaw.cos(),
-            )
-        } else {
-            (cam.height_m, 0.0)
-        };
-        let pitch_rise = (cam.pitch_deg.to_radians() + pitch).tan();
         let mut hits = Vec::with_capacity(16);
         // Floor and ceiling lighting is smooth: sample it once per (column, row) lazily.
         for col in 0..w {
-            let yl = -((col as f64 + 0.5) - cx_px) / f;
-            let norm = (1.0 + yl * yl).sqrt();
-            // Ray direction in the map (unit, 2-D).
-            let (dx, dy) = ((cy - sy * yl) / norm, (sy + cy * yl) / norm);
-            self.cast(ox, oy, dx, dy, cam.max_range_m, &mut hits);
+            let (d, norm) = eye.column(col);
+            self.cast(eye.o.0, eye.o.1, d.0, d.1, cam.max_range_m, &mut hits);
             for row in 0..h {
-                // Rise per unit forward; a small pitch shifts the horizon.
-                let zv = -((row as f64 + 0.5) - cy_px) / f + pitch_rise;
-                let (_, _, c) = if storeys {
-                    self.pixel_storeys(cam, &hits, zv / norm, (ox, oy), (dx, dy), z_cam)
-                } else {
-                    self.pixel(cam, &hits, zv / norm, (ox, oy), (dx, dy))
-                };
+                let (_, _, c) = self.pixel_of(cam, &eye, &hits, eye.slope(row, norm), d);
                 let i = (row * w + col) * 3;
                 for k in 0..3 {
                     out[i + k] = (c[k] * gain * tint[k]).clamp(0.0, 255.0) as u8;
@@ -519,28 +524,24 @@ impl Scene {
                 // ray is in the space over the highest one below it, up to the underside
                 // of the next (or the roof).
                 let (ra, rb) = rise(&lanes[p as usize]);
-                let mut surfaces: Vec<(f64, f64)> = Vec::new();
-                if p == 1 {
-                    surfaces.push((0.0, 0.0));
-                }
-                let mut j = p as i64;
-                while j < top {
-                    surfaces.push((j as f64 * storey + ra, rb));
-                    j += 2;
-                }
-                if top % 2 == p as i64 {
-                    surfaces.push((top as f64 * storey, 0.0));
-                }
+                let levels = &self.lane_levels[p as usize];
+                // Each surface along the ray, z = a + b · t.
+                let line = |i: usize| match levels[i].ramp {
+                    Some(_) => (levels[i].base_z_m + ra, rb),
+                    None => (levels[i].base_z_m, 0.0),
+                };
                 let at = |(a, b): (f64, f64)| a + b * t0;
-                let below = surfaces.iter().rposition(|&sf| at(sf) <= z0 + 1e-9);
+                let below = (0..levels.len()).rposition(|i| at(line(i)) <= z0 + 1e-9);
                 let Some(i) = below else {
                     let c = self.fog([105.0, 105.0, 102.0], t0);
                     return (Surface::Slab, t0, c);
                 };
-                let lo = surfaces[i];
-                let hi = match surfaces.get(i + 1) {
-                    Some(&(a, b)) => (a - (storey - ceiling), b),
-                    None => (roof, 0.0),
+                let lo = line(i);
+                let hi = if i + 1 < levels.len() {
+                    let (a, b) = line(i + 1);
+                    (a - (storey - ceiling), b)
+                } else {
+                    (roof, 0.0)
                 };
                 let f = (at(lo) / storey).round().clamp(0.0, top as f64);
                 (lo, hi, f as u32)
@@ -634,30 +635,57 @@ impl Scene {
         col: u32,
         row: u32,
     ) -> (Surface, f64) {
+        let eye = self.eye(cam, xyz_m, yaw_rad);
+        let (d, norm) = eye.column(col as usize);
+        let mut hits = Vec::new();
+        self.cast(eye.o.0, eye.o.1, d.0, d.1, cam.max_range_m, &mut hits);
+        let (s, dist, _) = self.pixel_of(cam, &eye, &hits, eye.slope(row as usize, norm), d);
+        (s, dist)
+    }
+
+    /// Where camera `cam` of a vehicle at `xyz_m` heading `yaw_rad` is and how it looks:
+    /// its place on the vehicle (ahead, to the left), its own heading, and with storeys
+    /// its height and the vehicle's pitch (a camera turned aside sees it foreshortened).
+    fn eye(&self, cam: &CameraParams, xyz_m: [f64; 3], yaw_rad: f64) -> Eye {
         let [x_m, y_m, z_m] = xyz_m;
         let (sy, cy) = yaw_rad.sin_cos();
         let ox = x_m + cam.forward_m * cy - cam.left_m * sy;
         let oy = y_m + cam.forward_m * sy + cam.left_m * cy;
         let mount_yaw = cam.yaw_deg.to_radians();
-        let (sy, cy) = (yaw_rad + mount_yaw).sin_cos();
-        let (w, h) = (cam.width_px as f64, cam.height_px as f64);
-        let f = (w / 2.0) / (cam.hfov_deg.to_radians() / 2.0).tan();
-        let yl = -((col as f64 + 0.5) - w / 2.0) / f;
-        let norm = (1.0 + yl * yl).sqrt();
-        let (dx, dy) = ((cy - sy * yl) / norm, (sy + cy * yl) / norm);
-        let mut hits = Vec::new();
-        self.cast(ox, oy, dx, dy, cam.max_range_m, &mut hits);
-        if self.layout.floors() >= 2 {
+        let storeys = self.layout.floors() >= 2;
+        let (z_cam, pitch) = if storeys {
             let p = self.vehicle_pitch_rad(x_m, y_m, z_m, yaw_rad);
-            let z_cam = z_m + cam.forward_m * p.sin() + cam.height_m * p.cos();
-            let pitch = cam.pitch_deg.to_radians() + p * mount_yaw.cos();
-            let zv = -((row as f64 + 0.5) - h / 2.0) / f + pitch.tan();
-            let (s, dist, _) = self.pixel_storeys(cam, &hits, zv / norm, (ox, oy), (dx, dy), z_cam);
-            return (s, dist);
+            (
+                z_m + cam.forward_m * p.sin() + cam.height_m * p.cos(),
+                p * mount_yaw.cos(),
+            )
+        } else {
+            (cam.height_m, 0.0)
+        };
+        let (w, h) = (cam.width_px as f64, cam.height_px as f64);
+        Eye {
+            o: (ox, oy),
+            heading: (yaw_rad + mount_yaw).sin_cos(),
+            focal_px: (w / 2.0) / (cam.hfov_deg.to_radians() / 2.0).tan(),
+            centre_px: (w / 2.0, h / 2.0),
+            pitch_rise: (cam.pitch_deg.to_radians() + pitch).tan(),
+            z_cam: storeys.then_some(z_cam),
         }
-        let zv = -((row as f64 + 0.5) - h / 2.0) / f + cam.pitch_deg.to_radians().tan();
-        let (s, dist, _) = self.pixel(cam, &hits, zv / norm, (ox, oy), (dx, dy));
-        (s, dist)
+    }
+
+    /// What one pixel of `eye` sees along the column ray `d`: one storey or several.
+    fn pixel_of(
+        &self,
+        cam: &CameraParams,
+        eye: &Eye,
+        hits: &[Hit],
+        slope: f64,
+        d: (f64, f64),
+    ) -> (Surface, f64, [f64; 3]) {
+        match eye.z_cam {
+            Some(z_cam) => self.pixel_storeys(cam, hits, slope, eye.o, d, z_cam),
+            None => self.pixel(cam, hits, slope, eye.o, d),
+        }
     }
 
     fn fog(&self, c: [f64; 3], d: f64) -> [f64; 3] {

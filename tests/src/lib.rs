@@ -202,17 +202,24 @@ impl Daemon {
     /// As [`Daemon::start_with`], with `source` as the `[source]` table's body.
     pub fn start_source(name: &str, prefix: &str, source: &str, supervisor: &str) -> Self {
         let f = fixture();
-        let cfg = f.root.join(format!("{name}.toml"));
-        std::fs::write(
-            &cfg,
-            format!(
+        Self::start_file(
+            name,
+            prefix,
+            &format!(
                 "[model]\npath = {:?}\n\n[grid]\nbackend = \"cpu\"\ninitial_pose = [70.95, 9.55, 3.14159]\n\n\
                  [source]\n{source}\n\
                  [supervisor]\nready_timeout_s = 120.0\n{supervisor}\n",
                 f.model.display().to_string()
             ),
         )
-        .unwrap();
+    }
+
+    /// Starts the daemon on the config `toml` (written as `NAME.toml`) on topic prefix
+    /// `prefix`.
+    pub fn start_file(name: &str, prefix: &str, toml: &str) -> Self {
+        let f = fixture();
+        let cfg = f.root.join(format!("{name}.toml"));
+        std::fs::write(&cfg, toml).unwrap();
         let log = f.root.join(format!("{name}.log"));
         let child = Command::new(bin("dmloc"))
             .current_dir(workspace_root())

@@ -325,6 +325,8 @@ fn a_hostile_publisher_is_counted_and_changes_nothing() {
                 cell_m,
                 frames_dropped: u64::MAX,
                 frames_rejected: u64::MAX,
+                plane_count: 1,
+                _pad: 0,
             };
             s.write_from_fn(|k| if k % 7 == 0 { value } else { 0.5 })
                 .send()

@@ -248,6 +248,8 @@ fn at_rtf_0_it_waits_for_each_frames_likelihood_and_drops_nothing() {
                 cell_m: 40.0,
                 frames_dropped: 0,
                 frames_rejected: 0,
+                plane_count: 1,
+                _pad: 0,
             };
             plane.write_from_fn(|_| 0.5).send().unwrap();
         } else {

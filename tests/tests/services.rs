@@ -183,6 +183,8 @@ fn grid_counts_nan_odometry_stale_and_malformed_planes_and_goes_on() {
             cell_m: 1.25,
             frames_dropped: 0,
             frames_rejected: 0,
+            plane_count: 1,
+            _pad: 0,
         };
         // A peak at (40 m, 40 m): cell (32, 32).
         s.write_from_fn(|k| if k == 32 * 64 + 32 { 1.0 } else { 0.1 })

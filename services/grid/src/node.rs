@@ -237,15 +237,29 @@ impl GridNode {
             }
             loc.restart_planes();
         }
-        let view = PlaneView {
-            width: h.width as usize,
-            height: h.height as usize,
-            origin_x_m: h.origin_x_m,
-            origin_y_m: h.origin_y_m,
-            cell_m: h.cell_m,
-            data,
-        };
-        let outcome = match loc.apply_plane(stamp_ns, &view) {
+        let floors = loc.filter().floors().count;
+        let planes = h.planes() as usize;
+        if planes != 1 && planes != floors {
+            self.refuse_plane(
+                h.header.seq,
+                &format!(
+                    "{planes} planes in one sample, the belief has {floors} floors (map.floors): one plane, or one per floor"
+                ),
+            );
+            return Ok(PlaneStep::Done(None));
+        }
+        let views: Vec<PlaneView<'_>> = data
+            .chunks(h.cell_count().max(1))
+            .map(|plane| PlaneView {
+                width: h.width as usize,
+                height: h.height as usize,
+                origin_x_m: h.origin_x_m,
+                origin_y_m: h.origin_y_m,
+                cell_m: h.cell_m,
+                data: plane,
+            })
+            .collect();
+        let outcome = match loc.apply_planes(stamp_ns, &views) {
             Ok(o) => o,
             // A plane the grid cannot use is the sender's fault: refuse it and go on.
             Err(GridError::Plane(why)) => {
@@ -340,12 +354,17 @@ pub fn initial_belief(loc: &mut Localiser, cfg: &Config, warm: Option<&WarmStart
         return Ok(true);
     }
     if let Some([x, y, yaw]) = cfg.grid.initial_pose {
-        loc.set_pose(Pose2::new(x, y, yaw), cfg.grid.initial_covariance())
-            .context("grid.initial_pose")?;
+        let pose = Pose2::new(x, y, yaw);
+        match cfg.grid.initial_floor {
+            Some(f) => loc.set_pose_on(Some(f), pose, cfg.grid.initial_covariance()),
+            None => loc.set_pose(pose, cfg.grid.initial_covariance()),
+        }
+        .context("grid.initial_pose")?;
         info!(
             x_m = x,
             y_m = y,
             yaw_rad = yaw,
+            floor = ?cfg.grid.initial_floor,
             "start from grid.initial_pose"
         );
         return Ok(true);
@@ -461,6 +480,8 @@ mod tests {
             cell_m: 1.0,
             frames_dropped: 0,
             frames_rejected: 0,
+            plane_count: 1,
+            _pad: 0,
         };
         let data = (0..400)
             .map(|k| if k == 10 * 20 + 10 { 1.0 } else { 0.05 })

@@ -24,6 +24,15 @@ pub enum ModelError {
         /// What loading the model said.
         error: HeatmapError,
     },
+    /// The model takes another number of cameras than the rig has, or tells another
+    /// number of floors apart than the belief has.
+    #[error("model.path = {path}: {reason}")]
+    Rig {
+        /// `model.path`, as configured.
+        path: String,
+        /// Which count disagrees, naming both keys.
+        reason: String,
+    },
     /// `model.top_bands` is not a band count this model allows.
     #[error("model.top_bands for {path}: {error}")]
     TopBands {
@@ -54,6 +63,26 @@ pub fn load_model(cfg: &Config) -> Result<SensorModel, ModelError> {
             error,
         }
     })?;
+    if model.cameras() != cfg.source.cameras as usize {
+        return Err(ModelError::Rig {
+            path,
+            reason: format!(
+                "the model takes frame sets of {} camera(s) (its card's model.cameras), source.cameras = {}",
+                model.cameras(),
+                cfg.source.cameras
+            ),
+        });
+    }
+    if model.floors() > 1 && model.floors() != cfg.map.floors {
+        return Err(ModelError::Rig {
+            path,
+            reason: format!(
+                "the model tells {} floors apart (its card's model.floors), map.floors = {}",
+                model.floors(),
+                cfg.map.floors
+            ),
+        });
+    }
     model
         .set_top_bands(cfg.model.top_bands)
         .map_err(|error| ModelError::TopBands { path, error })?;

@@ -5,12 +5,23 @@
 use dmloc_heatmap::{HeatmapError, MapFrame, SensorModel};
 use dmloc_msgs::{FrameHeader, Header, LikelihoodHeader, PixelFormat};
 
-/// Image → likelihood plane: the sensor model, or a stand-in in a unit test.
+/// Frame set → likelihood planes: the sensor model, or a stand-in in a unit test.
 pub trait PlaneModel {
     /// Side of the square plane, cells.
     fn heatmap_size(&self) -> usize;
     /// The plane for a packed RGB8 image, row-major, `heatmap_size()²` values.
     fn plane(&self, rgb: &[u8], width: usize, height: usize) -> Result<Vec<f32>, HeatmapError>;
+    /// The planes for one frame set of packed RGB8 images (`(pixels, width, height)` in
+    /// rig order): one per floor the model tells apart, or one. Default: one camera.
+    fn planes(&self, views: &[(&[u8], usize, usize)]) -> Result<Vec<Vec<f32>>, HeatmapError> {
+        match views {
+            [(rgb, w, h)] => Ok(vec![self.plane(rgb, *w, *h)?]),
+            _ => Err(HeatmapError::Input(format!(
+                "a frame set of {} images, the model takes one",
+                views.len()
+            ))),
+        }
+    }
 }
 
 impl PlaneModel for SensorModel {
@@ -20,6 +31,10 @@ impl PlaneModel for SensorModel {
 
     fn plane(&self, rgb: &[u8], width: usize, height: usize) -> Result<Vec<f32>, HeatmapError> {
         SensorModel::plane(self, rgb, width, height)
+    }
+
+    fn planes(&self, views: &[(&[u8], usize, usize)]) -> Result<Vec<Vec<f32>>, HeatmapError> {
+        self.floor_planes(views)
     }
 }
 
@@ -39,9 +54,10 @@ pub fn newest<T>(queue: impl IntoIterator<Item = T>) -> Option<(T, u64)> {
 pub enum Outcome {
     /// Publish this plane under this header.
     Publish {
-        /// The plane's header: derived from the frame's, with the drop counters.
+        /// The planes' header: derived from the frame's, with the drop counters and the
+        /// plane count.
         header: LikelihoodHeader,
-        /// `heatmap_size()²` likelihoods.
+        /// `plane_count × heatmap_size()²` likelihoods, plane after plane.
         plane: Vec<f32>,
     },
     /// The frame is not one the model takes (size, format, layout); counted, not fatal.
@@ -54,6 +70,7 @@ pub enum Outcome {
 #[derive(Debug)]
 pub struct InferenceNode {
     frame_size: [u32; 2],
+    cameras: u32,
     map: MapFrame,
     /// Planes published so far (the next plane's seq).
     pub seq: u64,
@@ -71,6 +88,7 @@ impl InferenceNode {
     pub fn new(frame_size: [u32; 2], map: MapFrame) -> Self {
         Self {
             frame_size,
+            cameras: 1,
             map,
             seq: 0,
             dropped: 0,
@@ -78,6 +96,12 @@ impl InferenceNode {
             last_frame_seq: None,
             packed: Vec::new(),
         }
+    }
+
+    /// The same node for frame sets of `cameras` images (`source.cameras`).
+    pub fn with_cameras(mut self, cameras: u32) -> Self {
+        self.cameras = cameras;
+        self
     }
 
     /// Takes the newest frame (`skipped` older ones were passed over in the queue).
@@ -113,13 +137,18 @@ impl InferenceNode {
             }
             &self.packed
         };
-        let plane = match model.plane(rgb, frame.width as usize, frame.height as usize) {
+        let (w, h) = (frame.width as usize, frame.height as usize);
+        let views: Vec<(&[u8], usize, usize)> =
+            rgb.chunks(row * h).map(|img| (img, w, h)).collect();
+        let planes = match model.planes(&views) {
             Ok(p) => p,
             Err(e) => {
                 self.dropped = self.dropped.saturating_add(1);
                 return Outcome::Failed(e.to_string());
             }
         };
+        let plane_count = planes.len() as u32;
+        let plane = planes.concat();
         let m = model.heatmap_size();
         let header = LikelihoodHeader {
             header: Header::derived(self.seq, frame.header.stamp_ns, &frame.header),
@@ -130,6 +159,8 @@ impl InferenceNode {
             cell_m: self.map.extent_m[0] / m as f64,
             frames_dropped: self.dropped,
             frames_rejected: self.rejected,
+            plane_count,
+            _pad: 0,
         };
         self.seq = self.seq.saturating_add(1);
         Outcome::Publish { header, plane }
@@ -140,6 +171,12 @@ impl InferenceNode {
         let format = h.validate(payload_len).map_err(|e| e.to_string())?;
         if format != PixelFormat::Rgb8 {
             return Err(format!("pixel format {format:?}, the model takes Rgb8"));
+        }
+        if h.camera_count != self.cameras {
+            return Err(format!(
+                "a frame set of {} image(s), the rig is configured with {} (source.cameras)",
+                h.camera_count, self.cameras
+            ));
         }
         let want = self.frame_size;
         if [h.width, h.height] != want {
@@ -252,6 +289,51 @@ mod tests {
             panic!("published nothing");
         };
         assert_eq!((header.frames_rejected, header.frames_dropped), (3, 3));
+    }
+
+    /// A two-floor stand-in over a rig: floor f's plane is camera f's mean value.
+    struct RigModel;
+
+    impl PlaneModel for RigModel {
+        fn heatmap_size(&self) -> usize {
+            2
+        }
+        fn plane(&self, _: &[u8], _: usize, _: usize) -> Result<Vec<f32>, HeatmapError> {
+            unreachable!("a rig model takes frame sets")
+        }
+        fn planes(&self, views: &[(&[u8], usize, usize)]) -> Result<Vec<Vec<f32>>, HeatmapError> {
+            Ok(views[..2]
+                .iter()
+                .map(|(rgb, w, h)| {
+                    assert_eq!(rgb.len(), w * h * 3);
+                    vec![rgb[0] as f32; 4]
+                })
+                .collect())
+        }
+    }
+
+    #[test]
+    fn a_frame_set_is_split_into_its_views_and_the_planes_go_back_to_back() {
+        let mut n = InferenceNode::new([2, 2], map()).with_cameras(3);
+        let f = FrameHeader::packed(Header::new(0, 5), 2, 2, PixelFormat::Rgb8, 0).with_cameras(3);
+        let px: Vec<u8> = (0..3u8).flat_map(|k| [10 * (k + 1); 12]).collect();
+        let Outcome::Publish { header, plane } = n.on_frame(&f, &px, 0, &RigModel) else {
+            panic!("published nothing");
+        };
+        assert_eq!(header.plane_count, 2);
+        assert_eq!(plane, [[10.0f32; 4], [20.0; 4]].concat());
+        header.validate(plane.len()).unwrap();
+        // One image where the rig has three: refused, naming the key.
+        let one = FrameHeader::packed(Header::new(1, 6), 2, 2, PixelFormat::Rgb8, 0);
+        let Outcome::Refused(why) = n.on_frame(&one, &px[..12], 0, &RigModel) else {
+            panic!("took a single image for a rig's set");
+        };
+        assert!(why.contains("source.cameras"), "{why}");
+        // A set whose payload holds two images of three: the header check refuses it.
+        assert!(matches!(
+            n.on_frame(&f, &px[..24], 0, &RigModel),
+            Outcome::Refused(_)
+        ));
     }
 
     #[test]

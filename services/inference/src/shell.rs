@@ -45,7 +45,9 @@ fn run(cli: &Cli) -> Result<()> {
 
     let (node, topics) = start_node("dmloc-inference", &cfg)?;
     let frames = dmloc_msgs::open_frames(&node, &topics, cfg.source.frame_bytes())?;
-    let planes = dmloc_msgs::open_likelihood(&node, &topics, m * m)?;
+    // A floor head publishes one plane per floor in each sample.
+    let planes_per_sample = model.floors();
+    let planes = dmloc_msgs::open_likelihood(&node, &topics, m * m * planes_per_sample)?;
     refuse_second_instance(
         "heatmap-inference",
         planes.name(),
@@ -58,11 +60,12 @@ fn run(cli: &Cli) -> Result<()> {
     let waitset = dmloc_runtime::waitset()?;
     let waker = Waker::attach(&waitset, &[&frame_listener])?;
     info!(
-        model = %cfg.model.path.display(), heatmap = m, prefix = topics.prefix(),
+        model = %cfg.model.path.display(), heatmap = m, cameras = cfg.source.cameras,
+        planes = planes_per_sample, prefix = topics.prefix(),
         "heatmap-inference ready"
     );
 
-    let mut core = InferenceNode::new(cfg.source.frame_size, map);
+    let mut core = InferenceNode::new(cfg.source.frame_size, map).with_cameras(cfg.source.cameras);
     let mut frame_log = LogLimiter::default();
     let mut busy = Duration::ZERO;
     let started = Instant::now();
@@ -112,7 +115,7 @@ fn run(cli: &Cli) -> Result<()> {
         };
         drop(frame);
         let mut sample = plane_pub
-            .loan_slice_uninit(m * m)
+            .loan_slice_uninit(plane.len())
             .context("loaning a likelihood plane")?;
         *sample.user_header_mut() = header;
         sample

@@ -304,7 +304,8 @@ fn run(cli: &Cli) -> Result<()> {
                     source.height,
                     PixelFormat::Rgb8,
                     0,
-                );
+                )
+                .with_cameras(source.cameras);
                 let mut sample = sample.write_from_fn(|_| 0u8);
                 if let Err(e) = source.fill_frame(i, sample.payload_mut()) {
                     // A bad frame is logged and skipped; the stream goes on.

@@ -27,15 +27,15 @@ pub enum Event {
 enum Pixels {
     Sim {
         scene: Box<Scene>,
-        camera: CameraParams,
+        /// The rig's cameras, in frame-set order.
+        cameras: Vec<CameraParams>,
     },
     Replay {
-        files: Vec<PathBuf>,
+        /// Per frame set, each camera's file.
+        files: Vec<Vec<PathBuf>>,
     },
     /// Frames read from an MCAP recording, packed RGB8.
-    Recorded {
-        frames: Vec<Vec<u8>>,
-    },
+    Recorded { frames: Vec<Vec<u8>> },
 }
 
 /// A source, fully planned: every pose and stamp is known before the first is published.
@@ -46,6 +46,8 @@ pub struct Source {
     pub width: u32,
     /// Frame height, pixels.
     pub height: u32,
+    /// Images per frame set.
+    pub cameras: u32,
     /// Odometry poses in the odom frame, in stamp order.
     pub odometry: Vec<Sample>,
     /// Ground-truth poses in the map frame, in stamp order.
@@ -89,6 +91,9 @@ impl Source {
                     spec.odometry.seed = seed;
                 }
                 spec.world.floors = s.floors;
+                if s.cameras == 3 {
+                    spec.rig = dmloc_world::RigCamera::three_front(&spec.camera);
+                }
                 spec.validate().context("source")?;
                 let layout = Layout::generate(&spec.world);
                 let scene = Scene::new(&layout, &spec.day);
@@ -111,12 +116,13 @@ impl Source {
                     name: format!("sim trajectory {}", s.trajectory),
                     width,
                     height,
+                    cameras: s.cameras,
                     odometry: odom,
                     ground_truth: gt,
                     frames,
                     pixels: Pixels::Sim {
                         scene: Box::new(scene),
-                        camera: spec.camera,
+                        cameras: spec.cameras().into_iter().map(|c| c.camera).collect(),
                     },
                 }
             }
@@ -129,9 +135,16 @@ impl Source {
                     .as_ref()
                     .context("source.dataset is required for replay")?;
                 if dmloc_world::recording::is_recording(dir) {
+                    if s.cameras != 1 {
+                        bail!(
+                            "source.cameras = {}: a recording ({}) holds one camera",
+                            s.cameras,
+                            dir.display()
+                        );
+                    }
                     Self::from_recording(dir, s.frame_size)?
                 } else {
-                    Self::from_dataset(dir, s.frame_size)?
+                    Self::from_dataset(dir, s.frame_size, s.cameras)?
                 }
             }
         };
@@ -158,6 +171,7 @@ impl Source {
             name: format!("recording {}", dir.display()),
             width,
             height,
+            cameras: 1,
             odometry: r.odometry,
             ground_truth: r.ground_truth,
             frames,
@@ -169,26 +183,36 @@ impl Source {
 
     /// A dataset directory: every listed frame present and a PNG, the first of
     /// `frame_size`.
-    fn from_dataset(dir: &Path, frame_size: [u32; 2]) -> Result<Self> {
+    fn from_dataset(dir: &Path, frame_size: [u32; 2], cameras: u32) -> Result<Self> {
         let [width, height] = frame_size;
         let ds =
             Dataset::open(dir).with_context(|| format!("source.dataset = {}", dir.display()))?;
+        if ds.cameras.len() != cameras as usize {
+            bail!(
+                "source.dataset = {}: frame sets of {} camera(s) ({}), but source.cameras = {cameras}",
+                dir.display(),
+                ds.cameras.len(),
+                ds.cameras.join(", ")
+            );
+        }
         for f in &ds.frames {
-            if !f.path.exists() {
-                bail!(
-                    "frame {} listed in {} is missing: {}",
-                    f.seq,
-                    dir.join("frames.csv").display(),
-                    f.path.display()
-                );
+            for path in &f.paths {
+                if !path.exists() {
+                    bail!(
+                        "frame {} listed in {} is missing: {}",
+                        f.seq,
+                        dir.join("frames.csv").display(),
+                        path.display()
+                    );
+                }
+                Dataset::check_frame_file(path).with_context(|| {
+                    format!(
+                        "frame {} listed in {}",
+                        f.seq,
+                        dir.join("frames.csv").display()
+                    )
+                })?;
             }
-            Dataset::check_frame_file(&f.path).with_context(|| {
-                format!(
-                    "frame {} listed in {}",
-                    f.seq,
-                    dir.join("frames.csv").display()
-                )
-            })?;
         }
         // A size mismatch is a configuration error: refuse it before publishing.
         if let Some(first) = ds.frames.first() {
@@ -211,18 +235,24 @@ impl Source {
             name: format!("replay {}", dir.display()),
             width,
             height,
+            cameras,
             odometry: ds.odometry.iter().map(planar).collect(),
             ground_truth: gt,
             frames,
             pixels: Pixels::Replay {
-                files: ds.frames.iter().map(|f| f.path.clone()).collect(),
+                files: ds.frames.iter().map(|f| f.paths.clone()).collect(),
             },
         })
     }
 
-    /// Bytes of one packed RGB8 frame.
-    pub fn frame_bytes(&self) -> usize {
+    /// Bytes of one packed RGB8 image.
+    pub fn image_bytes(&self) -> usize {
         self.width as usize * self.height as usize * 3
+    }
+
+    /// Bytes of one frame set: `cameras` packed RGB8 images back to back.
+    pub fn frame_bytes(&self) -> usize {
+        self.image_bytes() * self.cameras as usize
     }
 
     /// Every event in stamp order; at equal stamps odometry first, so a consumer has the
@@ -252,14 +282,16 @@ impl Source {
         ev.into_iter().map(|(t, _, e)| (t, e)).collect()
     }
 
-    /// Writes frame `i` into `out` (exactly `frame_bytes()` long): rendered, or decoded from
-    /// its file straight into the buffer. A file that is unreadable or of the wrong size is
-    /// an error naming the file.
+    /// Writes frame set `i` into `out` (exactly `frame_bytes()` long, each camera's image
+    /// after the one before): rendered, or decoded from its files straight into the
+    /// buffer. A file that is unreadable or of the wrong size is an error naming the file.
     pub fn fill_frame(&self, i: usize, out: &mut [u8]) -> Result<()> {
         match &self.pixels {
-            Pixels::Sim { scene, camera } => {
+            Pixels::Sim { scene, cameras } => {
                 let g = self.frames[i].1;
-                scene.render_at_into(camera, [g.x_m, g.y_m, g.z_m], g.yaw_rad, i as u64, out);
+                for (camera, chunk) in cameras.iter().zip(out.chunks_mut(self.image_bytes())) {
+                    scene.render_at_into(camera, [g.x_m, g.y_m, g.z_m], g.yaw_rad, i as u64, chunk);
+                }
                 Ok(())
             }
             Pixels::Recorded { frames } => {
@@ -267,31 +299,36 @@ impl Source {
                 Ok(())
             }
             Pixels::Replay { files } => {
-                use image::ImageDecoder;
-                let path = &files[i];
-                Dataset::check_frame_file(path)?;
-                let file = std::fs::File::open(path)
-                    .with_context(|| format!("opening frame {}", path.display()))?;
-                let decoder = image::codecs::png::PngDecoder::new(BufReader::new(file))
-                    .with_context(|| format!("reading frame {}", path.display()))?;
-                let (w, h) = decoder.dimensions();
-                if (w, h) != (self.width, self.height)
-                    || decoder.color_type() != image::ColorType::Rgb8
-                {
-                    bail!(
-                        "frame {} is {w} × {h} {:?}, source.frame_size is {} × {} RGB8",
-                        path.display(),
-                        decoder.color_type(),
-                        self.width,
-                        self.height
-                    );
+                for (path, chunk) in files[i].iter().zip(out.chunks_mut(self.image_bytes())) {
+                    self.decode_into(path, chunk)?;
                 }
-                decoder
-                    .read_image(out)
-                    .with_context(|| format!("decoding frame {}", path.display()))?;
                 Ok(())
             }
         }
+    }
+
+    /// Decodes one PNG of this source's size into `out`.
+    fn decode_into(&self, path: &Path, out: &mut [u8]) -> Result<()> {
+        use image::ImageDecoder;
+        Dataset::check_frame_file(path)?;
+        let file = std::fs::File::open(path)
+            .with_context(|| format!("opening frame {}", path.display()))?;
+        let decoder = image::codecs::png::PngDecoder::new(BufReader::new(file))
+            .with_context(|| format!("reading frame {}", path.display()))?;
+        let (w, h) = decoder.dimensions();
+        if (w, h) != (self.width, self.height) || decoder.color_type() != image::ColorType::Rgb8 {
+            bail!(
+                "frame {} is {w} × {h} {:?}, source.frame_size is {} × {} RGB8",
+                path.display(),
+                decoder.color_type(),
+                self.width,
+                self.height
+            );
+        }
+        decoder
+            .read_image(out)
+            .with_context(|| format!("decoding frame {}", path.display()))?;
+        Ok(())
     }
 }
 

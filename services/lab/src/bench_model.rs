@@ -1,4 +1,5 @@
-//! `dmloc bench model`: batch-1 latency of the sensor model and PoseNet.
+//! `dmloc bench model`: batch-1 latency of the sensor model, the rig's (per frame set, one
+//! plane per floor) and PoseNet.
 
 use anyhow::Result;
 use clap::Args;
@@ -12,6 +13,9 @@ pub struct ModelArgs {
     heatmap: PathBuf,
     #[arg(long, default_value = "models/posenet.safetensors")]
     posenet: PathBuf,
+    /// The rig's model (per frame set); skipped when the file is missing.
+    #[arg(long, default_value = "models/heatmap_rig.safetensors")]
+    rig_heatmap: PathBuf,
     #[arg(long, default_value_t = 50, allow_hyphen_values = true,
           value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=100_000))]
     iters: usize,
@@ -45,13 +49,28 @@ pub fn run(args: &ModelArgs) -> Result<()> {
     let (pn_med, pn_p90) = time(args.iters, || {
         posenet.pose(&rgb, w, h).map(|_| ()).map_err(Into::into)
     })?;
+    let rig = if args.rig_heatmap.is_file() {
+        let model = SensorModel::load(&args.rig_heatmap, None)?;
+        let set: Vec<(&[u8], usize, usize)> = (0..model.cameras())
+            .map(|_| (rgb.as_slice(), w, h))
+            .collect();
+        let (med, p90) = time(args.iters, || {
+            model.floor_planes(&set).map(|_| ()).map_err(Into::into)
+        })?;
+        Some((model, med, p90))
+    } else {
+        None
+    };
     let threads = rayon::current_num_threads();
     if args.json {
         println!(
             "{}",
             serde_json::json!({"threads": threads, "image": [w, h],
                 "heatmap": {"input": heatmap.card.model.input, "heatmap_size": heatmap.heatmap_size(), "median_ms": hm_med, "p90_ms": hm_p90},
-                "posenet": {"input": posenet.card.model.input, "median_ms": pn_med, "p90_ms": pn_p90}})
+                "posenet": {"input": posenet.card.model.input, "median_ms": pn_med, "p90_ms": pn_p90},
+                "rig": rig.as_ref().map(|(m, med, p90)| serde_json::json!({
+                    "cameras": m.cameras(), "floors": m.floors(), "input": m.card.model.input,
+                    "heatmap_size": m.heatmap_size(), "median_ms": med, "p90_ms": p90}))})
         );
     } else {
         println!("dmloc bench model — batch 1, {w} × {h} RGB frame, {threads} threads");
@@ -64,6 +83,19 @@ pub fn run(args: &ModelArgs) -> Result<()> {
             hm_med,
             hm_p90
         );
+        if let Some((m, med, p90)) = &rig {
+            let [iw, ih] = m.card.model.input;
+            println!(
+                "{:<44} {:>10.2} {:>10.2}",
+                format!(
+                    "rig: {} views {iw}×{ih} → {} planes, per set",
+                    m.cameras(),
+                    m.floors()
+                ),
+                med,
+                p90
+            );
+        }
         println!("{:<44} {:>10.2} {:>10.2}", "PoseNet", pn_med, pn_p90);
     }
     Ok(())

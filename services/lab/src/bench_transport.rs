@@ -545,7 +545,7 @@ fn receive_socket(
         stride_bytes: frame.stride_bytes,
         pixel_format: frame.pixel_format,
         camera_id: frame.camera_id,
-        _pad: 0,
+        camera_count: 1,
     };
     ensure!(frame.seq == seq, "got frame {}, expected {seq}", frame.seq);
     fh.validate(frame.pixels.len()).context("invalid frame")?;

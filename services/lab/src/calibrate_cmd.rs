@@ -3,7 +3,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use dmloc_heatmap::calibrate::{Calibration, fit};
+use dmloc_heatmap::calibrate::{Calibration, fit, fit_floor};
 use dmloc_heatmap::data::Frames;
 use dmloc_heatmap::{ModelCard, SensorModel};
 use std::path::PathBuf;
@@ -28,13 +28,24 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
     let m = model.heatmap_size();
     let frames = Frames::load(&args.data, model.card.model.input, 0)
         .with_context(|| format!("loading {}", args.data.display()))?;
+    if frames.cameras != model.cameras() {
+        bail!(
+            "{}: frame sets of {} camera(s), the model takes {}",
+            args.data.display(),
+            frames.cameras,
+            model.cameras()
+        );
+    }
     let idx: Vec<usize> = (0..frames.len()).step_by(args.stride as usize).collect();
     if idx.is_empty() {
         bail!("{}: no frames", args.data.display());
     }
     let [w, h] = frames.input;
-    let per = 3 * w * h;
+    let per = frames.cameras * 3 * w * h;
     let mut planes = Vec::with_capacity(idx.len());
+    // ln p(floor): softmax(ln p / T) is softmax(logits / T), so the fit needs no logits.
+    let mut floor_logits = Vec::new();
+    let mut floor_truths = Vec::new();
     let mut cells = Vec::with_capacity(idx.len());
     let map = model.card.map;
     for chunk in idx.chunks(32) {
@@ -42,9 +53,19 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
         for &i in chunk {
             data.extend_from_slice(frames.frame(i));
         }
-        let x =
-            candle_core::Tensor::from_vec(data, (chunk.len(), 3, h, w), &candle_core::Device::Cpu)?;
-        planes.extend(model.planes_from_input(&x)?);
+        let x = candle_core::Tensor::from_vec(
+            data,
+            (chunk.len() * frames.cameras, 3, h, w),
+            &candle_core::Device::Cpu,
+        )?;
+        let (p, floors) = model.outputs_from_input(&x)?;
+        planes.extend(p);
+        if let Some(fp) = floors {
+            for (row, &i) in fp.into_iter().zip(chunk) {
+                floor_logits.push(row.iter().map(|v| v.max(1e-30).ln()).collect());
+                floor_truths.push(frames.floors[i]);
+            }
+        }
         for &i in chunk {
             let p = frames.poses[i];
             let (u, v) = map.to_cell(m, p.x_m, p.y_m);
@@ -61,6 +82,7 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
     }
     eprintln!();
     let (exponent, epsilon, raw, gain) = fit(&planes, &cells);
+    let floor_fit = (!floor_logits.is_empty()).then(|| fit_floor(&floor_logits, &floor_truths));
     let calibration = Calibration {
         exponent,
         epsilon,
@@ -74,6 +96,9 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
             args.data.display(),
             args.stride
         ),
+        floor_temperature: floor_fit.map_or(1.0, |f| f.0),
+        floor_mix: floor_fit.map_or(0.0, |f| f.1),
+        floor_log_prob: floor_fit.map(|f| f.3),
     };
     let mut card = ModelCard::load(&args.model)?;
     card.calibration = Some(calibration);
@@ -84,5 +109,10 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
         idx.len(),
         args.data.display()
     );
+    if let Some((t, mix, raw, cal)) = floor_fit {
+        println!(
+            "floor head: temperature {t}, even share {mix}; mean ln p(true floor) {raw:.3} → {cal:.3}"
+        );
+    }
     Ok(())
 }

@@ -90,11 +90,12 @@ fn tum(stamp_ns: u64, p: &dmloc_msgs::Pose2) -> TumPose {
     TumPose::from_planar(stamp_ns, &dmloc_geometry::Pose2::from(*p))
 }
 
-/// Where the vehicle starts: what a user would give as the initial pose.
-fn start_pose(cfg: &dmloc_config::Config) -> Result<[f64; 3]> {
+/// Where the vehicle starts: what a user would give as the initial pose, and its floor
+/// on a simulated car park of several storeys.
+fn start_pose(cfg: &dmloc_config::Config) -> Result<([f64; 3], Option<usize>)> {
     match cfg.source.kind {
         SourceKind::Sim => {
-            let spec = DatasetSpec::default_set()
+            let mut spec = DatasetSpec::default_set()
                 .into_iter()
                 .find(|d| d.trajectory_id == cfg.source.trajectory)
                 .ok_or_else(|| {
@@ -103,11 +104,13 @@ fn start_pose(cfg: &dmloc_config::Config) -> Result<[f64; 3]> {
                         cfg.source.trajectory
                     )
                 })?;
+            spec.world.floors = cfg.source.floors;
             let layout = Layout::generate(&spec.world);
             let scene = Scene::new(&layout, &spec.day);
             let gt = spec.ground_truth(&scene, None)?;
             let first = gt.first().context("the trajectory is empty")?;
-            Ok([first.x_m, first.y_m, first.yaw_rad])
+            let floor = (layout.floors() >= 2).then(|| layout.floor_of_z(first.z_m) as usize);
+            Ok(([first.x_m, first.y_m, first.yaw_rad], floor))
         }
         SourceKind::Replay => {
             let dir = cfg
@@ -118,13 +121,18 @@ fn start_pose(cfg: &dmloc_config::Config) -> Result<[f64; 3]> {
             if dmloc_world::recording::is_recording(dir) {
                 let g = dmloc_world::recording::start_pose(dir)?
                     .context("the recording has no ground truth")?;
-                return Ok([g.x_m, g.y_m, g.yaw_rad]);
+                return Ok(([g.x_m, g.y_m, g.yaw_rad], None));
             }
             let ds = Dataset::open(dir).with_context(|| format!("opening {}", dir.display()))?;
             let frame = ds.frames.first().context("the dataset has no frames")?;
             let p = nearest(&ds.ground_truth, frame.stamp_ns)
                 .context("the dataset has no ground truth")?;
-            Ok(p.to_planar().to_array())
+            let floor = ds
+                .spec
+                .as_ref()
+                .filter(|s| s.world.floors >= 2)
+                .map(|s| Layout::generate(&s.world).floor_of_z(p.t[2]) as usize);
+            Ok((p.to_planar().to_array(), floor))
         }
         SourceKind::Ros2 => {
             bail!("a ROS 2 source has no known start: give grid.initial_pose, or --unknown-start")
@@ -148,7 +156,11 @@ fn demo_config(args: &DemoArgs) -> Result<Config> {
     if args.unknown_start {
         cfg.grid.initial_pose = None;
     } else if cfg.grid.initial_pose.is_none() {
-        cfg.grid.initial_pose = Some(start_pose(&cfg)?);
+        let (pose, floor) = start_pose(&cfg)?;
+        cfg.grid.initial_pose = Some(pose);
+        if cfg.grid.initial_floor.is_none() && cfg.map.floors > 1 {
+            cfg.grid.initial_floor = floor;
+        }
     }
     // Its own prefix, so a demo never meets a running daemon.
     if std::env::var_os(PREFIX_ENV).is_none() {

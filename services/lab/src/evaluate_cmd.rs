@@ -28,8 +28,13 @@ pub struct EvaluateArgs {
     /// directories under --data (e.g. `val`, the held-out drive for tuning).
     #[arg(long, default_value = "2,3", value_delimiter = ',')]
     traj: Vec<String>,
+    /// The one-camera heatmap model (on a rig's sets: the one-camera rows, on its forward
+    /// camera).
     #[arg(long, default_value = "models/heatmap.safetensors")]
     heatmap: PathBuf,
+    /// The rig's heatmap model, for sets of several cameras.
+    #[arg(long, default_value = "models/heatmap_rig.safetensors")]
+    rig_heatmap: PathBuf,
     #[arg(long, default_value = "models/posenet.safetensors")]
     posenet: PathBuf,
     #[command(flatten)]
@@ -169,19 +174,27 @@ pub(crate) fn at_stamps(poses: &[TumPose], stamps: &[u64]) -> Vec<TumPose> {
         .collect()
 }
 
-/// Frames in batches through a network, so inference is not one image at a time.
+/// Frame sets in batches through a network, so inference is not one image at a time.
 fn batches(frames: &Frames, size: usize) -> impl Iterator<Item = Result<Tensor>> + '_ {
     let [w, h] = frames.input;
-    let per = 3 * w * h;
+    let per = frames.cameras * 3 * w * h;
     (0..frames.len()).step_by(size).map(move |start| {
         let end = (start + size).min(frames.len());
         let data = frames.pixels[start * per..end * per].to_vec();
         Ok(Tensor::from_vec(
             data,
-            (end - start, 3, h, w),
+            ((end - start) * frames.cameras, 3, h, w),
             &Device::Cpu,
         )?)
     })
+}
+
+/// What the sensor model said about every frame set of a drive.
+struct Sensor {
+    /// The plane of each frame set (every floor's, before the floor head).
+    planes: Vec<Vec<f32>>,
+    /// With a floor head: each frame set's p(floor).
+    floor_probs: Option<Vec<Vec<f32>>>,
 }
 
 /// Heatmap (colour-mapped, `out` pixels a side) as RGB8.
@@ -212,6 +225,7 @@ fn heatmap_examples(
     planes: &[Vec<f32>],
     model: &SensorModel,
     picks: &[usize],
+    camera: usize,
 ) -> Result<()> {
     let m = model.heatmap_size();
     let side = 128usize;
@@ -221,7 +235,7 @@ fn heatmap_examples(
     let mut sheet = image::RgbImage::from_pixel(w as u32, h as u32, image::Rgb([255, 255, 255]));
     for (r, &k) in picks.iter().enumerate() {
         let oy = (r * (side.max(ih as usize) + 4)) as u32;
-        let rgb = ds.load_frame(k, iw, ih)?;
+        let rgb = ds.load_camera_frame(k, camera, iw, ih)?;
         for y in 0..ih {
             for x in 0..iw {
                 let i = ((y * iw + x) * 3) as usize;
@@ -291,7 +305,7 @@ struct Feed {
 /// for every floor). `start`: the known first pose and its floor.
 fn run_filter(
     cfg: &Config,
-    planes: &[Vec<f32>],
+    sensor: &Sensor,
     plane_geom: (usize, [f64; 2], f64),
     feed: &Feed,
     start: Option<(Pose2, usize)>,
@@ -302,6 +316,7 @@ fn run_filter(
         .map(|_| Ok(Box::new(CpuBackend::new(params.geometry)?) as Box<dyn VolumeBackend>))
         .collect::<Result<Vec<_>>>()?;
     let single = floors.count == 1;
+    let floor_count = floors.count;
     let f = MarkovFilter::with_floors(params, volumes, floors)?;
     let mut loc = Localiser::new(f);
     match start {
@@ -310,6 +325,12 @@ fn run_filter(
         None => loc.relocalise()?,
     }
     let (m, origin, cell_m) = plane_geom;
+    // A floor head's planes go one per floor when the filter has those floors.
+    let per_floor = sensor
+        .floor_probs
+        .as_ref()
+        .filter(|p| p.first().is_some_and(|r| r.len() == floor_count) && !single);
+    let mut floor_planes: Vec<Vec<f32>> = vec![Vec::new(); floor_count];
     let mut out = Vec::with_capacity(feed.frames.len());
     let mut j = 0usize;
     for (k, &(s, pi)) in feed.frames.iter().enumerate() {
@@ -320,15 +341,27 @@ fn run_filter(
             }
             j += 1;
         }
-        let plane = PlaneView {
+        let view = |data| PlaneView {
             width: m,
             height: m,
             origin_x_m: origin[0],
             origin_y_m: origin[1],
             cell_m,
-            data: &planes[pi],
+            data,
         };
-        let e = match loc.apply_plane(s, &plane)? {
+        let applied = match per_floor {
+            Some(probs) => {
+                for (fp, &pf) in floor_planes.iter_mut().zip(&probs[pi]) {
+                    fp.clear();
+                    fp.extend(sensor.planes[pi].iter().map(|&v| v * pf));
+                }
+                let views: Vec<PlaneView<'_>> =
+                    floor_planes.iter().map(|p| view(p.as_slice())).collect();
+                loc.apply_planes(s, &views)?
+            }
+            None => loc.apply_plane(s, &view(sensor.planes[pi].as_slice()))?,
+        };
+        let e = match applied {
             Ok(applied) => applied.estimate,
             Err(r) => bail!("frame {k}: {r:?}"),
         };
@@ -461,7 +494,7 @@ const KIDNAP_AFTER: usize = 150;
 #[allow(clippy::too_many_arguments)]
 fn kidnap(
     cfg: &Config,
-    planes: &[Vec<f32>],
+    sensor: &Sensor,
     plane_geom: (usize, [f64; 2], f64),
     stamps: &[u64],
     gt: &[Pose2],
@@ -535,7 +568,7 @@ fn kidnap(
         let start = (gt[a], floors_gt.get(a).copied().unwrap_or(0));
         let steps = run_filter(
             cfg,
-            planes,
+            sensor,
             plane_geom,
             &Feed { frames, odometry },
             Some(start),
@@ -607,6 +640,26 @@ struct TrajReport {
     /// On a car park of several storeys: how well the floor is known.
     #[serde(skip_serializing_if = "Option::is_none")]
     floors: Option<FloorReport>,
+    /// On a rig's set: its forward camera alone (the one-camera model) against the rig.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    cameras: Option<CameraComparison>,
+}
+
+/// One camera against the rig on the same drive, the same filter and config.
+#[derive(Serialize)]
+struct CameraComparison {
+    /// The rig's cameras.
+    rig_cameras: usize,
+    /// H and H+O (known start) of the one-camera model on the forward camera.
+    one_camera: Vec<Row>,
+    /// The same of the rig's model.
+    rig: Vec<Row>,
+    /// Share of frames whose H+O floor is right, one camera / rig (multi-storey sets).
+    floor_correct_one_camera: f64,
+    floor_correct_rig: f64,
+    /// The same among `ok` poses.
+    floor_correct_ok_one_camera: f64,
+    floor_correct_ok_rig: f64,
 }
 
 /// The floor-aware filter on a multi-storey drive (one plane for every floor: the sensor
@@ -637,18 +690,7 @@ fn floor_report(
     unknown: &[Step],
     collapsed: &[Step],
 ) -> FloorReport {
-    let share = |steps: &[Step], only_ok: bool| {
-        let picked: Vec<bool> = steps
-            .iter()
-            .zip(floors_gt)
-            .filter(|(s, _)| !only_ok || s.status == PoseStatus::Ok)
-            .map(|(s, &f)| s.floor == f)
-            .collect();
-        if picked.is_empty() {
-            return f64::NAN;
-        }
-        picked.iter().filter(|c| **c).count() as f64 / picked.len() as f64
-    };
+    let share = |steps: &[Step], only_ok: bool| floor_share(steps, floors_gt, only_ok);
     let err = errors(truth, known);
     let per_floor = (0..floors)
         .filter_map(|f| {
@@ -707,14 +749,39 @@ fn sensor_planes(
     label: &str,
     frames: &Frames,
     heatmap: &SensorModel,
-) -> Result<Vec<Vec<f32>>> {
+    weights: &Path,
+) -> Result<Sensor> {
     let m = heatmap.heatmap_size();
+    if heatmap.floors() > 1 {
+        // A floor head's output is not cached: it is only the rig's.
+        let mut sensor = Sensor {
+            planes: Vec::with_capacity(frames.len()),
+            floor_probs: Some(Vec::with_capacity(frames.len())),
+        };
+        for x in batches(frames, 32) {
+            let (p, f) = heatmap.outputs_from_input(&x?)?;
+            sensor.planes.extend(p);
+            if let (Some(all), Some(f)) = (sensor.floor_probs.as_mut(), f) {
+                all.extend(f);
+            }
+            eprint!(
+                "\r{label}: heatmaps {} / {}",
+                sensor.planes.len(),
+                frames.len()
+            );
+        }
+        eprintln!();
+        return Ok(sensor);
+    }
     // The sensor model, in batches (or from the cache).
-    let key = cache_key(&args.heatmap, frames.len());
+    let key = cache_key(weights, frames.len());
+    let file = weights
+        .file_stem()
+        .map_or_else(|| "heatmap".into(), |s| s.to_string_lossy().into_owned());
     let cached = args
         .plane_cache
         .as_ref()
-        .map(|d| d.join(format!("{label}.planes")));
+        .map(|d| d.join(format!("{label}.{file}.planes")));
     let mut planes = cached
         .as_ref()
         .and_then(|p| load_cached(p, &key, frames.len(), m))
@@ -732,23 +799,26 @@ fn sensor_planes(
             store_cached(p, &key, &planes)?;
         }
     }
-    Ok(planes)
+    Ok(Sensor {
+        planes,
+        floor_probs: None,
+    })
 }
 
 /// The PoseNet baseline's pose for every frame (its own input size if it differs).
 fn posenet_estimates(
     dir: &Path,
     posenet: &PoseRegressor,
-    heatmap: &SensorModel,
     frames: &Frames,
     max_frames: usize,
+    camera: usize,
 ) -> Result<Vec<TumPose>> {
     let stamps = &frames.stamps_ns;
     let pn_frames;
-    let pn_src = if posenet.card.model.input == heatmap.card.model.input {
+    let pn_src = if posenet.card.model.input == frames.input && frames.cameras == 1 {
         frames
     } else {
-        pn_frames = Frames::load(dir, posenet.card.model.input, max_frames)?;
+        pn_frames = Frames::load_views(dir, posenet.card.model.input, max_frames, Some(&[camera]))?;
         &pn_frames
     };
     let mut posenet_poses = Vec::with_capacity(frames.len());
@@ -853,6 +923,19 @@ fn print_report(r: &TrajReport) {
             100.0 * k.ok_wrong_share_after
         );
     }
+    if let Some(c) = &r.cameras {
+        println!(
+            "one camera against {} cameras (same drive, filter and config): floor right {:.1} % → {:.1} % of frames, {:.1} % → {:.1} % of ok poses",
+            c.rig_cameras,
+            100.0 * c.floor_correct_one_camera,
+            100.0 * c.floor_correct_rig,
+            100.0 * c.floor_correct_ok_one_camera,
+            100.0 * c.floor_correct_ok_rig
+        );
+        let mut rows = c.one_camera.clone();
+        rows.extend(c.rig.iter().cloned());
+        print_rows(&rows);
+    }
     if let Some(f) = &r.floors {
         println!(
             "floors ({}): estimated floor right on {:.1} % of frames ({:.1} % of ok poses), {:.1} % from an unknown start; mean probability of the floor reported {:.2}",
@@ -876,18 +959,45 @@ fn print_report(r: &TrajReport) {
     );
 }
 
+/// Share of `steps` (only `ok` ones with `only_ok`) whose floor is the true one.
+fn floor_share(steps: &[Step], floors_gt: &[usize], only_ok: bool) -> f64 {
+    let picked: Vec<bool> = steps
+        .iter()
+        .zip(floors_gt)
+        .filter(|(s, _)| !only_ok || s.status == PoseStatus::Ok)
+        .map(|(s, &f)| s.floor == f)
+        .collect();
+    if picked.is_empty() {
+        return f64::NAN;
+    }
+    picked.iter().filter(|c| **c).count() as f64 / picked.len() as f64
+}
+
 pub fn run(args: &EvaluateArgs) -> Result<()> {
     let (cfg, _) = args.config.load()?;
     let map = dmloc_inference::map_frame(&cfg);
-    // The heatmap model as the inference process loads it, from --heatmap.
-    let mut model_cfg = cfg.clone();
-    model_cfg.model.path = args.heatmap.clone();
-    let heatmap = dmloc_inference::load_model(&model_cfg)?;
+    // The heatmap models as the inference process loads them: --heatmap (one camera) and,
+    // for a rig's sets, --rig-heatmap.
+    // The checks of the daemon's preflight, on the rig and the floors of the set at hand.
+    let load = |path: &Path, cameras: usize, floors: usize| {
+        let mut model_cfg = cfg.clone();
+        model_cfg.model.path = path.to_path_buf();
+        model_cfg.source.cameras = cameras as u32;
+        model_cfg.map.floors = floors;
+        dmloc_inference::load_model(&model_cfg)
+    };
+    let one_model = load(&args.heatmap, 1, 1)?;
+    if one_model.cameras() != 1 {
+        bail!(
+            "--heatmap {}: a model of {} cameras; the rig's goes in --rig-heatmap",
+            args.heatmap.display(),
+            one_model.cameras()
+        );
+    }
+    let mut rig_model: Option<SensorModel> = None;
     let posenet = PoseRegressor::load(&args.posenet, Some(&map))?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let m = heatmap.heatmap_size();
-    let plane_geom = (m, map.origin_m, map.extent_m[0] / m as f64);
     let mut reports = Vec::new();
     for (ti, t) in args.traj.iter().enumerate() {
         let dir = set_dir(&args.data, t);
@@ -895,7 +1005,52 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             .file_name()
             .map_or_else(|| t.clone(), |n| n.to_string_lossy().into_owned());
         let ds = Dataset::open(&dir).with_context(|| format!("trajectory {t}"))?;
-        let frames = Frames::load(&dir, heatmap.card.model.input, args.frames)?;
+        let rig = ds.cameras.len() > 1;
+        let forward = dmloc_heatmap::data::forward_camera(&ds);
+        let one_frames = Frames::load_views(
+            &dir,
+            one_model.card.model.input,
+            args.frames,
+            Some(&[forward]),
+        )?;
+        let set_floors = ds.spec.as_ref().map_or(1, |s| s.world.floors.max(1)) as usize;
+        if rig && rig_model.is_none() {
+            let r = load(&args.rig_heatmap, ds.cameras.len(), set_floors)
+                .with_context(|| format!("{label} is a rig's set: --rig-heatmap"))?;
+            rig_model = Some(r);
+        }
+        if let Some(r) = rig_model.as_ref().filter(|r| rig && r.floors() > 1)
+            && r.floors() != set_floors
+        {
+            bail!(
+                "{}: {set_floors} storeys, {} tells {} floors apart",
+                dir.display(),
+                args.rig_heatmap.display(),
+                r.floors()
+            );
+        }
+        let (heatmap, weights) = match rig_model.as_ref().filter(|_| rig) {
+            Some(r) => (r, args.rig_heatmap.as_path()),
+            None => (&one_model, args.heatmap.as_path()),
+        };
+        if heatmap.cameras() != ds.cameras.len() {
+            bail!(
+                "{}: frame sets of {} cameras, {} takes {}",
+                dir.display(),
+                ds.cameras.len(),
+                weights.display(),
+                heatmap.cameras()
+            );
+        }
+        let rig_frames;
+        let frames: &Frames = if rig {
+            rig_frames = Frames::load(&dir, heatmap.card.model.input, args.frames)?;
+            &rig_frames
+        } else {
+            &one_frames
+        };
+        let m = heatmap.heatmap_size();
+        let plane_geom = (m, map.origin_m, map.extent_m[0] / m as f64);
         if frames.is_empty() {
             bail!("{}: no frames", dir.display());
         }
@@ -908,9 +1063,10 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             .collect();
         let odom_all: Vec<TumPose> = ds.odometry.clone();
         let odom = at_stamps(&odom_all, stamps);
-        let planes = sensor_planes(args, &label, &frames, &heatmap)?;
-        let posenet_est = posenet_estimates(&dir, &posenet, &heatmap, &frames, args.frames)?;
-        let h_est = dominant_modes(stamps, &planes, &map, m);
+        let sensor = sensor_planes(args, &label, frames, heatmap, weights)?;
+        let planes = &sensor.planes;
+        let posenet_est = posenet_estimates(&dir, &posenet, &one_frames, args.frames, forward)?;
+        let h_est = dominant_modes(stamps, planes, &map, m);
         let feed = Feed {
             frames: stamps.iter().enumerate().map(|(k, &s)| (s, k)).collect(),
             odometry: odom_all
@@ -941,12 +1097,12 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         };
         let start = (gt[0].to_planar(), floors_gt[0]);
         eprintln!("{label}: H+O from the known start and from an unknown start");
-        let ho_steps = run_filter(&cfg_t, &planes, plane_geom, &feed, Some(start))?;
-        let global_steps = run_filter(&cfg_t, &planes, plane_geom, &feed, None)?;
+        let ho_steps = run_filter(&cfg_t, &sensor, plane_geom, &feed, Some(start))?;
+        let global_steps = run_filter(&cfg_t, &sensor, plane_geom, &feed, None)?;
         let floors = match &storeys {
             Some(layout) => {
                 eprintln!("{label}: H+O on a floor-collapsed grid");
-                let collapsed = run_filter(&flat, &planes, plane_geom, &feed, Some(start))?;
+                let collapsed = run_filter(&flat, &sensor, plane_geom, &feed, Some(start))?;
                 Some(floor_report(
                     layout.floors() as usize,
                     &frames.poses,
@@ -960,6 +1116,38 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         };
         let ho = to_tum(stamps, &ho_steps);
         let ho_global = to_tum(stamps, &global_steps);
+        let cameras = if rig {
+            eprintln!("{label}: the forward camera alone (one-camera model), H+O");
+            let one = sensor_planes(args, &label, &one_frames, &one_model, &args.heatmap)?;
+            let m1 = one_model.heatmap_size();
+            let geom1 = (m1, map.origin_m, map.extent_m[0] / m1 as f64);
+            let one_steps = run_filter(&cfg_t, &one, geom1, &feed, Some(start))?;
+            let one_h = dominant_modes(stamps, &one.planes, &map, m1);
+            let one_ho = to_tum(stamps, &one_steps);
+            Some(CameraComparison {
+                rig_cameras: ds.cameras.len(),
+                one_camera: vec![
+                    row("one camera: H", &stats(&gt, &one_h)?),
+                    row("one camera: H+O", &stats(&gt, &one_ho)?),
+                ],
+                rig: vec![
+                    row(
+                        &format!("{} cameras: H", ds.cameras.len()),
+                        &stats(&gt, &h_est)?,
+                    ),
+                    row(
+                        &format!("{} cameras: H+O", ds.cameras.len()),
+                        &stats(&gt, &ho)?,
+                    ),
+                ],
+                floor_correct_one_camera: floor_share(&one_steps, &floors_gt, false),
+                floor_correct_rig: floor_share(&ho_steps, &floors_gt, false),
+                floor_correct_ok_one_camera: floor_share(&one_steps, &floors_gt, true),
+                floor_correct_ok_rig: floor_share(&ho_steps, &floors_gt, true),
+            })
+        } else {
+            None
+        };
         for (name, series) in [
             ("odometry", &odom),
             ("posenet", &posenet_est),
@@ -982,7 +1170,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         eprintln!("{label}: {} kidnappings", args.kidnap);
         let (kid, curves) = kidnap(
             &cfg_t,
-            &planes,
+            &sensor,
             plane_geom,
             stamps,
             truth,
@@ -1052,10 +1240,11 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             heatmap_examples(
                 &args.out.join("heatmap_examples.png"),
                 &ds,
-                &frames,
-                &planes,
-                &heatmap,
+                frames,
+                planes,
+                heatmap,
                 &picks,
+                forward,
             )?;
         }
         reports.push(TrajReport {
@@ -1069,6 +1258,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             error_plot: error_plot.display().to_string(),
             kidnap_plot,
             floors,
+            cameras,
         });
     }
     if args.json {
@@ -1202,6 +1392,24 @@ mod tests {
             odometry: odom.iter().map(|o| (o.stamp_ns(), o.to_planar())).collect(),
         };
         let geom = (m, [0.0, 0.0], 80.0 / m as f64);
+        // A floor head that names the true floor with p = 0.7: from an unknown start the
+        // floor is then found, which one plane for every floor cannot do.
+        let told = Sensor {
+            planes: planes.clone(),
+            floor_probs: Some(
+                floors_gt
+                    .iter()
+                    .map(|&f| (0..3).map(|g| if g == f { 0.7 } else { 0.15 }).collect())
+                    .collect(),
+            ),
+        };
+        let planes = Sensor {
+            planes,
+            floor_probs: None,
+        };
+        let told_unknown = run_filter(&cfg, &told, geom, &feed, None).unwrap();
+        let told_share = floor_share(&told_unknown[20..], &floors_gt[20..], false);
+        assert!(told_share > 0.95, "{told_share}");
         let known = run_filter(&cfg, &planes, geom, &feed, Some((truth[0], 0))).unwrap();
         let unknown = run_filter(&cfg, &planes, geom, &feed, None).unwrap();
         let flat = Config::embedded_default().unwrap();
@@ -1227,6 +1435,10 @@ mod tests {
     #[test]
     fn kidnapping_trials_splice_continuous_odometry_and_recovery_shows() {
         let (stamps, gt, odom, planes) = circle(400);
+        let planes = Sensor {
+            planes,
+            floor_probs: None,
+        };
         let geom = (128usize, [0.0, 0.0], 80.0 / 128.0);
         let cfg = Config::embedded_default().unwrap();
         let floors = vec![0; gt.len()];

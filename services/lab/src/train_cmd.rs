@@ -55,6 +55,13 @@ pub struct TrainArgs {
     /// optimiser's state, NAME.optim.safetensors beside it, is restored too).
     #[arg(long)]
     resume: bool,
+    /// Start from this model's weights (safetensors with its card): every variable of the
+    /// same name and shape is copied, a one-camera bridge goes to a rig's forward camera.
+    #[arg(long)]
+    init_from: Option<PathBuf>,
+    /// Weight of the floor head's cross-entropy beside the heatmap loss.
+    #[arg(long, default_value_t = 0.3)]
+    floor_weight: f64,
 }
 
 pub fn run(args: &TrainArgs) -> Result<()> {
@@ -83,6 +90,20 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         (None, "tiny") => ModelConfig::tiny(arch),
         (None, _) => ModelConfig::small(arch),
     };
+    // A preset takes the dataset's rig and storeys: one view per camera, a floor head
+    // when the drive has storeys (a PoseNet stays one camera, one floor).
+    let model = if args.model.is_none() && arch == Arch::Heatmap {
+        let ds = dmloc_world::dataset::Dataset::open(&args.data)
+            .with_context(|| format!("opening {}", args.data.display()))?;
+        let floors = ds.spec.as_ref().map_or(1, |s| s.world.floors.max(1)) as usize;
+        ModelConfig {
+            cameras: ds.cameras.len().max(1),
+            floors,
+            ..model
+        }
+    } else {
+        model
+    };
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
@@ -103,7 +124,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         } else {
             String::new()
         }
-    ) + &if args.stride > 1 {
+    ) + &if let Some(p) = &args.init_from {
+        format!(
+            " --init-from {} --floor-weight {}",
+            p.display(),
+            args.floor_weight
+        )
+    } else {
+        String::new()
+    } + &if args.stride > 1 {
         format!(" --stride {}", args.stride)
     } else {
         String::new()
@@ -140,6 +169,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         val_data: args.val_data.clone(),
         val_stride: args.val_stride,
         resume: args.resume,
+        init_from: args.init_from.clone(),
+        floor_weight: args.floor_weight,
         command,
     };
     let pb = ProgressBar::new(0);
@@ -161,11 +192,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         if let Some(v) = p.val_median_m {
             last_val = Some(v);
             let line = format!(
-                "epoch {}/{}: train loss {:.4}, validation median error {:.2} m",
+                "epoch {}/{}: train loss {:.4}, validation median error {:.2} m{}",
                 p.epoch + 1,
                 p.epochs,
                 p.loss,
-                v
+                v,
+                p.val_floor_accuracy.map_or(String::new(), |a| format!(
+                    ", floor right {:.1} %",
+                    100.0 * a
+                ))
             );
             if pb.is_hidden() {
                 eprintln!("{line}");
@@ -176,6 +211,16 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         }
         let s = smooth.map_or(p.loss, |s| 0.9 * s + 0.1 * p.loss);
         smooth = Some(s);
+        // Without a terminal (a log file), a line every 5 % of an epoch.
+        if pb.is_hidden() && p.step.is_multiple_of((p.steps / 20).max(1)) {
+            eprintln!(
+                "epoch {}/{}: step {}/{}, loss {s:.4}",
+                p.epoch + 1,
+                p.epochs,
+                p.step,
+                p.steps
+            );
+        }
         pb.set_position(p.step as u64);
         pb.set_message(format!(
             "loss {s:.4}{}",

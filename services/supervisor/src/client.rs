@@ -177,8 +177,26 @@ pub fn echo(args: &EchoArgs) -> Result<()> {
             Box::new(move || {
                 Ok(sub.receive()?.map(|s| {
                     let h = s.user_header();
-                    let mut v = plane_json(&h.header, &h.geometry(), s.payload());
+                    let cells = h.cell_count().max(1);
+                    // One plane per floor: the place from their sum, each floor's peak.
+                    let planes: Vec<&[f32]> = s.payload().chunks(cells).collect();
+                    let mut v = if planes.len() > 1 {
+                        let mut sum = vec![0.0f32; cells];
+                        for p in &planes {
+                            sum.iter_mut().zip(p.iter()).for_each(|(a, b)| *a += b);
+                        }
+                        plane_json(&h.header, &h.geometry(), &sum)
+                    } else {
+                        plane_json(&h.header, &h.geometry(), s.payload())
+                    };
                     v["frames_dropped"] = json!(h.frames_dropped);
+                    v["plane_count"] = json!(h.plane_count);
+                    v["plane_max"] = json!(
+                        planes
+                            .iter()
+                            .map(|p| p.iter().cloned().fold(0.0f32, f32::max))
+                            .collect::<Vec<_>>()
+                    );
                     v
                 }))
             })

@@ -369,10 +369,11 @@ fn drain(mcap: &mut Sink, s: &Subs) -> Result<()> {
             dmloc_msgs::PixelFormat::Rgb8 => "rgb8",
             dmloc_msgs::PixelFormat::Gray8 => "mono8",
         };
+        // A rig's frame set: its first camera (the forward one in the simulated rig).
         let msg = json!({
             "timestamp": time(h.header.stamp_ns), "frame_id": "camera",
             "width": h.width, "height": h.height, "encoding": encoding,
-            "step": h.stride_bytes, "data": b64(f.payload()),
+            "step": h.stride_bytes, "data": b64(&f.payload()[..h.image_len()]),
         });
         mcap.write("/camera/image", h.header.stamp_ns, &msg)?;
     }
@@ -381,7 +382,17 @@ fn drain(mcap: &mut Sink, s: &Subs) -> Result<()> {
         if h.validate(p.payload().len()).is_err() {
             continue;
         }
-        let msg = grid_json(h.header.stamp_ns, &h.geometry(), p.payload());
+        // One plane per floor: their sum, the likelihood of the place on any floor.
+        let cells = h.cell_count();
+        let msg = if h.planes() > 1 {
+            let mut sum = vec![0.0f32; cells];
+            for plane in p.payload().chunks(cells.max(1)) {
+                sum.iter_mut().zip(plane).for_each(|(s, v)| *s += v);
+            }
+            grid_json(h.header.stamp_ns, &h.geometry(), &sum)
+        } else {
+            grid_json(h.header.stamp_ns, &h.geometry(), p.payload())
+        };
         mcap.write("/likelihood", h.header.stamp_ns, &msg)?;
     }
     while let Some(b) = s.belief.receive().context("receiving a belief")? {

@@ -15,12 +15,14 @@ use std::path::{Path, PathBuf};
 
 /// Longest duration any `*_s` key accepts: a day.
 const MAX_DURATION_S: f64 = 86_400.0;
+/// The same, for `*_ms` keys.
+const MAX_DURATION_MS: u64 = 86_400_000;
 /// The most storeys a belief may have.
 const MAX_FLOORS: usize = 64;
 /// The most storeys the simulated car park builds.
 const MAX_SIM_FLOORS: u32 = 12;
-/// The same, for `*_ms` keys.
-const MAX_DURATION_MS: u64 = 86_400_000;
+/// The most cameras a rig may have (one frame set carries them all).
+const MAX_CAMERAS: u32 = 8;
 /// Bounds of the map: a cell from a millimetre to 100 m, at most 65536 cells a side,
 /// 720 heading bins, corners within ±10 000 km.
 const MIN_CELL_M: f64 = 1e-3;
@@ -351,6 +353,8 @@ pub struct Grid {
     /// Start pose `[x_m, y_m, yaw_rad]` in the map; absent = unknown (uniform belief)
     /// until a client sets one. A warm restart starts from the last published pose instead.
     pub initial_pose: Option<[f64; 3]>,
+    /// The floor of `initial_pose` (0 = the lowest); absent: the same pose on every floor.
+    pub initial_floor: Option<usize>,
     /// Standard deviation of an initial or set pose in x and y, m.
     pub initial_sigma_m: f64,
     /// Standard deviation of an initial or set pose in heading, rad.
@@ -377,6 +381,7 @@ impl Default for Grid {
             backend: BackendChoice::Auto,
             memory_budget_mib: 512,
             initial_pose: None,
+            initial_floor: None,
             initial_sigma_m: 1.0,
             initial_sigma_yaw_rad: 0.173_205_080_756_887_72, // variance 0.03 rad²
             belief_downsample: 4,
@@ -445,12 +450,21 @@ pub struct Source {
     /// `map.ramps` hold its ramps (`config/storeys.toml`); a one-storey simulation runs
     /// under any `map.floors` (the extra floors keep their share).
     pub floors: u32,
+    /// Cameras of the rig, each frame set one sample of `cameras` images of
+    /// `frame_size`: 1 (the front camera) or, simulated, 3 (the paper's left, centre and
+    /// right front cameras); a replayed set must have this many; `ros2` takes 1.
+    pub cameras: u32,
 }
 
 impl Source {
-    /// Bytes of one RGB8 camera frame of `frame_size`.
-    pub fn frame_bytes(&self) -> usize {
+    /// Bytes of one RGB8 camera image of `frame_size`.
+    pub fn image_bytes(&self) -> usize {
         self.frame_size[0] as usize * self.frame_size[1] as usize * 3
+    }
+
+    /// Bytes of one frame set: `cameras` images of `frame_size`.
+    pub fn frame_bytes(&self) -> usize {
+        self.image_bytes() * self.cameras.max(1) as usize
     }
 }
 
@@ -470,6 +484,7 @@ impl Default for Source {
             wait_for_pose: false,
             ack_timeout_s: 5.0,
             floors: 1,
+            cameras: 1,
         }
     }
 }
@@ -1051,6 +1066,18 @@ impl Config {
                 ));
             }
         }
+        if let Some(f) = g.initial_floor
+            && f >= m.floors
+        {
+            return Err(invalid(
+                "grid.initial_floor",
+                f,
+                format!(
+                    "the map has {} floors (map.floors), 0 is the lowest",
+                    m.floors
+                ),
+            ));
+        }
         if g.belief_downsample == 0 || g.belief_downsample > m.size_cells[0].min(m.size_cells[1]) {
             return Err(invalid(
                 "grid.belief_downsample",
@@ -1119,6 +1146,27 @@ impl Config {
                 "source.floors",
                 s.floors,
                 format!("must be in 1..={MAX_SIM_FLOORS}"),
+            ));
+        }
+        if !(1..=MAX_CAMERAS).contains(&s.cameras) {
+            return Err(invalid(
+                "source.cameras",
+                s.cameras,
+                format!("must be in 1..={MAX_CAMERAS}"),
+            ));
+        }
+        if s.kind == SourceKind::Sim && !matches!(s.cameras, 1 | 3) {
+            return Err(invalid(
+                "source.cameras",
+                s.cameras,
+                "the simulated vehicle has 1 front camera or the 3-camera front rig",
+            ));
+        }
+        if s.kind == SourceKind::Ros2 && s.cameras != 1 {
+            return Err(invalid(
+                "source.cameras",
+                s.cameras,
+                "the ROS 2 source takes one camera (ros2.image_topic)",
             ));
         }
         // (A belief over more floors than a one-storey simulation is harmless: they keep
@@ -1292,7 +1340,7 @@ mod tests {
 
     #[test]
     fn shipped_configs_are_valid() {
-        for f in ["default.toml", "paper.toml"] {
+        for f in ["default.toml", "paper.toml", "storeys.toml", "rig.toml"] {
             let p = Path::new(env!("CARGO_MANIFEST_DIR"))
                 .join("../../config")
                 .join(f);

@@ -247,12 +247,22 @@ impl Localiser {
         stamp_ns: u64,
         plane: &PlaneView<'_>,
     ) -> Result<Result<Applied, Rejected>, GridError> {
+        self.apply_planes(stamp_ns, std::slice::from_ref(plane))
+    }
+
+    /// [`Self::apply_plane`] with one plane per floor (or one for every floor), as
+    /// [`MarkovFilter::correct_floors`] takes them.
+    pub fn apply_planes(
+        &mut self,
+        stamp_ns: u64,
+        planes: &[PlaneView<'_>],
+    ) -> Result<Result<Applied, Rejected>, GridError> {
         if self.is_stale(stamp_ns) {
             self.drops.stale_planes = self.drops.stale_planes.saturating_add(1);
             return Ok(Err(Rejected::StalePlane));
         }
         self.advance_odometry(stamp_ns)?;
-        self.filter.correct(plane)?;
+        self.filter.correct_floors(planes)?;
         let estimate = self.filter.extract()?;
         self.newest_plane_ns = Some(stamp_ns);
         Ok(Ok(Applied {

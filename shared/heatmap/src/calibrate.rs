@@ -24,6 +24,77 @@ pub struct Calibration {
     pub frames: usize,
     /// The command line that fitted it.
     pub command: String,
+    /// The floor head's temperature T: p(floor) = softmax(logits / T) (models with a floor
+    /// head; 1 otherwise).
+    #[serde(default = "unit", skip_serializing_if = "is_unit")]
+    pub floor_temperature: f64,
+    /// Share of p(floor) spread evenly over the floors, in [0, 1): no floor is ruled out
+    /// by one frame set.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub floor_mix: f64,
+    /// Mean log-probability of the true floor after calibration, nats (floor head only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub floor_log_prob: Option<f64>,
+}
+
+fn unit() -> f64 {
+    1.0
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if takes a reference
+fn is_unit(v: &f64) -> bool {
+    *v == 1.0
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
+
+/// Floor-head temperatures searched.
+const TEMPERATURES: [f64; 12] = [
+    0.5, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0, 5.6, 8.0, 11.0, 16.0, 23.0,
+];
+/// Even shares searched.
+const FLOOR_MIXES: [f64; 8] = [0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.5];
+
+/// Mean ln p(true floor) under `softmax(logits / t)` mixed with `mix` of the even share.
+pub fn floor_log_prob(logits: &[Vec<f32>], truths: &[u32], t: f64, mix: f64) -> f64 {
+    let mut total = 0.0;
+    let mut n = 0usize;
+    for (l, &f) in logits.iter().zip(truths) {
+        let Some(&lf) = l.get(f as usize) else {
+            continue;
+        };
+        let m = l
+            .iter()
+            .fold(f64::NEG_INFINITY, |a, &v| a.max(v as f64 / t));
+        let z: f64 = l.iter().map(|&v| (v as f64 / t - m).exp()).sum();
+        let p = (lf as f64 / t - m).exp() / z;
+        total += ((1.0 - mix) * p + mix / l.len() as f64).ln();
+        n += 1;
+    }
+    if n == 0 {
+        f64::NEG_INFINITY
+    } else {
+        total / n as f64
+    }
+}
+
+/// The (temperature, mix) that maximise [`floor_log_prob`], with the log-probabilities
+/// before (T = 1, no mix) and after.
+pub fn fit_floor(logits: &[Vec<f32>], truths: &[u32]) -> (f64, f64, f64, f64) {
+    let raw = floor_log_prob(logits, truths, 1.0, 0.0);
+    let mut best = (1.0, 0.0, raw);
+    for &t in &TEMPERATURES {
+        for &m in &FLOOR_MIXES {
+            let s = floor_log_prob(logits, truths, t, m);
+            if s > best.2 {
+                best = (t, m, s);
+            }
+        }
+    }
+    (best.0, best.1, raw, best.2)
 }
 
 /// The candidates searched (log-spaced, wide enough for over- and under-confident nets).
@@ -45,6 +116,19 @@ impl Calibration {
             return Err(format!(
                 "calibration.epsilon {} not in [0, 1]",
                 self.epsilon
+            ));
+        }
+        if !(self.floor_temperature.is_finite() && (0.01..=100.0).contains(&self.floor_temperature))
+        {
+            return Err(format!(
+                "calibration.floor_temperature {} not in [0.01, 100]",
+                self.floor_temperature
+            ));
+        }
+        if !(self.floor_mix.is_finite() && (0.0..1.0).contains(&self.floor_mix)) {
+            return Err(format!(
+                "calibration.floor_mix {} not in [0, 1)",
+                self.floor_mix
             ));
         }
         Ok(())
@@ -139,5 +223,26 @@ mod tests {
         apply(&mut p, g, e);
         assert!(p.iter().all(|v| *v > 0.0 && *v <= 1.0));
         assert_eq!(p.iter().cloned().fold(0.0, f32::max), 1.0);
+    }
+
+    /// Logits that name the right floor 70 % of the time with great confidence: the fit
+    /// must soften them (T > 1 or a mix) and raise the true floor's log-probability.
+    #[test]
+    fn softens_an_overconfident_floor_head() {
+        let mut logits = Vec::new();
+        let mut truths = Vec::new();
+        for k in 0..100u32 {
+            let truth = k % 3;
+            let said = if k % 10 < 7 { truth } else { (truth + 1) % 3 };
+            let mut l = vec![0.0f32; 3];
+            l[said as usize] = 20.0;
+            logits.push(l);
+            truths.push(truth);
+        }
+        let (t, mix, raw, cal) = fit_floor(&logits, &truths);
+        assert!(t > 1.0 || mix > 0.0, "T {t}, mix {mix}");
+        assert!(cal > raw + 1.0, "raw {raw}, calibrated {cal}");
+        // The best possible: p = 0.7 on the said floor, ln 0.7 · 0.7 + ln 0.3… ≥ −1.
+        assert!(cal > -1.0 && cal < 0.0, "{cal}");
     }
 }

@@ -54,6 +54,25 @@ pub struct ModelConfig {
     /// resolution at a fraction of the cost of another upsampling block.
     #[serde(default)]
     pub subpixel_head: bool,
+    /// Views per input: a rig's cameras, each through the one shared encoder; their
+    /// features are laid side by side into the bridge, so each camera has its own bridge
+    /// weights (where a view's content lies on the map depends on where the camera looks).
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub cameras: usize,
+    /// Storeys the model tells apart: with 2 or more, a floor head (the views' pooled
+    /// features and the bridge's) gives p(floor | views), and floor f's likelihood is the
+    /// plane × p(f). 1: no floor head, the plane is every floor's.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub floors: usize,
+}
+
+fn one() -> usize {
+    1
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if takes a reference
+fn is_one(v: &usize) -> bool {
+    *v == 1
 }
 
 impl ModelConfig {
@@ -74,6 +93,8 @@ impl ModelConfig {
             top_bands: 2,
             target_sigma_m: 3.0,
             subpixel_head: false,
+            cameras: 1,
+            floors: 1,
         }
     }
 
@@ -91,6 +112,8 @@ impl ModelConfig {
             top_bands: 1,
             target_sigma_m: 4.0,
             subpixel_head: false,
+            cameras: 1,
+            floors: 1,
         }
     }
 
@@ -108,6 +131,8 @@ impl ModelConfig {
             top_bands: 2,
             target_sigma_m: 1.0,
             subpixel_head: false,
+            cameras: 1,
+            floors: 1,
         }
     }
 
@@ -178,6 +203,14 @@ impl ModelConfig {
         bound("blocks_per_stage", self.blocks_per_stage, 16)?;
         bound("bridge_size", self.bridge_size, 64)?;
         bound("bands", self.bands, 256)?;
+        bound("cameras", self.cameras, 8)?;
+        bound("floors", self.floors, 12)?;
+        if self.cameras == 0 || self.floors == 0 {
+            return Err(format!(
+                "cameras = {} and floors = {} must be ≥ 1",
+                self.cameras, self.floors
+            ));
+        }
         for (name, widths) in [
             ("encoder_widths", &self.encoder_widths),
             ("decoder_widths", &self.decoder_widths),
@@ -206,7 +239,7 @@ impl ModelConfig {
             .last()
             .copied()
             .unwrap_or(1)
-            .checked_mul(ew * eh)
+            .checked_mul(ew * eh * self.cameras)
             .and_then(|n| n.checked_mul(self.decoder_widths[0]))
             .and_then(|n| n.checked_mul(self.bridge_size * self.bridge_size));
         match bridge {

@@ -8,16 +8,21 @@ use dmloc_world::rng::Rng;
 use rayon::prelude::*;
 use std::path::Path;
 
-/// Frames of a dataset, CHW f32 in [0, 1] at `input` size, with ground truth at each frame.
+/// Frame sets of a dataset, CHW f32 in [0, 1] at `input` size, with ground truth at each.
 pub struct Frames {
     /// Network input `[width, height]`, pixels.
     pub input: [usize; 2],
-    /// `len × 3 × h × w`.
+    /// Views per frame set (a rig's cameras, in `frames.csv` order; 1 for one camera).
+    pub cameras: usize,
+    /// `len × cameras × 3 × h × w`.
     pub pixels: Vec<f32>,
     /// The pose in the map at each frame.
     pub poses: Vec<Pose2>,
     /// Each frame's stamp, ns.
     pub stamps_ns: Vec<u64>,
+    /// The storey the vehicle is on at each frame (its height to the nearest floor; 0 on
+    /// one storey).
+    pub floors: Vec<u32>,
 }
 
 /// Box-downsamples (or nearest-samples) an RGB8 image to `w × h`, CHW f32 in [0, 1].
@@ -52,10 +57,50 @@ fn pose_at(ds: &Dataset, stamp_ns: u64) -> Pose2 {
         .map_or(Pose2::new(f64::NAN, f64::NAN, f64::NAN), |p| p.to_planar())
 }
 
+/// The storey at `stamp_ns`: the ground truth's height over the world's storey height,
+/// rounded (a ramp's lower half belongs to the floor below), 0 without storeys.
+fn floor_at(ds: &Dataset, stamp_ns: u64) -> u32 {
+    let Some(world) = ds.spec.as_ref().map(|s| &s.world) else {
+        return 0;
+    };
+    if world.floors < 2 || world.storey_m.is_nan() || world.storey_m <= 0.0 {
+        return 0;
+    }
+    dmloc_eval::nearest(&ds.ground_truth, stamp_ns).map_or(0, |p| {
+        ((p.t[2] / world.storey_m).round().max(0.0) as u32).min(world.floors - 1)
+    })
+}
+
+/// The rig camera looking most nearly straight ahead (0 for one camera or a set without
+/// its `world.toml`): where a one-camera model's view is.
+pub fn forward_camera(ds: &Dataset) -> usize {
+    let Some(cams) = ds.spec.as_ref().map(|s| s.cameras()) else {
+        return 0;
+    };
+    let forward = cams
+        .iter()
+        .min_by(|a, b| a.camera.yaw_deg.abs().total_cmp(&b.camera.yaw_deg.abs()));
+    // By name: `frames.csv`'s column order is what the frames are loaded in.
+    forward
+        .and_then(|c| ds.cameras.iter().position(|n| *n == c.name))
+        .unwrap_or(0)
+}
+
 impl Frames {
-    /// Loads the first `max_frames` frames of the dataset at `dir` (0 = all), resampled to
-    /// `input`, with the ground-truth pose nearest each frame's stamp.
+    /// Loads the first `max_frames` frame sets of the dataset at `dir` (0 = all), every
+    /// camera, resampled to `input`, with the ground-truth pose nearest each frame's stamp.
     pub fn load(dir: &Path, input: [usize; 2], max_frames: usize) -> Result<Self, HeatmapError> {
+        Self::load_views(dir, input, max_frames, None)
+    }
+
+    /// [`Self::load`] of only the cameras `views` (indices in `frames.csv` order; `None`:
+    /// all), e.g. a rig's forward camera for a one-camera model.
+    pub fn load_views(
+        dir: &Path,
+        input: [usize; 2],
+        max_frames: usize,
+        views: Option<&[usize]>,
+    ) -> Result<Self, HeatmapError> {
         let ds = Dataset::open(dir).map_err(|e| HeatmapError::Data(e.to_string()))?;
         if ds.ground_truth.is_empty() {
             return Err(HeatmapError::Data(format!(
@@ -75,25 +120,38 @@ impl Frames {
             .ok_or_else(|| HeatmapError::Data(format!("{}: no frames", dir.display())))?;
         let (sw, sh) = image::image_dimensions(&first.path)
             .map_err(|e| HeatmapError::Data(format!("{}: {e}", first.path.display())))?;
+        let all: Vec<usize> = (0..ds.cameras.len().max(1)).collect();
+        let views = views.unwrap_or(&all);
+        if let Some(&k) = views.iter().find(|&&k| k >= all.len()) {
+            return Err(HeatmapError::Data(format!(
+                "{}: camera {k} asked for, the set has {}",
+                dir.display(),
+                all.len()
+            )));
+        }
+        let cameras = views.len().max(1);
         let per = 3 * w * h;
-        let mut pixels = vec![0.0f32; n * per];
+        let mut pixels = vec![0.0f32; n * cameras * per];
         pixels
             .par_chunks_mut(per)
             .enumerate()
-            .try_for_each(|(i, out)| {
+            .try_for_each(|(k, out)| {
                 let rgb = ds
-                    .load_frame(i, sw, sh)
+                    .load_camera_frame(k / cameras, views[k % cameras], sw, sh)
                     .map_err(|e| HeatmapError::Data(e.to_string()))?;
                 to_input(&rgb, sw as usize, sh as usize, w, h, out);
                 Ok::<(), HeatmapError>(())
             })?;
         let stamps_ns: Vec<u64> = ds.frames[..n].iter().map(|f| f.stamp_ns).collect();
         let poses = stamps_ns.iter().map(|&s| pose_at(&ds, s)).collect();
+        let floors = stamps_ns.iter().map(|&s| floor_at(&ds, s)).collect();
         Ok(Self {
             input,
+            cameras,
             pixels,
             poses,
             stamps_ns,
+            floors,
         })
     }
 
@@ -107,9 +165,9 @@ impl Frames {
         self.poses.is_empty()
     }
 
-    /// Frame `i`'s pixels, `3 × h × w`.
+    /// Frame set `i`'s pixels, `cameras × 3 × h × w`.
     pub fn frame(&self, i: usize) -> &[f32] {
-        let per = 3 * self.input[0] * self.input[1];
+        let per = self.cameras * 3 * self.input[0] * self.input[1];
         &self.pixels[i * per..(i + 1) * per]
     }
 }

@@ -76,6 +76,10 @@ pub struct Metrics {
     /// Root mean square position error on the validation split, metres (None without
     /// validation frames).
     pub val_rmse_m: Option<f64>,
+    /// Share of validation frames whose most probable floor is right (models with a floor
+    /// head).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub val_floor_accuracy: Option<f64>,
     /// Wall time spent training, across resumed runs, seconds.
     pub seconds: f64,
 }
@@ -246,6 +250,9 @@ fn batch(cfg: &ModelConfig, images: &[(&[u8], usize, usize)]) -> Result<Tensor, 
     )?)
 }
 
+/// One row per frame set: planes, or floor probabilities.
+pub type Planes = Vec<Vec<f32>>;
+
 /// The sensor model: camera image → M × M likelihood plane over the card's map region.
 pub struct SensorModel {
     /// The model's card: its shape, map region and calibration.
@@ -284,9 +291,47 @@ impl SensorModel {
         Ok(())
     }
 
+    /// Views per frame set the model takes (1: one camera).
+    pub fn cameras(&self) -> usize {
+        self.card.model.cameras
+    }
+
+    /// Floors the model tells apart (1: the plane is every floor's).
+    pub fn floors(&self) -> usize {
+        self.card.model.floors
+    }
+
     /// Planes (row-major, row 0 at the map origin's y) for CHW frames already at input size.
     pub fn planes_from_input(&self, input: &Tensor) -> Result<Vec<Vec<f32>>, HeatmapError> {
-        let heads = self.net.forward(input, false)?;
+        Ok(self.outputs_from_input(input)?.0)
+    }
+
+    /// Planes and, with a floor head, each frame set's floor probabilities (calibrated
+    /// when the card says how), for `[B · cameras, 3, h, w]` at input size.
+    pub fn outputs_from_input(
+        &self,
+        input: &Tensor,
+    ) -> Result<(Planes, Option<Planes>), HeatmapError> {
+        let out = self.net.forward_all(input, false)?;
+        let floors = match &out.floor_logits {
+            Some(l) => {
+                let t = self
+                    .card
+                    .calibration
+                    .as_ref()
+                    .map_or(1.0, |c| c.floor_temperature);
+                let p = candle_nn::ops::softmax(&(l / t)?, 1)?.to_vec2::<f32>()?;
+                let mix = self.card.calibration.as_ref().map_or(0.0, |c| c.floor_mix) as f32;
+                let n = self.card.model.floors as f32;
+                Some(
+                    p.into_iter()
+                        .map(|r| r.into_iter().map(|v| (1.0 - mix) * v + mix / n).collect())
+                        .collect(),
+                )
+            }
+            None => None,
+        };
+        let heads = out.heads;
         let last = heads
             .last()
             .ok_or_else(|| HeatmapError::Config("the network has no output head".into()))?;
@@ -304,13 +349,51 @@ impl SensorModel {
                 c.apply(p);
             }
         }
-        Ok(out)
+        Ok((out, floors))
     }
 
     /// One RGB8 image (any size; it is resampled to the input) → its plane.
     pub fn plane(&self, rgb: &[u8], width: usize, height: usize) -> Result<Vec<f32>, HeatmapError> {
         let x = batch(&self.card.model, &[(rgb, width, height)])?;
         Ok(self.planes_from_input(&x)?.remove(0))
+    }
+
+    /// One frame set → its plane (every floor's) and, with a floor head, p(floor).
+    fn set_outputs(
+        &self,
+        views: &[(&[u8], usize, usize)],
+    ) -> Result<(Vec<f32>, Option<Vec<f32>>), HeatmapError> {
+        if views.len() != self.cameras() {
+            return Err(HeatmapError::Input(format!(
+                "a frame set of {} image(s), the model takes {} (model.cameras)",
+                views.len(),
+                self.cameras()
+            )));
+        }
+        let x = batch(&self.card.model, views)?;
+        let (mut planes, floors) = self.outputs_from_input(&x)?;
+        Ok((planes.remove(0), floors.map(|mut f| f.remove(0))))
+    }
+
+    /// One frame set → its plane over every floor (before the floor head).
+    pub fn plane_set(&self, views: &[(&[u8], usize, usize)]) -> Result<Vec<f32>, HeatmapError> {
+        Ok(self.set_outputs(views)?.0)
+    }
+
+    /// One frame set (a rig's RGB8 images in rig order, each `(pixels, width, height)`)
+    /// → one plane per floor the model tells apart (the plane × p(floor)), or one plane.
+    pub fn floor_planes(
+        &self,
+        views: &[(&[u8], usize, usize)],
+    ) -> Result<Vec<Vec<f32>>, HeatmapError> {
+        let (plane, floors) = self.set_outputs(views)?;
+        Ok(match floors {
+            Some(p) => p
+                .iter()
+                .map(|&pf| plane.iter().map(|&v| v * pf).collect())
+                .collect(),
+            None => vec![plane],
+        })
     }
 }
 

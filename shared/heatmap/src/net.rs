@@ -150,7 +150,20 @@ pub struct HeatmapNet {
     encoder: Encoder,
     bridge: Linear,
     blocks: Vec<UpBlock>,
+    /// With `floors` ≥ 2: pooled encoder features and the bridge's → hidden → floor logits.
+    floor_head: Option<(Linear, Linear)>,
 }
+
+/// What [`HeatmapNet::forward_all`] gives.
+pub struct HeatmapOut {
+    /// The band logits of every output block, coarse to fine, each `[B, N, S, S]`.
+    pub heads: Vec<Tensor>,
+    /// `[B, floors]` floor logits, with a floor head.
+    pub floor_logits: Option<Tensor>,
+}
+
+/// Width of the floor head's hidden layer.
+const FLOOR_HIDDEN: usize = 64;
 
 impl HeatmapNet {
     /// Builds the encoder, bridge and decoder for `cfg`, with variables under `vb`'s prefix.
@@ -163,7 +176,20 @@ impl HeatmapNet {
         // A convolution whose kernel covers the whole encoder output, i.e. a linear map:
         // every image position may vote for every map position (pooling would lose where
         // things are in the view).
-        let bridge = linear(enc_c * ew * eh, dw[0] * b * b, vb.pp("bridge"))?;
+        // With a rig, the cameras' features lie side by side (camera-major) at its input.
+        let bridge = linear(
+            enc_c * ew * eh * cfg.cameras,
+            dw[0] * b * b,
+            vb.pp("bridge"),
+        )?;
+        let floor_head = if cfg.floors >= 2 {
+            Some((
+                linear(enc_c + dw[0] * b * b, FLOOR_HIDDEN, vb.pp("floor_fc1"))?,
+                linear(FLOOR_HIDDEN, cfg.floors, vb.pp("floor_fc2"))?,
+            ))
+        } else {
+            None
+        };
         let mut blocks = Vec::new();
         for (k, &cout) in dw.iter().enumerate() {
             let cin = if k == 0 { dw[0] } else { dw[k - 1] };
@@ -206,21 +232,38 @@ impl HeatmapNet {
             encoder,
             bridge,
             blocks,
+            floor_head,
         })
     }
 
-    /// `x`: `[B, 3, H, W]` in [0, 1]. Returns the band logits of every output block, coarse
-    /// to fine, each `[B, N, S, S]`.
+    /// `x`: `[B · cameras, 3, H, W]` in [0, 1], each frame set's views consecutive in rig
+    /// order. Returns the band logits of every output block, coarse to fine, each
+    /// `[B, N, S, S]`.
     pub fn forward(&self, x: &Tensor, train: bool) -> Result<Vec<Tensor>> {
+        Ok(self.forward_all(x, train)?.heads)
+    }
+
+    /// [`Self::forward`] and the floor logits.
+    pub fn forward_all(&self, x: &Tensor, train: bool) -> Result<HeatmapOut> {
         let f = self.encoder.forward(x, train)?;
-        let bsz = f.dim(0)?;
+        let n_cam = self.cfg.cameras.max(1);
+        let bsz = f.dim(0)? / n_cam;
         let b = self.cfg.bridge_size;
-        let mut y = self.bridge.forward(&f.flatten_from(1)?)?.relu()?.reshape((
-            bsz,
-            self.cfg.decoder_widths[0],
-            b,
-            b,
-        ))?;
+        // [B·N, C, h, w] → [B, N·C·h·w]: the views' features side by side.
+        let fused = f.reshape((bsz, ()))?;
+        let bridged = self.bridge.forward(&fused)?.relu()?;
+        let floor_logits = match &self.floor_head {
+            Some((fc1, fc2)) => {
+                let c = f.dim(1)?;
+                let pooled = f.mean((2, 3))?.reshape((bsz, n_cam, c))?.mean(1)?;
+                let h = fc1
+                    .forward(&Tensor::cat(&[&pooled, &bridged], 1)?)?
+                    .relu()?;
+                Some(fc2.forward(&h)?)
+            }
+            None => None,
+        };
+        let mut y = bridged.reshape((bsz, self.cfg.decoder_widths[0], b, b))?;
         let mut heads = Vec::new();
         let n = self.blocks.len();
         for (k, blk) in self.blocks.iter().enumerate() {
@@ -234,7 +277,10 @@ impl HeatmapNet {
             }
             y = next;
         }
-        Ok(heads)
+        Ok(HeatmapOut {
+            heads,
+            floor_logits,
+        })
     }
 }
 

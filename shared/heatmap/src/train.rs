@@ -48,6 +48,13 @@ pub struct TrainOptions {
     pub val_stride: usize,
     /// Go on from the checkpoint at `out` if there is one.
     pub resume: bool,
+    /// Start from another model's weights (e.g. a one-camera model for a rig): every
+    /// variable of the same name and shape is copied; a one-camera bridge goes to the
+    /// camera looking straight ahead and the other cameras' bridge weights start at 0, so
+    /// training begins from the one-camera network's output.
+    pub init_from: Option<PathBuf>,
+    /// Weight of the floor head's cross-entropy beside the heatmap loss.
+    pub floor_weight: f64,
     /// Recorded in the card.
     pub command: String,
 }
@@ -68,6 +75,9 @@ pub struct Progress {
     /// Median position error on the validation frames, metres, after an epoch (NaN without
     /// validation frames); `None` after a step.
     pub val_median_m: Option<f64>,
+    /// Share of validation frames whose most probable floor is right, after an epoch of a
+    /// model with a floor head.
+    pub val_floor_accuracy: Option<f64>,
 }
 
 /// Every 10th block of 50 consecutive frames is held out: neighbouring frames are nearly
@@ -111,6 +121,8 @@ fn init(varmap: &VarMap, seed: u64) -> Result<(), HeatmapError> {
     Ok(())
 }
 
+/// `[len(idx) · cameras, 3, h, w]`: each frame set's views consecutive, each view
+/// augmented on its own (the cameras' exposures differ).
 fn input_tensor(
     frames: &Frames,
     idx: &[usize],
@@ -118,7 +130,7 @@ fn input_tensor(
 ) -> Result<Tensor, HeatmapError> {
     let [w, h] = frames.input;
     let per = 3 * w * h;
-    let mut data = Vec::with_capacity(idx.len() * per);
+    let mut data = Vec::with_capacity(idx.len() * frames.cameras * per);
     for &i in idx {
         data.extend_from_slice(frames.frame(i));
     }
@@ -127,7 +139,82 @@ fn input_tensor(
             augment(chunk, w, h, rng);
         }
     }
-    Ok(Tensor::from_vec(data, (idx.len(), 3, h, w), &Device::Cpu)?)
+    Ok(Tensor::from_vec(
+        data,
+        (idx.len() * frames.cameras, 3, h, w),
+        &Device::Cpu,
+    )?)
+}
+
+/// Share of `idx` whose most probable floor is the true one (`None` without a floor head).
+pub(crate) fn floor_accuracy(
+    net: &Net,
+    frames: &Frames,
+    idx: &[usize],
+) -> Result<Option<f64>, HeatmapError> {
+    let Net::Heatmap(n) = net else {
+        return Ok(None);
+    };
+    let mut right = 0usize;
+    for chunk in idx.chunks(64) {
+        let x = input_tensor(frames, chunk, None)?;
+        let Some(logits) = n.forward_all(&x, false)?.floor_logits else {
+            return Ok(None);
+        };
+        let best = logits.argmax(1)?.to_vec1::<u32>()?;
+        right += chunk
+            .iter()
+            .zip(best)
+            .filter(|&(&i, b)| frames.floors[i] == b)
+            .count();
+    }
+    Ok((!idx.is_empty()).then(|| right as f64 / idx.len() as f64))
+}
+
+/// Copies `from`'s weights into `varmap` by name where the shapes agree; a one-camera
+/// bridge into a rig's goes to camera `centre`'s columns, the rest of it set to 0.
+pub fn init_from_model(
+    varmap: &VarMap,
+    cfg: &ModelConfig,
+    from: &std::path::Path,
+    centre: usize,
+) -> Result<usize, HeatmapError> {
+    let card = crate::model::ModelCard::load(from)?;
+    if card.model.arch != cfg.arch {
+        return Err(HeatmapError::Mismatch(format!(
+            "{}: a {} model cannot start a {} one",
+            from.display(),
+            card.model.arch.as_str(),
+            cfg.arch.as_str()
+        )));
+    }
+    let src = candle_core::safetensors::load(from, &Device::Cpu)?;
+    let data = varmap
+        .data()
+        .lock()
+        .map_err(|_| HeatmapError::Config("variable map poisoned".into()))?;
+    let mut copied = 0;
+    for (name, var) in data.iter() {
+        let Some(t) = src.get(name) else { continue };
+        if t.dims() == var.dims() {
+            var.set(t)?;
+            copied += 1;
+        } else if name == "bridge.weight"
+            && cfg.cameras > 1
+            && card.model.cameras == 1
+            && t.dim(0)? == var.dim(0)?
+            && t.dim(1)? * cfg.cameras == var.dim(1)?
+        {
+            let per = t.dim(1)?;
+            let zeros = Tensor::zeros((t.dim(0)?, per), DType::F32, &Device::Cpu)?;
+            let parts: Vec<&Tensor> = (0..cfg.cameras)
+                .map(|k| if k == centre { t } else { &zeros })
+                .collect();
+            var.set(&Tensor::cat(&parts, 1)?)?;
+            copied += 1;
+        }
+    }
+    Ok(copied)
 }
 
 /// Position errors on `idx` (metres), from the heatmap's argmax or PoseNet's output.
@@ -197,6 +284,24 @@ pub fn train(
         extent_m: ds.map.extent_m,
     };
     let frames = Frames::load(&opts.data, cfg.input, opts.max_frames)?;
+    if frames.cameras != cfg.cameras {
+        return Err(HeatmapError::Data(format!(
+            "{}: frame sets of {} camera(s), the model takes {} (model.cameras)",
+            opts.data.display(),
+            frames.cameras,
+            cfg.cameras
+        )));
+    }
+    if cfg.floors >= 2
+        && let Some(&f) = frames.floors.iter().max()
+        && f as usize >= cfg.floors
+    {
+        return Err(HeatmapError::Data(format!(
+            "{}: the drive reaches floor {f}, the model tells {} floors apart (model.floors)",
+            opts.data.display(),
+            cfg.floors
+        )));
+    }
     let (train_idx, val_idx, val_frames) = match &opts.val_data {
         Some(dir) => {
             let vds = Dataset::open(dir).map_err(|e| HeatmapError::Data(e.to_string()))?;
@@ -208,6 +313,14 @@ pub fn train(
                 )));
             }
             let vf = Frames::load(dir, cfg.input, 0)?;
+            if vf.cameras != frames.cameras {
+                return Err(HeatmapError::Data(format!(
+                    "{}: frame sets of {} camera(s), the training set's have {}",
+                    dir.display(),
+                    vf.cameras,
+                    frames.cameras
+                )));
+            }
             let step = opts.val_stride.max(1);
             let vi: Vec<usize> = (0..vf.len()).step_by(step).collect();
             ((0..frames.len()).collect(), vi, Some(vf))
@@ -229,6 +342,15 @@ pub fn train(
     let mut varmap = VarMap::new();
     let net = build(cfg, &varmap, &device)?;
     init(&varmap, opts.seed)?;
+    if let Some(from) = opts
+        .init_from
+        .as_ref()
+        .filter(|_| !opts.resume || !opts.out.is_file())
+    {
+        // The camera looking most nearly straight ahead takes the one-camera bridge.
+        let centre = crate::data::forward_camera(&ds);
+        init_from_model(&varmap, cfg, from, centre)?;
+    }
     let mut start_epoch = 0;
     let mut seconds_before = 0.0;
     // What produced the weights: the earlier runs' commands, then this one.
@@ -306,16 +428,22 @@ pub fn train(
             let x = input_tensor(&frames, chunk, Some(&mut rng))?;
             let loss = match &net {
                 Net::Heatmap(n) => {
-                    let out = n.forward(&x, true)?;
                     let pos: Vec<(f64, f64)> = chunk
                         .iter()
                         .map(|&i| (frames.poses[i].x_m, frames.poses[i].y_m))
                         .collect();
                     let targets =
                         batch_targets(&map, &heads, &pos, cfg.target_sigma_m, cfg.bands, &device)?;
+                    let out = n.forward_all(&x, true)?;
                     let mut total = Tensor::zeros((), DType::F32, &device)?;
-                    for (logits, (bands, values)) in out.iter().zip(&targets) {
+                    for (logits, (bands, values)) in out.heads.iter().zip(&targets) {
                         total = (total + head_loss(logits, bands, values)?)?;
+                    }
+                    if let Some(fl) = &out.floor_logits {
+                        let t: Vec<u32> = chunk.iter().map(|&i| frames.floors[i]).collect();
+                        let t = Tensor::from_vec(t, chunk.len(), &device)?;
+                        let ce = candle_nn::loss::cross_entropy(fl, &t)?;
+                        total = (total + (ce * opts.floor_weight)?)?;
                     }
                     total
                 }
@@ -348,9 +476,11 @@ pub fn train(
                 steps,
                 loss: l,
                 val_median_m: None,
+                val_floor_accuracy: None,
             });
         }
         let errs = position_errors(&net, cfg, &map, val_set, &val_idx)?;
+        let floor_acc = floor_accuracy(&net, val_set, &val_idx)?;
         let med = (!errs.is_empty()).then(|| median(&errs));
         let rmse = (!errs.is_empty())
             .then(|| (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt());
@@ -359,6 +489,7 @@ pub fn train(
             train_loss: loss_sum / steps as f64,
             val_median_m: med,
             val_rmse_m: rmse,
+            val_floor_accuracy: floor_acc,
             seconds: seconds_before + started.elapsed().as_secs_f64(),
         };
         varmap.save(&opts.out)?;
@@ -371,6 +502,7 @@ pub fn train(
             steps,
             loss: card.metrics.train_loss,
             val_median_m: Some(med.unwrap_or(f64::NAN)),
+            val_floor_accuracy: floor_acc,
         });
     }
     if card.metrics.epochs_done == 0 {

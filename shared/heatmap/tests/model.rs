@@ -238,3 +238,88 @@ fn oversized_cards_are_refused_before_anything_is_allocated() {
         .to_string();
     assert!(err.contains("not a regular file"), "{err}");
 }
+
+/// A rig's network started from a one-camera model gives that model's heatmaps from its
+/// forward view whatever the other cameras see (their bridge weights start at 0), its
+/// floor head gives one logit per floor, and the sensor model returns one plane per floor
+/// that sums to the plane.
+#[test]
+fn a_rig_started_from_one_camera_reproduces_it_and_splits_the_plane_by_floor() {
+    let dir = tempfile::tempdir().unwrap();
+    let one_path = dir.path().join("one.safetensors");
+    let cfg = tiny(Arch::Heatmap);
+    let vm = VarMap::new();
+    let one =
+        HeatmapNet::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+    vm.save(&one_path).unwrap();
+    card(&cfg).save(&one_path).unwrap();
+
+    let rig_cfg = ModelConfig {
+        cameras: 3,
+        floors: 3,
+        ..cfg.clone()
+    };
+    rig_cfg.validate().unwrap();
+    let rig_vm = VarMap::new();
+    let rig = HeatmapNet::new(
+        &rig_cfg,
+        VarBuilder::from_varmap(&rig_vm, DType::F32, &Device::Cpu),
+    )
+    .unwrap();
+    let centre = 1;
+    let copied =
+        dmloc_heatmap::train::init_from_model(&rig_vm, &rig_cfg, &one_path, centre).unwrap();
+    assert!(copied > 10, "{copied} variables copied");
+
+    // Two frame sets: the forward views are `x`, the side views noise.
+    let x = images(2, 11);
+    let side = images(4, 99);
+    let mut views = Vec::new();
+    for b in 0..2 {
+        views.push(side.get(2 * b).unwrap());
+        views.push(x.get(b).unwrap());
+        views.push(side.get(2 * b + 1).unwrap());
+    }
+    let rig_x = Tensor::stack(&views, 0).unwrap();
+    assert_eq!(rig_x.dims(), &[6, 3, 24, 32]);
+    let want = one.forward(&x, false).unwrap();
+    let got = rig.forward_all(&rig_x, false).unwrap();
+    for (w, g) in want.iter().zip(&got.heads) {
+        assert_eq!(w.dims(), g.dims());
+        let d = (w - g)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(d < 1e-4, "rig heads differ from the one-camera net by {d}");
+    }
+    assert_eq!(got.floor_logits.unwrap().dims(), &[2, 3]);
+
+    // Saved with its card, the sensor model gives three planes summing to the plane.
+    let rig_path = dir.path().join("rig.safetensors");
+    rig_vm.save(&rig_path).unwrap();
+    card(&rig_cfg).save(&rig_path).unwrap();
+    let model = SensorModel::load(&rig_path, Some(&MAP)).unwrap();
+    assert_eq!((model.cameras(), model.floors()), (3, 3));
+    let img = vec![128u8; 32 * 24 * 3];
+    let set: Vec<(&[u8], usize, usize)> = (0..3).map(|_| (img.as_slice(), 32, 24)).collect();
+    let planes = model.floor_planes(&set).unwrap();
+    assert_eq!(planes.len(), 3);
+    let plane = model.plane_set(&set).unwrap();
+    for k in 0..plane.len() {
+        let s: f32 = planes.iter().map(|p| p[k]).sum();
+        assert!((s - plane[k]).abs() <= 1e-5 * plane[k].max(1.0), "cell {k}");
+    }
+    // A frame set of the wrong size is refused, naming the key.
+    let e = model.floor_planes(&set[..1]).unwrap_err().to_string();
+    assert!(e.contains("model.cameras"), "{e}");
+    // A one-camera model cannot start a PoseNet.
+    let pn = tiny(Arch::Posenet);
+    let e = dmloc_heatmap::train::init_from_model(&VarMap::new(), &pn, &one_path, 0)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("cannot start"), "{e}");
+}

@@ -33,6 +33,8 @@ impl PlaneGeometry {
     }
 }
 
+/// The most planes one `likelihood` sample carries (one per floor of a belief).
+pub const MAX_PLANES: u32 = 16;
 /// Largest plane side, cells.
 pub const MAX_PLANE_SIDE: u32 = 4096;
 /// The smallest plane cell, m (cell sizes outside [MIN_PLANE_CELL_M, MAX_PLANE_CELL_M] are not a map's).
@@ -70,9 +72,15 @@ fn validate_plane(
     height: u32,
     origin: (f64, f64),
     cell_m: f64,
+    planes: u32,
     payload_len: usize,
 ) -> Result<(), MsgError> {
     let malformed = |reason: String| MsgError::Malformed { topic, reason };
+    if planes == 0 || planes > MAX_PLANES {
+        return Err(malformed(format!(
+            "plane_count {planes} not in 1 ..= {MAX_PLANES}"
+        )));
+    }
     if width == 0 || height == 0 {
         return Err(malformed(format!("empty plane {width}x{height}")));
     }
@@ -98,9 +106,9 @@ fn validate_plane(
         )));
     }
     let cells = width as usize * height as usize;
-    if payload_len != cells {
+    if payload_len != cells * planes as usize {
         return Err(malformed(format!(
-            "payload has {payload_len} cells, header describes {width}x{height} = {cells}"
+            "payload has {payload_len} cells, header describes {planes} plane(s) of {width}x{height} = {cells}"
         )));
     }
     Ok(())
@@ -109,7 +117,7 @@ fn validate_plane(
 /// The methods every plane header has (its fields have the same names): geometry, cell
 /// count and validation against the payload.
 macro_rules! plane_header {
-    ($($ty:ty => $topic:expr),* $(,)?) => {
+    ($($ty:ty => $topic:expr, |$h:ident| $planes:expr);* $(;)?) => {
         $(impl $ty {
             /// The plane's geometry.
             pub fn geometry(&self) -> PlaneGeometry {
@@ -127,7 +135,14 @@ macro_rules! plane_header {
                 self.width as usize * self.height as usize
             }
 
-            /// Checks version, geometry and that the payload has `width × height` cells.
+            /// Planes in the payload.
+            pub fn planes(&self) -> u32 {
+                let $h = self;
+                $planes
+            }
+
+            /// Checks version, geometry and that the payload has `planes × width × height`
+            /// cells.
             pub fn validate(&self, payload_len: usize) -> Result<(), MsgError> {
                 self.check_version()?;
                 validate_plane(
@@ -136,6 +151,7 @@ macro_rules! plane_header {
                     self.height,
                     (self.origin_x_m, self.origin_y_m),
                     self.cell_m,
+                    self.planes(),
                     payload_len,
                 )
             }
@@ -143,8 +159,9 @@ macro_rules! plane_header {
     };
 }
 
-/// User header of a `likelihood` sample: one M×M plane of f32 likelihoods over a map
-/// region, row-major (`index = row × width + col`).
+/// User header of a `likelihood` sample: `plane_count` M×M planes of f32 likelihoods over
+/// a map region, back to back, each row-major (`index = row × width + col`): one per floor
+/// of the belief (a sensor model that tells floors apart), or one for every floor.
 ///
 /// Cell (row 0, col 0) has its outer corner at (`origin_x_m`, `origin_y_m`) in the map;
 /// columns grow along +x and rows along +y, so cell (r, c) is centred at
@@ -170,9 +187,13 @@ pub struct LikelihoodHeader {
     pub frames_dropped: u64,
     /// Of those, the frames refused as malformed, cumulative.
     pub frames_rejected: u64,
+    /// Planes in the payload (≥ 1): one per floor, or one for every floor.
+    pub plane_count: u32,
+    /// Explicit padding, always 0.
+    pub _pad: u32,
 }
 
-const _: () = assert!(size_of::<LikelihoodHeader>() == 88);
+const _: () = assert!(size_of::<LikelihoodHeader>() == 96);
 
 impl_stamped!(LikelihoodHeader => Topic::Likelihood);
 
@@ -200,7 +221,10 @@ const _: () = assert!(size_of::<BeliefHeader>() == 72);
 
 impl_stamped!(BeliefHeader => Topic::Belief);
 
-plane_header!(LikelihoodHeader => Topic::Likelihood, BeliefHeader => Topic::Belief);
+plane_header!(
+    LikelihoodHeader => Topic::Likelihood, |h| h.plane_count;
+    BeliefHeader => Topic::Belief, |_h| 1;
+);
 
 code_enum! {
     /// Filter state, stored as `PoseEstimate::status`.

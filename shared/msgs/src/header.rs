@@ -6,7 +6,7 @@ use crate::{MsgError, Topic};
 
 /// Version of every payload layout in this crate. Bump it on any change of a field,
 /// its meaning or its units; readers reject values with another version.
-pub const LAYOUT_VERSION: u32 = 4;
+pub const LAYOUT_VERSION: u32 = 5;
 
 /// Common header: identity, time and provenance of a value.
 ///

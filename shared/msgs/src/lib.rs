@@ -48,7 +48,8 @@ pub use control::{ANY_FLOOR, CONTROL_MESSAGE_BYTES, ControlKind, ControlRequest,
 pub use error::MsgError;
 pub use estimate::{
     BeliefHeader, LikelihoodHeader, MAX_COORDINATE_M, MAX_LIKELIHOOD, MAX_MODES, MAX_PLANE_CELL_M,
-    MAX_PLANE_SIDE, MIN_PLANE_CELL_M, PlaneGeometry, PoseEstimate, PoseStatus, check_likelihoods,
+    MAX_PLANE_SIDE, MAX_PLANES, MIN_PLANE_CELL_M, PlaneGeometry, PoseEstimate, PoseStatus,
+    check_likelihoods,
 };
 pub use fixed_str::{read_fixed_str, write_fixed_str};
 pub use geometry::{Covariance3, Mode, Pose2};
@@ -56,7 +57,7 @@ pub use header::{Header, LAYOUT_VERSION, Stamped};
 pub use health::{
     Health, LAST_ERROR_BYTES, MAX_SERVICES, SERVICE_NAME_BYTES, ServiceHealth, ServiceState,
 };
-pub use sensors::{FrameHeader, GroundTruth, Odometry, PixelFormat, odometry_flags};
+pub use sensors::{FrameHeader, GroundTruth, MAX_CAMERAS, Odometry, PixelFormat, odometry_flags};
 pub use services::{
     BELIEF_QOS, BeliefService, CONTROL_QOS, CleanupReport, ControlQos, ControlService, EVENT_QOS,
     EventQos, Events, FRAMES_QOS, FramesService, GROUND_TRUTH_QOS, GroundTruthService, HEALTH_QOS,

@@ -25,8 +25,9 @@ impl PixelFormat {
     }
 }
 
-/// User header of a `frames` sample; the pixels are the `[u8]` payload, row-major, rows
-/// `stride_bytes` apart.
+/// User header of a `frames` sample: one time step's frame set. The payload holds
+/// `camera_count` images of one size back to back (rig order), each row-major with rows
+/// `stride_bytes` apart, so a rig's views travel as one zero-copy sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
 #[type_name("DmlocFrameHeader")]
 #[repr(C)]
@@ -41,11 +42,14 @@ pub struct FrameHeader {
     pub stride_bytes: u32,
     /// [`PixelFormat`] code.
     pub pixel_format: u32,
-    /// Which camera took the frame.
+    /// Which camera took the (first) image.
     pub camera_id: u32,
-    /// Explicit padding, always 0.
-    pub _pad: u32,
+    /// Images in the payload, 1 ..= [`MAX_CAMERAS`].
+    pub camera_count: u32,
 }
+
+/// The most images one frame set carries.
+pub const MAX_CAMERAS: u32 = 8;
 
 const _: () = assert!(size_of::<FrameHeader>() == 64);
 
@@ -67,8 +71,19 @@ impl FrameHeader {
             stride_bytes: width.saturating_mul(format.bytes_per_pixel()),
             pixel_format: format as u32,
             camera_id,
-            _pad: 0,
+            camera_count: 1,
         }
+    }
+
+    /// The same header for a set of `cameras` images of this size.
+    pub const fn with_cameras(mut self, cameras: u32) -> Self {
+        self.camera_count = cameras;
+        self
+    }
+
+    /// Bytes of one image of the set (`stride_bytes × height`).
+    pub const fn image_len(&self) -> usize {
+        self.stride_bytes as usize * self.height as usize
     }
 
     /// Decoded pixel format.
@@ -76,9 +91,9 @@ impl FrameHeader {
         PixelFormat::try_from(self.pixel_format)
     }
 
-    /// Payload bytes this header describes (`stride_bytes × height`).
+    /// Payload bytes this header describes (`camera_count × stride_bytes × height`).
     pub const fn payload_len(&self) -> usize {
-        self.stride_bytes as usize * self.height as usize
+        self.camera_count as usize * self.image_len()
     }
 
     /// Checks version, format, stride and that the payload has exactly the described
@@ -90,6 +105,12 @@ impl FrameHeader {
             reason,
         };
         let format = self.format().map_err(|e| malformed(e.to_string()))?;
+        if self.camera_count == 0 || self.camera_count > MAX_CAMERAS {
+            return Err(malformed(format!(
+                "camera_count {} not in 1 ..= {MAX_CAMERAS}",
+                self.camera_count
+            )));
+        }
         if self.width == 0 || self.height == 0 {
             return Err(malformed(format!(
                 "empty image {}x{}",
@@ -105,8 +126,9 @@ impl FrameHeader {
         }
         if payload_len != self.payload_len() {
             return Err(malformed(format!(
-                "payload is {payload_len} bytes, header describes {} ({} rows of {} bytes)",
+                "payload is {payload_len} bytes, header describes {} ({} image(s) of {} rows of {} bytes)",
                 self.payload_len(),
+                self.camera_count,
                 self.height,
                 self.stride_bytes
             )));

@@ -144,6 +144,8 @@ fn likelihood_plane_round_trip() {
         cell_m: 1.25,
         frames_dropped: 0,
         frames_rejected: 0,
+        plane_count: 1,
+        _pad: 0,
     };
     let cells = header.cell_count();
 
@@ -445,6 +447,8 @@ fn malformed_values_are_rejected() {
         cell_m: 0.0,
         frames_dropped: 0,
         frames_rejected: 0,
+        plane_count: 1,
+        _pad: 0,
     };
     assert!(plane.validate(16).is_err());
 
@@ -817,6 +821,8 @@ fn hostile_planes_and_odometry_are_refused_by_their_checks() {
         cell_m: 0.5,
         frames_dropped: 0,
         frames_rejected: 0,
+        plane_count: 1,
+        _pad: 0,
     };
     assert!(good.validate(16).is_ok());
     for bad in [

@@ -36,10 +36,10 @@ fn rust() -> Layouts {
         Header { layout_version, _pad, seq, stamp_ns, source_seq, source_stamp_ns }
         Pose2 { x_m, y_m, yaw_rad }
         Mode { x_m, y_m, yaw_rad, mass, floor, _pad }
-        LikelihoodHeader { header, width, height, origin_x_m, origin_y_m, cell_m, frames_dropped, frames_rejected }
+        LikelihoodHeader { header, width, height, origin_x_m, origin_y_m, cell_m, frames_dropped, frames_rejected, plane_count, _pad }
         BeliefHeader { header, width, height, origin_x_m, origin_y_m, cell_m }
         PoseEstimate { header, pose_in_map, covariance, status, mode_count, entropy_nats, modes, map_to_odom, odom_age_ns, inputs_dropped, inputs_rejected, floor, floor_count, floor_probability }
-        FrameHeader { header, width, height, stride_bytes, pixel_format, camera_id, _pad }
+        FrameHeader { header, width, height, stride_bytes, pixel_format, camera_id, camera_count }
         Odometry { header, pose_in_odom, linear_velocity_mps, angular_velocity_radps, flags, _pad }
         GroundTruth { header, pose_in_map }
         ServiceHealth { name, state, restarts, drops, rejected, last_error, pid, _pad }

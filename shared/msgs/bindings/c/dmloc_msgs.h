@@ -16,7 +16,7 @@
 extern "C" {
 #endif
 
-#define DMLOC_LAYOUT_VERSION 4u
+#define DMLOC_LAYOUT_VERSION 5u
 #define DMLOC_ANY_FLOOR 0xFFFFFFFFu
 #define DMLOC_MAX_MODES 4
 #define DMLOC_SERVICE_NAME_BYTES 32
@@ -65,7 +65,8 @@ typedef struct DmlocMode {
     uint32_t _pad;
 } DmlocMode;
 
-/* User header of `likelihood` (payload: width × height float, row-major, y up). */
+/* User header of `likelihood` (payload: plane_count planes of width × height float,
+   row-major, y up, back to back: one per floor, or one for every floor). */
 #define DMLOC_TYPE_NAME_LIKELIHOOD_HEADER "DmlocLikelihoodHeader"
 typedef struct DmlocLikelihoodHeader {
     DmlocHeader header;
@@ -76,6 +77,8 @@ typedef struct DmlocLikelihoodHeader {
     double cell_m;
     uint64_t frames_dropped;
     uint64_t frames_rejected;
+    uint32_t plane_count;   /* planes in the payload, ≥ 1 */
+    uint32_t _pad;
 } DmlocLikelihoodHeader;
 
 /* User header of `belief` (payload: width × height float, the xy marginal). */
@@ -108,7 +111,8 @@ typedef struct DmlocPoseEstimate {
     double floor_probability;   /* probability of `floor` */
 } DmlocPoseEstimate;
 
-/* User header of `frames` (payload: the pixels, rows stride_bytes apart). */
+/* User header of `frames` (payload: camera_count images of one size back to back, in rig
+   order, each height rows stride_bytes apart: one time step's frame set). */
 #define DMLOC_TYPE_NAME_FRAME_HEADER "DmlocFrameHeader"
 typedef struct DmlocFrameHeader {
     DmlocHeader header;
@@ -116,8 +120,8 @@ typedef struct DmlocFrameHeader {
     uint32_t height;
     uint32_t stride_bytes;
     uint32_t pixel_format;
-    uint32_t camera_id;
-    uint32_t _pad;
+    uint32_t camera_id;      /* the first camera of the set */
+    uint32_t camera_count;   /* images in the payload, 1 ..= 8 */
 } DmlocFrameHeader;
 
 #define DMLOC_TYPE_NAME_ODOMETRY "DmlocOdometry"

@@ -19,7 +19,7 @@ import os
 import sys
 import time
 
-LAYOUT_VERSION = 4
+LAYOUT_VERSION = 5
 MAX_MODES = 4
 SERVICE_NAME_BYTES = 32
 LAST_ERROR_BYTES = 128
@@ -94,6 +94,8 @@ class LikelihoodHeader(ctypes.Structure):
     _fields_ = _PLANE_FIELDS + [
         ("frames_dropped", ctypes.c_uint64),
         ("frames_rejected", ctypes.c_uint64),
+        ("plane_count", ctypes.c_uint32),
+        ("_pad", ctypes.c_uint32),
     ]
 
 
@@ -131,7 +133,7 @@ class FrameHeader(ctypes.Structure):
         ("stride_bytes", ctypes.c_uint32),
         ("pixel_format", ctypes.c_uint32),
         ("camera_id", ctypes.c_uint32),
-        ("_pad", ctypes.c_uint32),
+        ("camera_count", ctypes.c_uint32),
     ]
 
 

@@ -28,15 +28,19 @@ use dmloc_supervisor::graph::Graph;
 
 #[derive(Args, Debug)]
 pub struct DemoArgs {
+    /// Config file (default: the paper's setting, `config/rig.toml` as embedded: the
+    /// three-storey car park, the three-camera rig and its model).
     #[command(flatten)]
     config: ConfigArg,
     /// The simulated trajectory to drive (2 and 3 are the test trajectories).
     #[arg(long, default_value_t = 2)]
     trajectory: u32,
-    /// Stop after this many frames (0 = the whole trajectory).
-    #[arg(long, default_value_t = 0, allow_hyphen_values = true,
+    /// Stop after this many frames (0 = the whole trajectory). Absent: the whole
+    /// trajectory with --config, its first DEFAULT_RIG_FRAMES frame sets on the embedded
+    /// rig (about a minute on 2 cores).
+    #[arg(long, allow_hyphen_values = true,
           value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(0..=100_000_000))]
-    frames: usize,
+    frames: Option<usize>,
     /// Real-time factor: 0 = lossless, as fast as the slowest service; 1 = sensor rate.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     rtf: f64,
@@ -50,6 +54,10 @@ pub struct DemoArgs {
     #[arg(long)]
     json: bool,
 }
+
+/// Frame sets the demo drives on the embedded rig unless told otherwise: the whole of
+/// trajectory 2 is 4837 sets of three views, minutes on 2 cores.
+const DEFAULT_RIG_FRAMES: usize = 1000;
 
 #[derive(Serialize, Default)]
 struct Latency {
@@ -144,12 +152,20 @@ fn start_pose(cfg: &dmloc_config::Config) -> Result<([f64; 3], Option<usize>)> {
 /// applied (trajectory, frames, real-time factor, start pose) and its own topic prefix.
 fn demo_config(args: &DemoArgs) -> Result<Config> {
     dmloc_config::check_real_time_factor("--rtf", args.rtf)?;
-    let (mut cfg, _) = args.config.load()?;
+    let mut cfg = match &args.config.config {
+        Some(_) => args.config.load()?.0,
+        None => Config::embedded_rig()?,
+    };
     if cfg.source.kind == SourceKind::Sim {
         cfg.source.trajectory = args.trajectory;
     }
-    if args.frames > 0 {
-        cfg.source.max_frames = args.frames;
+    let frames = args.frames.unwrap_or(if args.config.config.is_none() {
+        DEFAULT_RIG_FRAMES
+    } else {
+        0
+    });
+    if frames > 0 {
+        cfg.source.max_frames = frames;
     }
     cfg.source.real_time_factor = args.rtf;
     cfg.source.wait_for_pose = args.rtf == 0.0;

@@ -640,6 +640,9 @@ struct TrajReport {
     /// On a car park of several storeys: how well the floor is known.
     #[serde(skip_serializing_if = "Option::is_none")]
     floors: Option<FloorReport>,
+    /// On several storeys: each floor's part of the drive, one PNG per floor.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    floor_plots: Vec<String>,
     /// On a rig's set: its forward camera alone (the one-camera model) against the rig.
     #[serde(skip_serializing_if = "Option::is_none")]
     cameras: Option<CameraComparison>,
@@ -950,12 +953,16 @@ fn print_report(r: &TrajReport) {
         print_rows(&rows);
     }
     println!(
-        "plots: {}, {}{}",
+        "plots: {}, {}{}{}",
         r.plot,
         r.error_plot,
         r.kidnap_plot
             .as_ref()
-            .map_or(String::new(), |p| format!(", {p}"))
+            .map_or(String::new(), |p| format!(", {p}")),
+        r.floor_plots
+            .iter()
+            .map(|p| format!(", {p}"))
+            .collect::<String>()
     );
 }
 
@@ -1179,6 +1186,35 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             args.kidnap as usize,
             args.kidnap_seed.wrapping_add(ti as u64),
         )?;
+        // On several storeys: one picture per floor, the frames the vehicle spent there.
+        let mut floor_plots = Vec::new();
+        if let Some(layout) = &storeys {
+            for f in 0..layout.floors() as usize {
+                let pick = |series: &[TumPose]| -> Vec<TumPose> {
+                    series
+                        .iter()
+                        .zip(&floors_gt)
+                        .filter(|(_, g)| **g == f)
+                        .map(|(p, _)| *p)
+                        .collect()
+                };
+                let gt_f = pick(&gt);
+                if gt_f.is_empty() {
+                    continue;
+                }
+                let p = args.out.join(format!("{label}_floor{}.png", f + 1));
+                plot_trajectories(
+                    &p,
+                    &[
+                        ("ground truth", &gt_f, Rgb::GROUND_TRUTH),
+                        ("H", &pick(&h_est), PALETTE[3]),
+                        ("H+O", &pick(&ho), PALETTE[0]),
+                    ],
+                    &format!("{label}: floor {} ({} frames on it)", f + 1, gt_f.len()),
+                )?;
+                floor_plots.push(p.display().to_string());
+            }
+        }
         let plot = args.out.join(format!("{label}_trajectories.png"));
         plot_trajectories(
             &plot,
@@ -1258,6 +1294,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             error_plot: error_plot.display().to_string(),
             kidnap_plot,
             floors,
+            floor_plots,
             cameras,
         });
     }

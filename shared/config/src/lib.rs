@@ -106,6 +106,9 @@ pub fn duration_s(key: &str, v: f64) -> Result<std::time::Duration, ConfigError>
 
 /// The embedded demo configuration (`config/default.toml`).
 pub const DEFAULT_TOML: &str = include_str!("../../../config/default.toml");
+/// The paper's setting (`config/rig.toml`): three storeys, the three-camera rig and its
+/// model; what `dmloc demo` runs when given no config.
+pub const RIG_TOML: &str = include_str!("../../../config/rig.toml");
 
 pub mod files;
 mod ros2;
@@ -601,6 +604,12 @@ impl Config {
         Self::from_toml_str(DEFAULT_TOML, "<embedded default>")
     }
 
+    /// `config/rig.toml` as embedded: the three-storey car park seen by the three-camera
+    /// rig, its paths resolved as the file's (against `config/` in the working directory).
+    pub fn embedded_rig() -> Result<Self, ConfigError> {
+        Self::from_toml_str_in(RIG_TOML, "<embedded config/rig.toml>", Path::new("config"))
+    }
+
     /// Parses and validates; `origin` names the text's source in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
         let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
@@ -632,16 +641,25 @@ impl Config {
                 path: path.into(),
                 error,
             })?;
-        let mut cfg = Self::from_toml_str(&text, &path.display().to_string())?;
+        Self::from_toml_str_in(
+            &text,
+            &path.display().to_string(),
+            path.parent().unwrap_or(Path::new("")),
+        )
+    }
+
+    /// [`Self::from_toml_str`], with the relative paths the text writes resolved against
+    /// `base` (a config file's directory).
+    pub fn from_toml_str_in(text: &str, origin: &str, base: &Path) -> Result<Self, ConfigError> {
+        let mut cfg = Self::from_toml_str(text, origin)?;
         // The text parsed above, so it parses as a table too.
-        let table: toml::Table = toml::from_str(&text).unwrap_or_default();
+        let table: toml::Table = toml::from_str(text).unwrap_or_default();
         let written = |section: &str, key: &str| {
             table
                 .get(section)
                 .and_then(|s| s.as_table())
                 .is_some_and(|s| s.contains_key(key))
         };
-        let base = path.parent().unwrap_or(Path::new(""));
         if written("model", "path") {
             cfg.model.path = resolve(base, &cfg.model.path);
         }
@@ -1336,6 +1354,32 @@ mod tests {
     fn embedded_default_is_valid() {
         let c = Config::embedded_default().unwrap();
         assert!(c.geometry().validate().is_ok());
+    }
+
+    /// The demo's default, the paper's setting: three storeys, the rig, its model, the
+    /// path resolved as the file's own.
+    #[test]
+    fn the_embedded_rig_is_the_papers_setting() {
+        let c = Config::embedded_rig().unwrap();
+        assert_eq!((c.map.floors, c.source.floors, c.source.cameras), (3, 3, 3));
+        assert_eq!(c.map.ramps.len(), 2);
+        assert_eq!(
+            c.model.path,
+            Path::new("config/../models/heatmap_rig.safetensors")
+        );
+        assert_eq!(c.source.frame_bytes(), 3 * c.source.image_bytes());
+        // A rig the simulated vehicle does not have is refused, naming the key.
+        let e = Config::from_toml_str("[source]\ncameras = 2\n", "x")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("source.cameras"), "{e}");
+        let e = Config::from_toml_str("[grid]\ninitial_floor = 1\n", "x")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("grid.initial_floor") && e.contains("map.floors"),
+            "{e}"
+        );
     }
 
     #[test]

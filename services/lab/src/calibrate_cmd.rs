@@ -16,6 +16,10 @@ pub struct CalibrateArgs {
     /// Held-out data: days the model was not trained on (e.g. data/val).
     #[arg(long)]
     data: PathBuf,
+    /// Calibrate on this one camera of a rig's sets (its name in frames.csv), for a
+    /// one-camera model of the rig's drive.
+    #[arg(long)]
+    camera: Option<String>,
     /// Use every N-th frame.
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..=1000))]
     stride: u64,
@@ -26,7 +30,22 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
     // Fit on the raw score, whatever the card held before.
     model.card.calibration = None;
     let m = model.heatmap_size();
-    let frames = Frames::load(&args.data, model.card.model.input, 0)
+    let views = match &args.camera {
+        None => None,
+        Some(name) => {
+            let ds = dmloc_world::dataset::Dataset::open(&args.data)
+                .with_context(|| format!("opening {}", args.data.display()))?;
+            let k = ds.cameras.iter().position(|c| c == name).with_context(|| {
+                format!(
+                    "--camera {name}: {} has cameras {}",
+                    args.data.display(),
+                    ds.cameras.join(", ")
+                )
+            })?;
+            Some(vec![k])
+        }
+    };
+    let frames = Frames::load_views(&args.data, model.card.model.input, 0, views.as_deref())
         .with_context(|| format!("loading {}", args.data.display()))?;
     if frames.cameras != model.cameras() {
         bail!(
@@ -91,10 +110,13 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
         data: args.data.display().to_string(),
         frames: idx.len(),
         command: format!(
-            "dmloc calibrate --model {} --data {} --stride {}",
+            "dmloc calibrate --model {} --data {} --stride {}{}",
             args.model.display(),
             args.data.display(),
-            args.stride
+            args.stride,
+            args.camera
+                .as_ref()
+                .map_or(String::new(), |c| format!(" --camera {c}"))
         ),
         floor_temperature: floor_fit.map_or(1.0, |f| f.0),
         floor_mix: floor_fit.map_or(0.0, |f| f.1),

@@ -993,14 +993,19 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         model_cfg.map.floors = floors;
         dmloc_inference::load_model(&model_cfg)
     };
-    let one_model = load(&args.heatmap, 1, 1)?;
-    if one_model.cameras() != 1 {
-        bail!(
-            "--heatmap {}: a model of {} cameras; the rig's goes in --rig-heatmap",
-            args.heatmap.display(),
-            one_model.cameras()
-        );
-    }
+    // Loaded for each set's storeys (a one-camera model may have a floor head too).
+    let load_one = |floors: usize| -> Result<SensorModel> {
+        let m = load(&args.heatmap, 1, floors)
+            .with_context(|| format!("--heatmap {}", args.heatmap.display()))?;
+        if m.cameras() != 1 {
+            bail!(
+                "--heatmap {}: a model of {} cameras; the rig's goes in --rig-heatmap",
+                args.heatmap.display(),
+                m.cameras()
+            );
+        }
+        Ok(m)
+    };
     let mut rig_model: Option<SensorModel> = None;
     let posenet = PoseRegressor::load(&args.posenet, Some(&map))?;
     std::fs::create_dir_all(&args.out)
@@ -1014,13 +1019,14 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         let ds = Dataset::open(&dir).with_context(|| format!("trajectory {t}"))?;
         let rig = ds.cameras.len() > 1;
         let forward = dmloc_heatmap::data::forward_camera(&ds);
+        let set_floors = ds.spec.as_ref().map_or(1, |s| s.world.floors.max(1)) as usize;
+        let one_model = load_one(set_floors)?;
         let one_frames = Frames::load_views(
             &dir,
             one_model.card.model.input,
             args.frames,
             Some(&[forward]),
         )?;
-        let set_floors = ds.spec.as_ref().map_or(1, |s| s.world.floors.max(1)) as usize;
         if rig && rig_model.is_none() {
             let r = load(&args.rig_heatmap, ds.cameras.len(), set_floors)
                 .with_context(|| format!("{label} is a rig's set: --rig-heatmap"))?;

@@ -62,6 +62,10 @@ pub struct TrainArgs {
     /// Weight of the floor head's cross-entropy beside the heatmap loss.
     #[arg(long, default_value_t = 0.3)]
     floor_weight: f64,
+    /// Train on this one camera of a rig's sets (its name in frames.csv, e.g. centre): a
+    /// one-camera model of the same drive.
+    #[arg(long)]
+    camera: Option<String>,
 }
 
 pub fn run(args: &TrainArgs) -> Result<()> {
@@ -97,7 +101,11 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             .with_context(|| format!("opening {}", args.data.display()))?;
         let floors = ds.spec.as_ref().map_or(1, |s| s.world.floors.max(1)) as usize;
         ModelConfig {
-            cameras: ds.cameras.len().max(1),
+            cameras: if args.camera.is_some() {
+                1
+            } else {
+                ds.cameras.len().max(1)
+            },
             floors,
             ..model
         }
@@ -130,6 +138,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             p.display(),
             args.floor_weight
         )
+    } else {
+        String::new()
+    } + &if let Some(c) = &args.camera {
+        format!(" --camera {c}")
     } else {
         String::new()
     } + &if args.stride > 1 {
@@ -171,6 +183,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         resume: args.resume,
         init_from: args.init_from.clone(),
         floor_weight: args.floor_weight,
+        camera: args.camera.clone(),
         command,
     };
     let pb = ProgressBar::new(0);

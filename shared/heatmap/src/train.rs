@@ -55,6 +55,9 @@ pub struct TrainOptions {
     pub init_from: Option<PathBuf>,
     /// Weight of the floor head's cross-entropy beside the heatmap loss.
     pub floor_weight: f64,
+    /// Train on this one camera of a rig's sets (its name in `frames.csv`), as a vehicle
+    /// with only that camera would see the drive; `None`: every camera.
+    pub camera: Option<String>,
     /// Recorded in the card.
     pub command: String,
 }
@@ -283,7 +286,27 @@ pub fn train(
         origin_m: ds.map.origin_m,
         extent_m: ds.map.extent_m,
     };
-    let frames = Frames::load(&opts.data, cfg.input, opts.max_frames)?;
+    // One camera of a rig's sets: its column in `frames.csv`, the same in the validation set.
+    let view_of =
+        |ds: &Dataset, dir: &std::path::Path| -> Result<Option<Vec<usize>>, HeatmapError> {
+            match &opts.camera {
+                None => Ok(None),
+                Some(name) => ds
+                    .cameras
+                    .iter()
+                    .position(|c| c == name)
+                    .map(|k| Some(vec![k]))
+                    .ok_or_else(|| {
+                        HeatmapError::Data(format!(
+                            "{}: no camera {name:?} (its cameras: {})",
+                            dir.display(),
+                            ds.cameras.join(", ")
+                        ))
+                    }),
+            }
+        };
+    let views = view_of(&ds, &opts.data)?;
+    let frames = Frames::load_views(&opts.data, cfg.input, opts.max_frames, views.as_deref())?;
     if frames.cameras != cfg.cameras {
         return Err(HeatmapError::Data(format!(
             "{}: frame sets of {} camera(s), the model takes {} (model.cameras)",
@@ -312,7 +335,8 @@ pub fn train(
                     opts.data.display()
                 )));
             }
-            let vf = Frames::load(dir, cfg.input, 0)?;
+            let vviews = view_of(&vds, dir)?;
+            let vf = Frames::load_views(dir, cfg.input, 0, vviews.as_deref())?;
             if vf.cameras != frames.cameras {
                 return Err(HeatmapError::Data(format!(
                     "{}: frame sets of {} camera(s), the training set's have {}",

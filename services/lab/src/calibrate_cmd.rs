@@ -35,14 +35,7 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
         Some(name) => {
             let ds = dmloc_world::dataset::Dataset::open(&args.data)
                 .with_context(|| format!("opening {}", args.data.display()))?;
-            let k = ds.cameras.iter().position(|c| c == name).with_context(|| {
-                format!(
-                    "--camera {name}: {} has cameras {}",
-                    args.data.display(),
-                    ds.cameras.join(", ")
-                )
-            })?;
-            Some(vec![k])
+            Some(vec![ds.camera_index(name).context("--camera")?])
         }
     };
     let frames = Frames::load_views(&args.data, model.card.model.input, 0, views.as_deref())

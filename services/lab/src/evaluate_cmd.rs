@@ -1007,6 +1007,8 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         Ok(m)
     };
     let mut rig_model: Option<SensorModel> = None;
+    // The one-camera model, loaded again only for a set of other storeys.
+    let mut one_cache: Option<(usize, SensorModel)> = None;
     let posenet = PoseRegressor::load(&args.posenet, Some(&map))?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
@@ -1020,7 +1022,13 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         let rig = ds.cameras.len() > 1;
         let forward = dmloc_heatmap::data::forward_camera(&ds);
         let set_floors = ds.spec.as_ref().map_or(1, |s| s.world.floors.max(1)) as usize;
-        let one_model = load_one(set_floors)?;
+        if one_cache.as_ref().is_none_or(|(f, _)| *f != set_floors) {
+            one_cache = Some((set_floors, load_one(set_floors)?));
+        }
+        let one_model = match &one_cache {
+            Some((_, m)) => m,
+            None => bail!("--heatmap {}: not loaded", args.heatmap.display()),
+        };
         let one_frames = Frames::load_views(
             &dir,
             one_model.card.model.input,
@@ -1044,7 +1052,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         }
         let (heatmap, weights) = match rig_model.as_ref().filter(|_| rig) {
             Some(r) => (r, args.rig_heatmap.as_path()),
-            None => (&one_model, args.heatmap.as_path()),
+            None => (one_model, args.heatmap.as_path()),
         };
         if heatmap.cameras() != ds.cameras.len() {
             bail!(
@@ -1131,7 +1139,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         let ho_global = to_tum(stamps, &global_steps);
         let cameras = if rig {
             eprintln!("{label}: the forward camera alone (one-camera model), H+O");
-            let one = sensor_planes(args, &label, &one_frames, &one_model, &args.heatmap)?;
+            let one = sensor_planes(args, &label, &one_frames, one_model, &args.heatmap)?;
             let m1 = one_model.heatmap_size();
             let geom1 = (m1, map.origin_m, map.extent_m[0] / m1 as f64);
             let one_steps = run_filter(&cfg_t, &one, geom1, &feed, Some(start))?;

@@ -180,15 +180,7 @@ pub fn echo(args: &EchoArgs) -> Result<()> {
                     let cells = h.cell_count().max(1);
                     // One plane per floor: the place from their sum, each floor's peak.
                     let planes: Vec<&[f32]> = s.payload().chunks(cells).collect();
-                    let mut v = if planes.len() > 1 {
-                        let mut sum = vec![0.0f32; cells];
-                        for p in &planes {
-                            sum.iter_mut().zip(p.iter()).for_each(|(a, b)| *a += b);
-                        }
-                        plane_json(&h.header, &h.geometry(), &sum)
-                    } else {
-                        plane_json(&h.header, &h.geometry(), s.payload())
-                    };
+                    let mut v = plane_json(&h.header, &h.geometry(), &h.summed_plane(s.payload()));
                     v["frames_dropped"] = json!(h.frames_dropped);
                     v["plane_count"] = json!(h.plane_count);
                     v["plane_max"] = json!(

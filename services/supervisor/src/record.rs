@@ -383,16 +383,11 @@ fn drain(mcap: &mut Sink, s: &Subs) -> Result<()> {
             continue;
         }
         // One plane per floor: their sum, the likelihood of the place on any floor.
-        let cells = h.cell_count();
-        let msg = if h.planes() > 1 {
-            let mut sum = vec![0.0f32; cells];
-            for plane in p.payload().chunks(cells.max(1)) {
-                sum.iter_mut().zip(plane).for_each(|(s, v)| *s += v);
-            }
-            grid_json(h.header.stamp_ns, &h.geometry(), &sum)
-        } else {
-            grid_json(h.header.stamp_ns, &h.geometry(), p.payload())
-        };
+        let msg = grid_json(
+            h.header.stamp_ns,
+            &h.geometry(),
+            &h.summed_plane(p.payload()),
+        );
         mcap.write("/likelihood", h.header.stamp_ns, &msg)?;
     }
     while let Some(b) = s.belief.receive().context("receiving a belief")? {

@@ -287,25 +287,14 @@ pub fn train(
         extent_m: ds.map.extent_m,
     };
     // One camera of a rig's sets: its column in `frames.csv`, the same in the validation set.
-    let view_of =
-        |ds: &Dataset, dir: &std::path::Path| -> Result<Option<Vec<usize>>, HeatmapError> {
-            match &opts.camera {
-                None => Ok(None),
-                Some(name) => ds
-                    .cameras
-                    .iter()
-                    .position(|c| c == name)
-                    .map(|k| Some(vec![k]))
-                    .ok_or_else(|| {
-                        HeatmapError::Data(format!(
-                            "{}: no camera {name:?} (its cameras: {})",
-                            dir.display(),
-                            ds.cameras.join(", ")
-                        ))
-                    }),
-            }
-        };
-    let views = view_of(&ds, &opts.data)?;
+    let view_of = |ds: &Dataset| -> Result<Option<Vec<usize>>, HeatmapError> {
+        opts.camera
+            .as_ref()
+            .map(|name| ds.camera_index(name).map(|k| vec![k]))
+            .transpose()
+            .map_err(|e| HeatmapError::Data(e.to_string()))
+    };
+    let views = view_of(&ds)?;
     let frames = Frames::load_views(&opts.data, cfg.input, opts.max_frames, views.as_deref())?;
     if frames.cameras != cfg.cameras {
         return Err(HeatmapError::Data(format!(
@@ -335,7 +324,7 @@ pub fn train(
                     opts.data.display()
                 )));
             }
-            let vviews = view_of(&vds, dir)?;
+            let vviews = view_of(&vds)?;
             let vf = Frames::load_views(dir, cfg.input, 0, vviews.as_deref())?;
             if vf.cameras != frames.cameras {
                 return Err(HeatmapError::Data(format!(

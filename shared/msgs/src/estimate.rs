@@ -195,6 +195,22 @@ pub struct LikelihoodHeader {
 
 const _: () = assert!(size_of::<LikelihoodHeader>() == 96);
 
+impl LikelihoodHeader {
+    /// The plane of the place on any floor: the payload's planes summed (the payload
+    /// itself when it holds one). `payload` as [`Self::validate`] accepts it.
+    pub fn summed_plane<'a>(&self, payload: &'a [f32]) -> std::borrow::Cow<'a, [f32]> {
+        let cells = self.cell_count().max(1);
+        if payload.len() <= cells {
+            return std::borrow::Cow::Borrowed(payload);
+        }
+        let mut sum = vec![0.0f32; cells];
+        for plane in payload.chunks(cells) {
+            sum.iter_mut().zip(plane).for_each(|(s, v)| *s += v);
+        }
+        std::borrow::Cow::Owned(sum)
+    }
+}
+
 impl_stamped!(LikelihoodHeader => Topic::Likelihood);
 
 /// User header of a `belief` sample: the belief's xy marginal, downsampled, with the

@@ -867,3 +867,23 @@ fn hostile_planes_and_odometry_are_refused_by_their_checks() {
         assert!(o.validate().is_err(), "{p:?}");
     }
 }
+
+/// A sample of one plane per floor reads as their sum; one plane reads as itself.
+#[test]
+fn a_likelihood_samples_planes_sum_to_the_plane_of_any_floor() {
+    let mut h = LikelihoodHeader {
+        width: 2,
+        height: 1,
+        cell_m: 1.0,
+        plane_count: 3,
+        ..Default::default()
+    };
+    let payload = [1.0f32, 2.0, 10.0, 20.0, 100.0, 200.0];
+    h.validate(payload.len()).unwrap();
+    assert_eq!(&*h.summed_plane(&payload), &[111.0, 222.0]);
+    h.plane_count = 1;
+    assert!(h.validate(payload.len()).is_err());
+    assert_eq!(&*h.summed_plane(&payload[..2]), &[1.0, 2.0]);
+    h.plane_count = 0;
+    assert!(h.validate(0).is_err());
+}

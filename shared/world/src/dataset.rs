@@ -924,6 +924,17 @@ impl Dataset {
         load_rgb(path, width, height)
     }
 
+    /// The column of camera `name` in `frames.csv`, or an error naming the set's cameras.
+    pub fn camera_index(&self, name: &str) -> Result<usize, WorldError> {
+        self.cameras.iter().position(|c| c == name).ok_or_else(|| {
+            WorldError::Invalid(format!(
+                "{}: no camera {name:?} (its cameras: {})",
+                self.dir.display(),
+                self.cameras.join(", ")
+            ))
+        })
+    }
+
     /// Every camera's image of frame set `i`, in `cameras` order.
     pub fn load_frame_set(
         &self,

@@ -352,8 +352,7 @@ fn run_filter(
         let applied = match per_floor {
             Some(probs) => {
                 for (fp, &pf) in floor_planes.iter_mut().zip(&probs[pi]) {
-                    fp.clear();
-                    fp.extend(sensor.planes[pi].iter().map(|&v| v * pf));
+                    dmloc_heatmap::model::plane_on_floor(&sensor.planes[pi], pf, fp);
                 }
                 let views: Vec<PlaneView<'_>> =
                     floor_planes.iter().map(|p| view(p.as_slice())).collect();
@@ -1029,12 +1028,6 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             Some((_, m)) => m,
             None => bail!("--heatmap {}: not loaded", args.heatmap.display()),
         };
-        let one_frames = Frames::load_views(
-            &dir,
-            one_model.card.model.input,
-            args.frames,
-            Some(&[forward]),
-        )?;
         if rig && rig_model.is_none() {
             let r = load(&args.rig_heatmap, ds.cameras.len(), set_floors)
                 .with_context(|| format!("{label} is a rig's set: --rig-heatmap"))?;
@@ -1063,13 +1056,27 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
                 heatmap.cameras()
             );
         }
-        let rig_frames;
-        let frames: &Frames = if rig {
-            rig_frames = Frames::load(&dir, heatmap.card.model.input, args.frames)?;
-            &rig_frames
+        // The rig's frame sets, and the forward camera's frames taken from them when the
+        // one-camera model has the same input (each image decoded once).
+        let rig_frames = if rig {
+            Some(Frames::load(&dir, heatmap.card.model.input, args.frames)?)
         } else {
-            &one_frames
+            None
         };
+        let one_frames = match rig_frames
+            .as_ref()
+            .filter(|f| f.input == one_model.card.model.input)
+            .and_then(|f| f.view(forward))
+        {
+            Some(view) => view,
+            None => Frames::load_views(
+                &dir,
+                one_model.card.model.input,
+                args.frames,
+                Some(&[forward]),
+            )?,
+        };
+        let frames: &Frames = rig_frames.as_ref().unwrap_or(&one_frames);
         let m = heatmap.heatmap_size();
         let plane_geom = (m, map.origin_m, map.extent_m[0] / m as f64);
         if frames.is_empty() {

@@ -58,6 +58,26 @@ const TEMPERATURES: [f64; 12] = [
 /// Even shares searched.
 const FLOOR_MIXES: [f64; 8] = [0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.5];
 
+/// The (a, b) of the grid `xs × ys` with the highest `score`, and that score, kept at
+/// `start` unless a point beats it (the first such point wins ties).
+fn best_on_grid(
+    xs: &[f64],
+    ys: &[f64],
+    start: (f64, f64, f64),
+    score: impl Fn(f64, f64) -> f64,
+) -> (f64, f64, f64) {
+    let mut best = start;
+    for &a in xs {
+        for &b in ys {
+            let s = score(a, b);
+            if s > best.2 {
+                best = (a, b, s);
+            }
+        }
+    }
+    best
+}
+
 /// Mean ln p(true floor) under `softmax(logits / t)` mixed with `mix` of the even share.
 pub fn floor_log_prob(logits: &[Vec<f32>], truths: &[u32], t: f64, mix: f64) -> f64 {
     let mut total = 0.0;
@@ -85,16 +105,10 @@ pub fn floor_log_prob(logits: &[Vec<f32>], truths: &[u32], t: f64, mix: f64) -> 
 /// before (T = 1, no mix) and after.
 pub fn fit_floor(logits: &[Vec<f32>], truths: &[u32]) -> (f64, f64, f64, f64) {
     let raw = floor_log_prob(logits, truths, 1.0, 0.0);
-    let mut best = (1.0, 0.0, raw);
-    for &t in &TEMPERATURES {
-        for &m in &FLOOR_MIXES {
-            let s = floor_log_prob(logits, truths, t, m);
-            if s > best.2 {
-                best = (t, m, s);
-            }
-        }
-    }
-    (best.0, best.1, raw, best.2)
+    let (t, m, best) = best_on_grid(&TEMPERATURES, &FLOOR_MIXES, (1.0, 0.0, raw), |t, m| {
+        floor_log_prob(logits, truths, t, m)
+    });
+    (t, m, raw, best)
 }
 
 /// The candidates searched (log-spaced, wide enough for over- and under-confident nets).
@@ -183,16 +197,10 @@ pub fn gain_nats(planes: &[Vec<f32>], true_cells: &[usize], exponent: f64, epsil
 /// The (exponent, epsilon) that maximise [`gain_nats`], with the gains raw and calibrated.
 pub fn fit(planes: &[Vec<f32>], true_cells: &[usize]) -> (f64, f64, f64, f64) {
     let raw = gain_nats(planes, true_cells, 1.0, 0.0);
-    let mut best = (1.0, 0.0, raw);
-    for &g in &EXPONENTS {
-        for &e in &EPSILONS {
-            let s = gain_nats(planes, true_cells, g, e);
-            if s > best.2 {
-                best = (g, e, s);
-            }
-        }
-    }
-    (best.0, best.1, raw, best.2)
+    let (g, e, best) = best_on_grid(&EXPONENTS, &EPSILONS, (1.0, 0.0, raw), |g, e| {
+        gain_nats(planes, true_cells, g, e)
+    });
+    (g, e, raw, best)
 }
 
 #[cfg(test)]

@@ -165,6 +165,28 @@ impl Frames {
         self.poses.is_empty()
     }
 
+    /// Camera `k`'s frames alone (a one-camera view of a rig's sets), copied; `None` for
+    /// a camera the sets do not have.
+    pub fn view(&self, k: usize) -> Option<Frames> {
+        if k >= self.cameras {
+            return None;
+        }
+        let per = 3 * self.input[0] * self.input[1];
+        let pixels = self
+            .pixels
+            .chunks(per * self.cameras.max(1))
+            .flat_map(|set| set[k * per..(k + 1) * per].iter().copied())
+            .collect();
+        Some(Frames {
+            input: self.input,
+            cameras: 1,
+            pixels,
+            poses: self.poses.clone(),
+            stamps_ns: self.stamps_ns.clone(),
+            floors: self.floors.clone(),
+        })
+    }
+
     /// Frame set `i`'s pixels, `cameras × 3 × h × w`.
     pub fn frame(&self, i: usize) -> &[f32] {
         let per = self.cameras * 3 * self.input[0] * self.input[1];
@@ -191,5 +213,35 @@ pub fn augment(frame: &mut [f32], w: usize, h: usize, rng: &mut Rng) {
                 frame[(c * h + y) * w + x] = v.clamp(0.0, 1.0);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two frame sets of three 2 × 1 views: camera k's view holds its own pixels only.
+    #[test]
+    fn a_view_is_one_cameras_frames() {
+        let per = 3 * 2;
+        let pixels: Vec<f32> = (0..2 * 3 * per).map(|i| i as f32).collect();
+        let f = Frames {
+            input: [2, 1],
+            cameras: 3,
+            pixels,
+            poses: vec![Pose2::new(1.0, 2.0, 0.0), Pose2::new(3.0, 4.0, 0.0)],
+            stamps_ns: vec![10, 20],
+            floors: vec![0, 1],
+        };
+        let v = f.view(1).unwrap();
+        assert_eq!(v.cameras, 1);
+        assert_eq!(v.len(), 2);
+        assert_eq!(v.frame(0), &f.frame(0)[per..2 * per]);
+        assert_eq!(v.frame(1), &f.frame(1)[per..2 * per]);
+        assert_eq!(
+            (v.stamps_ns.clone(), v.floors.clone()),
+            (vec![10, 20], vec![0, 1])
+        );
+        assert!(f.view(3).is_none());
     }
 }

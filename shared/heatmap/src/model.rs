@@ -250,6 +250,12 @@ fn batch(cfg: &ModelConfig, images: &[(&[u8], usize, usize)]) -> Result<Tensor, 
     )?)
 }
 
+/// Floor f's likelihood from a floor head: the plane × p(f), into `out` (reused).
+pub fn plane_on_floor(plane: &[f32], p_floor: f32, out: &mut Vec<f32>) {
+    out.clear();
+    out.extend(plane.iter().map(|&v| v * p_floor));
+}
+
 /// One row per frame set: planes, or floor probabilities.
 pub type Planes = Vec<Vec<f32>>;
 
@@ -390,7 +396,11 @@ impl SensorModel {
         Ok(match floors {
             Some(p) => p
                 .iter()
-                .map(|&pf| plane.iter().map(|&v| v * pf).collect())
+                .map(|&pf| {
+                    let mut out = Vec::new();
+                    plane_on_floor(&plane, pf, &mut out);
+                    out
+                })
                 .collect(),
             None => vec![plane],
         })

@@ -289,8 +289,13 @@ impl Source {
         match &self.pixels {
             Pixels::Sim { scene, cameras } => {
                 let g = self.frames[i].1;
-                for (camera, chunk) in cameras.iter().zip(out.chunks_mut(self.image_bytes())) {
-                    scene.render_at_into(camera, [g.x_m, g.y_m, g.z_m], g.yaw_rad, i as u64, chunk);
+                for (k, (camera, chunk)) in cameras
+                    .iter()
+                    .zip(out.chunks_mut(self.image_bytes()))
+                    .enumerate()
+                {
+                    let seed = Scene::frame_noise_seed(i as u64, k);
+                    scene.render_at_into(camera, [g.x_m, g.y_m, g.z_m], g.yaw_rad, seed, chunk);
                 }
                 Ok(())
             }
@@ -348,4 +353,39 @@ fn nearest(samples: &[Sample], stamp_ns: u64) -> Sample {
             yaw_rad: f64::NAN,
             z_m: f64::NAN,
         })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A live drive renders the pixels its dataset holds, every camera of the rig (each
+    /// camera its own sensor noise in both), so `dmloc demo` on the simulator equals
+    /// `dmloc evaluate` on the written set.
+    #[test]
+    fn the_live_rig_renders_what_its_dataset_holds() {
+        let cfg = Config::embedded_rig().unwrap();
+        let mut spec = DatasetSpec::default_set()
+            .into_iter()
+            .find(|d| d.trajectory_id == cfg.source.trajectory)
+            .unwrap();
+        spec.world.floors = cfg.source.floors;
+        spec.rig = dmloc_world::RigCamera::three_front(&spec.camera);
+        spec.max_frames = 3;
+        let dir = std::env::temp_dir().join(format!("dmloc-live-rig-{}", std::process::id()));
+        dmloc_world::dataset::write_dataset(&dir, &spec, &|_, _| {}).unwrap();
+        let ds = Dataset::open(&dir).unwrap();
+        let src = Source::from_config(&cfg).unwrap();
+        assert_eq!(src.cameras, 3);
+        let [w, h] = cfg.source.frame_size;
+        let mut live = vec![0u8; src.frame_bytes()];
+        for i in 0..3 {
+            src.fill_frame(i, &mut live).unwrap();
+            let written = ds.load_frame_set(i, w, h).unwrap().concat();
+            assert_eq!(written.len(), live.len());
+            let differ = written.iter().zip(&live).filter(|(a, b)| a != b).count();
+            assert_eq!(differ, 0, "frame set {i}: {differ} bytes differ");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

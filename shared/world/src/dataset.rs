@@ -647,8 +647,7 @@ pub fn write_dataset(
                 None => (&scene, &cams),
             };
             for (k, (c, (d, _))) in cs.iter().zip(&cam_dirs).enumerate() {
-                // Each camera's own sensor noise (camera 0's is the single camera's).
-                let noise_seed = seq as u64 ^ ((k as u64) << 40);
+                let noise_seed = Scene::frame_noise_seed(seq as u64, k);
                 sc.render_at(c, [s.x_m, s.y_m, s.z_m], s.yaw_rad, noise_seed, buf);
                 let path = d.join(format!("{seq:06}.png"));
                 image::save_buffer(&path, buf, c.width_px, c.height_px, image::ColorType::Rgb8)

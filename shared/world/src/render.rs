@@ -363,6 +363,13 @@ impl Scene {
         self.render_at_into(cam, [x_m, y_m, 0.0], yaw_rad, frame_seed, out);
     }
 
+    /// The sensor-noise seed of camera `camera` (rig order) at frame `seq`: each camera its
+    /// own noise, camera 0's the single camera's. Datasets and the live source both render
+    /// with it, so a live drive sees the pixels its dataset holds.
+    pub fn frame_noise_seed(seq: u64, camera: usize) -> u64 {
+        seq ^ ((camera as u64) << 40)
+    }
+
     /// [`Scene::render`] from a vehicle whose reference point is at `xyz_m` (z: height
     /// above the ground floor, on a floor or a ramp; the vehicle pitches with a ramp).
     pub fn render_at(

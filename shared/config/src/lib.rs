@@ -986,6 +986,7 @@ impl Config {
             ("extract.lost_mass", e.lost_mass),
             ("extract.ambiguous_ratio", e.ambiguous_ratio),
             ("extract.ok_mass", e.ok_mass),
+            ("extract.ok_floor_probability", e.ok_floor_probability),
         ] {
             if !(0.0..=1.0).contains(&v) {
                 return Err(invalid(key, v, "must be in [0, 1]"));

@@ -51,6 +51,10 @@ pub struct ExtractParams {
     /// the same view, so the filter multiplies in evidence that is not independent and
     /// its belief is narrower than its errors; calibrated on held-out data.
     pub covariance_scale: f64,
+    /// On several floors, `ok` also needs the dominant mode's floor to hold at least this
+    /// probability: a pose on the wrong storey is not a right pose, however sure its
+    /// position. No effect on one floor.
+    pub ok_floor_probability: f64,
 }
 
 impl Default for ExtractParams {
@@ -64,6 +68,8 @@ impl Default for ExtractParams {
             // Tuned on the validation drive (README; config/default.toml).
             ok_mass: 0.8,
             covariance_scale: 1.7,
+            // Tuned on the rig's held-out drive (README; config/default.toml).
+            ok_floor_probability: 0.9,
         }
     }
 }

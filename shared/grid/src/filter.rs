@@ -654,7 +654,8 @@ pub fn gaussian_volume(
 /// probabilities. Modes at the same place on several floors (within
 /// `mode_separation_m`) are one position with the floors' summed mass, on the floor
 /// that holds most of it: the status says how sure the position is, `floor_probability`
-/// how sure its floor (an unknown floor must not make a known position `ambiguous`).
+/// how sure its floor. The status is the position's, and `ambiguous` where its floor is
+/// less sure than `ok_floor_probability`.
 fn combine_floors(
     params: &ExtractParams,
     weights: &[f64],
@@ -709,10 +710,18 @@ fn combine_floors(
         |m| m.floor,
     );
     let dominant = &per_floor[floor];
+    let status = match extract::status_of(params, &modes) {
+        extract::PoseStatus::Ok
+            if weights.get(floor).copied().unwrap_or(0.0) < params.ok_floor_probability =>
+        {
+            extract::PoseStatus::Ambiguous
+        }
+        s => s,
+    };
     PoseEstimate {
         pose_in_map: dominant.pose_in_map,
         covariance: dominant.covariance,
-        status: extract::status_of(params, &modes),
+        status,
         entropy_nats: entropy,
         modes,
         floor,

@@ -115,11 +115,33 @@ fn a_second_floor_without_ramps_leaves_the_estimate_alone() {
     let (ea, eb) = (one.extract().unwrap(), two.extract().unwrap());
     assert!((ea.pose_in_map.x_m - eb.pose_in_map.x_m).abs() < 1e-9);
     // The two floors look alike: the entropy gains ln 2; the position is as sure as on
-    // one level (the same place on both floors is one mode), its floor a coin toss.
+    // one level (the same place on both floors is one mode), its floor a coin toss —
+    // so a position `ok` on one level is `ambiguous` on two.
     assert!((eb.entropy_nats - ea.entropy_nats - 2f64.ln()).abs() < 1e-6);
-    assert_eq!(eb.status, ea.status);
+    assert_eq!(ea.status, PoseStatus::Ok);
+    assert_eq!(eb.status, PoseStatus::Ambiguous);
     assert_eq!(eb.modes.len(), ea.modes.len());
     assert!((eb.modes[0].mass - ea.modes[0].mass).abs() < 1e-6);
+    // With no floor threshold the status is the position's alone.
+    let mut lenient = params();
+    lenient.extract.ok_floor_probability = 0.0;
+    let mut three = MarkovFilter::with_floors(
+        lenient,
+        backends(2),
+        Floors {
+            count: 2,
+            ramps: vec![],
+        },
+    )
+    .unwrap();
+    three.init_gaussian(start, cov()).unwrap();
+    for _ in 0..10 {
+        three.predict(&forward(0.6)).unwrap();
+        three
+            .correct(&PlaneView::covering(&g, g.nx, g.ny, &peak))
+            .unwrap();
+    }
+    assert_eq!(three.extract().unwrap().status, PoseStatus::Ok);
 }
 
 #[test]

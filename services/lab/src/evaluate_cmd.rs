@@ -57,6 +57,10 @@ pub struct EvaluateArgs {
     /// and card are unchanged (for tuning the filter: the network is the slow part).
     #[arg(long)]
     plane_cache: Option<PathBuf>,
+    /// On a rig's sets, leave out the one-camera rows (the forward camera's network and
+    /// filter runs): for tuning the rig's filter.
+    #[arg(long)]
+    rig_only: bool,
 }
 
 /// What identifies a model's planes on a set: weights and card sizes and times, frames.
@@ -78,17 +82,18 @@ fn cache_key(heatmap: &Path, frames: usize) -> String {
     )
 }
 
-fn load_cached(path: &Path, key: &str, n: usize, m: usize) -> Option<Vec<Vec<f32>>> {
+/// `n` cached rows of `row_len` values each, if the file holds them under `key`.
+fn load_cached(path: &Path, key: &str, n: usize, row_len: usize) -> Option<Vec<Vec<f32>>> {
     let bytes = std::fs::read(path).ok()?;
     let (head, rest) = bytes.split_at(bytes.iter().position(|&b| b == b'\n')? + 1);
-    if std::str::from_utf8(head).ok()?.trim_end() != key || rest.len() != n * m * m * 4 {
+    if std::str::from_utf8(head).ok()?.trim_end() != key || rest.len() != n * row_len * 4 {
         return None;
     }
     let v: Vec<f32> = rest
         .chunks_exact(4)
         .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
         .collect();
-    Some(v.chunks(m * m).map(<[f32]>::to_vec).collect())
+    Some(v.chunks(row_len).map(<[f32]>::to_vec).collect())
 }
 
 fn store_cached(path: &Path, key: &str, planes: &[Vec<f32>]) -> Result<()> {
@@ -291,6 +296,8 @@ struct Step {
     /// The floor of the dominant mode, and how probable the filter holds that floor.
     floor: usize,
     floor_probability: f64,
+    /// The masses of the strongest two modes (0 where there is none).
+    mode_masses: [f64; 2],
 }
 
 /// The frames and odometry one filter run is fed: per frame (stamp, plane index), and the
@@ -370,6 +377,7 @@ fn run_filter(
             status: e.status,
             floor: e.floor,
             floor_probability: e.floor_probabilities.get(e.floor).copied().unwrap_or(1.0),
+            mode_masses: [0, 1].map(|i| e.modes.get(i).map_or(0.0, |m| m.mass)),
         });
     }
     Ok(out)
@@ -381,6 +389,41 @@ fn to_tum(stamps: &[u64], steps: &[Step]) -> Vec<TumPose> {
         .zip(steps)
         .map(|(&s, st)| TumPose::from_planar(s, &st.pose))
         .collect()
+}
+
+/// Every H+O step beside the truth, one CSV row per frame: what the status thresholds
+/// (`extract.*`) can be tuned on without running the filter again.
+fn write_steps_csv(
+    path: &Path,
+    stamps: &[u64],
+    truth: &[Pose2],
+    floors_gt: &[usize],
+    steps: &[Step],
+) -> Result<()> {
+    use std::fmt::Write as _;
+    let mut out = String::from(
+        "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees\n",
+    );
+    for (((&s, g), &gf), st) in stamps.iter().zip(truth).zip(floors_gt).zip(steps) {
+        let e = (st.pose.x_m - g.x_m).hypot(st.pose.y_m - g.y_m);
+        let q = nees(g, st).unwrap_or(f64::NAN);
+        let _ = writeln!(
+            out,
+            "{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3}",
+            g.x_m,
+            g.y_m,
+            g.yaw_rad,
+            st.pose.x_m,
+            st.pose.y_m,
+            st.pose.yaw_rad,
+            st.status.as_str(),
+            st.floor,
+            st.floor_probability,
+            st.mode_masses[0],
+            st.mode_masses[1],
+        );
+    }
+    std::fs::write(path, out).with_context(|| format!("writing {}", path.display()))
 }
 
 /// Position error of each step against ground truth (one pose per step).
@@ -753,58 +796,58 @@ fn sensor_planes(
     heatmap: &SensorModel,
     weights: &Path,
 ) -> Result<Sensor> {
-    let m = heatmap.heatmap_size();
-    if heatmap.floors() > 1 {
-        // A floor head's output is not cached: it is only the rig's.
-        let mut sensor = Sensor {
-            planes: Vec::with_capacity(frames.len()),
-            floor_probs: Some(Vec::with_capacity(frames.len())),
-        };
-        for x in batches(frames, 32) {
-            let (p, f) = heatmap.outputs_from_input(&x?)?;
-            sensor.planes.extend(p);
-            if let (Some(all), Some(f)) = (sensor.floor_probs.as_mut(), f) {
-                all.extend(f);
-            }
-            eprint!(
-                "\r{label}: heatmaps {} / {}",
-                sensor.planes.len(),
-                frames.len()
-            );
-        }
-        eprintln!();
-        return Ok(sensor);
-    }
-    // The sensor model, in batches (or from the cache).
-    let key = cache_key(weights, frames.len());
+    let (m, n) = (heatmap.heatmap_size(), frames.len());
+    let floors = heatmap.floors();
+    // The sensor model, in batches (or from the cache): planes and, with a floor head,
+    // each frame set's floor probabilities.
+    let key = cache_key(weights, n);
     let file = weights
         .file_stem()
         .map_or_else(|| "heatmap".into(), |s| s.to_string_lossy().into_owned());
-    let cached = args
-        .plane_cache
+    let cached = |what: &str| {
+        args.plane_cache
+            .as_ref()
+            .map(|d| d.join(format!("{label}.{file}.{what}")))
+    };
+    let (plane_file, floor_file) = (cached("planes"), cached("floors"));
+    let planes = plane_file
         .as_ref()
-        .map(|d| d.join(format!("{label}.{file}.planes")));
-    let mut planes = cached
+        .and_then(|p| load_cached(p, &key, n, m * m));
+    let floor_probs = floor_file
         .as_ref()
-        .and_then(|p| load_cached(p, &key, frames.len(), m))
-        .unwrap_or_default();
-    if planes.is_empty() {
-        for x in batches(frames, 32) {
-            planes.extend(heatmap.planes_from_input(&x?)?);
-            eprint!("\r{label}: heatmaps {} / {}", planes.len(), frames.len());
+        .filter(|_| floors > 1)
+        .and_then(|p| load_cached(p, &key, n, floors));
+    if let Some(planes) = planes
+        && (floors == 1 || floor_probs.is_some())
+    {
+        return Ok(Sensor {
+            planes,
+            floor_probs,
+        });
+    }
+    let mut sensor = Sensor {
+        planes: Vec::with_capacity(n),
+        floor_probs: (floors > 1).then(|| Vec::with_capacity(n)),
+    };
+    for x in batches(frames, 32) {
+        let (p, f) = heatmap.outputs_from_input(&x?)?;
+        sensor.planes.extend(p);
+        if let (Some(all), Some(f)) = (sensor.floor_probs.as_mut(), f) {
+            all.extend(f);
         }
-        eprintln!();
-        if let Some(p) = &cached {
-            if let Some(d) = p.parent() {
-                std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
-            }
-            store_cached(p, &key, &planes)?;
+        eprint!("\r{label}: heatmaps {} / {n}", sensor.planes.len());
+    }
+    eprintln!();
+    if let Some(p) = &plane_file {
+        if let Some(d) = p.parent() {
+            std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+        }
+        store_cached(p, &key, &sensor.planes)?;
+        if let (Some(f), Some(probs)) = (&floor_file, &sensor.floor_probs) {
+            store_cached(f, &key, probs)?;
         }
     }
-    Ok(Sensor {
-        planes,
-        floor_probs: None,
-    })
+    Ok(sensor)
 }
 
 /// The PoseNet baseline's pose for every frame (its own input size if it differs).
@@ -1144,7 +1187,22 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         };
         let ho = to_tum(stamps, &ho_steps);
         let ho_global = to_tum(stamps, &global_steps);
-        let cameras = if rig {
+        let truth = &frames.poses;
+        write_steps_csv(
+            &args.out.join(format!("{label}_ho_steps.csv")),
+            stamps,
+            truth,
+            &floors_gt,
+            &ho_steps,
+        )?;
+        write_steps_csv(
+            &args.out.join(format!("{label}_ho_unknown_start_steps.csv")),
+            stamps,
+            truth,
+            &floors_gt,
+            &global_steps,
+        )?;
+        let cameras = if rig && !args.rig_only {
             eprintln!("{label}: the forward camera alone (one-camera model), H+O");
             let one = sensor_planes(args, &label, &one_frames, one_model, &args.heatmap)?;
             let m1 = one_model.heatmap_size();
@@ -1192,7 +1250,6 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             row("Heatmap + odometry (H+O)", &stats(&gt, &ho)?),
             row("H+O, unknown start", &stats(&gt, &ho_global)?),
         ];
-        let truth = &frames.poses;
         let ho_err = errors(truth, &ho_steps);
         let global_err = errors(truth, &global_steps);
         eprintln!("{label}: {} kidnappings", args.kidnap);
@@ -1523,6 +1580,21 @@ mod tests {
     }
 
     #[test]
+    fn the_plane_cache_gives_back_what_it_stored_under_its_key() {
+        let dir = std::env::temp_dir().join(format!("dmloc-cache-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("val.m.floors");
+        let rows = vec![vec![0.25f32, 0.5, 0.25], vec![0.1, 0.2, 0.7]];
+        store_cached(&path, "key 1", &rows).unwrap();
+        assert_eq!(load_cached(&path, "key 1", 2, 3), Some(rows));
+        // Another model or frame count, or rows of another length: not these.
+        assert_eq!(load_cached(&path, "key 2", 2, 3), None);
+        assert_eq!(load_cached(&path, "key 1", 3, 3), None);
+        assert_eq!(load_cached(&path, "key 1", 2, 4), None);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn convergence_and_nees_are_what_they_say() {
         assert_eq!(
             converged_at(&[5.0, 1.0, 1.0, 3.0, 1.0, 1.0, 1.0], 2.0, 3),
@@ -1535,9 +1607,28 @@ mod tests {
             status: PoseStatus::Ok,
             floor: 0,
             floor_probability: 1.0,
+            mode_masses: [0.9, 0.05],
         };
         // (2/2)² + (1/1)² + (0.1/0.1)² = 3
         let q = nees(&Pose2::new(-1.0, 1.0, 0.0), &s).unwrap();
         assert!((q - 3.0).abs() < 1e-9, "{q}");
+        // The per-frame CSV carries the same error and NEES.
+        let dir = std::env::temp_dir().join(format!("dmloc-steps-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("steps.csv");
+        write_steps_csv(&path, &[7], &[Pose2::new(-1.0, 1.0, 0.0)], &[2], &[s]).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 2);
+        let cols: Vec<&str> = lines[0].split(',').collect();
+        let row: Vec<&str> = lines[1].split(',').collect();
+        let at = |name: &str| row[cols.iter().position(|c| *c == name).unwrap()];
+        assert_eq!(at("stamp_ns"), "7");
+        assert_eq!(at("true_floor"), "2");
+        assert_eq!(at("status"), "ok");
+        assert_eq!(at("mode1_mass"), "0.900000");
+        assert!((at("error_m").parse::<f64>().unwrap() - 5f64.sqrt()).abs() < 1e-3);
+        assert!((at("nees").parse::<f64>().unwrap() - 3.0).abs() < 1e-3);
     }
 }

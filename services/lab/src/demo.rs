@@ -152,10 +152,7 @@ fn start_pose(cfg: &dmloc_config::Config) -> Result<([f64; 3], Option<usize>)> {
 /// applied (trajectory, frames, real-time factor, start pose) and its own topic prefix.
 fn demo_config(args: &DemoArgs) -> Result<Config> {
     dmloc_config::check_real_time_factor("--rtf", args.rtf)?;
-    let mut cfg = match &args.config.config {
-        Some(_) => args.config.load()?.0,
-        None => Config::embedded_rig()?,
-    };
+    let mut cfg = args.config.load_or_rig()?.0;
     if cfg.source.kind == SourceKind::Sim {
         cfg.source.trajectory = args.trajectory;
     }

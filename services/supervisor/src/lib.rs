@@ -35,7 +35,8 @@ pub fn main_with(run: impl FnOnce() -> Result<()>) -> std::process::ExitCode {
 /// A config file, or the embedded default when none is given.
 #[derive(Args, Clone, Debug)]
 pub struct ConfigArg {
-    /// Config file (default: the embedded demo configuration).
+    /// Config file (default: the embedded one — `config/rig.toml`, the paper's setting,
+    /// for `run` and `demo`; `config/default.toml` for the other commands).
     #[arg(long, short)]
     pub config: Option<PathBuf>,
 }
@@ -46,6 +47,16 @@ impl ConfigArg {
         match &self.config {
             Some(p) => Ok((Config::load(p)?, p.display().to_string())),
             None => Ok((Config::embedded_default()?, "<embedded default>".into())),
+        }
+    }
+
+    /// As [`Self::load`], but with no file the embedded paper's setting (`config/rig.toml`:
+    /// three storeys, the three-camera rig), which `dmloc run` and `dmloc demo` start by
+    /// default. A file's missing keys still take `config/default.toml`'s values.
+    pub fn load_or_rig(&self) -> Result<(Config, String)> {
+        match &self.config {
+            Some(_) => self.load(),
+            None => Ok((Config::embedded_rig()?, "<embedded config/rig.toml>".into())),
         }
     }
 }
@@ -75,4 +86,28 @@ pub fn config_check(file: &Path, print: bool) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// With no file `dmloc run` and `dmloc demo` start the paper's setting; the other
+    /// commands, and a file's missing keys, the one-storey default.
+    #[test]
+    fn without_a_file_run_takes_the_rig() {
+        let none = ConfigArg { config: None };
+        let (rig, origin) = none.load_or_rig().unwrap();
+        assert_eq!((rig.map.floors, rig.source.cameras), (3, 3));
+        assert!(origin.contains("rig.toml"), "{origin}");
+        let (plain, _) = none.load().unwrap();
+        assert_eq!((plain.map.floors, plain.source.cameras), (1, 1));
+        let dir = std::env::temp_dir().join(format!("dmloc-configarg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("partial.toml");
+        std::fs::write(&file, "[grid]\nbackend = \"cpu\"\n").unwrap();
+        let (partial, _) = ConfigArg { config: Some(file) }.load_or_rig().unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!((partial.map.floors, partial.source.cameras), (1, 1));
+    }
 }

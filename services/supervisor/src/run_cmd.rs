@@ -69,7 +69,7 @@ fn watchdog_period() -> Option<Duration> {
 /// Runs the daemon until SIGTERM or SIGINT, a service that fails for good, or (with
 /// `--exit-when-done`) the end of the source; every child is stopped before it returns.
 pub fn run(args: &RunArgs) -> Result<()> {
-    let (cfg, origin) = args.config.load()?;
+    let (cfg, origin) = args.config.load_or_rig()?;
     info!(config = %origin, prefix = %cfg.effective_prefix(), "dmloc run starting");
     let mut graph = match Graph::start(&cfg) {
         Ok(g) => g,

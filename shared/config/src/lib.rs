@@ -1022,6 +1022,13 @@ impl Config {
                 "need 0 < alpha_slow < alpha_fast ≤ 1",
             ));
         }
+        if !(0.0..=1.0).contains(&r.from_plane) {
+            return Err(invalid(
+                "recovery.from_plane",
+                r.from_plane,
+                "must be in [0, 1]",
+            ));
+        }
         Ok(())
     }
 

@@ -16,7 +16,8 @@ use common::*;
 use dmloc_grid::extract::{extract_from, marginal_and_entropy_terms};
 use dmloc_grid::motion::apply_dense;
 use dmloc_grid::{
-    CpuBackend, ExtractParams, GridError, GridGeometry, KernelLimits, MotionStep, VolumeBackend,
+    CpuBackend, ExtractParams, GridError, GridGeometry, KernelLimits, Mix, MotionStep,
+    VolumeBackend,
 };
 use dmloc_grid_wgpu::{GpuContext, Preference, WgpuBackend};
 
@@ -109,10 +110,17 @@ fn correct_matches_cpu() {
                 gpu.motion(&step).unwrap();
                 cpu.motion(&step).unwrap();
             }
-            // Steps 1 and 2 also mix in uniform mass (recovery), as the filter does.
+            // Steps 1 and 2 also mix in uniform mass (recovery), as the filter does, and
+            // step 2 mass drawn from the plane above a floor.
             let w = [0.0, 0.01, 0.3][k];
-            let mg = gpu.correct(&lik, w).unwrap();
-            let mc = cpu.correct(&lik, w).unwrap();
+            let mut mix = Mix::uniform(w, g.len() as f32);
+            if k == 2 {
+                mix.keep -= 0.2;
+                mix.from_plane = 0.2 / (g.ntheta as f32 * g.plane_len() as f32 * 0.2);
+                mix.plane_floor = 0.6;
+            }
+            let mg = gpu.correct_mixed(&lik, &mix).unwrap();
+            let mc = cpu.correct_mixed(&lik, &mix).unwrap();
             assert!(
                 rel_diff(mg, mc) < 1e-5,
                 "round {round} step {k}: mass {mg} vs {mc}"

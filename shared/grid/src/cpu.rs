@@ -2,7 +2,7 @@
 //! fallback where no GPU exists.
 
 use crate::extract::{self, ExtractParams, PoseEstimate};
-use crate::filter::VolumeBackend;
+use crate::filter::{Mix, VolumeBackend};
 use crate::floors::CellRect;
 use crate::geometry::GridGeometry;
 use crate::motion;
@@ -80,7 +80,7 @@ impl VolumeBackend for CpuBackend {
         Ok(())
     }
 
-    fn correct(&mut self, likelihood_xy: &[f32], uniform_weight: f32) -> Result<f64, GridError> {
+    fn correct_mixed(&mut self, likelihood_xy: &[f32], mix: &Mix) -> Result<f64, GridError> {
         let p = self.geom.plane_len();
         if likelihood_xy.len() != p {
             return Err(GridError::Plane(format!(
@@ -89,12 +89,11 @@ impl VolumeBackend for CpuBackend {
             )));
         }
         let scale = self.scale;
-        let w = uniform_weight.clamp(0.0, 1.0);
-        let (keep, add) = (1.0 - w, w / self.vol.len() as f32);
+        let mix = *mix;
         let mass: f64 = self
             .vol
             .par_chunks_mut(p)
-            .map(|plane| multiply_plane(plane, likelihood_xy, scale, keep, add))
+            .map(|plane| multiply_plane(plane, likelihood_xy, scale, &mix))
             .sum();
         if mass.is_finite() && mass > 0.0 {
             self.scale = (1.0 / mass) as f32;
@@ -262,13 +261,15 @@ fn check_rect(g: &GridGeometry, r: &CellRect) -> Result<(), GridError> {
 /// `plane = (plane · scale · keep + add) · lik`, written as `v·l·scale·keep + add·l` in the
 /// GPU kernel's order; returns the plane's new sum. Not dispatched to AVX2: measured 5×
 /// slower there than the baseline build of the same loop (0.5 ms vs 2.8 ms at 72 × 256²).
-fn multiply_plane(
-    plane: &mut [f32],
-    likelihood_xy: &[f32],
-    scale: f32,
-    keep: f32,
-    add: f32,
-) -> f64 {
+fn multiply_plane(plane: &mut [f32], likelihood_xy: &[f32], scale: f32, mix: &Mix) -> f64 {
+    let Mix {
+        keep,
+        uniform,
+        from_plane,
+        plane_floor,
+    } = *mix;
+    // What the mix adds before the product, for likelihood l.
+    let add = |l: f32| uniform + from_plane * (l - plane_floor).max(0.0);
     let mut total = 0.0f64;
     for (row, lik) in plane.chunks_mut(1024).zip(likelihood_xy.chunks(1024)) {
         // Eight lanes so the sum vectorises (see extract); fixed-size arrays so the
@@ -280,13 +281,13 @@ fn multiply_plane(
             let v8: &mut [f32; 8] = v8.try_into().expect("chunks of 8");
             let l8: &[f32; 8] = l8.try_into().expect("chunks of 8");
             for k in 0..8 {
-                let v = v8[k] * l8[k] * scale * keep + add * l8[k];
+                let v = v8[k] * l8[k] * scale * keep + add(l8[k]) * l8[k];
                 v8[k] = if v < FLUSH_BELOW { 0.0 } else { v };
                 lanes[k] += v8[k];
             }
         }
         for (v, &l) in rc.into_remainder().iter_mut().zip(lc.remainder()) {
-            let p = *v * l * scale * keep + add * l;
+            let p = *v * l * scale * keep + add(l) * l;
             *v = if p < FLUSH_BELOW { 0.0 } else { p };
             lanes[0] += *v;
         }

@@ -25,7 +25,14 @@ pub trait VolumeBackend: Send {
     /// plane by the floored `X × Y` likelihood and renormalises, in one pass: per cell
     /// `v · l · scale · (1 − w) + (w / N) · l`. Returns the mass the product had, relative
     /// to the (mixed) belief before it.
-    fn correct(&mut self, likelihood_xy: &[f32], uniform_weight: f32) -> Result<f64, GridError>;
+    fn correct(&mut self, likelihood_xy: &[f32], uniform_weight: f32) -> Result<f64, GridError> {
+        let n = self.geometry().len() as f32;
+        self.correct_mixed(likelihood_xy, &Mix::uniform(uniform_weight, n))
+    }
+    /// [`Self::correct`] with any [`Mix`]: per cell `v · l · scale · keep + (uniform +
+    /// from_plane · max(l − plane_floor, 0)) · l` — recovery's mass drawn from the plane
+    /// where it rises above its floor, as well as uniformly.
+    fn correct_mixed(&mut self, likelihood_xy: &[f32], mix: &Mix) -> Result<f64, GridError>;
     /// Reads the pose off the belief: entropy, the top modes and a Gaussian fit around the
     /// dominant one (see [`crate::extract`]).
     fn extract(&mut self, params: &ExtractParams) -> Result<PoseEstimate, GridError>;
@@ -92,6 +99,33 @@ pub trait VolumeBackend: Send {
     }
 }
 
+/// What a sensor update mixes into the belief before multiplying by the likelihood `l`:
+/// per cell the belief × `keep`, plus `uniform + from_plane · max(l − plane_floor, 0)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Mix {
+    /// Share of the belief kept.
+    pub keep: f32,
+    /// Mass added to every cell.
+    pub uniform: f32,
+    /// Mass added per unit of likelihood above `plane_floor` (every θ alike).
+    pub from_plane: f32,
+    /// The likelihood's floor: where the plane says nothing, nothing is drawn from it.
+    pub plane_floor: f32,
+}
+
+impl Mix {
+    /// `w` of a uniform belief over `cells` cells, the rest kept.
+    pub fn uniform(w: f32, cells: f32) -> Self {
+        let w = w.clamp(0.0, 1.0);
+        Self {
+            keep: 1.0 - w,
+            uniform: w / cells,
+            from_plane: 0.0,
+            plane_floor: 0.0,
+        }
+    }
+}
+
 /// Everything the filter needs besides its backend.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FilterParams {
@@ -133,6 +167,10 @@ pub struct RecoveryParams {
     pub alpha_slow: f64,
     /// Smoothing of the fast average (0 < `alpha_slow` < `alpha_fast` ≤ 1).
     pub alpha_fast: f64,
+    /// Share of the `max_weight` part drawn from the current plane (where it rises above
+    /// the sensor floor, every heading alike) instead of uniformly: a kidnapped vehicle's
+    /// true place gets mass at once, not only what the uniform share leaves it.
+    pub from_plane: f64,
 }
 
 impl Default for RecoveryParams {
@@ -143,6 +181,7 @@ impl Default for RecoveryParams {
             max_weight: 0.02,
             alpha_slow: 0.01,
             alpha_fast: 0.2,
+            from_plane: 0.0,
         }
     }
 }
@@ -155,20 +194,23 @@ impl RecoveryParams {
         max_weight: 0.0,
         alpha_slow: 0.01,
         alpha_fast: 0.2,
+        from_plane: 0.0,
     };
 
-    /// Checks that both weights are in `[0, 0.5]` and `0 < alpha_slow < alpha_fast ≤ 1`.
+    /// Checks that both weights are in `[0, 0.5]`, `0 < alpha_slow < alpha_fast ≤ 1` and
+    /// `from_plane` in `[0, 1]`.
     pub fn validate(&self) -> Result<(), GridError> {
         let ok = (0.0..=0.5).contains(&self.base_weight)
             && (0.0..=0.5).contains(&self.max_weight)
             && self.alpha_slow > 0.0
             && self.alpha_slow < self.alpha_fast
-            && self.alpha_fast <= 1.0;
+            && self.alpha_fast <= 1.0
+            && (0.0..=1.0).contains(&self.from_plane);
         if ok {
             Ok(())
         } else {
             Err(GridError::Recovery(format!(
-                "need base_weight and max_weight in [0, 0.5] and 0 < alpha_slow < alpha_fast ≤ 1, got {self:?}"
+                "need base_weight and max_weight in [0, 0.5], 0 < alpha_slow < alpha_fast ≤ 1 and from_plane in [0, 1], got {self:?}"
             )))
         }
     }
@@ -486,23 +528,56 @@ impl MarkovFilter {
         let plane_of = |f: usize| f.min(planes.len() - 1);
         self.apply_motion()?;
         let r = self.params.recovery;
-        let injected = match self.agreement {
-            Some(a) if a.slow > 0.0 => {
-                r.base_weight + r.max_weight * (1.0 - a.fast / a.slow).max(0.0)
-            }
-            _ => r.base_weight,
-        }
-        .min(1.0);
-        // The global mixture (1 − w)·b + w·U, U uniform over every floor, is per floor
-        // a prior weight (1 − w)·w_f + w/F and a share of uniform (w/F) over that weight.
+        let adaptive = match self.agreement {
+            Some(a) if a.slow > 0.0 => r.max_weight * (1.0 - a.fast / a.slow).max(0.0),
+            _ => 0.0,
+        };
+        // Where each floor's plane rises above its floor: what the plane's share is drawn
+        // from (every θ alike); a plane that says nothing anywhere leaves it uniform.
+        let excess: Vec<f64> = (0..floors)
+            .map(|f| {
+                self.lik[plane_of(f)]
+                    .iter()
+                    .map(|&l| f64::from((l - floor).max(0.0)))
+                    .sum()
+            })
+            .collect();
+        let excess_total: f64 = excess.iter().sum();
+        let from_plane = if excess_total > 0.0 {
+            (adaptive * r.from_plane).min(1.0)
+        } else {
+            0.0
+        };
+        let injected = (r.base_weight + adaptive).min(1.0);
+        let uniform = injected - from_plane;
+        // The global mixture (1 − w)·b + w_u·U + w_p·P (U uniform over every floor, P the
+        // planes' excess normalised over every floor, w = w_u + w_p) is per floor a prior
+        // weight (1 − w)·w_f + w_u/F + w_p·Q_f/Q and shares of U and P over that weight.
+        let (cells, theta) = (geom.len() as f64, geom.ntheta as f64);
         let mut masses = vec![0.0; floors];
         for f in 0..floors {
-            let prior = (1.0 - injected) * self.weights[f] + injected / floors as f64;
+            let plane_part = if from_plane > 0.0 {
+                from_plane * excess[f] / excess_total
+            } else {
+                0.0
+            };
+            let prior = (1.0 - injected) * self.weights[f] + uniform / floors as f64 + plane_part;
             if prior <= 0.0 {
                 continue;
             }
-            let share = (injected / floors as f64 / prior).min(1.0);
-            let m = self.backends[f].correct(&self.lik[plane_of(f)], share as f32)?;
+            let share_u = (uniform / floors as f64 / prior).min(1.0);
+            let share_p = (plane_part / prior).min(1.0 - share_u);
+            let mix = Mix {
+                keep: (1.0 - share_u - share_p) as f32,
+                uniform: (share_u / cells) as f32,
+                from_plane: if share_p > 0.0 {
+                    (share_p / (theta * excess[f])) as f32
+                } else {
+                    0.0
+                },
+                plane_floor: floor,
+            };
+            let m = self.backends[f].correct_mixed(&self.lik[plane_of(f)], &mix)?;
             masses[f] = if m.is_finite() && m > 0.0 {
                 prior * m
             } else {

@@ -292,8 +292,8 @@ impl VolumeBackend for Reference {
     fn motion(&mut self, step: &MotionStep) -> Result<(), GridError> {
         self.0.motion(step)
     }
-    fn correct(&mut self, l: &[f32], w: f32) -> Result<f64, GridError> {
-        self.0.correct(l, w)
+    fn correct_mixed(&mut self, l: &[f32], mix: &Mix) -> Result<f64, GridError> {
+        self.0.correct_mixed(l, mix)
     }
     fn extract(&mut self, p: &ExtractParams) -> Result<PoseEstimate, GridError> {
         self.0.extract(p)

@@ -97,16 +97,20 @@ impl VolumeBackend for ReferenceBackend {
         self.vol = apply_dense(&self.geom, step, &self.vol, 1.0);
         Ok(())
     }
-    fn correct(&mut self, lik: &[f32], uniform_weight: f32) -> Result<f64, GridError> {
+    fn correct_mixed(&mut self, lik: &[f32], mix: &Mix) -> Result<f64, GridError> {
         let p = self.geom.plane_len();
         // The belief as held: normalised at the last load or correction, less the mass that
         // has left the map since (backends do not renormalise after a motion step).
-        let (w, n) = (uniform_weight as f64, self.vol.len() as f64);
+        let (keep, uniform) = (f64::from(mix.keep), f64::from(mix.uniform));
+        let (from_plane, floor) = (f64::from(mix.from_plane), f64::from(mix.plane_floor));
         let prod: Vec<f64> = self
             .vol
             .iter()
             .enumerate()
-            .map(|(i, &v)| ((1.0 - w) * v as f64 + w / n) * lik[i % p] as f64)
+            .map(|(i, &v)| {
+                let l = f64::from(lik[i % p]);
+                (keep * f64::from(v) + uniform + from_plane * (l - floor).max(0.0)) * l
+            })
             .collect();
         let s: f64 = prod.iter().sum();
         let before = 1.0;
@@ -211,8 +215,9 @@ proptest! {
             kernel: KernelLimits { theta: 3, y: 7, x: 7 },
             sensor_floor: 0.05,
             extract: ExtractParams { fit_radius_m: 2.0, mode_separation_m: 3.0, ..ExtractParams::default() },
-            // Strong enough that the uniform mix shows in every cell.
-            recovery: RecoveryParams { base_weight: 0.05, ..RecoveryParams::default() },
+            // Strong enough that the uniform mix shows in every cell, and half of the
+            // adaptive part drawn from the plane.
+            recovery: RecoveryParams { base_weight: 0.05, max_weight: 0.2, from_plane: 0.5, ..RecoveryParams::default() },
         };
         let mut fast = MarkovFilter::new(params, Box::new(CpuBackend::new(g).unwrap())).unwrap();
         let mut reference = MarkovFilter::new(params, Box::new(ReferenceBackend { geom: g, vol: vec![] })).unwrap();

@@ -7,7 +7,7 @@ impl WgpuBackend {
     pub(super) fn correct_pass(
         &mut self,
         likelihood_xy: &[f32],
-        uniform_weight: f32,
+        mix: &Mix,
     ) -> Result<f64, GridError> {
         self.ctx.check()?;
         let p = self.geom.plane_len();
@@ -20,8 +20,7 @@ impl WgpuBackend {
         self.ctx
             .queue
             .write_buffer(&self.lik, 0, bytemuck::cast_slice(likelihood_xy));
-        let w = uniform_weight.clamp(0.0, 1.0);
-        let mix = [1.0 - w, w / self.geom.len() as f32];
+        let mix = [mix.keep, mix.uniform, mix.from_plane, mix.plane_floor];
         self.ctx
             .queue
             .write_buffer(&self.state, 16, bytemuck::cast_slice(&mix));

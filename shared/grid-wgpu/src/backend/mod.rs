@@ -5,7 +5,9 @@ use dmloc_grid::extract::{
     DiscMoments, ExtractParams, PoseEstimate, estimate_from_moments, fit_disc, mode_centres,
 };
 use dmloc_grid::motion::StackedKernel;
-use dmloc_grid::{FLUSH_BELOW, GridError, GridGeometry, KernelLimits, MotionStep, VolumeBackend};
+use dmloc_grid::{
+    FLUSH_BELOW, GridError, GridGeometry, KernelLimits, Mix, MotionStep, VolumeBackend,
+};
 use std::sync::mpsc;
 
 mod correct;
@@ -501,8 +503,8 @@ impl VolumeBackend for WgpuBackend {
         self.motion_pass(step)
     }
 
-    fn correct(&mut self, likelihood_xy: &[f32], uniform_weight: f32) -> Result<f64, GridError> {
-        self.correct_pass(likelihood_xy, uniform_weight)
+    fn correct_mixed(&mut self, likelihood_xy: &[f32], mix: &Mix) -> Result<f64, GridError> {
+        self.correct_pass(likelihood_xy, mix)
     }
 
     fn extract(&mut self, params: &ExtractParams) -> Result<PoseEstimate, GridError> {

@@ -30,7 +30,7 @@ impl WgpuBackend {
     /// the stored values ÷ the total are then the belief.
     pub(super) fn fold_scale(&mut self) -> Result<f64, GridError> {
         let ones = vec![1.0f32; self.geom.plane_len()];
-        self.correct_pass(&ones, 0.0)
+        self.correct_pass(&ones, &Mix::uniform(0.0, 1.0))
     }
 
     /// The stored values of the rectangle.
@@ -80,7 +80,7 @@ impl WgpuBackend {
             mask[iy * g.nx + rect.ix0..iy * g.nx + rect.ix1].fill(0.0);
         }
         if 1.0 - taken > 1e-12 {
-            self.correct_pass(&mask, 0.0)?;
+            self.correct_pass(&mask, &Mix::uniform(0.0, 1.0))?;
         } else {
             self.load(&vec![1.0; g.len()])?;
         }
@@ -119,7 +119,7 @@ impl WgpuBackend {
         let (inv_kept, scale, old) = if kept > 1e-30 {
             (1.0 / kept, kept / sum, self.read_rect(&runs, w)?)
         } else {
-            self.correct_pass(&vec![0.0; self.geom.plane_len()], 0.0)?;
+            self.correct_pass(&vec![0.0; self.geom.plane_len()], &Mix::uniform(0.0, 1.0))?;
             (1.0, 1.0 / sum, vec![0.0; values.len()])
         };
         let q = &self.ctx.queue;

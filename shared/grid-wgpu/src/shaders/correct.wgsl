@@ -6,7 +6,8 @@
 @group(0) @binding(1) var<storage, read_write> vol: array<f32>;
 @group(0) @binding(2) var<storage, read> lik: array<f32>;
 // [0] pending normalisation, [1] mass of the last product, [2..3] extraction's,
-// [4] 1 − w and [5] w / N of the uniform mix (recovery) for the next product.
+// [4] the share kept, [5] the uniform mass and [6] the mass per unit of likelihood above
+// [7] (its floor) of the recovery's mix, for the next product.
 @group(0) @binding(3) var<storage, read_write> state: array<f32>;
 @group(0) @binding(4) var<storage, read_write> partials: array<f32>;
 
@@ -24,7 +25,7 @@ fn multiply(
         let l = lik[j];
         let scale = state[0];
         let keep = state[4];
-        let add = state[5];
+        let add = state[5] + state[6] * max(l - state[7], 0.0);
         for (var c = 0u; c < g.ntheta; c++) {
             let k = c * g.plane + j;
             let v = flush(vol[k] * l * scale * keep + add * l);

@@ -1024,6 +1024,12 @@ fn floor_share(steps: &[Step], floors_gt: &[usize], only_ok: bool) -> f64 {
 
 pub fn run(args: &EvaluateArgs) -> Result<()> {
     let (cfg, _) = args.config.load()?;
+    // Without --config a rig's sets take the embedded rig's filter (config/rig.toml, as
+    // `dmloc demo` and `dmloc run` do), one camera's the embedded default's.
+    let rig_cfg = match &args.config.config {
+        Some(_) => cfg.clone(),
+        None => Config::embedded_rig()?,
+    };
     let map = dmloc_inference::map_frame(&cfg);
     // The heatmap models as the inference process loads them: --heatmap (one camera) and,
     // for a rig's sets, --rig-heatmap.
@@ -1152,9 +1158,10 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             .as_ref()
             .filter(|s| s.world.floors >= 2)
             .map(|s| dmloc_world::Layout::generate(&s.world));
-        let flat = flat_config(&cfg);
+        let set_cfg = if rig { &rig_cfg } else { &cfg };
+        let flat = flat_config(set_cfg);
         let cfg_t = match &storeys {
-            Some(layout) => storeys_config(&cfg, layout),
+            Some(layout) => storeys_config(set_cfg, layout),
             None => flat.clone(),
         };
         let floors_gt: Vec<usize> = match &storeys {

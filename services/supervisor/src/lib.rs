@@ -36,7 +36,7 @@ pub fn main_with(run: impl FnOnce() -> Result<()>) -> std::process::ExitCode {
 #[derive(Args, Clone, Debug)]
 pub struct ConfigArg {
     /// Config file (default: the embedded one — `config/rig.toml`, the paper's setting,
-    /// for `run` and `demo`; `config/default.toml` for the other commands).
+    /// for `run`, `demo` and a rig's sets in `evaluate`; `config/default.toml` otherwise).
     #[arg(long, short)]
     pub config: Option<PathBuf>,
 }

@@ -404,8 +404,8 @@ fn write_steps_csv(
     let mut out = String::from(
         "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees\n",
     );
-    for (((&s, g), &gf), st) in stamps.iter().zip(truth).zip(floors_gt).zip(steps) {
-        let e = (st.pose.x_m - g.x_m).hypot(st.pose.y_m - g.y_m);
+    let err = errors(truth, steps);
+    for ((((&s, g), &gf), st), e) in stamps.iter().zip(truth).zip(floors_gt).zip(steps).zip(err) {
         let q = nees(g, st).unwrap_or(f64::NAN);
         let _ = writeln!(
             out,
@@ -1026,10 +1026,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
     let (cfg, _) = args.config.load()?;
     // Without --config a rig's sets take the embedded rig's filter (config/rig.toml, as
     // `dmloc demo` and `dmloc run` do), one camera's the embedded default's.
-    let rig_cfg = match &args.config.config {
-        Some(_) => cfg.clone(),
-        None => Config::embedded_rig()?,
-    };
+    let (rig_cfg, _) = args.config.load_or_rig()?;
     let map = dmloc_inference::map_frame(&cfg);
     // The heatmap models as the inference process loads them: --heatmap (one camera) and,
     // for a rig's sets, --rig-heatmap.

@@ -534,14 +534,19 @@ impl MarkovFilter {
         };
         // Where each floor's plane rises above its floor: what the plane's share is drawn
         // from (every θ alike); a plane that says nothing anywhere leaves it uniform.
-        let excess: Vec<f64> = (0..floors)
-            .map(|f| {
-                self.lik[plane_of(f)]
-                    .iter()
-                    .map(|&l| f64::from((l - floor).max(0.0)))
-                    .sum()
-            })
-            .collect();
+        // Summed only when some mass is to be drawn from it.
+        let excess: Vec<f64> = if adaptive * r.from_plane > 0.0 {
+            (0..floors)
+                .map(|f| {
+                    self.lik[plane_of(f)]
+                        .iter()
+                        .map(|&l| f64::from((l - floor).max(0.0)))
+                        .sum()
+                })
+                .collect()
+        } else {
+            vec![0.0; floors]
+        };
         let excess_total: f64 = excess.iter().sum();
         let from_plane = if excess_total > 0.0 {
             (adaptive * r.from_plane).min(1.0)

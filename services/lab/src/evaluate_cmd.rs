@@ -496,7 +496,7 @@ fn honesty(gt: &[Pose2], steps: &[Step]) -> Honesty {
     let mean = q.iter().sum::<f64>() / q.len().max(1) as f64;
     Honesty {
         frames: steps.len(),
-        share_ok: count(PoseStatus::Ok) as f64 / n,
+        share_ok: share_ok(steps),
         share_ambiguous: count(PoseStatus::Ambiguous) as f64 / n,
         share_lost: count(PoseStatus::Lost) as f64 / n,
         ok_wrong_share: ok_wrong as f64 / ok.len().max(1) as f64,
@@ -705,6 +705,9 @@ struct CameraComparison {
     /// The same among `ok` poses.
     floor_correct_ok_one_camera: f64,
     floor_correct_ok_rig: f64,
+    /// Share of frames whose H+O status is `ok`, one camera / rig.
+    share_ok_one_camera: f64,
+    share_ok_rig: f64,
 }
 
 /// The floor-aware filter on a multi-storey drive (one plane for every floor: the sensor
@@ -970,12 +973,14 @@ fn print_report(r: &TrajReport) {
     }
     if let Some(c) = &r.cameras {
         println!(
-            "one camera against {} cameras (same drive, filter and config): floor right {:.1} % → {:.1} % of frames, {:.1} % → {:.1} % of ok poses",
+            "one camera against {} cameras (same drive, filter and config): floor right {:.1} % → {:.1} % of frames, {:.1} % → {:.1} % of ok poses; ok {:.1} % → {:.1} % of frames",
             c.rig_cameras,
             100.0 * c.floor_correct_one_camera,
             100.0 * c.floor_correct_rig,
             100.0 * c.floor_correct_ok_one_camera,
-            100.0 * c.floor_correct_ok_rig
+            100.0 * c.floor_correct_ok_rig,
+            100.0 * c.share_ok_one_camera,
+            100.0 * c.share_ok_rig
         );
         let mut rows = c.one_camera.clone();
         rows.extend(c.rig.iter().cloned());
@@ -1009,6 +1014,11 @@ fn print_report(r: &TrajReport) {
 }
 
 /// Share of `steps` (only `ok` ones with `only_ok`) whose floor is the true one.
+/// Share of steps whose status is `ok`.
+fn share_ok(steps: &[Step]) -> f64 {
+    steps.iter().filter(|s| s.status == PoseStatus::Ok).count() as f64 / steps.len().max(1) as f64
+}
+
 fn floor_share(steps: &[Step], floors_gt: &[usize], only_ok: bool) -> f64 {
     let picked: Vec<bool> = steps
         .iter()
@@ -1234,6 +1244,8 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
                 floor_correct_rig: floor_share(&ho_steps, &floors_gt, false),
                 floor_correct_ok_one_camera: floor_share(&one_steps, &floors_gt, true),
                 floor_correct_ok_rig: floor_share(&ho_steps, &floors_gt, true),
+                share_ok_one_camera: share_ok(&one_steps),
+                share_ok_rig: share_ok(&ho_steps),
             })
         } else {
             None

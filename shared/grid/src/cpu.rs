@@ -268,8 +268,24 @@ fn multiply_plane(plane: &mut [f32], likelihood_xy: &[f32], scale: f32, mix: &Mi
         from_plane,
         plane_floor,
     } = *mix;
-    // What the mix adds before the product, for likelihood l.
-    let add = |l: f32| uniform + from_plane * (l - plane_floor).max(0.0);
+    // What the mix adds before the product, for likelihood l: a constant unless mass is
+    // drawn from the plane (each case its own loop, so the usual one does no more work).
+    if from_plane == 0.0 {
+        multiply_plane_with(plane, likelihood_xy, scale, keep, |_| uniform)
+    } else {
+        multiply_plane_with(plane, likelihood_xy, scale, keep, |l| {
+            uniform + from_plane * (l - plane_floor).max(0.0)
+        })
+    }
+}
+
+fn multiply_plane_with(
+    plane: &mut [f32],
+    likelihood_xy: &[f32],
+    scale: f32,
+    keep: f32,
+    add: impl Fn(f32) -> f32,
+) -> f64 {
     let mut total = 0.0f64;
     for (row, lik) in plane.chunks_mut(1024).zip(likelihood_xy.chunks(1024)) {
         // Eight lanes so the sum vectorises (see extract); fixed-size arrays so the

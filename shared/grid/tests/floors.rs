@@ -3,6 +3,9 @@
 //! sensor says nothing: flat planes); mass is conserved; per-floor planes decide the
 //! floor.
 
+mod common;
+
+use common::NOISE;
 use dmloc_grid::*;
 
 fn geom() -> GridGeometry {
@@ -14,12 +17,7 @@ fn geom() -> GridGeometry {
 fn params() -> FilterParams {
     FilterParams {
         geometry: geom(),
-        noise: MotionNoise {
-            alpha1: 0.01,
-            alpha2: 0.001,
-            alpha3: 0.01,
-            alpha4: 0.001,
-        },
+        noise: NOISE,
         kernel: KernelLimits {
             theta: 5,
             y: 9,

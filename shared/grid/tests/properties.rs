@@ -12,16 +12,8 @@ use dmloc_grid::motion::{apply_dense, apply_separable};
 use dmloc_grid::*;
 use proptest::prelude::*;
 
-/// Small deterministic generator so each case's volume comes from one seed.
-struct Rng(u64);
-impl Rng {
-    fn next_f32(&mut self) -> f32 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        (self.0 >> 40) as f32 / (1u64 << 24) as f32
-    }
-}
+mod common;
+use common::Rng;
 
 fn random_volume(g: &GridGeometry, seed: u64) -> Vec<f32> {
     let mut r = Rng(seed | 1);

@@ -3,18 +3,10 @@
 //! kidnapped filter that recovers sooner when part of the injected mass comes from where
 //! the plane says it is.
 
-use dmloc_grid::*;
+mod common;
 
-/// Small deterministic generator (xorshift): each case from one seed.
-struct Rng(u64);
-impl Rng {
-    fn next_f32(&mut self) -> f32 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        (self.0 >> 40) as f32 / (1u64 << 24) as f32
-    }
-}
+use common::{NOISE, Rng};
+use dmloc_grid::*;
 
 #[test]
 fn the_mixed_correction_is_the_formula() {
@@ -65,12 +57,7 @@ fn geom() -> GridGeometry {
 fn filter_params(from_plane: f64, base_weight: f64) -> FilterParams {
     FilterParams {
         geometry: geom(),
-        noise: MotionNoise {
-            alpha1: 0.01,
-            alpha2: 0.001,
-            alpha3: 0.01,
-            alpha4: 0.001,
-        },
+        noise: NOISE,
         kernel: KernelLimits {
             theta: 3,
             y: 5,

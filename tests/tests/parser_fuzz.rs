@@ -57,6 +57,8 @@ const CONFIG_KEYS: &[(&str, &str)] = &[
     ("extract", "ok_floor_probability"),
     ("recovery", "max_weight"),
     ("recovery", "from_plane"),
+    ("recovery.relocaliser", "sensor_floor"),
+    ("recovery.relocaliser", "switch_nats"),
     ("grid", "memory_budget_mib"),
     ("grid", "initial_sigma_m"),
     ("grid", "belief_downsample"),

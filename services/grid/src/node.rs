@@ -259,6 +259,7 @@ impl GridNode {
                 data: plane,
             })
             .collect();
+        let relocalisations = loc.filter().relocalisations();
         let outcome = match loc.apply_planes(stamp_ns, &views) {
             Ok(o) => o,
             // A plane the grid cannot use is the sender's fault: refuse it and go on.
@@ -287,6 +288,16 @@ impl GridNode {
             }
         };
         self.known = true;
+        if loc.filter().relocalisations() > relocalisations {
+            let p = applied.estimate.pose_in_map;
+            info!(
+                seq = h.header.seq,
+                "relocalised: the global belief explained the planes better; now at ({:.1}, {:.1}) m on floor {}",
+                p.x_m,
+                p.y_m,
+                applied.estimate.floor
+            );
+        }
         let mut est = convert::estimate(&applied.estimate, self.known);
         est.header = Header::derived(self.seq, stamp_ns, &h.header);
         if let Some((odom_ns, odom_pose)) = applied.odom {

@@ -118,8 +118,8 @@ fn run(cli: &Cli) -> Result<()> {
     let params = cfg.filter_params();
     let geom = params.geometry;
     let floors = cfg.floors();
-    let (volumes, _ctx) =
-        open_volumes(cfg.grid.backend, &params, floors.count).context("grid.backend")?;
+    let (volumes, _ctx) = open_volumes(cfg.grid.backend, &params, params.volumes_for(floors.count))
+        .context("grid.backend")?;
     let filter = MarkovFilter::with_floors(params, volumes, floors)?;
     info!(
         backend = filter.backend_name(),

@@ -5,9 +5,9 @@ use clap::Args;
 use dmloc_grid::motion::{StackedKernel, apply_dense, apply_separable};
 use dmloc_grid::{
     CellRect, FilterParams, Floors, GridGeometry, Kernel1d, MarkovFilter, MotionStep,
-    OdometryDelta, PlaneView, Pose2, Ramp, Uphill, VolumeBackend,
+    OdometryDelta, PlaneView, Pose2, Ramp, Uphill,
 };
-use dmloc_grid_wgpu::{BackendChoice, GpuContext, device_type_name, open_volume};
+use dmloc_grid_wgpu::{BackendChoice, GpuContext, device_type_name, open_volumes};
 use dmloc_supervisor::ConfigArg;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -88,14 +88,6 @@ impl Adapter {
     }
 }
 
-/// The backend to measure, and the device to wait for before a timer stops.
-fn open_backend(
-    backend: BackendChoice,
-    params: &FilterParams,
-) -> Result<(Box<dyn VolumeBackend>, Option<GpuContext>)> {
-    Ok(open_volume(backend, params)?)
-}
-
 #[derive(Serialize)]
 struct DenseComparison {
     volume: [usize; 3],
@@ -171,9 +163,10 @@ pub fn grid(args: &GridArgs) -> Result<()> {
     };
     let params: FilterParams = cfg.filter_params();
     let geom = params.geometry;
-    let (volume_backend, gpu) = open_backend(backend, &params)?;
-    let backend_name = volume_backend.name();
-    let mut filter = MarkovFilter::new(params, volume_backend)?;
+    // As the daemon runs it: with the relocaliser's second belief when the config has one.
+    let (volumes, gpu) = open_volumes(backend, &params, params.volumes_for(1))?;
+    let mut filter = MarkovFilter::with_floors(params, volumes, Floors::single())?;
+    let backend_name = filter.backend_name();
     // GPU passes are queued, not run, when a call returns: a timer must wait for them.
     let sync = || gpu.as_ref().map_or(Ok(()), GpuContext::wait);
     let (w_m, h_m) = geom.extent_m();
@@ -328,7 +321,7 @@ fn floor_rows(
     let mut rows: Vec<FloorRow> = Vec::new();
     for n in counts {
         // As the daemon opens them: every floor's volume on one GPU context.
-        let (volumes, gpu) = dmloc_grid_wgpu::open_volumes(backend, params, n)?;
+        let (volumes, gpu) = open_volumes(backend, params, params.volumes_for(n))?;
         let ramps = bench_ramps(&geom, n);
         let nramps = ramps.len();
         let mut filter = MarkovFilter::with_floors(*params, volumes, Floors { count: n, ramps })?;

@@ -298,6 +298,8 @@ struct Step {
     floor_probability: f64,
     /// The masses of the strongest two modes (0 where there is none).
     mode_masses: [f64; 2],
+    /// How often the relocaliser had replaced the tracked belief by this step.
+    relocalisations: u64,
 }
 
 /// The frames and odometry one filter run is fed: per frame (stamp, plane index), and the
@@ -319,7 +321,7 @@ fn run_filter(
 ) -> Result<Vec<Step>> {
     let params = cfg.filter_params();
     let floors = cfg.floors();
-    let volumes = (0..floors.count)
+    let volumes = (0..params.volumes_for(floors.count))
         .map(|_| Ok(Box::new(CpuBackend::new(params.geometry)?) as Box<dyn VolumeBackend>))
         .collect::<Result<Vec<_>>>()?;
     let single = floors.count == 1;
@@ -378,6 +380,7 @@ fn run_filter(
             floor: e.floor,
             floor_probability: e.floor_probabilities.get(e.floor).copied().unwrap_or(1.0),
             mode_masses: [0, 1].map(|i| e.modes.get(i).map_or(0.0, |m| m.mass)),
+            relocalisations: loc.filter().relocalisations(),
         });
     }
     Ok(out)
@@ -402,14 +405,14 @@ fn write_steps_csv(
 ) -> Result<()> {
     use std::fmt::Write as _;
     let mut out = String::from(
-        "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees\n",
+        "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees,relocalisations\n",
     );
     let err = errors(truth, steps);
     for ((((&s, g), &gf), st), e) in stamps.iter().zip(truth).zip(floors_gt).zip(steps).zip(err) {
         let q = nees(g, st).unwrap_or(f64::NAN);
         let _ = writeln!(
             out,
-            "{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3}",
+            "{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3},{}",
             g.x_m,
             g.y_m,
             g.yaw_rad,
@@ -421,6 +424,7 @@ fn write_steps_csv(
             st.floor_probability,
             st.mode_masses[0],
             st.mode_masses[1],
+            st.relocalisations,
         );
     }
     std::fs::write(path, out).with_context(|| format!("writing {}", path.display()))
@@ -477,6 +481,8 @@ struct Honesty {
     nees_mean: f64,
     nees_median: f64,
     nees_below_7_81: f64,
+    /// How often the relocaliser replaced the tracked belief over the drive.
+    relocalisations: u64,
 }
 
 fn honesty(gt: &[Pose2], steps: &[Step]) -> Honesty {
@@ -504,6 +510,7 @@ fn honesty(gt: &[Pose2], steps: &[Step]) -> Honesty {
         nees_mean: if q.is_empty() { f64::NAN } else { mean },
         nees_median: median_of(&mut q),
         nees_below_7_81: if ok.is_empty() { f64::NAN } else { below },
+        relocalisations: steps.last().map_or(0, |s| s.relocalisations),
     }
 }
 
@@ -943,7 +950,7 @@ fn print_report(r: &TrajReport) {
         ("H+O, unknown start", &r.honesty_unknown_start),
     ] {
         println!(
-            "{name}: status ok {:.1} % / ambiguous {:.1} % / lost {:.1} %; ok but > 3 m off {:.2} % ({} poses); NEES of ok poses mean {:.2}, median {:.2}, {:.1} % below 7.81",
+            "{name}: status ok {:.1} % / ambiguous {:.1} % / lost {:.1} %; ok but > 3 m off {:.2} % ({} poses); NEES of ok poses mean {:.2}, median {:.2}, {:.1} % below 7.81; relocalised {} times",
             100.0 * h.share_ok,
             100.0 * h.share_ambiguous,
             100.0 * h.share_lost,
@@ -951,7 +958,8 @@ fn print_report(r: &TrajReport) {
             h.ok_wrong,
             h.nees_mean,
             h.nees_median,
-            100.0 * h.nees_below_7_81
+            100.0 * h.nees_below_7_81,
+            h.relocalisations
         );
     }
     println!(
@@ -1624,6 +1632,7 @@ mod tests {
             floor: 0,
             floor_probability: 1.0,
             mode_masses: [0.9, 0.05],
+            relocalisations: 0,
         };
         // (2/2)² + (1/1)² + (0.1/0.1)² = 3
         let q = nees(&Pose2::new(-1.0, 1.0, 0.0), &s).unwrap();

@@ -1029,6 +1029,28 @@ impl Config {
                 "must be in [0, 1]",
             ));
         }
+        let s = &r.relocaliser;
+        if !(0.0..=1.0).contains(&s.sensor_floor) {
+            return Err(invalid(
+                "recovery.relocaliser.sensor_floor",
+                s.sensor_floor,
+                "must be in [0, 1] (0: off)",
+            ));
+        }
+        if !(0.0..=0.5).contains(&s.base_weight) {
+            return Err(invalid(
+                "recovery.relocaliser.base_weight",
+                s.base_weight,
+                "must be in [0, 0.5]",
+            ));
+        }
+        if !(s.switch_nats.is_finite() && s.switch_nats > 0.0 && s.switch_nats <= 1e4) {
+            return Err(invalid(
+                "recovery.relocaliser.switch_nats",
+                s.switch_nats,
+                "must be in (0, 10000]",
+            ));
+        }
         Ok(())
     }
 

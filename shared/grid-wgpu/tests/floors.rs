@@ -181,3 +181,106 @@ fn the_device_transfer_matches_the_cpu_backend() {
         );
     }
 }
+
+/// The relocaliser's second belief on the GPU against the CPU backend: two floors, the
+/// vehicle tracked on floor 0 is carried off and seen on floor 1 elsewhere; both
+/// backends hand over at the same plane and agree on the pose (within 1 mm), its floor
+/// and status on every plane.
+#[test]
+fn the_relocaliser_hands_over_alike_on_both_backends() {
+    use dmloc_grid::RelocaliserParams;
+    let Some(ctx) = gpu() else { return };
+    let geometry = GridGeometry::new(0.0, 0.0, 0.5, 40, 24, 12).unwrap();
+    let params = FilterParams {
+        geometry,
+        noise: MotionNoise::default(),
+        kernel: KernelLimits {
+            theta: 5,
+            y: 9,
+            x: 9,
+        },
+        sensor_floor: 0.5,
+        extract: ExtractParams::default(),
+        recovery: RecoveryParams {
+            relocaliser: RelocaliserParams {
+                sensor_floor: 0.1,
+                ..RelocaliserParams::OFF
+            },
+            ..RecoveryParams::default()
+        },
+    };
+    let floors = Floors {
+        count: 2,
+        ramps: Vec::new(),
+    };
+    let n = params.volumes_for(2);
+    let gpu: Vec<Box<dyn VolumeBackend>> = (0..n)
+        .map(|_| {
+            Box::new(WgpuBackend::new(&ctx, geometry, params.kernel).unwrap())
+                as Box<dyn VolumeBackend>
+        })
+        .collect();
+    let cpu: Vec<Box<dyn VolumeBackend>> = (0..n)
+        .map(|_| Box::new(CpuBackend::new(geometry).unwrap()) as Box<dyn VolumeBackend>)
+        .collect();
+    let mut fg = MarkovFilter::with_floors(params, gpu, floors.clone()).unwrap();
+    let mut fc = MarkovFilter::with_floors(params, cpu, floors).unwrap();
+    let cov = [[0.2, 0.0, 0.0], [0.0, 0.2, 0.0], [0.0, 0.0, 0.05]];
+    fg.init_gaussian_on_floor(0, Pose2::new(5.25, 5.25, 0.0), cov)
+        .unwrap();
+    fc.init_gaussian_on_floor(0, Pose2::new(5.25, 5.25, 0.0), cov)
+        .unwrap();
+    let peak = |x_m: f64, y_m: f64| -> Vec<f32> {
+        (0..geometry.plane_len())
+            .map(|k| {
+                let (ix, iy) = (k % geometry.nx, k / geometry.nx);
+                let (cx, cy) = (ix as f64 * 0.5 + 0.25, iy as f64 * 0.5 + 0.25);
+                // A cone, peaked at one cell centre: no ties for the modes to break.
+                (1.0 - (cx - x_m).hypot(cy - y_m) / 1.5).max(0.02) as f32
+            })
+            .collect()
+    };
+    let flat = vec![0.02f32; geometry.plane_len()];
+    let (here, there) = (peak(5.25, 5.25), peak(15.25, 8.25));
+    let d = OdometryDelta {
+        rot1_rad: 0.0,
+        trans_m: 0.0,
+        rot2_rad: 0.0,
+    };
+    for cycle in 0..40 {
+        fg.predict(&d).unwrap();
+        fc.predict(&d).unwrap();
+        let planes: [&[f32]; 2] = if cycle < 10 {
+            [&here, &flat]
+        } else {
+            [&flat, &there]
+        };
+        let views: Vec<PlaneView> = planes
+            .iter()
+            .map(|p| PlaneView::covering(&geometry, geometry.nx, geometry.ny, p))
+            .collect();
+        let (rg, rc) = (
+            fg.correct_floors(&views).unwrap(),
+            fc.correct_floors(&views).unwrap(),
+        );
+        assert_eq!(rg.relocalised, rc.relocalised, "cycle {cycle}");
+        let (eg, ec) = (fg.extract().unwrap(), fc.extract().unwrap());
+        // The pose, floor and status only: the weaker modes lie on a flat belief, where
+        // the backends break ties apart.
+        assert_eq!(
+            (eg.floor, eg.status),
+            (ec.floor, ec.status),
+            "cycle {cycle}"
+        );
+        let (pg, pc) = (eg.pose_in_map, ec.pose_in_map);
+        assert!(
+            (pg.x_m - pc.x_m).hypot(pg.y_m - pc.y_m) < 1e-3,
+            "cycle {cycle}: {pg:?} vs {pc:?}"
+        );
+    }
+    assert_eq!(fc.relocalisations(), 1, "one hand-over");
+    assert_eq!(fg.relocalisations(), 1);
+    let e = fc.extract().unwrap();
+    assert_eq!(e.floor, 1);
+    assert!((e.pose_in_map.x_m - 15.25).hypot(e.pose_in_map.y_m - 8.25) < 1.0);
+}

@@ -171,6 +171,70 @@ pub struct RecoveryParams {
     /// the sensor floor, every heading alike) instead of uniformly: a kidnapped vehicle's
     /// true place gets mass at once, not only what the uniform share leaves it.
     pub from_plane: f64,
+    /// A second, global belief that proposes where the vehicle is when the tracked one
+    /// stops explaining what the camera sees.
+    pub relocaliser: RelocaliserParams,
+}
+
+/// A second belief beside the tracked one, always global: a low likelihood floor and a
+/// steady uniform share let it find the vehicle within a few frames from anywhere, which
+/// the tracked belief (whose high floor keeps false peaks from dragging it away) cannot.
+/// Both beliefs predict every plane; the log of each one's predictive likelihood (both
+/// scored with the tracked belief's floor) feeds a CUSUM test of "the second explains the
+/// planes better"; past `switch_nats`, if the second is sure (`ok`) of a pose away from
+/// the tracked one (another mode or another floor), the tracked belief becomes a copy of
+/// it. While the tracked belief is right both agree and nothing changes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(deny_unknown_fields, default)
+)]
+pub struct RelocaliserParams {
+    /// The second belief's likelihood floor, in `(0, 1]`; 0 turns it off (no second
+    /// belief, no second set of volumes).
+    pub sensor_floor: f64,
+    /// Uniform mass mixed into it before every sensor update, in `[0, 0.5]`.
+    pub base_weight: f64,
+    /// How much better (in nats, summed over the frames since it last was not) the second
+    /// belief must have predicted the planes before it may replace the tracked one.
+    pub switch_nats: f64,
+}
+
+impl Default for RelocaliserParams {
+    fn default() -> Self {
+        Self::OFF
+    }
+}
+
+impl RelocaliserParams {
+    /// No second belief.
+    pub const OFF: Self = Self {
+        sensor_floor: 0.0,
+        base_weight: 0.01,
+        switch_nats: 4.0,
+    };
+
+    /// Whether a second belief runs.
+    pub fn is_on(&self) -> bool {
+        self.sensor_floor > 0.0
+    }
+
+    /// Checks `sensor_floor` in `[0, 1]`, `base_weight` in `[0, 0.5]` and a finite
+    /// `switch_nats` > 0.
+    pub fn validate(&self) -> Result<(), GridError> {
+        let ok = (0.0..=1.0).contains(&self.sensor_floor)
+            && (0.0..=0.5).contains(&self.base_weight)
+            && self.switch_nats.is_finite()
+            && self.switch_nats > 0.0;
+        if ok {
+            Ok(())
+        } else {
+            Err(GridError::Recovery(format!(
+                "relocaliser: need sensor_floor in [0, 1], base_weight in [0, 0.5] and switch_nats > 0, got {self:?}"
+            )))
+        }
+    }
 }
 
 impl Default for RecoveryParams {
@@ -182,6 +246,7 @@ impl Default for RecoveryParams {
             alpha_slow: 0.01,
             alpha_fast: 0.2,
             from_plane: 0.0,
+            relocaliser: RelocaliserParams::OFF,
         }
     }
 }
@@ -195,6 +260,7 @@ impl RecoveryParams {
         alpha_slow: 0.01,
         alpha_fast: 0.2,
         from_plane: 0.0,
+        relocaliser: RelocaliserParams::OFF,
     };
 
     /// Checks that both weights are in `[0, 0.5]`, `0 < alpha_slow < alpha_fast ≤ 1` and
@@ -207,7 +273,7 @@ impl RecoveryParams {
             && self.alpha_fast <= 1.0
             && (0.0..=1.0).contains(&self.from_plane);
         if ok {
-            Ok(())
+            self.relocaliser.validate()
         } else {
             Err(GridError::Recovery(format!(
                 "need base_weight and max_weight in [0, 0.5], 0 < alpha_slow < alpha_fast ≤ 1 and from_plane in [0, 1], got {self:?}"
@@ -217,6 +283,32 @@ impl RecoveryParams {
 }
 
 impl FilterParams {
+    /// How many volumes a filter over `floors` floors takes: one per floor, twice that
+    /// with the relocaliser's second belief.
+    pub fn volumes_for(&self, floors: usize) -> usize {
+        if self.recovery.relocaliser.is_on() {
+            2 * floors
+        } else {
+            floors
+        }
+    }
+
+    /// The relocaliser's own filter: its floor and uniform share, no adaptive part.
+    fn relocaliser(&self) -> Self {
+        let r = self.recovery.relocaliser;
+        Self {
+            sensor_floor: r.sensor_floor as f32,
+            recovery: RecoveryParams {
+                base_weight: r.base_weight,
+                max_weight: 0.0,
+                from_plane: 0.0,
+                relocaliser: RelocaliserParams::OFF,
+                ..self.recovery
+            },
+            ..*self
+        }
+    }
+
     /// Checks the parts a filter cannot run with wrong: geometry, noise, kernel sizes,
     /// recovery, `sensor_floor` in `(0, 1]`, and the extraction radii, `top_k`,
     /// `lost_mass` and `ambiguous_ratio`.
@@ -256,6 +348,8 @@ pub struct CorrectReport {
     pub agreement_ratio: f64,
     /// Share of uniform mass mixed in before this update.
     pub injected: f64,
+    /// The relocaliser's belief replaced the tracked one after this update.
+    pub relocalised: bool,
 }
 
 /// The running averages of recovery (absent until the first update after a reset).
@@ -289,6 +383,11 @@ pub struct MarkovFilter {
     lik: Vec<Vec<f32>>,
     resets: u64,
     agreement: Option<Agreement>,
+    /// The second, global belief ([`RelocaliserParams`]), with the CUSUM of its log
+    /// predictive likelihood over the tracked one's, and how often it took over.
+    relocaliser: Option<Box<MarkovFilter>>,
+    cusum_nats: f64,
+    relocalisations: u64,
 }
 
 impl MarkovFilter {
@@ -297,21 +396,39 @@ impl MarkovFilter {
         Self::with_floors(params, vec![backend], Floors::single())
     }
 
-    /// A filter over `floors.count` floors, one backend (volume) each, uniform.
+    /// A filter over `floors.count` floors, one backend (volume) each, uniform; with the
+    /// relocaliser on, twice as many ([`FilterParams::volumes_for`]): the second half hold
+    /// its belief.
     pub fn with_floors(
         params: FilterParams,
-        backends: Vec<Box<dyn VolumeBackend>>,
+        mut backends: Vec<Box<dyn VolumeBackend>>,
         floors: Floors,
     ) -> Result<Self, GridError> {
         params.validate()?;
         floors.validate(&params.geometry)?;
-        if backends.len() != floors.count {
+        let need = params.volumes_for(floors.count);
+        if backends.len() != need {
             return Err(GridError::Floors(format!(
-                "{} floors need as many volumes, got {}",
+                "{} floors need {need} volumes{}, got {}",
                 floors.count,
+                if need > floors.count {
+                    " (the relocaliser holds a second belief)"
+                } else {
+                    ""
+                },
                 backends.len()
             )));
         }
+        let relocaliser = if params.recovery.relocaliser.is_on() {
+            let second = backends.split_off(floors.count);
+            Some(Box::new(Self::with_floors(
+                params.relocaliser(),
+                second,
+                floors.clone(),
+            )?))
+        } else {
+            None
+        };
         if backends.iter().any(|b| *b.geometry() != params.geometry) {
             return Err(GridError::Geometry(
                 "backend geometry differs from the filter's".into(),
@@ -329,6 +446,9 @@ impl MarkovFilter {
             has_pending: false,
             resets: 0,
             agreement: None,
+            relocaliser,
+            cusum_nats: 0.0,
+            relocalisations: 0,
         };
         f.init_uniform()?;
         Ok(f)
@@ -359,8 +479,17 @@ impl MarkovFilter {
         self.resets
     }
 
-    /// Global (re-)localisation: every pose on every floor equally likely.
+    /// How often the relocaliser's belief replaced the tracked one.
+    pub fn relocalisations(&self) -> u64 {
+        self.relocalisations
+    }
+
+    /// Global (re-)localisation: every pose on every floor equally likely (the
+    /// relocaliser's belief too).
     pub fn init_uniform(&mut self) -> Result<(), GridError> {
+        if let Some(r) = &mut self.relocaliser {
+            r.init_uniform()?;
+        }
         let n = self.params.geometry.len();
         self.clear_motion();
         let floors = self.backends.len();
@@ -411,6 +540,7 @@ impl MarkovFilter {
 
     fn clear_motion(&mut self) {
         self.agreement = None;
+        self.cusum_nats = 0.0;
         self.acc.reset();
         self.pending = Pose2::default();
         self.has_pending = false;
@@ -420,6 +550,9 @@ impl MarkovFilter {
     pub fn predict(&mut self, delta: &OdometryDelta) -> Result<(), GridError> {
         if !delta.is_finite() {
             return Err(GridError::NonFiniteOdometry);
+        }
+        if let Some(r) = &mut self.relocaliser {
+            r.predict(delta)?;
         }
         self.pending = self.pending.compose(&delta.to_relative());
         self.has_pending = true;
@@ -527,6 +660,27 @@ impl MarkovFilter {
         }
         let plane_of = |f: usize| f.min(planes.len() - 1);
         self.apply_motion()?;
+        // The relocaliser's prediction, scored with the tracked belief's floored planes
+        // (so both are measured alike), before it takes this plane in.
+        let second_score = match self.relocaliser.as_mut() {
+            Some(second) => {
+                let n = geom.plane_len();
+                let marginals = second.floor_marginals()?;
+                let score: f64 = marginals
+                    .chunks(n)
+                    .enumerate()
+                    .map(|(f, m)| {
+                        m.iter()
+                            .zip(&self.lik[plane_of(f)])
+                            .map(|(&m, &l)| f64::from(m) * f64::from(l))
+                            .sum::<f64>()
+                    })
+                    .sum();
+                second.correct_floors(planes)?;
+                Some(score)
+            }
+            None => None,
+        };
         let r = self.params.recovery;
         let adaptive = match self.agreement {
             Some(a) if a.slow > 0.0 => r.max_weight * (1.0 - a.fast / a.slow).max(0.0),
@@ -601,10 +755,14 @@ impl MarkovFilter {
         } else {
             1.0
         };
+        let mut relocalised = false;
         if reset {
             self.resets += 1;
             self.init_uniform()?;
         } else {
+            if let Some(score) = second_score {
+                relocalised = self.test_relocaliser(score, agreement)?;
+            }
             for (w, m) in self.weights.iter_mut().zip(&masses) {
                 *w = m / agreement;
             }
@@ -627,7 +785,51 @@ impl MarkovFilter {
             reset_to_uniform: reset,
             agreement_ratio: ratio,
             injected,
+            relocalised,
         })
+    }
+
+    /// One CUSUM step of "the relocaliser predicts the planes better" (its predictive
+    /// likelihood `second_score` against the tracked belief's `agreement`); past the
+    /// threshold, the tracked belief becomes the relocaliser's if that one is sure of a
+    /// pose the tracked belief does not hold (another mode or floor). Returns whether it
+    /// did.
+    fn test_relocaliser(&mut self, second_score: f64, agreement: f64) -> Result<bool, GridError> {
+        let gain = second_score.ln() - agreement.ln();
+        if !gain.is_finite() {
+            return Ok(false);
+        }
+        self.cusum_nats = (self.cusum_nats + gain).max(0.0);
+        let threshold = self.params.recovery.relocaliser.switch_nats;
+        let Some(second) = self.relocaliser.as_mut() else {
+            return Ok(false);
+        };
+        if self.cusum_nats < threshold {
+            return Ok(false);
+        }
+        self.cusum_nats = 0.0;
+        let proposal = second.extract()?;
+        if proposal.status != extract::PoseStatus::Ok {
+            return Ok(false);
+        }
+        let tracked = self.extract()?;
+        let p = proposal.pose_in_map;
+        let q = tracked.pose_in_map;
+        let apart = (p.x_m - q.x_m).hypot(p.y_m - q.y_m) >= self.params.extract.mode_separation_m
+            || proposal.floor != tracked.floor;
+        if !apart {
+            return Ok(false);
+        }
+        let Some(second) = self.relocaliser.as_mut() else {
+            return Ok(false);
+        };
+        for (b, s) in self.backends.iter_mut().zip(second.backends.iter_mut()) {
+            b.load(&s.read()?)?;
+        }
+        self.weights.clone_from(&second.weights);
+        self.agreement = None;
+        self.relocalisations += 1;
+        Ok(true)
     }
 
     /// The current estimate (pending odometry is applied first). On several floors:

@@ -26,7 +26,10 @@ mod simd;
 
 pub use cpu::CpuBackend;
 pub use extract::{ExtractParams, Mode, PoseEstimate, PoseStatus};
-pub use filter::{CorrectReport, FilterParams, MarkovFilter, Mix, RecoveryParams, VolumeBackend};
+pub use filter::{
+    CorrectReport, FilterParams, MarkovFilter, Mix, RecoveryParams, RelocaliserParams,
+    VolumeBackend,
+};
 pub use floors::{CellRect, Floors, Ramp, Uphill};
 pub use geometry::{GridGeometry, Pose2, wrap_angle};
 pub use localiser::{

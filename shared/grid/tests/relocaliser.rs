@@ -1,0 +1,197 @@
+//! The relocaliser: a second, global belief that takes over when it explains the planes
+//! better. A kidnapped filter recovers sooner with it; a filter that tracks the right
+//! place beside a flickering false peak never hands over; on two floors it finds the
+//! vehicle on the other floor; the volumes it needs are asked for by name.
+
+mod common;
+
+use common::NOISE;
+use dmloc_grid::*;
+
+fn geom() -> GridGeometry {
+    GridGeometry::new(0.0, 0.0, 0.5, 80, 40, 12).unwrap()
+}
+
+/// The embedded config's tracking (floor 0.5, its recovery), with the relocaliser at
+/// `second_floor` (0: off) and its default threshold.
+fn params(second_floor: f64) -> FilterParams {
+    params_with(second_floor, RelocaliserParams::OFF.switch_nats)
+}
+
+fn params_with(second_floor: f64, switch_nats: f64) -> FilterParams {
+    FilterParams {
+        geometry: geom(),
+        noise: NOISE,
+        kernel: KernelLimits {
+            theta: 3,
+            y: 5,
+            x: 5,
+        },
+        sensor_floor: 0.5,
+        extract: ExtractParams::default(),
+        recovery: RecoveryParams {
+            relocaliser: RelocaliserParams {
+                sensor_floor: second_floor,
+                switch_nats,
+                ..RelocaliserParams::OFF
+            },
+            ..RecoveryParams::default()
+        },
+    }
+}
+
+fn volumes(p: &FilterParams, floors: usize) -> Vec<Box<dyn VolumeBackend>> {
+    (0..p.volumes_for(floors))
+        .map(|_| Box::new(CpuBackend::new(p.geometry).unwrap()) as Box<dyn VolumeBackend>)
+        .collect()
+}
+
+/// A calibrated plane's shape: near 0 everywhere but 1 in a 2 m square around each of
+/// `peaks`.
+fn plane_at(g: &GridGeometry, peaks: &[(f64, f64)]) -> Vec<f32> {
+    let mut p = vec![0.02f32; g.plane_len()];
+    for iy in 0..g.ny {
+        for ix in 0..g.nx {
+            let (cx, cy) = ((ix as f64 + 0.5) * g.cell_m, (iy as f64 + 0.5) * g.cell_m);
+            if peaks
+                .iter()
+                .any(|&(x, y)| (cx - x).abs() < 1.0 && (cy - y).abs() < 1.0)
+            {
+                p[iy * g.nx + ix] = 1.0;
+            }
+        }
+    }
+    p
+}
+
+const COV: [[f64; 3]; 3] = [[0.2, 0.0, 0.0], [0.0, 0.2, 0.0], [0.0, 0.0, 0.05]];
+
+/// Frames after the jump until the pose is within 1.5 m of the new place for good (of 60),
+/// and how often the relocaliser took over.
+fn frames_to_recover(second_floor: f64, switch_nats: f64) -> (usize, u64) {
+    let g = geom();
+    let p = params_with(second_floor, switch_nats);
+    let mut f = MarkovFilter::with_floors(p, volumes(&p, 1), Floors::single()).unwrap();
+    f.init_gaussian(Pose2::new(8.0, 10.0, 0.0), COV).unwrap();
+    let here = plane_at(&g, &[(8.0, 10.0)]);
+    for _ in 0..30 {
+        f.correct(&PlaneView::covering(&g, g.nx, g.ny, &here))
+            .unwrap();
+    }
+    let there = plane_at(&g, &[(30.0, 10.0)]);
+    let mut last_wrong = 0;
+    for k in 1..=60 {
+        f.correct(&PlaneView::covering(&g, g.nx, g.ny, &there))
+            .unwrap();
+        let e = f.extract().unwrap();
+        if (e.pose_in_map.x_m - 30.0).hypot(e.pose_in_map.y_m - 10.0) > 1.5 {
+            last_wrong = k;
+        }
+    }
+    (last_wrong + 1, f.relocalisations())
+}
+
+#[test]
+fn the_relocaliser_recovers_a_kidnapping_sooner() {
+    // 16 frames alone, 11 and 8 with the relocaliser when written.
+    let (alone, none) = frames_to_recover(0.0, 4.0);
+    let (with, handed) = frames_to_recover(0.1, 4.0);
+    let (eager, _) = frames_to_recover(0.1, 2.0);
+    assert_eq!(none, 0);
+    assert_eq!(handed, 1, "one hand-over");
+    assert!(alone <= 60, "recovery alone within 60 frames, got {alone}");
+    assert!(
+        with < alone && eager < with && 2 * eager <= alone,
+        "with the relocaliser {with} frames ({eager} with a lower threshold), alone {alone}"
+    );
+}
+
+#[test]
+fn a_right_belief_beside_a_flickering_false_peak_is_never_replaced() {
+    let g = geom();
+    let p = params(0.1);
+    let mut f = MarkovFilter::with_floors(p, volumes(&p, 1), Floors::single()).unwrap();
+    f.init_gaussian(Pose2::new(8.0, 10.0, 0.0), COV).unwrap();
+    let right = plane_at(&g, &[(8.0, 10.0)]);
+    // Every third plane also (or only, every ninth) shows the false place.
+    let both = plane_at(&g, &[(8.0, 10.0), (30.0, 10.0)]);
+    let wrong = plane_at(&g, &[(30.0, 10.0)]);
+    for k in 0..150 {
+        let plane = match k % 9 {
+            0 => &wrong,
+            3 | 6 => &both,
+            _ => &right,
+        };
+        let r = f
+            .correct(&PlaneView::covering(&g, g.nx, g.ny, plane))
+            .unwrap();
+        assert!(!r.relocalised, "handed over at plane {k}");
+        let e = f.extract().unwrap();
+        assert!(
+            (e.pose_in_map.x_m - 8.0).hypot(e.pose_in_map.y_m - 10.0) < 1.0,
+            "plane {k}: {:?}",
+            e.pose_in_map
+        );
+    }
+    assert_eq!(f.relocalisations(), 0);
+}
+
+/// Planes until the pose's floor is 1 for good (of 60), where the vehicle tracked on
+/// floor 0 turns out to be one floor up: the same place, seen on floor 1's plane only.
+fn frames_to_floor(second_floor: f64) -> usize {
+    let g = geom();
+    let p = params(second_floor);
+    let floors = Floors {
+        count: 2,
+        ramps: Vec::new(),
+    };
+    let mut f = MarkovFilter::with_floors(p, volumes(&p, 2), floors).unwrap();
+    f.init_gaussian_on_floor(0, Pose2::new(8.0, 10.0, 0.0), COV)
+        .unwrap();
+    let flat = vec![0.02f32; g.plane_len()];
+    let here = plane_at(&g, &[(8.0, 10.0)]);
+    let mut last_wrong = 0;
+    for k in 1..=60 {
+        let planes = [
+            PlaneView::covering(&g, g.nx, g.ny, &flat),
+            PlaneView::covering(&g, g.nx, g.ny, &here),
+        ];
+        f.correct_floors(&planes).unwrap();
+        if f.extract().unwrap().floor != 1 {
+            last_wrong = k;
+        }
+    }
+    last_wrong + 1
+}
+
+#[test]
+fn it_finds_the_vehicle_on_another_floor_sooner() {
+    let (alone, with) = (frames_to_floor(0.0), frames_to_floor(0.1));
+    assert!(
+        with < alone && with <= 15,
+        "with the relocaliser {with} planes, alone {alone}"
+    );
+}
+
+#[test]
+fn its_volumes_are_asked_for() {
+    let p = params(0.1);
+    assert_eq!(p.volumes_for(3), 6);
+    assert_eq!(params(0.0).volumes_for(3), 3);
+    let err = MarkovFilter::with_floors(p, volumes(&params(0.0), 1), Floors::single())
+        .err()
+        .unwrap();
+    assert!(err.to_string().contains("relocaliser"), "{err}");
+    let bad = FilterParams {
+        recovery: RecoveryParams {
+            relocaliser: RelocaliserParams {
+                sensor_floor: 0.1,
+                switch_nats: 0.0,
+                ..RelocaliserParams::OFF
+            },
+            ..RecoveryParams::default()
+        },
+        ..p
+    };
+    assert!(bad.validate().is_err());
+}

@@ -59,6 +59,8 @@ const CONFIG_KEYS: &[(&str, &str)] = &[
     ("recovery", "from_plane"),
     ("recovery.relocaliser", "sensor_floor"),
     ("recovery.relocaliser", "switch_nats"),
+    ("recovery.relocaliser", "doubt_nats"),
+    ("recovery.relocaliser", "drift_nats"),
     ("grid", "memory_budget_mib"),
     ("grid", "initial_sigma_m"),
     ("grid", "belief_downsample"),

@@ -300,6 +300,8 @@ struct Step {
     mode_masses: [f64; 2],
     /// How often the relocaliser had replaced the tracked belief by this step.
     relocalisations: u64,
+    /// The relocaliser's lead on this step's plane (nats; NaN without one).
+    relocaliser_gain_nats: f64,
 }
 
 /// The frames and odometry one filter run is fed: per frame (stamp, plane index), and the
@@ -381,6 +383,7 @@ fn run_filter(
             floor_probability: e.floor_probabilities.get(e.floor).copied().unwrap_or(1.0),
             mode_masses: [0, 1].map(|i| e.modes.get(i).map_or(0.0, |m| m.mass)),
             relocalisations: loc.filter().relocalisations(),
+            relocaliser_gain_nats: loc.filter().relocaliser_gain_nats().unwrap_or(f64::NAN),
         });
     }
     Ok(out)
@@ -405,14 +408,14 @@ fn write_steps_csv(
 ) -> Result<()> {
     use std::fmt::Write as _;
     let mut out = String::from(
-        "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees,relocalisations\n",
+        "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees,relocalisations,relocaliser_gain_nats\n",
     );
     let err = errors(truth, steps);
     for ((((&s, g), &gf), st), e) in stamps.iter().zip(truth).zip(floors_gt).zip(steps).zip(err) {
         let q = nees(g, st).unwrap_or(f64::NAN);
         let _ = writeln!(
             out,
-            "{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3},{}",
+            "{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3},{},{:.4}",
             g.x_m,
             g.y_m,
             g.yaw_rad,
@@ -425,6 +428,7 @@ fn write_steps_csv(
             st.mode_masses[0],
             st.mode_masses[1],
             st.relocalisations,
+            st.relocaliser_gain_nats,
         );
     }
     std::fs::write(path, out).with_context(|| format!("writing {}", path.display()))
@@ -1633,6 +1637,7 @@ mod tests {
             floor_probability: 1.0,
             mode_masses: [0.9, 0.05],
             relocalisations: 0,
+            relocaliser_gain_nats: f64::NAN,
         };
         // (2/2)² + (1/1)² + (0.1/0.1)² = 3
         let q = nees(&Pose2::new(-1.0, 1.0, 0.0), &s).unwrap();

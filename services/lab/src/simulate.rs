@@ -41,6 +41,10 @@ pub struct SimArgs {
     /// right, as the paper's vehicle), every time step one frame set.
     #[arg(long, value_enum, default_value_t = RigArg::One)]
     rig: RigArg,
+    /// Only these sets of the default set, by name (e.g. `--only val,traj2,traj3`: the
+    /// filter's tuning and test sets without re-rendering the training set).
+    #[arg(long, value_delimiter = ',', conflicts_with_all = ["world", "trajectory"])]
+    only: Vec<String>,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -72,6 +76,30 @@ fn write_one(dir: &Path, spec: &DatasetSpec, label: &str) -> Result<Written> {
         .with_context(|| format!("writing {}", dir.display()))?;
     pb.finish();
     Ok(w)
+}
+
+/// The sets named in `only` (all when it is empty), in the default set's order; a name
+/// that is not in the set is an error naming the ones that are.
+fn select_sets<T>(set: Vec<(PathBuf, T)>, only: &[String]) -> Result<Vec<(PathBuf, T)>> {
+    if only.is_empty() {
+        return Ok(set);
+    }
+    let name = |d: &Path| {
+        d.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    };
+    let names: Vec<String> = set.iter().map(|(d, _)| name(d)).collect();
+    if let Some(unknown) = only.iter().find(|o| !names.contains(o)) {
+        bail!(
+            "--only: no set named {unknown:?} (the default set has {})",
+            names.join(", ")
+        );
+    }
+    Ok(set
+        .into_iter()
+        .filter(|(d, _)| only.contains(&name(d)))
+        .collect())
 }
 
 pub fn run(args: &SimArgs) -> Result<()> {
@@ -118,7 +146,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
                 (args.out.join("valview"), DatasetSpec::validation_views()),
             );
         }
-        set
+        select_sets(set, &args.only)?
     };
     let mut drawn = Vec::new();
     let mut sheet = Vec::new();
@@ -200,4 +228,40 @@ pub fn run(args: &SimArgs) -> Result<()> {
         println!("pictures: {} and {}", overview.display(), contact.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn set() -> Vec<(PathBuf, u32)> {
+        ["traj1", "val", "valview", "traj2", "traj3"]
+            .iter()
+            .enumerate()
+            .map(|(i, n)| (Path::new("out").join(n), i as u32))
+            .collect()
+    }
+
+    #[test]
+    fn only_keeps_the_named_sets_in_order() {
+        let only = vec!["traj3".to_string(), "val".to_string()];
+        let kept: Vec<u32> = select_sets(set(), &only)
+            .expect("known names")
+            .into_iter()
+            .map(|(_, v)| v)
+            .collect();
+        assert_eq!(kept, vec![1, 4]);
+        assert_eq!(select_sets(set(), &[]).expect("all").len(), 5);
+    }
+
+    #[test]
+    fn only_names_an_unknown_set() {
+        let err = select_sets(set(), &["traj4".to_string()])
+            .expect_err("unknown name")
+            .to_string();
+        assert!(
+            err.contains("\"traj4\"") && err.contains("traj1, val"),
+            "{err}"
+        );
+    }
 }

@@ -1051,6 +1051,20 @@ impl Config {
                 "must be in (0, 10000]",
             ));
         }
+        if !(s.doubt_nats.is_finite() && (0.0..=1e4).contains(&s.doubt_nats)) {
+            return Err(invalid(
+                "recovery.relocaliser.doubt_nats",
+                s.doubt_nats,
+                "must be in [0, 10000] (0: never)",
+            ));
+        }
+        if !(s.drift_nats.is_finite() && (0.0..=100.0).contains(&s.drift_nats)) {
+            return Err(invalid(
+                "recovery.relocaliser.drift_nats",
+                s.drift_nats,
+                "must be in [0, 100]",
+            ));
+        }
         Ok(())
     }
 

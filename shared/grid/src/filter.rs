@@ -199,6 +199,16 @@ pub struct RelocaliserParams {
     /// How much better (in nats, summed over the frames since it last was not) the second
     /// belief must have predicted the planes before it may replace the tracked one.
     pub switch_nats: f64,
+    /// Whether the second belief may replace the tracked one at all; without, it only
+    /// casts doubt (`doubt_nats`).
+    pub hand_over: bool,
+    /// While the CUSUM is at least this (nats), an `ok` pose is reported `ambiguous`: a
+    /// competing hypothesis explains the camera better. 0: never.
+    pub doubt_nats: f64,
+    /// The CUSUM's allowance per plane (nats): the second belief follows every plane
+    /// closely, so it predicts the next one somewhat better even while the tracked belief
+    /// is right; only a lead beyond this counts.
+    pub drift_nats: f64,
 }
 
 impl Default for RelocaliserParams {
@@ -213,6 +223,9 @@ impl RelocaliserParams {
         sensor_floor: 0.0,
         base_weight: 0.01,
         switch_nats: 4.0,
+        hand_over: true,
+        doubt_nats: 0.0,
+        drift_nats: 0.0,
     };
 
     /// Whether a second belief runs.
@@ -220,18 +233,22 @@ impl RelocaliserParams {
         self.sensor_floor > 0.0
     }
 
-    /// Checks `sensor_floor` in `[0, 1]`, `base_weight` in `[0, 0.5]` and a finite
-    /// `switch_nats` > 0.
+    /// Checks `sensor_floor` in `[0, 1]`, `base_weight` in `[0, 0.5]`, a finite
+    /// `switch_nats` > 0 and finite `doubt_nats`, `drift_nats` ≥ 0.
     pub fn validate(&self) -> Result<(), GridError> {
         let ok = (0.0..=1.0).contains(&self.sensor_floor)
             && (0.0..=0.5).contains(&self.base_weight)
             && self.switch_nats.is_finite()
-            && self.switch_nats > 0.0;
+            && self.switch_nats > 0.0
+            && self.doubt_nats.is_finite()
+            && self.doubt_nats >= 0.0
+            && self.drift_nats.is_finite()
+            && self.drift_nats >= 0.0;
         if ok {
             Ok(())
         } else {
             Err(GridError::Recovery(format!(
-                "relocaliser: need sensor_floor in [0, 1], base_weight in [0, 0.5] and switch_nats > 0, got {self:?}"
+                "relocaliser: need sensor_floor in [0, 1], base_weight in [0, 0.5], switch_nats > 0, doubt_nats ≥ 0 and drift_nats ≥ 0, got {self:?}"
             )))
         }
     }
@@ -387,6 +404,7 @@ pub struct MarkovFilter {
     /// predictive likelihood over the tracked one's, and how often it took over.
     relocaliser: Option<Box<MarkovFilter>>,
     cusum_nats: f64,
+    last_gain_nats: Option<f64>,
     relocalisations: u64,
 }
 
@@ -448,6 +466,7 @@ impl MarkovFilter {
             agreement: None,
             relocaliser,
             cusum_nats: 0.0,
+            last_gain_nats: None,
             relocalisations: 0,
         };
         f.init_uniform()?;
@@ -477,6 +496,12 @@ impl MarkovFilter {
     /// How often the belief collapsed and was reset to uniform.
     pub fn resets(&self) -> u64 {
         self.resets
+    }
+
+    /// By how much (nats) the relocaliser's belief predicted the last plane better than
+    /// the tracked one (None without a relocaliser or before its first plane).
+    pub fn relocaliser_gain_nats(&self) -> Option<f64> {
+        self.last_gain_nats
     }
 
     /// How often the relocaliser's belief replaced the tracked one.
@@ -796,15 +821,17 @@ impl MarkovFilter {
     /// did.
     fn test_relocaliser(&mut self, second_score: f64, agreement: f64) -> Result<bool, GridError> {
         let gain = second_score.ln() - agreement.ln();
+        self.last_gain_nats = gain.is_finite().then_some(gain);
         if !gain.is_finite() {
             return Ok(false);
         }
-        self.cusum_nats = (self.cusum_nats + gain).max(0.0);
-        let threshold = self.params.recovery.relocaliser.switch_nats;
+        let drift = self.params.recovery.relocaliser.drift_nats;
+        self.cusum_nats = (self.cusum_nats + gain - drift).max(0.0);
+        let params = self.params.recovery.relocaliser;
         let Some(second) = self.relocaliser.as_mut() else {
             return Ok(false);
         };
-        if self.cusum_nats < threshold {
+        if !params.hand_over || self.cusum_nats < params.switch_nats {
             return Ok(false);
         }
         self.cusum_nats = 0.0;
@@ -838,14 +865,26 @@ impl MarkovFilter {
     pub fn extract(&mut self) -> Result<PoseEstimate, GridError> {
         self.apply_motion()?;
         let params = self.params.extract;
-        if self.backends.len() == 1 {
-            return self.backends[0].extract(&params);
+        let mut estimate = if self.backends.len() == 1 {
+            self.backends[0].extract(&params)?
+        } else {
+            let mut per_floor = Vec::with_capacity(self.backends.len());
+            for b in &mut self.backends {
+                per_floor.push(b.extract(&params)?);
+            }
+            combine_floors(&params, &self.weights, per_floor)
+        };
+        if self.doubted() && estimate.status == extract::PoseStatus::Ok {
+            estimate.status = extract::PoseStatus::Ambiguous;
         }
-        let mut per_floor = Vec::with_capacity(self.backends.len());
-        for b in &mut self.backends {
-            per_floor.push(b.extract(&params)?);
-        }
-        Ok(combine_floors(&params, &self.weights, per_floor))
+        Ok(estimate)
+    }
+
+    /// Whether the relocaliser's belief has lately explained the planes `doubt_nats`
+    /// better than the tracked one (so an `ok` pose is reported `ambiguous`).
+    pub fn doubted(&self) -> bool {
+        let d = self.params.recovery.relocaliser.doubt_nats;
+        self.relocaliser.is_some() && d > 0.0 && self.cusum_nats >= d
     }
 
     /// The normalised belief (a copy, `[F × Θ × Y × X]`; `[Θ × Y × X]` on one level).

@@ -69,8 +69,17 @@ const COV: [[f64; 3]; 3] = [[0.2, 0.0, 0.0], [0.0, 0.2, 0.0], [0.0, 0.0, 0.05]];
 /// Frames after the jump until the pose is within 1.5 m of the new place for good (of 60),
 /// and how often the relocaliser took over.
 fn frames_to_recover(second_floor: f64, switch_nats: f64) -> (usize, u64) {
+    frames_to_recover_drifting(second_floor, switch_nats, 0.0)
+}
+
+fn frames_to_recover_drifting(
+    second_floor: f64,
+    switch_nats: f64,
+    drift_nats: f64,
+) -> (usize, u64) {
     let g = geom();
-    let p = params_with(second_floor, switch_nats);
+    let mut p = params_with(second_floor, switch_nats);
+    p.recovery.relocaliser.drift_nats = drift_nats;
     let mut f = MarkovFilter::with_floors(p, volumes(&p, 1), Floors::single()).unwrap();
     f.init_gaussian(Pose2::new(8.0, 10.0, 0.0), COV).unwrap();
     let here = plane_at(&g, &[(8.0, 10.0)]);
@@ -103,6 +112,69 @@ fn the_relocaliser_recovers_a_kidnapping_sooner() {
     assert!(
         with < alone && eager < with && 2 * eager <= alone,
         "with the relocaliser {with} frames ({eager} with a lower threshold), alone {alone}"
+    );
+}
+
+/// `ok` poses while tracking (30 planes) and `ok` poses more than 1.5 m off after a 22 m
+/// jump (60 planes), with the relocaliser only casting doubt at `doubt_nats` (0: never).
+fn ok_before_and_wrong_after(doubt_nats: f64) -> (usize, usize, u64) {
+    let g = geom();
+    let mut p = params(0.1);
+    p.recovery.relocaliser.hand_over = false;
+    p.recovery.relocaliser.doubt_nats = doubt_nats;
+    let mut f = MarkovFilter::with_floors(p, volumes(&p, 1), Floors::single()).unwrap();
+    f.init_gaussian(Pose2::new(8.0, 10.0, 0.0), COV).unwrap();
+    let here = plane_at(&g, &[(8.0, 10.0)]);
+    let mut ok_before = 0;
+    for _ in 0..30 {
+        f.correct(&PlaneView::covering(&g, g.nx, g.ny, &here))
+            .unwrap();
+        ok_before += usize::from(f.extract().unwrap().status == PoseStatus::Ok);
+    }
+    let there = plane_at(&g, &[(30.0, 10.0)]);
+    let mut ok_wrong = 0;
+    for _ in 0..60 {
+        f.correct(&PlaneView::covering(&g, g.nx, g.ny, &there))
+            .unwrap();
+        let e = f.extract().unwrap();
+        let off = (e.pose_in_map.x_m - 30.0).hypot(e.pose_in_map.y_m - 10.0) > 1.5;
+        ok_wrong += usize::from(off && e.status == PoseStatus::Ok);
+    }
+    (ok_before, ok_wrong, f.relocalisations())
+}
+
+#[test]
+fn doubt_withholds_ok_from_a_kidnapped_belief_but_not_from_a_right_one() {
+    let (ok_plain, wrong_plain, _) = ok_before_and_wrong_after(0.0);
+    // 13 without, 6 with 1 nat when written (the second belief needs a few planes to
+    // gather at the new place, and then leads by at most ln 2 per plane).
+    let (ok_doubt, wrong_doubt, handed) = ok_before_and_wrong_after(1.0);
+    eprintln!(
+        "ok while tracking {ok_plain} / {ok_doubt}, ok but wrong {wrong_plain} / {wrong_doubt}"
+    );
+    assert_eq!(handed, 0, "hand_over = false never hands over");
+    assert_eq!(
+        ok_doubt, ok_plain,
+        "doubt costs nothing while the belief is right"
+    );
+    assert!(
+        wrong_plain >= 3 && 2 * wrong_doubt <= wrong_plain,
+        "ok but wrong: {wrong_doubt} with doubt, {wrong_plain} without"
+    );
+}
+
+#[test]
+fn the_drift_allowance_discounts_the_lead() {
+    // Scored with the tracked belief's floor (0.5), no plane gives a lead over ln 2 nats:
+    // an allowance above it means no hand-over ever; a small one delays it.
+    let (plain, _) = frames_to_recover(0.1, 4.0);
+    let (small, handed_small) = frames_to_recover_drifting(0.1, 4.0, 0.1);
+    let (_, handed_never) = frames_to_recover_drifting(0.1, 4.0, 0.7);
+    assert_eq!(handed_small, 1);
+    assert_eq!(handed_never, 0);
+    assert!(
+        small >= plain,
+        "{small} frames with a 0.1 nat allowance, {plain} without"
     );
 }
 

@@ -14,26 +14,35 @@ use dmloc_grid::{
 };
 use dmloc_grid_wgpu::WgpuBackend;
 
-#[test]
-fn three_floors_and_two_ramps_give_the_same_belief_on_both_backends() {
-    let Some(ctx) = gpu() else { return };
-    let mut rng = Rng::new(11);
-    let geometry = GridGeometry::new(0.0, 0.0, 0.5, 40, 24, 12).unwrap();
-    let params = FilterParams {
-        geometry,
+/// A filter on these tests' grid (40 × 24 cells of 0.5 m, 12 headings; kernels up to
+/// 5 × 9 × 9) with the given sensor floor and recovery.
+fn params_on_small_grid(sensor_floor: f32, recovery: RecoveryParams) -> FilterParams {
+    FilterParams {
+        geometry: GridGeometry::new(0.0, 0.0, 0.5, 40, 24, 12).unwrap(),
         noise: MotionNoise::default(),
         kernel: KernelLimits {
             theta: 5,
             y: 9,
             x: 9,
         },
-        sensor_floor: 0.2,
+        sensor_floor,
         extract: ExtractParams::default(),
-        recovery: RecoveryParams {
+        recovery,
+    }
+}
+
+#[test]
+fn three_floors_and_two_ramps_give_the_same_belief_on_both_backends() {
+    let Some(ctx) = gpu() else { return };
+    let mut rng = Rng::new(11);
+    let params = params_on_small_grid(
+        0.2,
+        RecoveryParams {
             base_weight: 0.01,
             ..RecoveryParams::default()
         },
-    };
+    );
+    let geometry = params.geometry;
     let floors = Floors {
         count: 3,
         ramps: vec![
@@ -190,25 +199,17 @@ fn the_device_transfer_matches_the_cpu_backend() {
 fn the_relocaliser_hands_over_alike_on_both_backends() {
     use dmloc_grid::RelocaliserParams;
     let Some(ctx) = gpu() else { return };
-    let geometry = GridGeometry::new(0.0, 0.0, 0.5, 40, 24, 12).unwrap();
-    let params = FilterParams {
-        geometry,
-        noise: MotionNoise::default(),
-        kernel: KernelLimits {
-            theta: 5,
-            y: 9,
-            x: 9,
-        },
-        sensor_floor: 0.5,
-        extract: ExtractParams::default(),
-        recovery: RecoveryParams {
+    let params = params_on_small_grid(
+        0.5,
+        RecoveryParams {
             relocaliser: RelocaliserParams {
                 sensor_floor: 0.1,
                 ..RelocaliserParams::OFF
             },
             ..RecoveryParams::default()
         },
-    };
+    );
+    let geometry = params.geometry;
     let floors = Floors {
         count: 2,
         ramps: Vec::new(),

@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{NOISE, Rng};
+use common::{Rng, kidnap_geometry, tracking_params};
 use dmloc_grid::*;
 
 #[test]
@@ -49,28 +49,17 @@ fn the_mixed_correction_is_the_formula() {
 }
 
 fn geom() -> GridGeometry {
-    GridGeometry::new(0.0, 0.0, 0.5, 80, 40, 12).unwrap()
+    kidnap_geometry()
 }
 
 /// The filter on [`geom`] with the embedded config's sensor floor and recovery but for
 /// `from_plane` and `base_weight`.
 fn filter_params(from_plane: f64, base_weight: f64) -> FilterParams {
-    FilterParams {
-        geometry: geom(),
-        noise: NOISE,
-        kernel: KernelLimits {
-            theta: 3,
-            y: 5,
-            x: 5,
-        },
-        sensor_floor: 0.5,
-        extract: ExtractParams::default(),
-        recovery: RecoveryParams {
-            base_weight,
-            from_plane,
-            ..RecoveryParams::default()
-        },
-    }
+    tracking_params(RecoveryParams {
+        base_weight,
+        from_plane,
+        ..RecoveryParams::default()
+    })
 }
 
 /// A plane at the sensor floor (0.5, as the embedded config's) everywhere but a 2 m

@@ -5,11 +5,11 @@
 
 mod common;
 
-use common::NOISE;
+use common::{kidnap_geometry, tracking_params};
 use dmloc_grid::*;
 
 fn geom() -> GridGeometry {
-    GridGeometry::new(0.0, 0.0, 0.5, 80, 40, 12).unwrap()
+    kidnap_geometry()
 }
 
 /// The embedded config's tracking (floor 0.5, its recovery), with the relocaliser at
@@ -19,25 +19,14 @@ fn params(second_floor: f64) -> FilterParams {
 }
 
 fn params_with(second_floor: f64, switch_nats: f64) -> FilterParams {
-    FilterParams {
-        geometry: geom(),
-        noise: NOISE,
-        kernel: KernelLimits {
-            theta: 3,
-            y: 5,
-            x: 5,
+    tracking_params(RecoveryParams {
+        relocaliser: RelocaliserParams {
+            sensor_floor: second_floor,
+            switch_nats,
+            ..RelocaliserParams::OFF
         },
-        sensor_floor: 0.5,
-        extract: ExtractParams::default(),
-        recovery: RecoveryParams {
-            relocaliser: RelocaliserParams {
-                sensor_floor: second_floor,
-                switch_nats,
-                ..RelocaliserParams::OFF
-            },
-            ..RecoveryParams::default()
-        },
-    }
+        ..RecoveryParams::default()
+    })
 }
 
 fn volumes(p: &FilterParams, floors: usize) -> Vec<Box<dyn VolumeBackend>> {

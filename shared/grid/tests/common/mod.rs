@@ -1,9 +1,11 @@
-//! What several of these test files share: a small seeded generator and the odometry
-//! noise of the small test grids.
+//! What several of these test files share: a small seeded generator, the odometry noise
+//! of the small test grids, and the kidnapping tests' grid and tracking parameters.
 
 #![allow(dead_code)] // each test file uses its part
 
-use dmloc_grid::MotionNoise;
+use dmloc_grid::{
+    ExtractParams, FilterParams, GridGeometry, KernelLimits, MotionNoise, RecoveryParams,
+};
 
 /// Small deterministic generator (xorshift): each case from one seed.
 pub struct Rng(pub u64);
@@ -25,3 +27,25 @@ pub const NOISE: MotionNoise = MotionNoise {
     alpha3: 0.01,
     alpha4: 0.001,
 };
+
+/// The kidnapping tests' grid: 80 × 40 cells of 0.5 m, 12 headings.
+pub fn kidnap_geometry() -> GridGeometry {
+    GridGeometry::new(0.0, 0.0, 0.5, 80, 40, 12).unwrap()
+}
+
+/// A filter on [`kidnap_geometry`] with the embedded config's sensor floor (0.5) and the
+/// given recovery.
+pub fn tracking_params(recovery: RecoveryParams) -> FilterParams {
+    FilterParams {
+        geometry: kidnap_geometry(),
+        noise: NOISE,
+        kernel: KernelLimits {
+            theta: 3,
+            y: 5,
+            x: 5,
+        },
+        sensor_floor: 0.5,
+        extract: ExtractParams::default(),
+        recovery,
+    }
+}

@@ -825,9 +825,8 @@ impl MarkovFilter {
         if !gain.is_finite() {
             return Ok(false);
         }
-        let drift = self.params.recovery.relocaliser.drift_nats;
-        self.cusum_nats = (self.cusum_nats + gain - drift).max(0.0);
         let params = self.params.recovery.relocaliser;
+        self.cusum_nats = (self.cusum_nats + gain - params.drift_nats).max(0.0);
         let Some(second) = self.relocaliser.as_mut() else {
             return Ok(false);
         };

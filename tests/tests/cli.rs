@@ -259,6 +259,14 @@ fn simulate_writes_the_default_set_and_its_pictures() {
         }
         assert!(stdout.contains(&format!("traj{t}: 4 frames")), "{stdout}");
     }
+    // The validation sets beside them, the drive of its own among them.
+    for v in ["val", "valview", "valdrive"] {
+        assert!(
+            out.path().join(v).join("frames.csv").is_file(),
+            "{v} missing"
+        );
+        assert!(stdout.contains(&format!("{v}: 4 frames")), "{stdout}");
+    }
     for p in ["overview.png", "contact_sheet.png"] {
         let img = image::open(out.path().join(p)).unwrap();
         assert!(img.width() > 100 && img.height() > 100);

@@ -26,7 +26,8 @@ pub struct SimArgs {
     days: u32,
     /// Skip the validation sets (`val`: trajectory 1's path on a held-out day, for tuning
     /// the filter; `valview`: the same frames from jittered viewpoints, for choosing a
-    /// network).
+    /// network; `valdrive`: a drive of its own on another held-out day, off the training
+    /// line as the test drives are, for the sensor calibration and the status).
     #[arg(long)]
     no_val: bool,
     /// The training set's view jitter: each frame seen from up to ± this many metres aside
@@ -145,6 +146,10 @@ pub fn run(args: &SimArgs) -> Result<()> {
                 2,
                 (args.out.join("valview"), DatasetSpec::validation_views()),
             );
+            set.insert(
+                3,
+                (args.out.join("valdrive"), DatasetSpec::validation_drive()),
+            );
         }
         select_sets(set, &args.only)?
     };
@@ -176,7 +181,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
                 .sum::<f64>(),
             dir.display()
         );
-        if label == "val" || label == "valview" {
+        if label.starts_with("val") {
             continue; // the pictures show the three trajectories
         }
         // Four frames spread over each trajectory for the contact sheet.
@@ -235,7 +240,7 @@ mod tests {
     use super::*;
 
     fn set() -> Vec<(PathBuf, u32)> {
-        ["traj1", "val", "valview", "traj2", "traj3"]
+        ["traj1", "val", "valview", "valdrive", "traj2", "traj3"]
             .iter()
             .enumerate()
             .map(|(i, n)| (Path::new("out").join(n), i as u32))
@@ -250,8 +255,8 @@ mod tests {
             .into_iter()
             .map(|(_, v)| v)
             .collect();
-        assert_eq!(kept, vec![1, 4]);
-        assert_eq!(select_sets(set(), &[]).expect("all").len(), 5);
+        assert_eq!(kept, vec![1, 5]);
+        assert_eq!(select_sets(set(), &[]).expect("all").len(), 6);
     }
 
     #[test]

@@ -36,6 +36,8 @@ pub enum Route {
     TestA,
     /// Trajectory 3: a three-point turn and yet another order.
     TestB,
+    /// The validation drive (`valdrive`): a fourth order in its own lane, for tuning.
+    Validation,
     /// A path given as a TUM file (stored beside the dataset as `path.tum`).
     File(PathBuf),
 }
@@ -217,6 +219,22 @@ impl DatasetSpec {
         spec.trajectory_id = 5;
         if let Some(pool) = spec.day_pool.as_mut() {
             (pool.lateral_jitter_m, pool.yaw_jitter_deg) = DayPool::VIEW_JITTER;
+        }
+        spec
+    }
+
+    /// The validation drive (`valdrive`): a path of its own (neither trajectory 1's nor a
+    /// test drive's, see [`crate::routes::validation`]) on another held-out day with its
+    /// own odometry noise. `val` is trajectory 1's path, and a filter tuned there meets
+    /// the network on the views it was trained on; here, as on the test drives, it meets
+    /// it off the training line.
+    pub fn validation_drive() -> DatasetSpec {
+        let mut spec = Self::validation();
+        spec.trajectory_id = 6;
+        spec.route = Route::Validation;
+        spec.odometry.seed = 16;
+        if let Some(pool) = spec.day_pool.as_mut() {
+            pool.seed = 901;
         }
         spec
     }
@@ -408,6 +426,7 @@ impl DatasetSpec {
             Route::Training => routes::training(scene, period),
             Route::TestA => routes::test_a(scene, period),
             Route::TestB => routes::test_b(scene, period),
+            Route::Validation => routes::validation(scene, period),
             Route::File(p) => {
                 let p = match dir {
                     Some(d) if p.is_relative() => d.join(p),

@@ -1,7 +1,9 @@
 //! The default set's three drives. Trajectory 1 (training) covers every aisle in both
 //! directions, twice, in different lanes and with a weave, plus a parking manoeuvre;
 //! trajectories 2 and 3 (testing) drive the same aisles in new orders and speeds with
-//! parking, reversing and a three-point turn — 3 on another day.
+//! parking, reversing and a three-point turn — 3 on another day. The validation drive
+//! (`valdrive`) is a fourth order in its own lane, for tuning off the training line
+//! without looking at the test drives.
 
 use crate::layout::Layout;
 use crate::render::Scene;
@@ -260,5 +262,55 @@ fn test_b_storeys(scene: &Scene, period_ns: u64) -> Vec<Sample> {
     d.leg((2, L), Some((2, R)));
     d.leg((2, R), Some((0, R)));
     d.leg((0, R), None);
+    sample(&d.turtle.points, period_ns)
+}
+
+/// The validation drive: aisles in a fourth order (neither the training serpentine nor
+/// either test drive), 0.7 m right of the aisle's centre line (the training drive keeps
+/// 1.3 and 0.2 m, the tests 1.0 and 1.3 m), at 2.3 m/s, with a three-point turn. With
+/// storeys it climbs floor by floor to the top and comes back down one (floors
+/// 0 → 1 → 2 → 1 in three storeys). So thresholds and calibration can be chosen on a
+/// drive off the training line, as the test drives are, without using them.
+pub fn validation(scene: &Scene, period_ns: u64) -> Vec<Sample> {
+    let lay = scene.layout();
+    let top = lay.aisles_x.len() - 1;
+    let mid = top / 2;
+    let mut d = RouteDriver::new(lay, (mid, R), (mid, L), 2.3, 0.7);
+    let turn_mid_aisle = |d: &mut RouteDriver<'_>, i: usize| {
+        let a = &d.layout.aisles_x[i];
+        d.turtle.forward_to(0.5 * (a.a[0] + a.b[0]));
+        d.three_point_turn();
+    };
+    // The middle aisle west, the bottom one east, up the right cross aisle, the top west.
+    d.leg((mid, L), Some((0, L)));
+    d.leg((0, L), Some((0, R)));
+    d.leg((0, R), Some((top, R)));
+    d.leg((top, R), Some((top, L)));
+    if lay.floors() < 2 {
+        d.leg((top, L), Some((1, L)));
+        d.leg((1, L), Some((1, R)));
+        turn_mid_aisle(&mut d, 1);
+        d.leg((1, L), Some((top, L)));
+        d.leg((top, L), Some((top, R)));
+        d.leg((top, R), None);
+        return sample(&d.turtle.points, period_ns);
+    }
+    for _ in 1..lay.floors() {
+        d.ramp_up();
+        face(&mut d, false);
+        // Each floor on the way up: down the left cross aisle to aisle 1, east, back up.
+        d.leg((top, L), Some((1.min(top), L)));
+        d.leg((1.min(top), L), Some((1.min(top), R)));
+        d.leg((1.min(top), R), Some((top, R)));
+        d.leg((top, R), Some((top, L)));
+    }
+    d.ramp_down();
+    face(&mut d, true);
+    d.leg((top, R), Some((mid, R)));
+    d.leg((mid, R), Some((mid, L)));
+    turn_mid_aisle(&mut d, mid);
+    d.leg((mid, R), Some((0, R)));
+    d.leg((0, R), Some((0, L)));
+    d.leg((0, L), None);
     sample(&d.turtle.points, period_ns)
 }

@@ -136,6 +136,52 @@ fn the_test_drives_visit_the_floors_in_new_orders() {
 }
 
 #[test]
+fn the_validation_drive_is_a_fourth_order_off_the_training_line() {
+    for floors in [1, 3] {
+        let (lay, scene) = building(floors);
+        let v = routes::validation(&scene, PERIOD_NS);
+        assert!(v.len() > 1000, "{floors} floors: {} samples", v.len());
+        let want = if floors == 3 {
+            vec![0, 1, 2, 1]
+        } else {
+            vec![0]
+        };
+        assert_eq!(floor_sequence(&lay, &v), want);
+        for p in &v {
+            let floor = lay.floor_of_z(p.z_m);
+            assert!(
+                !scene.collides_on(p.x_m, p.y_m, floor, 0.6),
+                "drives into a solid on floor {floor}: {p:?}"
+            );
+        }
+        // Off the other drives' lines: most of its samples are over 0.25 m from every
+        // sample of trajectory 1 (on the same floor), and it is not a test drive.
+        let training = routes::training(&scene, PERIOD_NS);
+        let off = v
+            .iter()
+            .step_by(25)
+            .filter(|p| {
+                training.iter().all(|q| {
+                    lay.floor_of_z(q.z_m) != lay.floor_of_z(p.z_m)
+                        || (q.x_m - p.x_m).hypot(q.y_m - p.y_m) > 0.25
+                })
+            })
+            .count();
+        let n = v.iter().step_by(25).count();
+        assert!(
+            off * 2 > n,
+            "{floors} floors: {off} of {n} off the training line"
+        );
+        for t in [
+            routes::test_a(&scene, PERIOD_NS),
+            routes::test_b(&scene, PERIOD_NS),
+        ] {
+            assert_ne!(t.len(), v.len());
+        }
+    }
+}
+
+#[test]
 fn the_camera_sees_the_ramp_rise_and_the_walled_ends() {
     let (lay, scene) = building(3);
     let (_, flat) = building(1);

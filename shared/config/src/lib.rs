@@ -1412,6 +1412,9 @@ mod tests {
             Path::new("config/../models/heatmap_rig.safetensors")
         );
         assert_eq!(c.source.frame_bytes(), 3 * c.source.image_bytes());
+        // The rig's own sensor floor (tuned on its validation drive), one camera's beside it.
+        assert_eq!(c.sensor.floor, 0.6);
+        assert_eq!(Config::embedded_default().unwrap().sensor.floor, 0.5);
         // A rig the simulated vehicle does not have is refused, naming the key.
         let e = Config::from_toml_str("[source]\ncameras = 2\n", "x")
             .unwrap_err()

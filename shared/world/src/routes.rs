@@ -136,9 +136,7 @@ pub fn test_b(scene: &Scene, period_ns: u64) -> Vec<Sample> {
     let top = lay.aisles_x.len() - 1;
     let mut d = RouteDriver::new(lay, (1, L), (1, R), 2.4, 1.3);
     // East along aisle 1, stop halfway, turn round, back west.
-    let a = &lay.aisles_x[1];
-    d.turtle.forward_to(0.5 * (a.a[0] + a.b[0]));
-    d.three_point_turn();
+    turn_mid_aisle(&mut d, 1);
     d.leg((1, L), Some((3, L)));
     d.leg((3, L), Some((3, R)));
     d.leg((3, R), Some((top, R)));
@@ -149,6 +147,13 @@ pub fn test_b(scene: &Scene, period_ns: u64) -> Vec<Sample> {
     d.leg((2, R), Some((2, L)));
     d.leg((2, L), None);
     sample(&d.turtle.points, period_ns)
+}
+
+/// Drives on along aisle `i` to its middle and turns round there (a three-point turn).
+fn turn_mid_aisle(d: &mut RouteDriver<'_>, i: usize) {
+    let a = &d.layout.aisles_x[i];
+    d.turtle.forward_to(0.5 * (a.a[0] + a.b[0]));
+    d.three_point_turn();
 }
 
 /// Turns round (a three-point turn) unless the vehicle already heads east (`east`) or west.
@@ -239,9 +244,7 @@ fn test_b_storeys(scene: &Scene, period_ns: u64) -> Vec<Sample> {
     let top = lay.aisles_x.len() - 1;
     let mut d = RouteDriver::new(lay, (1, L), (1, R), 2.4, 1.3);
     d.on_floor(lay.floors() - 1);
-    let a = &lay.aisles_x[1];
-    d.turtle.forward_to(0.5 * (a.a[0] + a.b[0]));
-    d.three_point_turn();
+    turn_mid_aisle(&mut d, 1);
     d.leg((1, L), Some((3.min(top), L)));
     d.leg((3.min(top), L), Some((3.min(top), R)));
     d.leg((3.min(top), R), Some((top, R)));
@@ -276,11 +279,6 @@ pub fn validation(scene: &Scene, period_ns: u64) -> Vec<Sample> {
     let top = lay.aisles_x.len() - 1;
     let mid = top / 2;
     let mut d = RouteDriver::new(lay, (mid, R), (mid, L), 2.3, 0.7);
-    let turn_mid_aisle = |d: &mut RouteDriver<'_>, i: usize| {
-        let a = &d.layout.aisles_x[i];
-        d.turtle.forward_to(0.5 * (a.a[0] + a.b[0]));
-        d.three_point_turn();
-    };
     // The middle aisle west, the bottom one east, up the right cross aisle, the top west.
     d.leg((mid, L), Some((0, L)));
     d.leg((0, L), Some((0, R)));

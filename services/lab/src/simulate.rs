@@ -103,6 +103,17 @@ fn select_sets<T>(set: Vec<(PathBuf, T)>, only: &[String]) -> Result<Vec<(PathBu
         .collect())
 }
 
+/// A set's spec, made on demand.
+type SpecFn = fn() -> DatasetSpec;
+
+/// The validation sets, by name, written after trajectory 1 (and left out of the pictures,
+/// which show the three trajectories).
+const VALIDATION_SETS: [(&str, SpecFn); 3] = [
+    ("val", DatasetSpec::validation),
+    ("valview", DatasetSpec::validation_views),
+    ("valdrive", DatasetSpec::validation_drive),
+];
+
 pub fn run(args: &SimArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
@@ -141,15 +152,9 @@ pub fn run(args: &SimArgs) -> Result<()> {
             })
             .collect();
         if !args.no_val {
-            set.insert(1, (args.out.join("val"), DatasetSpec::validation()));
-            set.insert(
-                2,
-                (args.out.join("valview"), DatasetSpec::validation_views()),
-            );
-            set.insert(
-                3,
-                (args.out.join("valdrive"), DatasetSpec::validation_drive()),
-            );
+            for (k, (name, spec)) in VALIDATION_SETS.iter().enumerate() {
+                set.insert(1 + k, (args.out.join(name), spec()));
+            }
         }
         select_sets(set, &args.only)?
     };
@@ -181,7 +186,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
                 .sum::<f64>(),
             dir.display()
         );
-        if label.starts_with("val") {
+        if VALIDATION_SETS.iter().any(|(name, _)| *name == label) {
             continue; // the pictures show the three trajectories
         }
         // Four frames spread over each trajectory for the contact sheet.

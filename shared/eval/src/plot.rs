@@ -335,12 +335,19 @@ fn render(
         root.present()
             .map_err(|e| plot_error(path, e.to_string()))?;
     }
+    write_png(path, &buf, (width, height))
+}
+
+/// Writes an RGB buffer (`width × height × 3`, as plotters' `BitMapBackend::with_buffer`
+/// draws it) as PNG. Every picture goes through here, so plotters' own image encoder (and
+/// the second version of the image crate it would bring) is not built.
+pub fn write_png(path: &Path, rgb: &[u8], (width, height): (u32, u32)) -> Result<(), EvalError> {
     let file = std::fs::File::create(path).map_err(|error| EvalError::Io {
         path: path.to_path_buf(),
         error,
     })?;
     let encoder = image::codecs::png::PngEncoder::new(std::io::BufWriter::new(file));
-    image::ImageEncoder::write_image(encoder, &buf, width, height, image::ExtendedColorType::Rgb8)
+    image::ImageEncoder::write_image(encoder, rgb, width, height, image::ExtendedColorType::Rgb8)
         .map_err(|e| plot_error(path, format!("writing PNG: {e}")))
 }
 

@@ -33,23 +33,37 @@ pub fn overview(
     solids: &[Solid],
     trajectories: &[(&str, &[Sample])],
 ) -> Result<(), WorldError> {
-    dmloc_eval::plot::ensure_font().map_err(|e| plot_err(path, e))?;
-    let root = BitMapBackend::new(path, (1000, 1040)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
     let all: Vec<Drawn<'_>> = trajectories
         .iter()
         .map(|(n, s)| (*n, vec![s.iter().map(|s| (s.x_m, s.y_m)).collect()], true))
         .collect();
-    panel(
-        path,
-        &root,
-        layout,
-        solids,
-        &all,
-        "dmloc car park: level overview and trajectories",
-    )?;
-    root.present().map_err(|e| plot_err(path, e))?;
-    Ok(())
+    draw_png(path, (1000, 1040), |root| {
+        panel(
+            path,
+            root,
+            layout,
+            solids,
+            &all,
+            "dmloc car park: level overview and trajectories",
+        )
+    })
+}
+
+/// Draws into an RGB buffer on a white background with `draw`, then writes it as PNG.
+fn draw_png(
+    path: &Path,
+    (width, height): (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<(), WorldError>,
+) -> Result<(), WorldError> {
+    dmloc_eval::plot::ensure_font().map_err(|e| plot_err(path, e))?;
+    let mut rgb = vec![255u8; width as usize * height as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+        draw(&root)?;
+        root.present().map_err(|e| plot_err(path, e))?;
+    }
+    dmloc_eval::plot::write_png(path, &rgb, (width, height)).map_err(|e| plot_err(path, e))
 }
 
 /// Top views of every floor of a building of several storeys, side by side: each floor
@@ -61,10 +75,21 @@ pub fn storeys_overview(
     solids_per_floor: &[Vec<Solid>],
     trajectories: &[(&str, &[Sample])],
 ) -> Result<(), WorldError> {
-    dmloc_eval::plot::ensure_font().map_err(|e| plot_err(path, e))?;
     let floors = solids_per_floor.len().max(1);
-    let root = BitMapBackend::new(path, (640 * floors as u32, 680)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+    draw_png(path, (640 * floors as u32, 680), |root| {
+        storeys_panels(path, root, layout, solids_per_floor, trajectories)
+    })
+}
+
+/// [`storeys_overview`]'s panels, one per floor, side by side in `root`.
+fn storeys_panels(
+    path: &Path,
+    root: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    layout: &Layout,
+    solids_per_floor: &[Vec<Solid>],
+    trajectories: &[(&str, &[Sample])],
+) -> Result<(), WorldError> {
+    let floors = solids_per_floor.len().max(1);
     let panels = root.split_evenly((1, floors));
     for (f, (area, solids)) in panels.iter().zip(solids_per_floor).enumerate() {
         let on_floor: Vec<Drawn<'_>> = trajectories
@@ -92,7 +117,6 @@ pub fn storeys_overview(
         let title = format!("floor {} of {}", f + 1, floors);
         panel(path, area, layout, solids, &on_floor, &title)?;
     }
-    root.present().map_err(|e| plot_err(path, e))?;
     Ok(())
 }
 

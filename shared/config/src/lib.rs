@@ -1415,6 +1415,12 @@ mod tests {
         // The rig's own sensor floor (tuned on its validation drive), one camera's beside it.
         assert_eq!(c.sensor.floor, 0.6);
         assert_eq!(Config::embedded_default().unwrap().sensor.floor, 0.5);
+        // Its covariance scale likewise (NEES calibrated on the same drive), and the
+        // other extraction keys still the default's.
+        let d = Config::embedded_default().unwrap();
+        assert_eq!(c.extract.covariance_scale, 1.2);
+        assert_eq!(d.extract.covariance_scale, 1.7);
+        assert_eq!(c.extract.ok_mass, d.extract.ok_mass);
         // A rig the simulated vehicle does not have is refused, naming the key.
         let e = Config::from_toml_str("[source]\ncameras = 2\n", "x")
             .unwrap_err()

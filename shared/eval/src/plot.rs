@@ -93,7 +93,7 @@ pub fn plot_trajectories_sized(
             ));
         }
     }
-    render(path, (width, height), |root| {
+    render(path, (width, height), |root| -> DrawResult {
         let area = root.titled(title, ("sans-serif", 26))?;
         let (aw, ah) = area.dim_in_pixel();
         let plot_w = aw.saturating_sub(2 * MARGIN_PX + Y_LABEL_AREA_PX).max(1);
@@ -169,7 +169,7 @@ pub fn plot_errors(
     } else {
         (bounds.x.0 - 0.5, bounds.x.0 + 0.5)
     };
-    render(path, DEFAULT_SIZE, |root| {
+    render(path, DEFAULT_SIZE, |root| -> DrawResult {
         let area = root.titled(title, ("sans-serif", 26))?;
         let mut chart = ChartBuilder::on(&area)
             .margin(MARGIN_PX)
@@ -238,7 +238,7 @@ pub fn plot_status_errors(
         ));
     }
     let height = (300 * panels.len().min(8) as u32).clamp(300, 2400);
-    render(path, (1000, height), |root| {
+    render(path, (1000, height), |root| -> DrawResult {
         let areas = root.split_evenly((panels.len(), 1));
         for ((title, pts), area) in panels.iter().zip(areas) {
             let finite: Vec<(f64, f64, usize)> = pts
@@ -287,7 +287,8 @@ pub fn plot_status_errors(
 
 /// Positions of one series on the plot.
 type Points = Vec<(f64, f64)>;
-type Root<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
+/// A picture's drawing area, as [`render`] hands it to its closure.
+pub type Root<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
 type DrawResult =
     Result<(), DrawingAreaErrorKind<<BitMapBackend<'static> as DrawingBackend>::ErrorType>>;
 
@@ -307,11 +308,13 @@ fn legend<'a, 'b: 'a>(
         .draw()
 }
 
-/// Draws into an RGB buffer on a white background, then writes it as PNG.
-fn render(
+/// Draws into an RGB buffer on a white background, then writes it as PNG (with image
+/// 0.25: plotters' own encoder, and the second image crate it would bring, is not built).
+/// Every picture of the project goes through here; `draw`'s error ends up in the message.
+pub fn render<E: std::fmt::Display>(
     path: &Path,
     (width, height): (u32, u32),
-    draw: impl FnOnce(&Root<'_>) -> DrawResult,
+    draw: impl FnOnce(&Root<'_>) -> Result<(), E>,
 ) -> Result<(), EvalError> {
     ensure_font().map_err(|m| plot_error(path, m))?;
     if width < 200 || height < 150 {
@@ -335,19 +338,12 @@ fn render(
         root.present()
             .map_err(|e| plot_error(path, e.to_string()))?;
     }
-    write_png(path, &buf, (width, height))
-}
-
-/// Writes an RGB buffer (`width × height × 3`, as plotters' `BitMapBackend::with_buffer`
-/// draws it) as PNG. Every picture goes through here, so plotters' own image encoder (and
-/// the second version of the image crate it would bring) is not built.
-pub fn write_png(path: &Path, rgb: &[u8], (width, height): (u32, u32)) -> Result<(), EvalError> {
     let file = std::fs::File::create(path).map_err(|error| EvalError::Io {
         path: path.to_path_buf(),
         error,
     })?;
     let encoder = image::codecs::png::PngEncoder::new(std::io::BufWriter::new(file));
-    image::ImageEncoder::write_image(encoder, rgb, width, height, image::ExtendedColorType::Rgb8)
+    image::ImageEncoder::write_image(encoder, &buf, width, height, image::ExtendedColorType::Rgb8)
         .map_err(|e| plot_error(path, format!("writing PNG: {e}")))
 }
 

@@ -37,7 +37,7 @@ pub fn overview(
         .iter()
         .map(|(n, s)| (*n, vec![s.iter().map(|s| (s.x_m, s.y_m)).collect()], true))
         .collect();
-    draw_png(path, (1000, 1040), |root| {
+    dmloc_eval::plot::render(path, (1000, 1040), |root| {
         panel(
             path,
             root,
@@ -47,23 +47,7 @@ pub fn overview(
             "dmloc car park: level overview and trajectories",
         )
     })
-}
-
-/// Draws into an RGB buffer on a white background with `draw`, then writes it as PNG.
-fn draw_png(
-    path: &Path,
-    (width, height): (u32, u32),
-    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<(), WorldError>,
-) -> Result<(), WorldError> {
-    dmloc_eval::plot::ensure_font().map_err(|e| plot_err(path, e))?;
-    let mut rgb = vec![255u8; width as usize * height as usize * 3];
-    {
-        let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
-        draw(&root)?;
-        root.present().map_err(|e| plot_err(path, e))?;
-    }
-    dmloc_eval::plot::write_png(path, &rgb, (width, height)).map_err(|e| plot_err(path, e))
+    .map_err(|e| plot_err(path, e))
 }
 
 /// Top views of every floor of a building of several storeys, side by side: each floor
@@ -76,20 +60,21 @@ pub fn storeys_overview(
     trajectories: &[(&str, &[Sample])],
 ) -> Result<(), WorldError> {
     let floors = solids_per_floor.len().max(1);
-    draw_png(path, (640 * floors as u32, 680), |root| {
-        storeys_panels(path, root, layout, solids_per_floor, trajectories)
+    dmloc_eval::plot::render(path, (640 * floors as u32, 680), |root| {
+        storeys_panels(path, root, layout, floors, solids_per_floor, trajectories)
     })
+    .map_err(|e| plot_err(path, e))
 }
 
 /// [`storeys_overview`]'s panels, one per floor, side by side in `root`.
 fn storeys_panels(
     path: &Path,
-    root: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    root: &dmloc_eval::plot::Root<'_>,
     layout: &Layout,
+    floors: usize,
     solids_per_floor: &[Vec<Solid>],
     trajectories: &[(&str, &[Sample])],
 ) -> Result<(), WorldError> {
-    let floors = solids_per_floor.len().max(1);
     let panels = root.split_evenly((1, floors));
     for (f, (area, solids)) in panels.iter().zip(solids_per_floor).enumerate() {
         let on_floor: Vec<Drawn<'_>> = trajectories

@@ -310,7 +310,8 @@ fn legend<'a, 'b: 'a>(
 
 /// Draws into an RGB buffer on a white background, then writes it as PNG (with image
 /// 0.25: plotters' own encoder, and the second image crate it would bring, is not built).
-/// Every picture of the project goes through here; `draw`'s error ends up in the message.
+/// Every plot of the project goes through here (the world's overviews too); `draw`'s
+/// error ends up in the message.
 pub fn render<E: std::fmt::Display>(
     path: &Path,
     (width, height): (u32, u32),

@@ -37,7 +37,7 @@ pub fn overview(
         .iter()
         .map(|(n, s)| (*n, vec![s.iter().map(|s| (s.x_m, s.y_m)).collect()], true))
         .collect();
-    dmloc_eval::plot::render(path, (1000, 1040), |root| {
+    render(path, (1000, 1040), |root| {
         panel(
             path,
             root,
@@ -47,7 +47,31 @@ pub fn overview(
             "dmloc car park: level overview and trajectories",
         )
     })
-    .map_err(|e| plot_err(path, e))
+}
+
+/// Draws through dmloc-eval's [`dmloc_eval::plot::render`] and names the file once: the
+/// panels' own errors already carry `path`, so only their message travels through it,
+/// and its errors come back as this crate's, not wrapped in one.
+fn render(
+    path: &Path,
+    size: (u32, u32),
+    draw: impl FnOnce(&dmloc_eval::plot::Root<'_>) -> Result<(), WorldError>,
+) -> Result<(), WorldError> {
+    let file = |message: String| WorldError::File {
+        path: path.display().to_string(),
+        message,
+    };
+    dmloc_eval::plot::render(path, size, |root| {
+        draw(root).map_err(|e| match e {
+            WorldError::File { message, .. } => message,
+            other => other.to_string(),
+        })
+    })
+    .map_err(|e| match e {
+        dmloc_eval::EvalError::Plot { message, .. } => file(message),
+        dmloc_eval::EvalError::Io { error, .. } => file(error.to_string()),
+        other => plot_err(path, other),
+    })
 }
 
 /// Top views of every floor of a building of several storeys, side by side: each floor
@@ -60,10 +84,9 @@ pub fn storeys_overview(
     trajectories: &[(&str, &[Sample])],
 ) -> Result<(), WorldError> {
     let floors = solids_per_floor.len().max(1);
-    dmloc_eval::plot::render(path, (640 * floors as u32, 680), |root| {
+    render(path, (640 * floors as u32, 680), |root| {
         storeys_panels(path, root, layout, floors, solids_per_floor, trajectories)
     })
-    .map_err(|e| plot_err(path, e))
 }
 
 /// [`storeys_overview`]'s panels, one per floor, side by side in `root`.
@@ -240,4 +263,20 @@ pub fn contact_sheet(
         path: path.display().to_string(),
         message: e.to_string(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::WorldParams;
+
+    /// A picture that cannot be written says which file, once.
+    #[test]
+    fn an_unwritable_picture_names_its_file_once() {
+        let layout = Layout::generate(&WorldParams::default());
+        let path = Path::new("no-such-directory-here/overview.png");
+        let e = overview(path, &layout, &[], &[]).unwrap_err().to_string();
+        assert_eq!(e.matches("overview.png").count(), 1, "{e}");
+        assert!(e.contains("No such file"), "{e}");
+    }
 }

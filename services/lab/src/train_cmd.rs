@@ -56,7 +56,8 @@ pub struct TrainArgs {
     #[arg(long)]
     resume: bool,
     /// Start from this model's weights (safetensors with its card): every variable of the
-    /// same name and shape is copied, a one-camera bridge goes to a rig's forward camera.
+    /// same name and shape is copied, a one-camera bridge goes to a rig's forward camera,
+    /// a plain last head to each sub-cell of a sub-pixel one.
     #[arg(long)]
     init_from: Option<PathBuf>,
     /// Weight of the floor head's cross-entropy beside the heatmap loss.

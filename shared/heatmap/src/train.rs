@@ -51,7 +51,8 @@ pub struct TrainOptions {
     /// Start from another model's weights (e.g. a one-camera model for a rig): every
     /// variable of the same name and shape is copied; a one-camera bridge goes to the
     /// camera looking straight ahead and the other cameras' bridge weights start at 0, so
-    /// training begins from the one-camera network's output.
+    /// training begins from the one-camera network's output; a plain last head goes into
+    /// a sub-pixel one as four copies (the finer plane starts as the coarse one).
     pub init_from: Option<PathBuf>,
     /// Weight of the floor head's cross-entropy beside the heatmap loss.
     pub floor_weight: f64,
@@ -175,7 +176,8 @@ pub(crate) fn floor_accuracy(
 }
 
 /// Copies `from`'s weights into `varmap` by name where the shapes agree; a one-camera
-/// bridge into a rig's goes to camera `centre`'s columns, the rest of it set to 0.
+/// bridge into a rig's goes to camera `centre`'s columns, the rest of it set to 0; a
+/// plain last head into a sub-pixel one goes to each of its four sub-cells.
 pub fn init_from_model(
     varmap: &VarMap,
     cfg: &ModelConfig,
@@ -215,9 +217,38 @@ pub fn init_from_model(
                 .collect();
             var.set(&Tensor::cat(&parts, 1)?)?;
             copied += 1;
+        } else if let Some(t4) = subpixel_from_plain(cfg, &card.model, name, t, var.dims())? {
+            var.set(&t4)?;
+            copied += 1;
         }
     }
     Ok(copied)
+}
+
+/// A plain last head's weights (`[N, C, 1, 1]`, bias `[N]`) for a sub-pixel one
+/// (`[4N, …]`): every band's four sub-cells start as copies of it, so the finer plane
+/// starts as the coarse one repeated 2 × 2 and fine-tuning starts from the model's
+/// function, not from a fresh head. `None` where it is not that case.
+fn subpixel_from_plain(
+    cfg: &ModelConfig,
+    from: &ModelConfig,
+    name: &str,
+    t: &Tensor,
+    dims: &[usize],
+) -> Result<Option<Tensor>, HeatmapError> {
+    let last_head = format!("up{}.head.", cfg.decoder_widths.len() - 1);
+    let fits = cfg.subpixel_head
+        && !from.subpixel_head
+        && name.contains(&last_head)
+        && t.dims().len() == dims.len()
+        && dims.first() == Some(&(4 * t.dim(0)?))
+        && t.dims()[1..] == dims[1..];
+    if !fits {
+        return Ok(None);
+    }
+    // Channel 4n + k is band n's sub-cell k (see the net's pixel shuffle).
+    let stacked = Tensor::stack(&[t, t, t, t], 1)?;
+    Ok(Some(stacked.reshape(dims)?))
 }
 
 /// Position errors on `idx` (metres), from the heatmap's argmax or PoseNet's output.

@@ -112,6 +112,27 @@ fn loss_falls_on_a_tiny_batch() {
     assert!(last < 0.7 * first, "loss {first} → {last}");
 }
 
+/// A freshly initialised network of `cfg`, saved with its card at `path`.
+fn saved_net(cfg: &ModelConfig, path: &std::path::Path) -> HeatmapNet {
+    let vm = VarMap::new();
+    let net = HeatmapNet::new(cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+    vm.save(path).unwrap();
+    card(cfg).save(path).unwrap();
+    net
+}
+
+/// The largest absolute difference of two tensors of one shape.
+fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+    (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+}
+
 fn card(cfg: &ModelConfig) -> ModelCard {
     ModelCard {
         format: CARD_FORMAT,
@@ -248,11 +269,7 @@ fn a_rig_started_from_one_camera_reproduces_it_and_splits_the_plane_by_floor() {
     let dir = tempfile::tempdir().unwrap();
     let one_path = dir.path().join("one.safetensors");
     let cfg = tiny(Arch::Heatmap);
-    let vm = VarMap::new();
-    let one =
-        HeatmapNet::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
-    vm.save(&one_path).unwrap();
-    card(&cfg).save(&one_path).unwrap();
+    let one = saved_net(&cfg, &one_path);
 
     let rig_cfg = ModelConfig {
         cameras: 3,
@@ -286,14 +303,7 @@ fn a_rig_started_from_one_camera_reproduces_it_and_splits_the_plane_by_floor() {
     let got = rig.forward_all(&rig_x, false).unwrap();
     for (w, g) in want.iter().zip(&got.heads) {
         assert_eq!(w.dims(), g.dims());
-        let d = (w - g)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .max_all()
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let d = max_abs_diff(w, g);
         assert!(d < 1e-4, "rig heads differ from the one-camera net by {d}");
     }
     assert_eq!(got.floor_logits.unwrap().dims(), &[2, 3]);
@@ -322,4 +332,51 @@ fn a_rig_started_from_one_camera_reproduces_it_and_splits_the_plane_by_floor() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("cannot start"), "{e}");
+}
+
+/// A sub-pixel network started from a plain one gives its coarse heads unchanged and its
+/// finest head as the plain one's repeated 2 × 2: fine-tuning starts from the model.
+#[test]
+fn a_subpixel_head_started_from_a_plain_one_repeats_it_two_by_two() {
+    let dir = tempfile::tempdir().unwrap();
+    let plain_path = dir.path().join("plain.safetensors");
+    let cfg = tiny(Arch::Heatmap);
+    let plain = saved_net(&cfg, &plain_path);
+
+    let sub_cfg = ModelConfig {
+        subpixel_head: true,
+        ..cfg.clone()
+    };
+    let sub_vm = VarMap::new();
+    let sub = HeatmapNet::new(
+        &sub_cfg,
+        VarBuilder::from_varmap(&sub_vm, DType::F32, &Device::Cpu),
+    )
+    .unwrap();
+    let copied = dmloc_heatmap::train::init_from_model(&sub_vm, &sub_cfg, &plain_path, 0).unwrap();
+    let total = sub_vm.all_vars().len();
+    assert_eq!(copied, total, "every variable started from the plain model");
+
+    let x = images(2, 5);
+    let want = plain.forward(&x, false).unwrap();
+    let got = sub.forward(&x, false).unwrap();
+    let n = want.len();
+    for (w, g) in want[..n - 1].iter().zip(&got[..n - 1]) {
+        assert!(max_abs_diff(w, g) < 1e-5, "a coarse head changed");
+    }
+    let (b, bands, s, _) = want[n - 1].dims4().unwrap();
+    assert_eq!(got[n - 1].dims(), &[b, bands, 2 * s, 2 * s]);
+    let w = want[n - 1].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let g = got[n - 1].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let mut worst = 0f32;
+    for i in 0..b * bands {
+        for r in 0..2 * s {
+            for c in 0..2 * s {
+                let fine = g[(i * 2 * s + r) * 2 * s + c];
+                let coarse = w[(i * s + r / 2) * s + c / 2];
+                worst = worst.max((fine - coarse).abs());
+            }
+        }
+    }
+    assert!(worst < 1e-5, "sub-cells differ from their cell by {worst}");
 }

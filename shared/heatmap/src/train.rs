@@ -236,13 +236,15 @@ fn subpixel_from_plain(
     t: &Tensor,
     dims: &[usize],
 ) -> Result<Option<Tensor>, HeatmapError> {
-    let last_head = format!("up{}.head.", cfg.decoder_widths.len() - 1);
+    let last_head = format!("up{}.head.", cfg.decoder_widths.len().saturating_sub(1));
+    let (src, dst) = (t.dims(), dims);
     let fits = cfg.subpixel_head
         && !from.subpixel_head
         && name.contains(&last_head)
-        && t.dims().len() == dims.len()
-        && dims.first() == Some(&(4 * t.dim(0)?))
-        && t.dims()[1..] == dims[1..];
+        && !src.is_empty()
+        && src.len() == dst.len()
+        && dst[0] == 4 * src[0]
+        && src[1..] == dst[1..];
     if !fits {
         return Ok(None);
     }

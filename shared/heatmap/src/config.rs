@@ -79,7 +79,8 @@ impl ModelConfig {
     /// The CPU default: 64 × 48 input, encoder widths 12–96, a bridge to 2 × 2, five
     /// decoder blocks to 64 × 64 with heads at 8, 16, 32 and 64 (1.25 m per cell over the
     /// 80 m car park). A sub-pixel last head (`subpixel_head`) gives 128 × 128; it is not
-    /// the default because no model with it has been trained to the end yet.
+    /// the default: the rig's model fine-tuned with it (and σ 2 m targets) tracked more
+    /// robustly on the validation drive but less precisely where it was right.
     pub fn small(arch: Arch) -> Self {
         Self {
             arch,

@@ -149,56 +149,6 @@ pub fn argmax_rows(t: &Tensor) -> Result<Vec<u32>> {
 mod tests {
     use super::*;
 
-    /// The fast loss against the reference on random logits, bands and values (several
-    /// sizes, bands at every level): value within 1e-5 relative, every gradient within
-    /// 1e-6 absolute (f32; the two forms sum in different orders).
-    #[test]
-    fn fast_loss_matches_the_reference_and_its_gradient() {
-        let mut seed = 0x2545_f491_u32;
-        let mut next = || {
-            seed ^= seed << 13;
-            seed ^= seed >> 17;
-            seed ^= seed << 5;
-            seed
-        };
-        for (b, n, s) in [(1, 2, 1), (2, 8, 5), (3, 4, 16), (2, 8, 33)] {
-            let cells = b * s * s;
-            let logits: Vec<f32> = (0..cells * n)
-                .map(|_| (next() % 20_000) as f32 / 1000.0 - 10.0)
-                .collect();
-            let bands: Vec<u32> = (0..cells).map(|_| next() % n as u32).collect();
-            let values: Vec<f32> = (0..cells)
-                .map(|_| (next() % 1000) as f32 / 1000.0)
-                .collect();
-            let dev = Device::Cpu;
-            let l = candle_core::Var::from_vec(logits, (b, n, s, s), &dev).unwrap();
-            let bands = Tensor::from_vec(bands, (b, s, s), &dev).unwrap();
-            let values = Tensor::from_vec(values, (b, s, s), &dev).unwrap();
-            let fast = head_loss(l.as_tensor(), &bands, &values).unwrap();
-            let slow = head_loss_reference(l.as_tensor(), &bands, &values).unwrap();
-            let (f, r) = (
-                fast.to_scalar::<f32>().unwrap(),
-                slow.to_scalar::<f32>().unwrap(),
-            );
-            assert!(
-                (f - r).abs() <= 1e-5 * r.abs().max(1.0),
-                "{b}×{n}×{s}: {f} vs {r}"
-            );
-            let gf = fast.backward().unwrap();
-            let gr = slow.backward().unwrap();
-            let (gf, gr) = (gf.get(&l).unwrap(), gr.get(&l).unwrap());
-            let d = (gf - gr)
-                .unwrap()
-                .abs()
-                .unwrap()
-                .max_all()
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap();
-            assert!(d <= 1e-6, "{b}×{n}×{s}: gradients differ by {d}");
-        }
-    }
-
     #[test]
     fn target_peak_is_at_the_ground_truth_cell() {
         let f = MapFrame {

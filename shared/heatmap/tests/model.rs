@@ -380,3 +380,47 @@ fn a_subpixel_head_started_from_a_plain_one_repeats_it_two_by_two() {
     }
     assert!(worst < 1e-5, "sub-cells differ from their cell by {worst}");
 }
+
+/// The fast loss against the reference on random logits, bands and values (several
+/// sizes, bands at every level): value within 1e-5 relative, every gradient within
+/// 1e-6 absolute (f32; the two forms sum in different orders).
+#[test]
+fn fast_loss_matches_the_reference_and_its_gradient() {
+    let mut seed = 0x2545_f491_u32;
+    let mut next = || {
+        seed ^= seed << 13;
+        seed ^= seed >> 17;
+        seed ^= seed << 5;
+        seed
+    };
+    for (b, n, s) in [(1, 2, 1), (2, 8, 5), (3, 4, 16), (2, 8, 33)] {
+        let cells = b * s * s;
+        let logits: Vec<f32> = (0..cells * n)
+            .map(|_| (next() % 20_000) as f32 / 1000.0 - 10.0)
+            .collect();
+        let bands: Vec<u32> = (0..cells).map(|_| next() % n as u32).collect();
+        let values: Vec<f32> = (0..cells)
+            .map(|_| (next() % 1000) as f32 / 1000.0)
+            .collect();
+        let dev = Device::Cpu;
+        let l = candle_core::Var::from_vec(logits, (b, n, s, s), &dev).unwrap();
+        let bands = Tensor::from_vec(bands, (b, s, s), &dev).unwrap();
+        let values = Tensor::from_vec(values, (b, s, s), &dev).unwrap();
+        let fast = head_loss(l.as_tensor(), &bands, &values).unwrap();
+        let slow =
+            dmloc_heatmap::target::head_loss_reference(l.as_tensor(), &bands, &values).unwrap();
+        let (f, r) = (
+            fast.to_scalar::<f32>().unwrap(),
+            slow.to_scalar::<f32>().unwrap(),
+        );
+        assert!(
+            (f - r).abs() <= 1e-5 * r.abs().max(1.0),
+            "{b}×{n}×{s}: {f} vs {r}"
+        );
+        let gf = fast.backward().unwrap();
+        let gr = slow.backward().unwrap();
+        let (gf, gr) = (gf.get(&l).unwrap(), gr.get(&l).unwrap());
+        let d = max_abs_diff(gf, gr);
+        assert!(d <= 1e-6, "{b}×{n}×{s}: gradients differ by {d}");
+    }
+}

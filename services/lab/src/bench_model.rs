@@ -1,5 +1,6 @@
 //! `dmloc bench model`: batch-1 latency of the sensor model, the rig's (per frame set, one
-//! plane per floor) and PoseNet.
+//! plane per floor) and PoseNet; the sensor models also through the network's own forward,
+//! the reference their inference forward is tested against.
 
 use anyhow::Result;
 use clap::Args;
@@ -46,6 +47,14 @@ pub fn run(args: &ModelArgs) -> Result<()> {
     let (hm_med, hm_p90) = time(args.iters, || {
         heatmap.plane(&rgb, w, h).map(|_| ()).map_err(Into::into)
     })?;
+    // The same through the network's own forward (the reference the inference forward is
+    // tested against), in this run: the speed-up is this ratio.
+    let reference = |model: &SensorModel, views: &[(&[u8], usize, usize)]| -> Result<()> {
+        let x = model.input_batch(views)?;
+        model.reference_outputs_from_input(&x)?;
+        Ok(())
+    };
+    let (hm_ref, _) = time(args.iters, || reference(&heatmap, &[(&rgb, w, h)]))?;
     let (pn_med, pn_p90) = time(args.iters, || {
         posenet.pose(&rgb, w, h).map(|_| ()).map_err(Into::into)
     })?;
@@ -57,7 +66,8 @@ pub fn run(args: &ModelArgs) -> Result<()> {
         let (med, p90) = time(args.iters, || {
             model.floor_planes(&set).map(|_| ()).map_err(Into::into)
         })?;
-        Some((model, med, p90))
+        let (med_ref, _) = time(args.iters, || reference(&model, &set))?;
+        Some((model, med, p90, med_ref))
     } else {
         None
     };
@@ -66,37 +76,47 @@ pub fn run(args: &ModelArgs) -> Result<()> {
         println!(
             "{}",
             serde_json::json!({"threads": threads, "image": [w, h],
-                "heatmap": {"input": heatmap.card.model.input, "heatmap_size": heatmap.heatmap_size(), "median_ms": hm_med, "p90_ms": hm_p90},
+                "heatmap": {"input": heatmap.card.model.input, "heatmap_size": heatmap.heatmap_size(), "median_ms": hm_med, "p90_ms": hm_p90, "reference_median_ms": hm_ref},
                 "posenet": {"input": posenet.card.model.input, "median_ms": pn_med, "p90_ms": pn_p90},
-                "rig": rig.as_ref().map(|(m, med, p90)| serde_json::json!({
+                "rig": rig.as_ref().map(|(m, med, p90, med_ref)| serde_json::json!({
                     "cameras": m.cameras(), "floors": m.floors(), "input": m.card.model.input,
-                    "heatmap_size": m.heatmap_size(), "median_ms": med, "p90_ms": p90}))})
+                    "heatmap_size": m.heatmap_size(), "median_ms": med, "p90_ms": p90,
+                    "reference_median_ms": med_ref}))})
         );
     } else {
         println!("dmloc bench model — batch 1, {w} × {h} RGB frame, {threads} threads");
-        println!("{:<44} {:>10} {:>10}", "model", "median ms", "p90 ms");
+        println!(
+            "{:<44} {:>10} {:>10} {:>14}",
+            "model", "median ms", "p90 ms", "reference ms"
+        );
         let [iw, ih] = heatmap.card.model.input;
         let m = heatmap.heatmap_size();
         println!(
-            "{:<44} {:>10.2} {:>10.2}",
+            "{:<44} {:>10.2} {:>10.2} {:>14}",
             format!("heatmap regressor ({iw}×{ih} → {m}×{m} plane)"),
             hm_med,
-            hm_p90
+            hm_p90,
+            format!("{hm_ref:.2} ({:.2} ×)", hm_ref / hm_med)
         );
-        if let Some((m, med, p90)) = &rig {
+        if let Some((m, med, p90, med_ref)) = &rig {
             let [iw, ih] = m.card.model.input;
             println!(
-                "{:<44} {:>10.2} {:>10.2}",
+                "{:<44} {:>10.2} {:>10.2} {:>14}",
                 format!(
                     "rig: {} views {iw}×{ih} → {} planes, per set",
                     m.cameras(),
                     m.floors()
                 ),
                 med,
-                p90
+                p90,
+                format!("{med_ref:.2} ({:.2} ×)", med_ref / med)
             );
         }
         println!("{:<44} {:>10.2} {:>10.2}", "PoseNet", pn_med, pn_p90);
+        println!(
+            "reference: the same through the network's own forward (batch norms unfolded), \
+             this run; × is its time over the inference forward's"
+        );
     }
     Ok(())
 }

@@ -54,6 +54,13 @@ pub struct ModelConfig {
     /// resolution at a fraction of the cost of another upsampling block.
     #[serde(default)]
     pub subpixel_head: bool,
+    /// The stem reads the camera's frame at twice the resolution a plain stem would: a
+    /// 6 × 6 stride-4 convolution (`input` is then the full frame) in place of the
+    /// 3 × 3 stride-2 one over a 2 × box-downsampled frame. Its features are the same size,
+    /// so it costs one wider first layer; a plain model's stem converts exactly (each tap
+    /// spread over the 2 × 2 pixels it averaged), so fine-tuning starts from its function.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub full_res_stem: bool,
     /// Views per input: a rig's cameras, each through the one shared encoder; their
     /// features are laid side by side into the bridge, so each camera has its own bridge
     /// weights (where a view's content lies on the map depends on where the camera looks).
@@ -64,6 +71,11 @@ pub struct ModelConfig {
     /// plane × p(f). 1: no floor head, the plane is every floor's.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub floors: usize,
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if takes a reference
+fn is_false(v: &bool) -> bool {
+    !*v
 }
 
 fn one() -> usize {
@@ -94,6 +106,7 @@ impl ModelConfig {
             top_bands: 2,
             target_sigma_m: 3.0,
             subpixel_head: false,
+            full_res_stem: false,
             cameras: 1,
             floors: 1,
         }
@@ -113,6 +126,7 @@ impl ModelConfig {
             top_bands: 1,
             target_sigma_m: 4.0,
             subpixel_head: false,
+            full_res_stem: false,
             cameras: 1,
             floors: 1,
         }
@@ -132,6 +146,7 @@ impl ModelConfig {
             top_bands: 2,
             target_sigma_m: 1.0,
             subpixel_head: false,
+            full_res_stem: false,
             cameras: 1,
             floors: 1,
         }
@@ -159,12 +174,23 @@ impl ModelConfig {
 
     /// Spatial size `[w, h]` of the encoder output.
     pub fn encoder_output(&self) -> [usize; 2] {
-        let mut s = self.input;
-        // stem /2, then stages 2.. each /2
-        for _ in 0..self.encoder_widths.len() {
+        let [kernel, stride, pad] = self.stem_geometry();
+        // The stem, then stages 2.. each /2 (3 × 3, padding 1: ⌈n / 2⌉).
+        let stem = |n: usize| (n + 2 * pad).saturating_sub(kernel) / stride + 1;
+        let mut s = [stem(self.input[0]), stem(self.input[1])];
+        for _ in 1..self.encoder_widths.len() {
             s = [s[0].div_ceil(2), s[1].div_ceil(2)];
         }
         s
+    }
+
+    /// The stem convolution's `[kernel, stride, padding]`.
+    pub fn stem_geometry(&self) -> [usize; 3] {
+        if self.full_res_stem {
+            [6, 4, 2]
+        } else {
+            [3, 2, 1]
+        }
     }
 
     /// Checks the shape against the network's structural rules and size limits (a card is

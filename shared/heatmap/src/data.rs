@@ -195,12 +195,15 @@ impl Frames {
 }
 
 /// Augments one CHW frame in place: brightness ×[0.7, 1.3], contrast ×[0.7, 1.3] about
-/// the mean, a shift of up to ±2 px (edges repeated), Gaussian noise up to σ = 0.03.
-pub fn augment(frame: &mut [f32], w: usize, h: usize, rng: &mut Rng) {
+/// the mean, a shift of up to ±`max_shift_px` (edges repeated), Gaussian noise up to
+/// σ = 0.03.
+pub fn augment(frame: &mut [f32], w: usize, h: usize, max_shift_px: usize, rng: &mut Rng) {
     let brightness = rng.range(0.7, 1.3) as f32;
     let contrast = rng.range(0.7, 1.3) as f32;
     let noise = rng.range(0.0, 0.03) as f32;
-    let (dx, dy) = (rng.below(5) as isize - 2, rng.below(5) as isize - 2);
+    let span = 2 * max_shift_px + 1;
+    let m = max_shift_px as isize;
+    let (dx, dy) = (rng.below(span) as isize - m, rng.below(span) as isize - m);
     let mean = frame.iter().sum::<f32>() / frame.len() as f32;
     let src = frame.to_vec();
     for c in 0..3 {

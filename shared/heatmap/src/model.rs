@@ -4,6 +4,7 @@
 use crate::HeatmapError;
 use crate::config::{Arch, ModelConfig};
 use crate::data::to_input;
+use crate::infer::{InferenceNet, InferenceOut};
 use crate::net::{HeatmapNet, PoseNet};
 use crate::target::{MapFrame, plane_from_logits};
 use candle_core::{DType, Device, Tensor};
@@ -263,7 +264,10 @@ pub type Planes = Vec<Vec<f32>>;
 pub struct SensorModel {
     /// The model's card: its shape, map region and calibration.
     pub card: ModelCard,
-    net: HeatmapNet,
+    /// The trained network's eval-mode forward, batch norms folded in.
+    net: InferenceNet,
+    /// The network itself: what the inference forward is checked and benchmarked against.
+    reference: HeatmapNet,
     _vars: VarMap,
 }
 
@@ -272,9 +276,10 @@ impl SensorModel {
     pub fn load(weights: &Path, map: Option<&MapFrame>) -> Result<Self, HeatmapError> {
         let (card, net, vars) = load(weights, Arch::Heatmap, map)?;
         match net {
-            Net::Heatmap(net) => Ok(Self {
+            Net::Heatmap(reference) => Ok(Self {
+                net: InferenceNet::new(&card.model, &vars)?,
                 card,
-                net,
+                reference,
                 _vars: vars,
             }),
             Net::Posenet(_) => Err(HeatmapError::Mismatch("not a heatmap model".into())),
@@ -318,7 +323,34 @@ impl SensorModel {
         &self,
         input: &Tensor,
     ) -> Result<(Planes, Option<Planes>), HeatmapError> {
-        let out = self.net.forward_all(input, false)?;
+        self.outputs_from(self.net.forward(input)?)
+    }
+
+    /// [`Self::outputs_from_input`] through the network's own (autograd) forward, which
+    /// the inference forward is checked against: for benchmarks and checks, not the
+    /// service.
+    pub fn reference_outputs_from_input(
+        &self,
+        input: &Tensor,
+    ) -> Result<(Planes, Option<Planes>), HeatmapError> {
+        let mut out = self.reference.forward_all(input, false)?;
+        let logits = out
+            .heads
+            .pop()
+            .ok_or_else(|| HeatmapError::Config("the network has no output head".into()))?;
+        self.outputs_from(InferenceOut {
+            logits,
+            floor_logits: out.floor_logits,
+        })
+    }
+
+    /// An input batch at the model's input size from RGB8 images (any size; each is
+    /// resampled), `[images, 3, h, w]`.
+    pub fn input_batch(&self, images: &[(&[u8], usize, usize)]) -> Result<Tensor, HeatmapError> {
+        batch(&self.card.model, images)
+    }
+
+    fn outputs_from(&self, out: InferenceOut) -> Result<(Planes, Option<Planes>), HeatmapError> {
         let floors = match &out.floor_logits {
             Some(l) => {
                 let t = self
@@ -337,11 +369,7 @@ impl SensorModel {
             }
             None => None,
         };
-        let heads = out.heads;
-        let last = heads
-            .last()
-            .ok_or_else(|| HeatmapError::Config("the network has no output head".into()))?;
-        let planes = plane_from_logits(last, self.card.model.top_bands)?;
+        let planes = plane_from_logits(&out.logits, self.card.model.top_bands)?;
         let b = planes.dim(0)?;
         let mut out: Vec<Vec<f32>> = (0..b)
             .map(|i| {

@@ -37,6 +37,24 @@ impl ConvBnRelu {
         })
     }
 
+    /// The encoder's stem: [`ModelConfig::stem_geometry`]'s kernel, stride and padding.
+    fn stem(
+        cin: usize,
+        cout: usize,
+        [kernel, stride, padding]: [usize; 3],
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        let cfg = Conv2dConfig {
+            padding,
+            stride,
+            ..Default::default()
+        };
+        Ok(Self {
+            conv: conv2d_no_bias(cin, cout, kernel, cfg, vb.pp("conv"))?,
+            bn: batch_norm(cout, 1e-5, vb.pp("bn"))?,
+        })
+    }
+
     fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         self.bn.forward_t(&self.conv.forward(x)?, train)?.relu()
     }
@@ -83,7 +101,8 @@ impl BasicBlock {
     }
 }
 
-/// The encoder: a stride-2 stem, then stages of basic blocks, each after the first halving
+/// The encoder: a stride-2 stem (stride 4 over a frame twice as fine with
+/// [`ModelConfig::full_res_stem`]), then stages of basic blocks, each after the first halving
 /// the resolution.
 pub struct Encoder {
     stem: ConvBnRelu,
@@ -94,7 +113,7 @@ impl Encoder {
     /// Builds the stem and stages for `cfg`, with variables under `vb`'s prefix.
     pub fn new(cfg: &ModelConfig, vb: VarBuilder) -> Result<Self> {
         let w = &cfg.encoder_widths;
-        let stem = ConvBnRelu::new(3, w[0], 2, vb.pp("stem"))?;
+        let stem = ConvBnRelu::stem(3, w[0], cfg.stem_geometry(), vb.pp("stem"))?;
         let mut blocks = Vec::new();
         let mut cin = w[0];
         for (s, &cout) in w.iter().enumerate() {
@@ -286,7 +305,7 @@ impl HeatmapNet {
 
 /// `[B, 4N, S, S]` → `[B, N, 2S, 2S]`: channel `4n + 2i + j` becomes sub-cell (i, j) of band
 /// n (row offset i, column offset j).
-fn pixel_shuffle2(h: &Tensor, bands: usize) -> Result<Tensor> {
+pub(crate) fn pixel_shuffle2(h: &Tensor, bands: usize) -> Result<Tensor> {
     let (b, _, s, _) = h.dims4()?;
     h.reshape((b, bands, 2, 2, s, s))?
         .permute((0, 1, 4, 2, 5, 3))?

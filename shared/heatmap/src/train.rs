@@ -130,7 +130,7 @@ fn init(varmap: &VarMap, seed: u64) -> Result<(), HeatmapError> {
 fn input_tensor(
     frames: &Frames,
     idx: &[usize],
-    aug: Option<&mut Rng>,
+    aug: Option<(&mut Rng, usize)>,
 ) -> Result<Tensor, HeatmapError> {
     let [w, h] = frames.input;
     let per = 3 * w * h;
@@ -138,9 +138,9 @@ fn input_tensor(
     for &i in idx {
         data.extend_from_slice(frames.frame(i));
     }
-    if let Some(rng) = aug {
+    if let Some((rng, max_shift_px)) = aug {
         for chunk in data.chunks_mut(per) {
-            augment(chunk, w, h, rng);
+            augment(chunk, w, h, max_shift_px, rng);
         }
     }
     Ok(Tensor::from_vec(
@@ -177,7 +177,8 @@ pub(crate) fn floor_accuracy(
 
 /// Copies `from`'s weights into `varmap` by name where the shapes agree; a one-camera
 /// bridge into a rig's goes to camera `centre`'s columns, the rest of it set to 0; a
-/// plain last head into a sub-pixel one goes to each of its four sub-cells.
+/// plain last head into a sub-pixel one goes to each of its four sub-cells; a plain stem
+/// into a full-resolution one is spread over the pixels it averaged.
 pub fn init_from_model(
     varmap: &VarMap,
     cfg: &ModelConfig,
@@ -220,6 +221,9 @@ pub fn init_from_model(
         } else if let Some(t4) = subpixel_from_plain(cfg, &card.model, name, t, var.dims())? {
             var.set(&t4)?;
             copied += 1;
+        } else if let Some(k6) = full_stem_from_plain(cfg, &card.model, name, t, var.dims())? {
+            var.set(&k6)?;
+            copied += 1;
         }
     }
     Ok(copied)
@@ -251,6 +255,37 @@ fn subpixel_from_plain(
     // Channel 4n + k is band n's sub-cell k (see the net's pixel shuffle).
     let stacked = Tensor::stack(&[t, t, t, t], 1)?;
     Ok(Some(stacked.reshape(dims)?))
+}
+
+/// A plain stem's kernel (`[C, 3, 3, 3]`, stride 2 over a 2 × box-downsampled frame) for
+/// a full-resolution one (`[C, 3, 6, 6]`, stride 4, padding 2, over the frame itself):
+/// each tap is spread over the 2 × 2 pixels it averaged, a quarter each, so on frames of
+/// even size the two stems compute the same features. `None` where it is not that case.
+fn full_stem_from_plain(
+    cfg: &ModelConfig,
+    from: &ModelConfig,
+    name: &str,
+    t: &Tensor,
+    dims: &[usize],
+) -> Result<Option<Tensor>, HeatmapError> {
+    let fits = cfg.full_res_stem
+        && !from.full_res_stem
+        && name.ends_with("encoder.stem.conv.weight")
+        && t.dims().len() == 4
+        && dims.len() == 4
+        && t.dims()[..2] == dims[..2]
+        && t.dims()[2..] == [3, 3]
+        && dims[2..] == [6, 6];
+    if !fits {
+        return Ok(None);
+    }
+    let (c, i) = (dims[0], dims[1]);
+    let spread = t
+        .reshape((c, i, 3, 1, 3, 1))?
+        .broadcast_as((c, i, 3, 2, 3, 2))?
+        .contiguous()?
+        .reshape(dims)?;
+    Ok(Some((spread * 0.25)?))
 }
 
 /// Position errors on `idx` (metres), from the heatmap's argmax or PoseNet's output.
@@ -458,6 +493,8 @@ pub fn train(
         metrics: Metrics::default(),
         calibration: None,
     };
+    // ±2 px at a plain stem's input: the same shift of the scene with a full-resolution one.
+    let max_shift_px = if cfg.full_res_stem { 4 } else { 2 };
     for epoch in start_epoch..opts.epochs {
         opt.set_learning_rate(lr_at(epoch));
         let mut order: Vec<usize> = train_idx
@@ -471,7 +508,7 @@ pub fn train(
         }
         let mut loss_sum = 0.0;
         for (step, chunk) in order.chunks(opts.batch.max(1)).enumerate() {
-            let x = input_tensor(&frames, chunk, Some(&mut rng))?;
+            let x = input_tensor(&frames, chunk, Some((&mut rng, max_shift_px)))?;
             let loss = match &net {
                 Net::Heatmap(n) => {
                     let pos: Vec<(f64, f64)> = chunk

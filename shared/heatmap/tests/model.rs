@@ -189,7 +189,14 @@ fn save_then_load_gives_identical_outputs_and_cards_are_checked() {
         .to_vec1::<f32>()
         .unwrap();
     let got: Vec<f32> = heads_after.concat();
-    assert_eq!(got, want, "outputs differ after save → load");
+    // The loaded model runs the inference forward (batch norms folded): f32 rounding.
+    assert_eq!(got.len(), want.len());
+    let worst = got
+        .iter()
+        .zip(&want)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    assert!(worst < 1e-6, "outputs differ after save → load by {worst}");
 
     // A different map is refused, naming the card.
     let other = MapFrame {
@@ -379,6 +386,174 @@ fn a_subpixel_head_started_from_a_plain_one_repeats_it_two_by_two() {
         }
     }
     assert!(worst < 1e-5, "sub-cells differ from their cell by {worst}");
+}
+
+/// A full-resolution stem started from a plain one, fed frames twice as fine, gives the
+/// plain network's output on those frames 2 × box-downsampled (every head within 1e-5,
+/// f32 sums in another order): fine-tuning starts from the model.
+#[test]
+fn a_full_resolution_stem_started_from_a_plain_one_computes_the_same() {
+    let dir = tempfile::tempdir().unwrap();
+    let plain_path = dir.path().join("plain.safetensors");
+    let cfg = tiny(Arch::Heatmap);
+    let plain = saved_net(&cfg, &plain_path);
+
+    let full_cfg = ModelConfig {
+        input: [2 * cfg.input[0], 2 * cfg.input[1]],
+        full_res_stem: true,
+        ..cfg.clone()
+    };
+    assert_eq!(full_cfg.encoder_output(), cfg.encoder_output());
+    let full_vm = VarMap::new();
+    let full = HeatmapNet::new(
+        &full_cfg,
+        VarBuilder::from_varmap(&full_vm, DType::F32, &Device::Cpu),
+    )
+    .unwrap();
+    let copied =
+        dmloc_heatmap::train::init_from_model(&full_vm, &full_cfg, &plain_path, 0).unwrap();
+    assert_eq!(copied, full_vm.all_vars().len(), "every variable started");
+
+    let [w, h] = full_cfg.input;
+    let n = 3;
+    let fine: Vec<f32> = (0..n * 3 * w * h)
+        .map(|i| ((i as u32).wrapping_mul(2654435761) >> 8) as f32 / (1u32 << 24) as f32)
+        .collect();
+    let fine = Tensor::from_vec(fine, (n, 3, h, w), &Device::Cpu).unwrap();
+    let coarse = fine.avg_pool2d(2).unwrap();
+    let want = plain.forward(&coarse, false).unwrap();
+    let got = full.forward(&fine, false).unwrap();
+    assert_eq!(want.len(), got.len());
+    for (k, (a, b)) in want.iter().zip(&got).enumerate() {
+        assert_eq!(a.dims(), b.dims());
+        let d = max_abs_diff(a, b);
+        assert!(d < 1e-5, "head {k} differs by {d}");
+    }
+    // A stem that does not spread its taps is not the plain one: the check can fail.
+    let broken = full_vm
+        .data()
+        .lock()
+        .unwrap()
+        .get("encoder.stem.conv.weight")
+        .unwrap()
+        .clone();
+    let t = broken.as_tensor().clone();
+    broken.set(&(t * 1.5).unwrap()).unwrap();
+    let off = full.forward(&fine, false).unwrap();
+    assert!(max_abs_diff(want.last().unwrap(), off.last().unwrap()) > 1e-3);
+}
+
+/// Random values in [0, 1) from a seed (a hash, no state to thread through).
+fn uniform(n: usize, seed: u32) -> Vec<f32> {
+    (0..n)
+        .map(|i| {
+            let h = (i as u32 ^ seed.rotate_left(7))
+                .wrapping_mul(2654435761)
+                .wrapping_add(seed.wrapping_mul(40503));
+            ((h ^ (h >> 15)).wrapping_mul(2246822519) >> 8) as f32 / (1u32 << 24) as f32
+        })
+        .collect()
+}
+
+/// The inference forward (batch norms folded, channel-major layers) against the
+/// network's own eval-mode forward, on random weights, random batch-norm statistics (so
+/// the folding is exercised) and random images, for every shape option: the finest
+/// logits and the floor logits within 1e-4 of the largest reference value (f32 sums in
+/// another order).
+#[test]
+fn inference_forward_matches_the_network() {
+    let small_rig = ModelConfig {
+        cameras: 3,
+        floors: 3,
+        ..ModelConfig::small(Arch::Heatmap)
+    };
+    let t = tiny(Arch::Heatmap);
+    let cases = [
+        ("tiny", t.clone(), 2),
+        (
+            "tiny rig, two blocks per stage",
+            ModelConfig {
+                cameras: 3,
+                floors: 3,
+                blocks_per_stage: 2,
+                ..t.clone()
+            },
+            2,
+        ),
+        (
+            "sub-pixel head",
+            ModelConfig {
+                subpixel_head: true,
+                ..t.clone()
+            },
+            1,
+        ),
+        (
+            "full-resolution stem",
+            ModelConfig {
+                input: [64, 48],
+                full_res_stem: true,
+                ..t.clone()
+            },
+            2,
+        ),
+        ("the small rig", small_rig, 1),
+    ];
+    for (seed, (what, cfg, sets)) in cases.into_iter().enumerate() {
+        let vm = VarMap::new();
+        let net =
+            HeatmapNet::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+        for (k, (name, v)) in vm.data().lock().unwrap().iter().enumerate() {
+            if v.dims().len() != 1 {
+                continue;
+            }
+            let u = uniform(v.elem_count(), 1000 * seed as u32 + k as u32);
+            let vals: Vec<f32> = if name.ends_with("running_var") {
+                u.iter().map(|x| 0.3 + 2.0 * x).collect()
+            } else {
+                u.iter().map(|x| x - 0.5).collect()
+            };
+            v.set(&Tensor::from_vec(vals, v.dims(), &Device::Cpu).unwrap())
+                .unwrap();
+        }
+        let fast = dmloc_heatmap::infer::InferenceNet::new(&cfg, &vm).unwrap();
+        let [w, h] = cfg.input;
+        let n = sets * cfg.cameras;
+        let x = Tensor::from_vec(
+            uniform(n * 3 * h * w, 77 + seed as u32),
+            (n, 3, h, w),
+            &Device::Cpu,
+        )
+        .unwrap();
+        let want = net.forward_all(&x, false).unwrap();
+        let got = fast.forward(&x).unwrap();
+        let pairs = [
+            (Some(want.heads.last().unwrap().clone()), Some(got.logits)),
+            (want.floor_logits, got.floor_logits),
+        ];
+        for (part, (a, b)) in ["logits", "floor logits"].iter().zip(pairs) {
+            let (Some(a), Some(b)) = (a, b) else {
+                assert!(
+                    cfg.floors == 1 && *part == "floor logits",
+                    "{what}: {part} missing"
+                );
+                continue;
+            };
+            assert_eq!(a.dims(), b.dims(), "{what}: {part}");
+            let scale = a
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            let d = max_abs_diff(&a, &b);
+            assert!(
+                d <= 1e-4 * scale.max(1.0),
+                "{what}: {part} differ by {d} (scale {scale})"
+            );
+        }
+    }
 }
 
 /// The fast loss against the reference on random logits, bands and values (several

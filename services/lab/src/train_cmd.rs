@@ -57,7 +57,8 @@ pub struct TrainArgs {
     resume: bool,
     /// Start from this model's weights (safetensors with its card): every variable of the
     /// same name and shape is copied, a one-camera bridge goes to a rig's forward camera,
-    /// a plain last head to each sub-cell of a sub-pixel one.
+    /// a plain last head to each sub-cell of a sub-pixel one, a plain stem spread over a
+    /// full-resolution one's pixels.
     #[arg(long)]
     init_from: Option<PathBuf>,
     /// Weight of the floor head's cross-entropy beside the heatmap loss.

@@ -399,6 +399,15 @@ impl InferenceNet {
     /// consecutive in rig order, as [`crate::net::HeatmapNet::forward_all`] takes it.
     pub fn forward(&self, x: &Tensor) -> Result<InferenceOut> {
         let (bn, c, h, w) = x.dims4()?;
+        let n_cam = self.cfg.cameras.max(1);
+        // A wrong shape would index out of the folded weights' bounds below.
+        if c != 3 || [w, h] != self.cfg.input || bn == 0 || bn % n_cam != 0 {
+            return Err(crate::HeatmapError::Input(format!(
+                "input batch [{bn}, {c}, {h}, {w}] is not [k · {n_cam}, 3, {}, {}] \
+                 (model.input, model.cameras)",
+                self.cfg.input[1], self.cfg.input[0]
+            )));
+        }
         // [B, C, H, W] → [C, B, H, W].
         let data = vec1(&x.permute((1, 0, 2, 3))?.contiguous()?)?;
         let mut y = self.stem.forward(
@@ -419,7 +428,6 @@ impl InferenceNet {
             };
             y = blk.b.forward(&a, Epilogue::AddRelu(&s))?;
         }
-        let n_cam = self.cfg.cameras.max(1);
         let bsz = bn / n_cam;
         let plane = y.h * y.w;
         // Each frame set's views side by side: [B, cameras · C · h · w].

@@ -556,6 +556,37 @@ fn inference_forward_matches_the_network() {
     }
 }
 
+/// A batch of the wrong shape is an error naming the model's fields, not an index panic.
+#[test]
+fn inference_forward_rejects_a_wrong_shape() {
+    let cfg = ModelConfig {
+        cameras: 3,
+        floors: 3,
+        ..tiny(Arch::Heatmap)
+    };
+    let vm = VarMap::new();
+    HeatmapNet::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+    let fast = dmloc_heatmap::infer::InferenceNet::new(&cfg, &vm).unwrap();
+    let [w, h] = cfg.input;
+    for (what, dims) in [
+        ("two views of a three-camera rig", (2, 3, h, w)),
+        ("one channel", (3, 1, h, w)),
+        ("twice the width", (3, 3, h, 2 * w)),
+    ] {
+        let x = Tensor::zeros(dims, DType::F32, &Device::Cpu).unwrap();
+        let err = fast
+            .forward(&x)
+            .err()
+            .unwrap_or_else(|| panic!("{what}: accepted"));
+        let msg = err.to_string();
+        assert!(msg.contains("model.input"), "{what}: {msg}");
+    }
+    assert!(
+        fast.forward(&Tensor::zeros((3, 3, h, w), DType::F32, &Device::Cpu).unwrap())
+            .is_ok()
+    );
+}
+
 /// The fast loss against the reference on random logits, bands and values (several
 /// sizes, bands at every level): value within 1e-5 relative, every gradient within
 /// 1e-6 absolute (f32; the two forms sum in different orders).

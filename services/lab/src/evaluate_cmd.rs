@@ -302,6 +302,14 @@ struct Step {
     relocalisations: u64,
     /// The relocaliser's lead on this step's plane (nats; NaN without one).
     relocaliser_gain_nats: f64,
+    /// Recovery's fast and slow averages of the agreement ratio after this step (NaN
+    /// before the first): what the injected share follows.
+    agreement_fast: f64,
+    agreement_slow: f64,
+    /// The plane's support of the belief and its running average (NaN before the first
+    /// plane with a peak; `extract.ok_support`).
+    support: f64,
+    support_average: f64,
 }
 
 /// The frames and odometry one filter run is fed: per frame (stamp, plane index), and the
@@ -375,6 +383,8 @@ fn run_filter(
             Ok(applied) => applied.estimate,
             Err(r) => bail!("frame {k}: {r:?}"),
         };
+        let agreement = loc.filter().agreement_averages();
+        let support = loc.filter().support();
         out.push(Step {
             pose: e.pose_in_map,
             covariance: e.covariance,
@@ -384,6 +394,10 @@ fn run_filter(
             mode_masses: [0, 1].map(|i| e.modes.get(i).map_or(0.0, |m| m.mass)),
             relocalisations: loc.filter().relocalisations(),
             relocaliser_gain_nats: loc.filter().relocaliser_gain_nats().unwrap_or(f64::NAN),
+            agreement_fast: agreement.map_or(f64::NAN, |a| a.0),
+            agreement_slow: agreement.map_or(f64::NAN, |a| a.1),
+            support: support.map_or(f64::NAN, |a| a.0),
+            support_average: support.map_or(f64::NAN, |a| a.1),
         });
     }
     Ok(out)
@@ -406,16 +420,40 @@ fn write_steps_csv(
     floors_gt: &[usize],
     steps: &[Step],
 ) -> Result<()> {
-    use std::fmt::Write as _;
-    let mut out = String::from(
-        "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees,relocalisations,relocaliser_gain_nats\n",
+    let mut out = format!("{STEPS_CSV_HEADER}\n");
+    steps_csv_rows(
+        &mut out,
+        &|_| String::new(),
+        stamps,
+        truth,
+        floors_gt,
+        steps,
     );
+    std::fs::write(path, out).with_context(|| format!("writing {}", path.display()))
+}
+
+/// The steps CSV's columns.
+const STEPS_CSV_HEADER: &str = "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees,relocalisations,relocaliser_gain_nats,agreement_fast,agreement_slow,support,support_average";
+
+/// One CSV row per step onto `out`, step `k`'s after `lead(k)` (leading columns, each
+/// with its comma).
+fn steps_csv_rows(
+    out: &mut String,
+    lead: &dyn Fn(usize) -> String,
+    stamps: &[u64],
+    truth: &[Pose2],
+    floors_gt: &[usize],
+    steps: &[Step],
+) {
+    use std::fmt::Write as _;
     let err = errors(truth, steps);
-    for ((((&s, g), &gf), st), e) in stamps.iter().zip(truth).zip(floors_gt).zip(steps).zip(err) {
+    let rows = stamps.iter().zip(truth).zip(floors_gt).zip(steps).zip(err);
+    for (k, ((((&s, g), &gf), st), e)) in rows.enumerate() {
         let q = nees(g, st).unwrap_or(f64::NAN);
         let _ = writeln!(
             out,
-            "{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3},{},{:.4}",
+            "{}{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3},{},{:.4},{:.5},{:.5},{:.5},{:.5}",
+            lead(k),
             g.x_m,
             g.y_m,
             g.yaw_rad,
@@ -429,9 +467,12 @@ fn write_steps_csv(
             st.mode_masses[1],
             st.relocalisations,
             st.relocaliser_gain_nats,
+            st.agreement_fast,
+            st.agreement_slow,
+            st.support,
+            st.support_average,
         );
     }
-    std::fs::write(path, out).with_context(|| format!("writing {}", path.display()))
 }
 
 /// Position error of each step against ground truth (one pose per step).
@@ -555,6 +596,7 @@ fn kidnap(
     odom_all: &[TumPose],
     trials: usize,
     seed: u64,
+    csv: &mut String,
 ) -> Result<(Kidnap, Vec<StatusCurve>)> {
     let n = stamps.len();
     let mut rec = Vec::new();
@@ -614,6 +656,7 @@ fn kidnap(
         );
         let mut frames: Vec<(u64, usize)> = (a..jump).map(|k| (stamps[k], k)).collect();
         frames.extend((b..b + KIDNAP_AFTER).map(|k| ((stamps[k] as i128 + dt) as u64, k)));
+        let trial_stamps: Vec<u64> = frames.iter().map(|f| f.0).collect();
         let truth: Vec<Pose2> = (a..jump)
             .chain(b..b + KIDNAP_AFTER)
             .map(|k| gt[k])
@@ -626,6 +669,13 @@ fn kidnap(
             &Feed { frames, odometry },
             Some(start),
         )?;
+        let trial_floors: Vec<usize> = (a..jump)
+            .chain(b..b + KIDNAP_AFTER)
+            .map(|k| floors_gt.get(k).copied().unwrap_or(0))
+            .collect();
+        let trial = rec.len();
+        let lead = |k: usize| format!("{trial},{},", k as i64 - KIDNAP_BEFORE as i64);
+        steps_csv_rows(csv, &lead, &trial_stamps, &truth, &trial_floors, &steps);
         let err = errors(&truth, &steps);
         let after = &err[KIDNAP_BEFORE..];
         rec.push(converged_at(after, 2.0, 10));
@@ -1281,6 +1331,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         let ho_err = errors(truth, &ho_steps);
         let global_err = errors(truth, &global_steps);
         eprintln!("{label}: {} kidnappings", args.kidnap);
+        let mut kidnap_csv = format!("trial,frames_after_jump,{STEPS_CSV_HEADER}\n");
         let (kid, curves) = kidnap(
             &cfg_t,
             &sensor,
@@ -1291,7 +1342,13 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             &odom_all,
             args.kidnap as usize,
             args.kidnap_seed.wrapping_add(ti as u64),
+            &mut kidnap_csv,
         )?;
+        if args.kidnap > 0 {
+            let path = args.out.join(format!("{label}_kidnap_steps.csv"));
+            std::fs::write(&path, kidnap_csv)
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
         // On several storeys: one picture per floor, the frames the vehicle spent there.
         let mut floor_plots = Vec::new();
         if let Some(layout) = &storeys {
@@ -1585,8 +1642,26 @@ mod tests {
         let geom = (128usize, [0.0, 0.0], 80.0 / 128.0);
         let cfg = Config::embedded_default().unwrap();
         let floors = vec![0; gt.len()];
-        let (k, curves) = kidnap(&cfg, &planes, geom, &stamps, &gt, &floors, &odom, 4, 3).unwrap();
+        let mut csv = String::new();
+        let (k, curves) = kidnap(
+            &cfg, &planes, geom, &stamps, &gt, &floors, &odom, 4, 3, &mut csv,
+        )
+        .unwrap();
         assert_eq!(k.trials, 4);
+        // Every trial's frames in the CSV, numbered from its jump.
+        assert_eq!(csv.lines().count(), 4 * (KIDNAP_BEFORE + KIDNAP_AFTER));
+        assert!(
+            csv.lines()
+                .next()
+                .unwrap()
+                .starts_with(&format!("0,-{KIDNAP_BEFORE},"))
+        );
+        assert!(
+            csv.lines()
+                .last()
+                .unwrap()
+                .starts_with(&format!("3,{},", KIDNAP_AFTER - 1))
+        );
         assert_eq!(curves.len(), 4);
         assert!(curves.iter().all(|c| c.len() == KIDNAP_AFTER));
         // Every jump is at least 15 m: the first frame after it is far off.
@@ -1603,7 +1678,10 @@ mod tests {
         let mut off = cfg.clone();
         off.recovery.base_weight = 0.0;
         off.recovery.max_weight = 0.0;
-        let (k_off, _) = kidnap(&off, &planes, geom, &stamps, &gt, &floors, &odom, 4, 3).unwrap();
+        let (k_off, _) = kidnap(
+            &off, &planes, geom, &stamps, &gt, &floors, &odom, 4, 3, &mut csv,
+        )
+        .unwrap();
         assert!(k_off.recovered < 1.0, "{:?}", k_off.recovery_frames);
     }
 
@@ -1638,6 +1716,10 @@ mod tests {
             mode_masses: [0.9, 0.05],
             relocalisations: 0,
             relocaliser_gain_nats: f64::NAN,
+            agreement_fast: 0.9,
+            agreement_slow: 1.1,
+            support: 0.5,
+            support_average: 0.4,
         };
         // (2/2)² + (1/1)² + (0.1/0.1)² = 3
         let q = nees(&Pose2::new(-1.0, 1.0, 0.0), &s).unwrap();

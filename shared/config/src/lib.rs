@@ -987,10 +987,18 @@ impl Config {
             ("extract.ambiguous_ratio", e.ambiguous_ratio),
             ("extract.ok_mass", e.ok_mass),
             ("extract.ok_floor_probability", e.ok_floor_probability),
+            ("extract.ok_support", e.ok_support),
         ] {
             if !(0.0..=1.0).contains(&v) {
                 return Err(invalid(key, v, "must be in [0, 1]"));
             }
+        }
+        if !(e.support_alpha > 0.0 && e.support_alpha <= 1.0) {
+            return Err(invalid(
+                "extract.support_alpha",
+                e.support_alpha,
+                "must be in (0, 1]",
+            ));
         }
         if e.ok_mass < e.lost_mass {
             return Err(invalid(
@@ -1010,6 +1018,7 @@ impl Config {
         for (key, v) in [
             ("recovery.base_weight", r.base_weight),
             ("recovery.max_weight", r.max_weight),
+            ("recovery.unsupported_weight", r.unsupported_weight),
         ] {
             if !(0.0..=0.5).contains(&v) {
                 return Err(invalid(key, v, "must be in [0, 0.5]"));
@@ -1022,12 +1031,13 @@ impl Config {
                 "need 0 < alpha_slow < alpha_fast ≤ 1",
             ));
         }
-        if !(0.0..=1.0).contains(&r.from_plane) {
-            return Err(invalid(
-                "recovery.from_plane",
-                r.from_plane,
-                "must be in [0, 1]",
-            ));
+        for (key, v) in [
+            ("recovery.from_plane", r.from_plane),
+            ("recovery.unsupported_below", r.unsupported_below),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(invalid(key, v, "must be in [0, 1]"));
+            }
         }
         let s = &r.relocaliser;
         if !(0.0..=1.0).contains(&s.sensor_floor) {

@@ -55,6 +55,14 @@ pub struct ExtractParams {
     /// probability: a pose on the wrong storey is not a right pose, however sure its
     /// position. No effect on one floor.
     pub ok_floor_probability: f64,
+    /// `ok` also needs the planes' recent support of the belief at least this (0: off):
+    /// a floored plane never speaks against a belief, so a belief left in the wrong place
+    /// (a kidnapping, a false peak followed) stays sure of itself while the planes' peaks
+    /// lie elsewhere. Support is the belief's share of the plane's peak above the sensor
+    /// floor, `Σ b · (l − floor) / (max l − floor)`, averaged over planes.
+    pub ok_support: f64,
+    /// Weight of each new plane in that running average (in `(0, 1]`).
+    pub support_alpha: f64,
 }
 
 impl Default for ExtractParams {
@@ -70,6 +78,8 @@ impl Default for ExtractParams {
             covariance_scale: 1.7,
             // Tuned on the rig's held-out drive (README; config/default.toml).
             ok_floor_probability: 0.9,
+            ok_support: 0.0,
+            support_alpha: 0.05,
         }
     }
 }

@@ -171,6 +171,12 @@ pub struct RecoveryParams {
     /// the sensor floor, every heading alike) instead of uniformly: a kidnapped vehicle's
     /// true place gets mass at once, not only what the uniform share leaves it.
     pub from_plane: f64,
+    /// While the planes' running support of the belief ([`ExtractParams::ok_support`]'s
+    /// average) is below this (0: never), mass is drawn from the plane where it rises
+    /// above its floor: the planes' peaks have lain away from the belief for a while.
+    pub unsupported_below: f64,
+    /// The most mass drawn so (at support 0; in proportion up to `unsupported_below`).
+    pub unsupported_weight: f64,
     /// A second, global belief that proposes where the vehicle is when the tracked one
     /// stops explaining what the camera sees.
     pub relocaliser: RelocaliserParams,
@@ -263,6 +269,8 @@ impl Default for RecoveryParams {
             alpha_slow: 0.01,
             alpha_fast: 0.2,
             from_plane: 0.0,
+            unsupported_below: 0.0,
+            unsupported_weight: 0.05,
             relocaliser: RelocaliserParams::OFF,
         }
     }
@@ -277,23 +285,27 @@ impl RecoveryParams {
         alpha_slow: 0.01,
         alpha_fast: 0.2,
         from_plane: 0.0,
+        unsupported_below: 0.0,
+        unsupported_weight: 0.0,
         relocaliser: RelocaliserParams::OFF,
     };
 
-    /// Checks that both weights are in `[0, 0.5]`, `0 < alpha_slow < alpha_fast ≤ 1` and
-    /// `from_plane` in `[0, 1]`.
+    /// Checks that the weights are in `[0, 0.5]`, `0 < alpha_slow < alpha_fast ≤ 1`,
+    /// `from_plane` and `unsupported_below` in `[0, 1]`.
     pub fn validate(&self) -> Result<(), GridError> {
         let ok = (0.0..=0.5).contains(&self.base_weight)
             && (0.0..=0.5).contains(&self.max_weight)
+            && (0.0..=0.5).contains(&self.unsupported_weight)
             && self.alpha_slow > 0.0
             && self.alpha_slow < self.alpha_fast
             && self.alpha_fast <= 1.0
-            && (0.0..=1.0).contains(&self.from_plane);
+            && (0.0..=1.0).contains(&self.from_plane)
+            && (0.0..=1.0).contains(&self.unsupported_below);
         if ok {
             self.relocaliser.validate()
         } else {
             Err(GridError::Recovery(format!(
-                "need base_weight and max_weight in [0, 0.5], 0 < alpha_slow < alpha_fast ≤ 1 and from_plane in [0, 1], got {self:?}"
+                "need base_weight, max_weight and unsupported_weight in [0, 0.5], 0 < alpha_slow < alpha_fast ≤ 1, from_plane and unsupported_below in [0, 1], got {self:?}"
             )))
         }
     }
@@ -319,6 +331,7 @@ impl FilterParams {
                 base_weight: r.base_weight,
                 max_weight: 0.0,
                 from_plane: 0.0,
+                unsupported_below: 0.0,
                 relocaliser: RelocaliserParams::OFF,
                 ..self.recovery
             },
@@ -406,6 +419,16 @@ pub struct MarkovFilter {
     cusum_nats: f64,
     last_gain_nats: Option<f64>,
     relocalisations: u64,
+    /// The last plane's support of the belief and its running average
+    /// ([`ExtractParams::ok_support`]); None before the first plane with a peak.
+    support: Option<Support>,
+}
+
+/// How much of a plane's peak the belief holds: the last plane's and the running average.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Support {
+    last: f64,
+    average: f64,
 }
 
 impl MarkovFilter {
@@ -467,6 +490,7 @@ impl MarkovFilter {
             relocaliser,
             cusum_nats: 0.0,
             last_gain_nats: None,
+            support: None,
             relocalisations: 0,
         };
         f.init_uniform()?;
@@ -502,6 +526,18 @@ impl MarkovFilter {
     /// the tracked one (None without a relocaliser or before its first plane).
     pub fn relocaliser_gain_nats(&self) -> Option<f64> {
         self.last_gain_nats
+    }
+
+    /// Recovery's running averages of the agreement ratio, `(fast, slow)` (None before
+    /// the first plane after a reset): the injected share follows `1 − fast / slow`.
+    pub fn agreement_averages(&self) -> Option<(f64, f64)> {
+        self.agreement.map(|a| (a.fast, a.slow))
+    }
+
+    /// The last plane's support of the belief and its running average, `(last, average)`
+    /// ([`ExtractParams::ok_support`]; None before the first plane with a peak).
+    pub fn support(&self) -> Option<(f64, f64)> {
+        self.support.map(|s| (s.last, s.average))
     }
 
     /// How often the relocaliser's belief replaced the tracked one.
@@ -565,6 +601,7 @@ impl MarkovFilter {
 
     fn clear_motion(&mut self) {
         self.agreement = None;
+        self.support = None;
         self.cusum_nats = 0.0;
         self.acc.reset();
         self.pending = Pose2::default();
@@ -711,10 +748,17 @@ impl MarkovFilter {
             Some(a) if a.slow > 0.0 => r.max_weight * (1.0 - a.fast / a.slow).max(0.0),
             _ => 0.0,
         };
+        // The planes' peaks have lain away from the belief: some mass goes to them.
+        let unsupported = match self.support {
+            Some(s) if s.average < r.unsupported_below => {
+                r.unsupported_weight * (1.0 - s.average / r.unsupported_below)
+            }
+            _ => 0.0,
+        };
         // Where each floor's plane rises above its floor: what the plane's share is drawn
         // from (every θ alike); a plane that says nothing anywhere leaves it uniform.
         // Summed only when some mass is to be drawn from it.
-        let excess: Vec<f64> = if adaptive * r.from_plane > 0.0 {
+        let excess: Vec<f64> = if adaptive * r.from_plane + unsupported > 0.0 {
             (0..floors)
                 .map(|f| {
                     self.lik[plane_of(f)]
@@ -727,12 +771,14 @@ impl MarkovFilter {
             vec![0.0; floors]
         };
         let excess_total: f64 = excess.iter().sum();
+        // Without a peak anywhere the support's share is not drawn at all.
+        let unsupported = if excess_total > 0.0 { unsupported } else { 0.0 };
         let from_plane = if excess_total > 0.0 {
-            (adaptive * r.from_plane).min(1.0)
+            (adaptive * r.from_plane + unsupported).min(1.0)
         } else {
             0.0
         };
-        let injected = (r.base_weight + adaptive).min(1.0);
+        let injected = (r.base_weight + adaptive + unsupported).min(1.0);
         let uniform = injected - from_plane;
         // The global mixture (1 − w)·b + w_u·U + w_p·P (U uniform over every floor, P the
         // planes' excess normalised over every floor, w = w_u + w_p) is per floor a prior
@@ -780,6 +826,26 @@ impl MarkovFilter {
         } else {
             1.0
         };
+        // The belief's share of the plane's peak above the floor; a plane flat at its
+        // floor says nothing and leaves the average as it was.
+        let peak = (0..floors)
+            .flat_map(|f| self.lik[plane_of(f)].iter())
+            .fold(f32::MIN, |m, &l| m.max(l));
+        let height = f64::from(peak) - f64::from(floor);
+        if height > 1e-6 && agreement.is_finite() {
+            let last = ((agreement - f64::from(floor)) / height).clamp(0.0, 1.0);
+            let a = self.params.extract.support_alpha;
+            self.support = Some(match self.support {
+                None => Support {
+                    last,
+                    average: last,
+                },
+                Some(s) => Support {
+                    last,
+                    average: s.average + a * (last - s.average),
+                },
+            });
+        }
         let mut relocalised = false;
         if reset {
             self.resets += 1;
@@ -854,6 +920,7 @@ impl MarkovFilter {
         }
         self.weights.clone_from(&second.weights);
         self.agreement = None;
+        self.support = None;
         self.relocalisations += 1;
         Ok(true)
     }
@@ -873,7 +940,8 @@ impl MarkovFilter {
             }
             combine_floors(&params, &self.weights, per_floor)
         };
-        if self.doubted() && estimate.status == extract::PoseStatus::Ok {
+        let unsupported = self.support.is_some_and(|s| s.average < params.ok_support);
+        if (self.doubted() || unsupported) && estimate.status == extract::PoseStatus::Ok {
             estimate.status = extract::PoseStatus::Ambiguous;
         }
         Ok(estimate)

@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{Rng, kidnap_geometry, tracking_params};
+use common::{Rng, kidnap_geometry, kidnap_run, square_plane, tracking_params};
 use dmloc_grid::*;
 
 #[test]
@@ -65,16 +65,7 @@ fn filter_params(from_plane: f64, base_weight: f64) -> FilterParams {
 /// A plane at the sensor floor (0.5, as the embedded config's) everywhere but a 2 m
 /// square around (x, y).
 fn plane_at(g: &GridGeometry, x_m: f64, y_m: f64) -> Vec<f32> {
-    let mut p = vec![0.5f32; g.plane_len()];
-    for iy in 0..g.ny {
-        for ix in 0..g.nx {
-            let (cx, cy) = ((ix as f64 + 0.5) * g.cell_m, (iy as f64 + 0.5) * g.cell_m);
-            if (cx - x_m).abs() < 1.0 && (cy - y_m).abs() < 1.0 {
-                p[iy * g.nx + ix] = 1.0;
-            }
-        }
-    }
-    p
+    square_plane(g, x_m, y_m, 1.0, 0.5)
 }
 
 /// Frames after the jump until the pose is within 1.5 m of the new place for good (of 60).
@@ -85,22 +76,7 @@ fn frames_to_recover(from_plane: f64) -> usize {
     let cov = [[0.2, 0.0, 0.0], [0.0, 0.2, 0.0], [0.0, 0.0, 0.05]];
     f.init_gaussian(Pose2::new(8.0, 10.0, 0.0), cov).unwrap();
     // Standing still: the planes agree with the belief, then it is carried to (30, 10).
-    let here = plane_at(&g, 8.0, 10.0);
-    for _ in 0..30 {
-        f.correct(&PlaneView::covering(&g, g.nx, g.ny, &here))
-            .unwrap();
-    }
-    let there = plane_at(&g, 30.0, 10.0);
-    let mut last_wrong = 0;
-    for k in 1..=60 {
-        f.correct(&PlaneView::covering(&g, g.nx, g.ny, &there))
-            .unwrap();
-        let e = f.extract().unwrap();
-        if (e.pose_in_map.x_m - 30.0).hypot(e.pose_in_map.y_m - 10.0) > 1.5 {
-            last_wrong = k;
-        }
-    }
-    last_wrong + 1
+    kidnap_run(&mut f, &plane_at(&g, 8.0, 10.0), &plane_at(&g, 30.0, 10.0)).frames_to_recover
 }
 
 #[test]

@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{kidnap_geometry, tracking_params};
+use common::{kidnap_geometry, kidnap_run, tracking_params};
 use dmloc_grid::*;
 
 fn geom() -> GridGeometry {
@@ -71,22 +71,12 @@ fn frames_to_recover_drifting(
     p.recovery.relocaliser.drift_nats = drift_nats;
     let mut f = MarkovFilter::with_floors(p, volumes(&p, 1), Floors::single()).unwrap();
     f.init_gaussian(Pose2::new(8.0, 10.0, 0.0), COV).unwrap();
-    let here = plane_at(&g, &[(8.0, 10.0)]);
-    for _ in 0..30 {
-        f.correct(&PlaneView::covering(&g, g.nx, g.ny, &here))
-            .unwrap();
-    }
-    let there = plane_at(&g, &[(30.0, 10.0)]);
-    let mut last_wrong = 0;
-    for k in 1..=60 {
-        f.correct(&PlaneView::covering(&g, g.nx, g.ny, &there))
-            .unwrap();
-        let e = f.extract().unwrap();
-        if (e.pose_in_map.x_m - 30.0).hypot(e.pose_in_map.y_m - 10.0) > 1.5 {
-            last_wrong = k;
-        }
-    }
-    (last_wrong + 1, f.relocalisations())
+    let run = kidnap_run(
+        &mut f,
+        &plane_at(&g, &[(8.0, 10.0)]),
+        &plane_at(&g, &[(30.0, 10.0)]),
+    );
+    (run.frames_to_recover, f.relocalisations())
 }
 
 #[test]
@@ -113,23 +103,12 @@ fn ok_before_and_wrong_after(doubt_nats: f64) -> (usize, usize, u64) {
     p.recovery.relocaliser.doubt_nats = doubt_nats;
     let mut f = MarkovFilter::with_floors(p, volumes(&p, 1), Floors::single()).unwrap();
     f.init_gaussian(Pose2::new(8.0, 10.0, 0.0), COV).unwrap();
-    let here = plane_at(&g, &[(8.0, 10.0)]);
-    let mut ok_before = 0;
-    for _ in 0..30 {
-        f.correct(&PlaneView::covering(&g, g.nx, g.ny, &here))
-            .unwrap();
-        ok_before += usize::from(f.extract().unwrap().status == PoseStatus::Ok);
-    }
-    let there = plane_at(&g, &[(30.0, 10.0)]);
-    let mut ok_wrong = 0;
-    for _ in 0..60 {
-        f.correct(&PlaneView::covering(&g, g.nx, g.ny, &there))
-            .unwrap();
-        let e = f.extract().unwrap();
-        let off = (e.pose_in_map.x_m - 30.0).hypot(e.pose_in_map.y_m - 10.0) > 1.5;
-        ok_wrong += usize::from(off && e.status == PoseStatus::Ok);
-    }
-    (ok_before, ok_wrong, f.relocalisations())
+    let run = kidnap_run(
+        &mut f,
+        &plane_at(&g, &[(8.0, 10.0)]),
+        &plane_at(&g, &[(30.0, 10.0)]),
+    );
+    (run.ok_before, run.ok_wrong_after, f.relocalisations())
 }
 
 #[test]

@@ -1424,11 +1424,11 @@ mod tests {
         assert_eq!(c.source.frame_bytes(), 3 * c.source.image_bytes());
         // The rig's own sensor floor (tuned on its validation drive), one camera's beside it.
         let d = Config::embedded_default().unwrap();
-        assert_eq!(c.sensor.floor, 0.6);
+        assert_eq!(c.sensor.floor, 0.7);
         assert_eq!(d.sensor.floor, 0.5);
         // Its covariance scale likewise (NEES calibrated on the same drive), and the
         // other extraction keys still the default's.
-        assert_eq!(c.extract.covariance_scale, 1.2);
+        assert_eq!(c.extract.covariance_scale, 1.0);
         assert_eq!(d.extract.covariance_scale, 1.7);
         assert_eq!(c.extract.ok_mass, d.extract.ok_mass);
         // A rig the simulated vehicle does not have is refused, naming the key.

@@ -218,16 +218,31 @@ pub fn init_from_model(
                 .collect();
             var.set(&Tensor::cat(&parts, 1)?)?;
             copied += 1;
-        } else if let Some(t4) = subpixel_from_plain(cfg, &card.model, name, t, var.dims())? {
-            var.set(&t4)?;
-            copied += 1;
-        } else if let Some(k6) = full_stem_from_plain(cfg, &card.model, name, t, var.dims())? {
-            var.set(&k6)?;
-            copied += 1;
+        } else {
+            for convert in SHAPE_CONVERSIONS {
+                if let Some(c) = convert(cfg, &card.model, name, t, var.dims())? {
+                    var.set(&c)?;
+                    copied += 1;
+                    break;
+                }
+            }
         }
     }
     Ok(copied)
 }
+
+/// A variable of `from`'s shape carried into `cfg`'s (`dims`), or `None` where the
+/// conversion does not apply.
+type ShapeConversion = fn(
+    cfg: &ModelConfig,
+    from: &ModelConfig,
+    name: &str,
+    t: &Tensor,
+    dims: &[usize],
+) -> Result<Option<Tensor>, HeatmapError>;
+
+/// The exact conversions `--init-from` tries, in order, on a variable whose shape differs.
+const SHAPE_CONVERSIONS: [ShapeConversion; 2] = [subpixel_from_plain, full_stem_from_plain];
 
 /// A plain last head's weights (`[N, C, 1, 1]`, bias `[N]`) for a sub-pixel one
 /// (`[4N, …]`): every band's four sub-cells start as copies of it, so the finer plane

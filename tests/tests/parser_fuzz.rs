@@ -51,6 +51,7 @@ const CONFIG_KEYS: &[(&str, &str)] = &[
     ("motion", "alpha"),
     ("motion", "kernel"),
     ("sensor", "floor"),
+    ("sensor", "floor_evidence"),
     ("extract", "fit_radius_m"),
     ("extract", "top_k"),
     ("extract", "ok_mass"),

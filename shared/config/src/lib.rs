@@ -337,11 +337,19 @@ impl Default for Motion {
 pub struct Sensor {
     /// Lower bound of the likelihood plane, in (0, 1].
     pub floor: f32,
+    /// With one plane per floor: 0 floors each as it comes; in (0, 1] the planes' sum is
+    /// floored once and each floor weighted by its plane's mass relative to the likeliest
+    /// floor's, never below this (the floor head's evidence bounded apart from the
+    /// position's).
+    pub floor_evidence: f32,
 }
 
 impl Default for Sensor {
     fn default() -> Self {
-        Self { floor: 0.5 }
+        Self {
+            floor: 0.5,
+            floor_evidence: 0.0,
+        }
     }
 }
 
@@ -763,6 +771,7 @@ impl Config {
                 x: kx,
             },
             sensor_floor: self.sensor.floor,
+            floor_evidence: self.sensor.floor_evidence,
             extract: self.extract,
             recovery: self.recovery,
         }
@@ -955,6 +964,10 @@ impl Config {
         let f = self.sensor.floor;
         if !(f > 0.0 && f <= 1.0) {
             return Err(invalid("sensor.floor", f, "must be in (0, 1]"));
+        }
+        let fe = self.sensor.floor_evidence;
+        if !(0.0..=1.0).contains(&fe) {
+            return Err(invalid("sensor.floor_evidence", fe, "must be in [0, 1]"));
         }
         let e = &self.extract;
         for (key, v) in [

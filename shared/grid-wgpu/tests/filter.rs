@@ -58,6 +58,7 @@ fn fifty_random_cycles_give_the_same_poses() {
             x: 11,
         },
         sensor_floor: 0.2,
+        floor_evidence: 0.0,
         extract: ExtractParams::default(),
         recovery: RecoveryParams {
             base_weight: 0.01,

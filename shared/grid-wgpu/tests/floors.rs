@@ -26,6 +26,7 @@ fn params_on_small_grid(sensor_floor: f32, recovery: RecoveryParams) -> FilterPa
             x: 9,
         },
         sensor_floor,
+        floor_evidence: 0.0,
         extract: ExtractParams::default(),
         recovery,
     }

@@ -138,6 +138,13 @@ pub struct FilterParams {
     /// Lower bound of the likelihood: keeps one heatmap failure from zeroing the true pose,
     /// and lets a kidnapped vehicle recover.
     pub sensor_floor: f32,
+    /// With one plane per floor: 0 floors each plane as it comes (a floor the floor head
+    /// doubts keeps only the plane's cells that still rise above `sensor_floor`); above 0
+    /// the planes' sum (where the vehicle is, whatever the floor) is floored once and
+    /// every floor takes it, weighted by its plane's mass relative to the likeliest
+    /// floor's but never below this: the floor head's evidence is bounded apart from the
+    /// position's, since storeys look alike and one can be right while the other is not.
+    pub floor_evidence: f32,
     /// Thresholds and windows of the pose extraction.
     pub extract: ExtractParams,
     /// How much uniform mass is mixed in before each sensor update.
@@ -340,7 +347,7 @@ impl FilterParams {
     }
 
     /// Checks the parts a filter cannot run with wrong: geometry, noise, kernel sizes,
-    /// recovery, `sensor_floor` in `(0, 1]`, and the extraction radii, `top_k`,
+    /// recovery, `sensor_floor` in `(0, 1]`, `floor_evidence` in `[0, 1]`, and the extraction radii, `top_k`,
     /// `lost_mass` and `ambiguous_ratio`.
     pub fn validate(&self) -> Result<(), GridError> {
         self.geometry.validate()?;
@@ -349,6 +356,12 @@ impl FilterParams {
         self.recovery.validate()?;
         if !(self.sensor_floor > 0.0 && self.sensor_floor <= 1.0) {
             return Err(GridError::Floor(self.sensor_floor));
+        }
+        if !(0.0..=1.0).contains(&self.floor_evidence) {
+            return Err(GridError::Floors(format!(
+                "floor_evidence must be in [0, 1], got {}",
+                self.floor_evidence
+            )));
         }
         let e = &self.extract;
         if !(e.fit_radius_m > 0.0 && e.mode_separation_m > 0.0 && e.top_k >= 1) {
@@ -698,6 +711,66 @@ impl MarkovFilter {
         Ok(())
     }
 
+    /// `floor_evidence`'s likelihoods: the planes' sum (the floor-blind plane) resampled
+    /// and floored once into `lik[0]`, then floor f's copy scaled by
+    /// `max(m_f / m_top, floor_evidence)` (m: a plane's mass). A cell invalid in any plane
+    /// is invalid in the sum (counted, and floored). The planes must share one raster.
+    fn resample_split(&mut self, planes: &[PlaneView<'_>]) -> Result<ResampleStats, GridError> {
+        let first = planes[0];
+        first.validate()?;
+        let same_raster = |p: &PlaneView<'_>| {
+            p.width == first.width
+                && p.height == first.height
+                && p.cell_m == first.cell_m
+                && p.origin_x_m == first.origin_x_m
+                && p.origin_y_m == first.origin_y_m
+                && p.data.len() == first.data.len()
+        };
+        if let Some(f) = planes.iter().position(|p| !same_raster(p)) {
+            return Err(GridError::Floors(format!(
+                "floor_evidence sums the planes, but floor {f}'s plane lies on another raster than floor 0's"
+            )));
+        }
+        let mut sum = vec![0.0f32; first.data.len()];
+        let mut mass = vec![0.0f64; planes.len()];
+        for (plane, m) in planes.iter().zip(&mut mass) {
+            for (s, &v) in sum.iter_mut().zip(plane.data) {
+                if v.is_finite() && v >= 0.0 {
+                    *s += v;
+                    *m += f64::from(v);
+                } else {
+                    *s = f32::NAN;
+                }
+            }
+        }
+        let (geom, floor) = (self.params.geometry, self.params.sensor_floor);
+        let summed = PlaneView {
+            data: &sum,
+            ..first
+        };
+        let stats = sensor::resample(&summed, &geom, floor, &mut self.lik[0])?;
+        let top = mass.iter().copied().fold(0.0, f64::max);
+        let weight = |m: f64| {
+            if top > 0.0 {
+                ((m / top) as f32).max(self.params.floor_evidence)
+            } else {
+                1.0
+            }
+        };
+        let (base, rest) = self.lik.split_at_mut(1);
+        for (lik, &m) in rest.iter_mut().zip(&mass[1..]) {
+            let w = weight(m);
+            for (o, &b) in lik.iter_mut().zip(&base[0]) {
+                *o = b * w;
+            }
+        }
+        let w0 = weight(mass[0]);
+        if w0 < 1.0 {
+            base[0].iter_mut().for_each(|l| *l *= w0);
+        }
+        Ok(stats)
+    }
+
     /// The sensor update: applies pending motion, then multiplies by the floored plane
     /// (on every floor alike: a sensor that cannot tell floors apart).
     pub fn correct(&mut self, plane: &PlaneView<'_>) -> Result<CorrectReport, GridError> {
@@ -716,10 +789,15 @@ impl MarkovFilter {
         }
         // Each plane resampled once; floor f multiplies by plane min(f, planes − 1).
         let (geom, floor) = (self.params.geometry, self.params.sensor_floor);
-        let resample = sensor::resample(&planes[0], &geom, floor, &mut self.lik[0])?;
-        for (plane, lik) in planes.iter().zip(self.lik.iter_mut()).skip(1) {
-            sensor::resample(plane, &geom, floor, lik)?;
-        }
+        let resample = if self.params.floor_evidence > 0.0 && planes.len() > 1 {
+            self.resample_split(planes)?
+        } else {
+            let stats = sensor::resample(&planes[0], &geom, floor, &mut self.lik[0])?;
+            for (plane, lik) in planes.iter().zip(self.lik.iter_mut()).skip(1) {
+                sensor::resample(plane, &geom, floor, lik)?;
+            }
+            stats
+        };
         let plane_of = |f: usize| f.min(planes.len() - 1);
         self.apply_motion()?;
         // The relocaliser's prediction, scored with the tracked belief's floored planes

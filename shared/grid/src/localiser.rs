@@ -363,6 +363,7 @@ mod tests {
                 x: 9,
             },
             sensor_floor: 0.2,
+            floor_evidence: 0.0,
             extract: ExtractParams::default(),
             recovery: crate::RecoveryParams::OFF,
         };

@@ -27,6 +27,7 @@ fn params(g: GridGeometry) -> FilterParams {
             x: 15,
         },
         sensor_floor: 0.05,
+        floor_evidence: 0.0,
         // The fit itself, unscaled: the tests compare it with the Gaussian put in.
         extract: ExtractParams {
             covariance_scale: 1.0,

@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::NOISE;
+use common::{NOISE, Rng};
 use dmloc_grid::*;
 
 fn geom() -> GridGeometry {
@@ -24,6 +24,7 @@ fn params() -> FilterParams {
             x: 9,
         },
         sensor_floor: 0.05,
+        floor_evidence: 0.0,
         extract: ExtractParams::default(),
         recovery: RecoveryParams::OFF,
     }
@@ -366,4 +367,106 @@ fn the_in_place_transfer_matches_the_reference() {
             "trial {trial}: second take differs by {worst}"
         );
     }
+}
+
+/// Two floors that see the same random plane `P`, the floor head 30 / 70 % sure
+/// (planes 0.3·P and 0.7·P), with a sensor floor of 0.5: returns each floor's xy marginal
+/// (normalised on its floor), the floor probabilities, and a one-floor filter's marginal
+/// under `P` itself (the collapsed belief).
+fn doubted_floor_update(floor_evidence: f32) -> (Vec<Vec<f64>>, Vec<f64>, Vec<f64>) {
+    let g = geom();
+    let p = FilterParams {
+        sensor_floor: 0.5,
+        floor_evidence,
+        ..params()
+    };
+    let mut rng = Rng(7);
+    let plane: Vec<f32> = (0..g.plane_len()).map(|_| rng.next_f32()).collect();
+    let scaled = |s: f32| plane.iter().map(|v| v * s).collect::<Vec<f32>>();
+    let (low, high) = (scaled(0.3), scaled(0.7));
+    let floors = Floors {
+        count: 2,
+        ramps: vec![],
+    };
+    let mut two = MarkovFilter::with_floors(p, backends(2), floors).unwrap();
+    two.init_uniform().unwrap();
+    two.correct_floors(&[
+        PlaneView::covering(&g, g.nx, g.ny, &low),
+        PlaneView::covering(&g, g.nx, g.ny, &high),
+    ])
+    .unwrap();
+    let normalised = |m: &[f32]| {
+        let s: f64 = m.iter().map(|&v| f64::from(v)).sum();
+        m.iter().map(|&v| f64::from(v) / s).collect::<Vec<f64>>()
+    };
+    let per_floor = two
+        .floor_marginals()
+        .unwrap()
+        .chunks(g.plane_len())
+        .map(normalised)
+        .collect();
+    let mut one = MarkovFilter::new(p, backends(1).pop().unwrap()).unwrap();
+    one.init_uniform().unwrap();
+    one.correct(&PlaneView::covering(&g, g.nx, g.ny, &plane))
+        .unwrap();
+    let collapsed = normalised(&one.xy_marginal().unwrap());
+    (per_floor, two.floor_probabilities().to_vec(), collapsed)
+}
+
+#[test]
+fn floor_evidence_floors_the_position_once_and_bounds_the_floor_head() {
+    let max_diff = |a: &[f64], b: &[f64]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max)
+    };
+    // Off: floor 0's plane (0.3·P ≤ 0.3) lies wholly under the 0.5 floor, so that floor
+    // learns nothing of where the vehicle is; floor 1 keeps the cells where 0.7·P > 0.5.
+    let (per_floor, _, collapsed) = doubted_floor_update(0.0);
+    let uniform = 1.0 / per_floor[0].len() as f64;
+    assert!(max_diff(&per_floor[0], &vec![uniform; per_floor[0].len()]) < 1e-9);
+    assert!(max_diff(&per_floor[1], &collapsed) > 0.1 * uniform);
+    // On at 0.5: both floors take the collapsed belief's shape (to float precision), and
+    // the floor head moves floor 0 by max(0.3 / 0.7, 0.5) = 0.5 against floor 1.
+    let (per_floor, floor_p, collapsed) = doubted_floor_update(0.5);
+    for (f, m) in per_floor.iter().enumerate() {
+        let d = max_diff(m, &collapsed);
+        assert!(d < 1e-4 * uniform, "floor {f}: {d}");
+    }
+    assert!((floor_p[0] - 1.0 / 3.0).abs() < 1e-5, "{floor_p:?}");
+    assert!((floor_p[1] - 2.0 / 3.0).abs() < 1e-5, "{floor_p:?}");
+    // At 1 the floor head says nothing: the floors stay even.
+    let (_, floor_p, _) = doubted_floor_update(1.0);
+    assert!((floor_p[0] - 0.5).abs() < 1e-5, "{floor_p:?}");
+}
+
+#[test]
+fn floor_evidence_needs_planes_on_one_raster() {
+    let g = geom();
+    let p = FilterParams {
+        floor_evidence: 0.5,
+        ..params()
+    };
+    let floors = Floors {
+        count: 2,
+        ramps: vec![],
+    };
+    let mut f = MarkovFilter::with_floors(p, backends(2), floors).unwrap();
+    f.init_uniform().unwrap();
+    let fine = vec![1.0; g.plane_len()];
+    let coarse = vec![1.0; g.plane_len() / 4];
+    let err = f
+        .correct_floors(&[
+            PlaneView::covering(&g, g.nx, g.ny, &fine),
+            PlaneView::covering(&g, g.nx / 2, g.ny / 2, &coarse),
+        ])
+        .unwrap_err();
+    assert!(err.to_string().contains("floor 1's plane"), "{err}");
+    // And a value outside [0, 1] is refused when the filter is built.
+    let bad = FilterParams {
+        floor_evidence: 1.5,
+        ..params()
+    };
+    assert!(MarkovFilter::new(bad, backends(1).pop().unwrap()).is_err());
 }

@@ -46,6 +46,7 @@ pub fn tracking_params(recovery: RecoveryParams) -> FilterParams {
             x: 5,
         },
         sensor_floor: 0.5,
+        floor_evidence: 0.0,
         extract: ExtractParams::default(),
         recovery,
     }

@@ -1437,11 +1437,13 @@ mod tests {
         assert_eq!(c.source.frame_bytes(), 3 * c.source.image_bytes());
         // The rig's own sensor floor (tuned on its validation drive), one camera's beside it.
         let d = Config::embedded_default().unwrap();
-        assert_eq!(c.sensor.floor, 0.7);
+        assert_eq!(c.sensor.floor, 0.75);
         assert_eq!(d.sensor.floor, 0.5);
+        assert_eq!(c.sensor.floor_evidence, 0.9);
+        assert_eq!(d.sensor.floor_evidence, 0.0);
         // Its covariance scale likewise (NEES calibrated on the same drive), and the
         // other extraction keys still the default's.
-        assert_eq!(c.extract.covariance_scale, 1.0);
+        assert_eq!(c.extract.covariance_scale, 1.1);
         assert_eq!(d.extract.covariance_scale, 1.7);
         assert_eq!(c.extract.ok_mass, d.extract.ok_mass);
         // A rig the simulated vehicle does not have is refused, naming the key.

@@ -2,7 +2,8 @@
 //! 40 cycles of random odometry and per-floor likelihood planes give the same floor
 //! probabilities (within 1e-5), the same estimate (`common::assert_same_estimate`'s
 //! tolerances) and the same belief marginal on every floor (1e-5). The ramps' transfer
-//! goes through the backends' `take_region` / `add_region`.
+//! goes through the backends' `take_region` / `add_region`; likewise with
+//! `floor_evidence` bounding the floor head's evidence.
 
 mod common;
 
@@ -34,15 +35,29 @@ fn params_on_small_grid(sensor_floor: f32, recovery: RecoveryParams) -> FilterPa
 
 #[test]
 fn three_floors_and_two_ramps_give_the_same_belief_on_both_backends() {
+    three_floors_alike(0.0);
+}
+
+/// The same with the floor head's evidence bounded apart from the position's: the summed,
+/// floored plane and the floors' weights are formed before either backend sees them.
+#[test]
+fn bounded_floor_evidence_gives_the_same_belief_on_both_backends() {
+    three_floors_alike(0.5);
+}
+
+fn three_floors_alike(floor_evidence: f32) {
     let Some(ctx) = gpu() else { return };
     let mut rng = Rng::new(11);
-    let params = params_on_small_grid(
-        0.2,
-        RecoveryParams {
-            base_weight: 0.01,
-            ..RecoveryParams::default()
-        },
-    );
+    let params = FilterParams {
+        floor_evidence,
+        ..params_on_small_grid(
+            0.2,
+            RecoveryParams {
+                base_weight: 0.01,
+                ..RecoveryParams::default()
+            },
+        )
+    };
     let geometry = params.geometry;
     let floors = Floors {
         count: 3,

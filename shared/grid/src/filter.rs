@@ -347,8 +347,8 @@ impl FilterParams {
     }
 
     /// Checks the parts a filter cannot run with wrong: geometry, noise, kernel sizes,
-    /// recovery, `sensor_floor` in `(0, 1]`, `floor_evidence` in `[0, 1]`, and the extraction radii, `top_k`,
-    /// `lost_mass` and `ambiguous_ratio`.
+    /// recovery, `sensor_floor` in `(0, 1]`, `floor_evidence` in `[0, 1]`, and the
+    /// extraction radii, `top_k`, `lost_mass` and `ambiguous_ratio`.
     pub fn validate(&self) -> Result<(), GridError> {
         self.geometry.validate()?;
         self.noise.validate()?;

@@ -1441,11 +1441,13 @@ mod tests {
         assert_eq!(d.sensor.floor, 0.5);
         assert_eq!(c.sensor.floor_evidence, 0.9);
         assert_eq!(d.sensor.floor_evidence, 0.0);
-        // Its covariance scale likewise (NEES calibrated on the same drive), and the
-        // other extraction keys still the default's.
+        // Its covariance scale and ok_mass likewise (calibrated on the same drive), and
+        // the other extraction keys still the default's.
         assert_eq!(c.extract.covariance_scale, 1.1);
         assert_eq!(d.extract.covariance_scale, 1.7);
-        assert_eq!(c.extract.ok_mass, d.extract.ok_mass);
+        assert_eq!(c.extract.ok_mass, 0.75);
+        assert_eq!(d.extract.ok_mass, 0.8);
+        assert_eq!(c.extract.lost_mass, d.extract.lost_mass);
         // A rig the simulated vehicle does not have is refused, naming the key.
         let e = Config::from_toml_str("[source]\ncameras = 2\n", "x")
             .unwrap_err()

@@ -716,8 +716,9 @@ impl MarkovFilter {
     /// `max(m_f / m_top, floor_evidence)` (m: a plane's mass). A cell invalid in any plane
     /// is invalid in the sum (counted, and floored). The planes must share one raster.
     fn resample_split(&mut self, planes: &[PlaneView<'_>]) -> Result<ResampleStats, GridError> {
+        // No separate check of `first`: the summed view carries its header and a payload
+        // of its length, and `sensor::resample` validates that.
         let first = planes[0];
-        first.validate()?;
         let same_raster = |p: &PlaneView<'_>| {
             p.width == first.width
                 && p.height == first.height

@@ -66,6 +66,7 @@ const CONFIG_KEYS: &[(&str, &str)] = &[
     ("recovery.relocaliser", "switch_nats"),
     ("recovery.relocaliser", "doubt_nats"),
     ("recovery.relocaliser", "drift_nats"),
+    ("recovery.relocaliser", "from_plane"),
     ("grid", "memory_budget_mib"),
     ("grid", "initial_sigma_m"),
     ("grid", "belief_downsample"),

@@ -1088,6 +1088,13 @@ impl Config {
                 "must be in [0, 100]",
             ));
         }
+        if !(0.0..=1.0).contains(&s.from_plane) {
+            return Err(invalid(
+                "recovery.relocaliser.from_plane",
+                s.from_plane,
+                "must be in [0, 1]",
+            ));
+        }
         Ok(())
     }
 

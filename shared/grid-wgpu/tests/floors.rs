@@ -210,9 +210,15 @@ fn the_device_transfer_matches_the_cpu_backend() {
 /// The relocaliser's second belief on the GPU against the CPU backend: two floors, the
 /// vehicle tracked on floor 0 is carried off and seen on floor 1 elsewhere; both
 /// backends hand over at the same plane and agree on the pose (within 1 mm), its floor
-/// and status on every plane.
+/// and status on every plane; with its uniform share, and with half of it drawn from the
+/// planes.
 #[test]
 fn the_relocaliser_hands_over_alike_on_both_backends() {
+    hands_over_alike(0.0);
+    hands_over_alike(0.5);
+}
+
+fn hands_over_alike(from_plane: f64) {
     use dmloc_grid::RelocaliserParams;
     let Some(ctx) = gpu() else { return };
     let params = params_on_small_grid(
@@ -220,6 +226,7 @@ fn the_relocaliser_hands_over_alike_on_both_backends() {
         RecoveryParams {
             relocaliser: RelocaliserParams {
                 sensor_floor: 0.1,
+                from_plane,
                 ..RelocaliserParams::OFF
             },
             ..RecoveryParams::default()
@@ -280,7 +287,10 @@ fn the_relocaliser_hands_over_alike_on_both_backends() {
             fg.correct_floors(&views).unwrap(),
             fc.correct_floors(&views).unwrap(),
         );
-        assert_eq!(rg.relocalised, rc.relocalised, "cycle {cycle}");
+        assert_eq!(
+            rg.relocalised, rc.relocalised,
+            "from_plane {from_plane}, cycle {cycle}"
+        );
         let (eg, ec) = (fg.extract().unwrap(), fc.extract().unwrap());
         // The pose, floor and status only: the weaker modes lie on a flat belief, where
         // the backends break ties apart.

@@ -222,6 +222,12 @@ pub struct RelocaliserParams {
     /// closely, so it predicts the next one somewhat better even while the tracked belief
     /// is right; only a lead beyond this counts.
     pub drift_nats: f64,
+    /// The share of its `base_weight` drawn from the planes where they rise above its
+    /// floor (every θ alike) instead of uniformly, in `[0, 1]`: as Mixture MCL draws some
+    /// samples from the sensor, the second belief then gathers where the camera says the
+    /// vehicle is within a few planes, not only where its uniform share lets it. Its
+    /// score stays a prediction: a plane's share enters before the next plane is scored.
+    pub from_plane: f64,
 }
 
 impl Default for RelocaliserParams {
@@ -239,6 +245,7 @@ impl RelocaliserParams {
         hand_over: true,
         doubt_nats: 0.0,
         drift_nats: 0.0,
+        from_plane: 0.0,
     };
 
     /// Whether a second belief runs.
@@ -247,9 +254,11 @@ impl RelocaliserParams {
     }
 
     /// Checks `sensor_floor` in `[0, 1]`, `base_weight` in `[0, 0.5]`, a finite
-    /// `switch_nats` > 0 and finite `doubt_nats`, `drift_nats` ≥ 0.
+    /// `switch_nats` > 0, finite `doubt_nats`, `drift_nats` ≥ 0 and `from_plane` in
+    /// `[0, 1]`.
     pub fn validate(&self) -> Result<(), GridError> {
         let ok = (0.0..=1.0).contains(&self.sensor_floor)
+            && (0.0..=1.0).contains(&self.from_plane)
             && (0.0..=0.5).contains(&self.base_weight)
             && self.switch_nats.is_finite()
             && self.switch_nats > 0.0
@@ -261,7 +270,7 @@ impl RelocaliserParams {
             Ok(())
         } else {
             Err(GridError::Recovery(format!(
-                "relocaliser: need sensor_floor in [0, 1], base_weight in [0, 0.5], switch_nats > 0, doubt_nats ≥ 0 and drift_nats ≥ 0, got {self:?}"
+                "relocaliser: need sensor_floor in [0, 1], base_weight in [0, 0.5], switch_nats > 0, doubt_nats ≥ 0, drift_nats ≥ 0 and from_plane in [0, 1], got {self:?}"
             )))
         }
     }
@@ -435,6 +444,9 @@ pub struct MarkovFilter {
     /// The last plane's support of the belief and its running average
     /// ([`ExtractParams::ok_support`]); None before the first plane with a peak.
     support: Option<Support>,
+    /// The share of `base_weight` drawn from the planes: the relocaliser's
+    /// [`RelocaliserParams::from_plane`]; 0 for the tracked belief.
+    base_from_plane: f64,
 }
 
 /// How much of a plane's peak the belief holds: the last plane's and the running average.
@@ -475,11 +487,9 @@ impl MarkovFilter {
         }
         let relocaliser = if params.recovery.relocaliser.is_on() {
             let second = backends.split_off(floors.count);
-            Some(Box::new(Self::with_floors(
-                params.relocaliser(),
-                second,
-                floors.clone(),
-            )?))
+            let mut second = Self::with_floors(params.relocaliser(), second, floors.clone())?;
+            second.base_from_plane = params.recovery.relocaliser.from_plane;
+            Some(Box::new(second))
         } else {
             None
         };
@@ -505,6 +515,7 @@ impl MarkovFilter {
             last_gain_nats: None,
             support: None,
             relocalisations: 0,
+            base_from_plane: 0.0,
         };
         f.init_uniform()?;
         Ok(f)
@@ -834,10 +845,12 @@ impl MarkovFilter {
             }
             _ => 0.0,
         };
+        // The relocaliser's base share drawn from the planes (0 for the tracked belief).
+        let base_plane = r.base_weight * self.base_from_plane;
         // Where each floor's plane rises above its floor: what the plane's share is drawn
         // from (every θ alike); a plane that says nothing anywhere leaves it uniform.
         // Summed only when some mass is to be drawn from it.
-        let excess: Vec<f64> = if adaptive * r.from_plane + unsupported > 0.0 {
+        let excess: Vec<f64> = if adaptive * r.from_plane + unsupported + base_plane > 0.0 {
             (0..floors)
                 .map(|f| {
                     self.lik[plane_of(f)]
@@ -853,7 +866,7 @@ impl MarkovFilter {
         // Without a peak anywhere the support's share is not drawn at all.
         let unsupported = if excess_total > 0.0 { unsupported } else { 0.0 };
         let from_plane = if excess_total > 0.0 {
-            (adaptive * r.from_plane + unsupported).min(1.0)
+            (adaptive * r.from_plane + unsupported + base_plane).min(1.0)
         } else {
             0.0
         };
@@ -978,7 +991,8 @@ impl MarkovFilter {
         if !params.hand_over || self.cusum_nats < params.switch_nats {
             return Ok(false);
         }
-        self.cusum_nats = 0.0;
+        // The lead is kept while the second belief is not yet sure of a pose away from
+        // the tracked one: it is evidence all the same, and the hand-over waits for it.
         let proposal = second.extract()?;
         if proposal.status != extract::PoseStatus::Ok {
             return Ok(false);
@@ -998,6 +1012,7 @@ impl MarkovFilter {
             b.load(&s.read()?)?;
         }
         self.weights.clone_from(&second.weights);
+        self.cusum_nats = 0.0;
         self.agreement = None;
         self.support = None;
         self.relocalisations += 1;

@@ -66,9 +66,15 @@ fn frames_to_recover_drifting(
     switch_nats: f64,
     drift_nats: f64,
 ) -> (usize, u64) {
-    let g = geom();
     let mut p = params_with(second_floor, switch_nats);
     p.recovery.relocaliser.drift_nats = drift_nats;
+    recover(p)
+}
+
+/// Frames to recover and hand-overs of a filter with `p` tracking (8, 10) when the vehicle
+/// is carried to (30, 10).
+fn recover(p: FilterParams) -> (usize, u64) {
+    let g = geom();
     let mut f = MarkovFilter::with_floors(p, volumes(&p, 1), Floors::single()).unwrap();
     f.init_gaussian(Pose2::new(8.0, 10.0, 0.0), COV).unwrap();
     let run = kidnap_run(
@@ -146,14 +152,13 @@ fn the_drift_allowance_discounts_the_lead() {
     );
 }
 
-#[test]
-fn a_right_belief_beside_a_flickering_false_peak_is_never_replaced() {
+/// A filter tracking the right place (8, 10) for 150 planes, every third also (or only,
+/// every ninth) showing a false place 22 m away: the relocaliser must never take over.
+fn never_replaced_beside_a_flicker(p: FilterParams) {
     let g = geom();
-    let p = params(0.1);
     let mut f = MarkovFilter::with_floors(p, volumes(&p, 1), Floors::single()).unwrap();
     f.init_gaussian(Pose2::new(8.0, 10.0, 0.0), COV).unwrap();
     let right = plane_at(&g, &[(8.0, 10.0)]);
-    // Every third plane also (or only, every ninth) shows the false place.
     let both = plane_at(&g, &[(8.0, 10.0), (30.0, 10.0)]);
     let wrong = plane_at(&g, &[(30.0, 10.0)]);
     for k in 0..150 {
@@ -174,6 +179,11 @@ fn a_right_belief_beside_a_flickering_false_peak_is_never_replaced() {
         );
     }
     assert_eq!(f.relocalisations(), 0);
+}
+
+#[test]
+fn a_right_belief_beside_a_flickering_false_peak_is_never_replaced() {
+    never_replaced_beside_a_flicker(params(0.1));
 }
 
 /// Planes until the pose's floor is 1 for good (of 60), where the vehicle tracked on
@@ -234,4 +244,49 @@ fn its_volumes_are_asked_for() {
         ..p
     };
     assert!(bad.validate().is_err());
+}
+
+/// Frames to recover (of 60) and hand-overs in the kidnapping scenario with the rig's weak
+/// evidence: both beliefs floored at 0.75 (a plane moves the odds by at most 4 : 3), the
+/// second's uniform share 0.05, `from_plane` of it drawn from the planes.
+fn frames_to_recover_weak(from_plane: f64) -> (usize, u64) {
+    recover(weak_params(from_plane))
+}
+
+/// Both beliefs floored at 0.75, the second's uniform share 0.05, `from_plane` of it drawn
+/// from the planes.
+fn weak_params(from_plane: f64) -> FilterParams {
+    let mut p = params_with(0.75, 4.0);
+    p.sensor_floor = 0.75;
+    p.recovery.relocaliser.base_weight = 0.05;
+    p.recovery.relocaliser.from_plane = from_plane;
+    p
+}
+
+#[test]
+fn drawn_from_the_planes_it_finds_a_kidnapped_vehicle_under_weak_evidence() {
+    // When written: 36 frames with the uniform share, 21 with it drawn from the planes (one
+    // hand-over; 4 nats at ≤ ln 4/3 per plane need 14 planes once the second belief
+    // holds the new place).
+    let (uniform, _) = frames_to_recover_weak(0.0);
+    let (drawn, handed) = frames_to_recover_weak(1.0);
+    eprintln!("uniform {uniform} frames, drawn from the planes {drawn} ({handed} hand-overs)");
+    assert_eq!(handed, 1, "one hand-over");
+    assert!(
+        drawn <= 25 && drawn + 10 <= uniform,
+        "drawn from the planes {drawn} frames, uniform {uniform}"
+    );
+}
+
+#[test]
+fn drawn_from_the_planes_it_still_never_replaces_a_right_belief_beside_a_flicker() {
+    never_replaced_beside_a_flicker(weak_params(1.0));
+}
+
+#[test]
+fn a_share_from_the_planes_outside_zero_to_one_is_refused() {
+    let mut p = params(0.1);
+    p.recovery.relocaliser.from_plane = 1.5;
+    let err = p.validate().unwrap_err();
+    assert!(err.to_string().contains("from_plane"), "{err}");
 }

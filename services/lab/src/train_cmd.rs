@@ -70,7 +70,24 @@ pub struct TrainArgs {
     camera: Option<String>,
 }
 
+/// Training allocates and frees tensors of megabytes every step; glibc hands each large
+/// one back to the kernel (munmap) and maps it again, and the page faults and TLB flushes
+/// that follow cost about a sixth of a step on 2 cores. Freed memory stays in the heap
+/// instead (the largest blocks glibc allows below its mapping threshold, no trimming).
+#[allow(unsafe_code)] // one libc call, no memory touched
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes the allocator's thresholds; called before any thread
+    // of ours starts.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_TOP_PAD, 256 << 20);
+    }
+}
+
 pub fn run(args: &TrainArgs) -> Result<()> {
+    keep_freed_memory();
     let arch = if args.arch == "posenet" {
         Arch::Posenet
     } else {

@@ -9,6 +9,7 @@ pub mod adam;
 pub mod calibrate;
 pub mod config;
 pub mod data;
+pub mod gemmconv;
 pub mod infer;
 pub mod model;
 pub mod net;

@@ -3,6 +3,7 @@
 //! blocks each emit a heatmap (multi-scale supervision); and PoseNet on the same encoder.
 
 use crate::config::ModelConfig;
+use crate::gemmconv::{conv_layer, conv_transpose_layer};
 use candle_core::{Module, ModuleT, Result, Tensor};
 use candle_nn::{
     BatchNorm, Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig, Linear, VarBuilder,
@@ -56,7 +57,9 @@ impl ConvBnRelu {
     }
 
     fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        self.bn.forward_t(&self.conv.forward(x)?, train)?.relu()
+        self.bn
+            .forward_t(&conv_layer(&self.conv, x, train)?, train)?
+            .relu()
     }
 }
 
@@ -92,9 +95,11 @@ impl BasicBlock {
 
     fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let y = self.a.forward(x, train)?;
-        let y = self.b_bn.forward_t(&self.b_conv.forward(&y)?, train)?;
+        let y = self
+            .b_bn
+            .forward_t(&conv_layer(&self.b_conv, &y, train)?, train)?;
         let s = match &self.shortcut {
-            Some((c, bn)) => bn.forward_t(&c.forward(x)?, train)?,
+            Some((c, bn)) => bn.forward_t(&conv_layer(c, x, train)?, train)?,
             None => x.clone(),
         };
         (y + s)?.relu()
@@ -153,10 +158,10 @@ struct UpBlock {
 
 impl UpBlock {
     fn forward(&self, x: &Tensor, train: bool) -> Result<(Tensor, Option<Tensor>)> {
-        let y = self.up.forward(x)?;
+        let y = conv_transpose_layer(&self.up, x, train)?;
         let y = self.c2.forward(&self.c1.forward(&y, train)?, train)?;
         let h = match &self.head {
-            Some(head) => Some(head.forward(&y)?),
+            Some(head) => Some(conv_layer(head, &y, train)?),
             None => None,
         };
         Ok((y, h))

@@ -72,7 +72,7 @@ pub struct TrainArgs {
 
 /// Training allocates and frees tensors of megabytes every step; glibc hands each large
 /// one back to the kernel (munmap) and maps it again, and the page faults and TLB flushes
-/// that follow cost about a sixth of a step on 2 cores. Freed memory stays in the heap
+/// that follow cost a fifth of a step or more on 2 cores. Freed memory stays in the heap
 /// instead (the largest blocks glibc allows below its mapping threshold, no trimming).
 #[allow(unsafe_code)] // one libc call, no memory touched
 fn keep_freed_memory() {

@@ -201,7 +201,7 @@ pub fn conv_transpose2x2(x: &Tensor, w: &Tensor, bias: Option<&Tensor>) -> Resul
 /// A candle `Conv2d` layer: in gemm while training, candle's operator otherwise.
 pub fn conv_layer(conv: &Conv2d, x: &Tensor, train: bool) -> Result<Tensor> {
     let cfg = conv.config();
-    if train && cfg.groups == 1 && cfg.dilation == 1 && cfg.cudnn_fwd_algo.is_none() {
+    if train && cfg.groups == 1 && cfg.dilation == 1 {
         conv2d(x, conv.weight(), conv.bias(), cfg.stride, cfg.padding)
     } else {
         candle_core::Module::forward(conv, x)

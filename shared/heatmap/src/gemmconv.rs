@@ -228,18 +228,13 @@ pub fn conv_transpose_layer(up: &ConvTranspose2d, x: &Tensor, train: bool) -> Re
 mod tests {
     use super::*;
     use candle_core::{DType, Device, Var};
+    use dmloc_world::rng::Rng;
 
+    /// Values uniform in [-0.5, 0.5), from the project's seeded generator.
     fn random(shape: &[usize], seed: u64) -> Tensor {
-        let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        let mut rng = Rng::new(seed);
         let n: usize = shape.iter().product();
-        let v: Vec<f32> = (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 7;
-                s ^= s << 17;
-                (s >> 40) as f32 / (1u64 << 24) as f32 - 0.5
-            })
-            .collect();
+        let v: Vec<f32> = (0..n).map(|_| rng.range(-0.5, 0.5) as f32).collect();
         Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
     }
 

@@ -298,6 +298,9 @@ struct Step {
     floor_probability: f64,
     /// The masses of the strongest two modes (0 where there is none).
     mode_masses: [f64; 2],
+    /// The runner-up modes (second and third strongest): pose, floor and mass, NaN where
+    /// there is none; what a replay of mode selection needs.
+    runners_up: [(Pose2, f64, f64); 2],
     /// How often the relocaliser had replaced the tracked belief by this step.
     relocalisations: u64,
     /// The relocaliser's lead on this step's plane (nats; NaN without one).
@@ -392,6 +395,20 @@ fn run_filter(
             floor: e.floor,
             floor_probability: e.floor_probabilities.get(e.floor).copied().unwrap_or(1.0),
             mode_masses: [0, 1].map(|i| e.modes.get(i).map_or(0.0, |m| m.mass)),
+            runners_up: [1, 2].map(|i| {
+                e.modes.get(i).map_or(
+                    (
+                        Pose2 {
+                            x_m: f64::NAN,
+                            y_m: f64::NAN,
+                            yaw_rad: f64::NAN,
+                        },
+                        f64::NAN,
+                        f64::NAN,
+                    ),
+                    |m| (m.pose_in_map, m.floor as f64, m.mass),
+                )
+            }),
             relocalisations: loc.filter().relocalisations(),
             relocaliser_gain_nats: loc.filter().relocaliser_gain_nats().unwrap_or(f64::NAN),
             agreement_fast: agreement.map_or(f64::NAN, |a| a.0),
@@ -433,7 +450,7 @@ fn write_steps_csv(
 }
 
 /// The steps CSV's columns.
-const STEPS_CSV_HEADER: &str = "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees,relocalisations,relocaliser_gain_nats,agreement_fast,agreement_slow,support,support_average";
+const STEPS_CSV_HEADER: &str = "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees,relocalisations,relocaliser_gain_nats,agreement_fast,agreement_slow,support,support_average,mode2_x_m,mode2_y_m,mode2_yaw_rad,mode2_floor,mode3_x_m,mode3_y_m,mode3_yaw_rad,mode3_floor,mode3_mass";
 
 /// One CSV row per step onto `out`, step `k`'s after `lead(k)` (leading columns, each
 /// with its comma).
@@ -452,7 +469,7 @@ fn steps_csv_rows(
         let q = nees(g, st).unwrap_or(f64::NAN);
         let _ = writeln!(
             out,
-            "{}{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3},{},{:.4},{:.5},{:.5},{:.5},{:.5}",
+            "{}{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3},{},{:.4},{:.5},{:.5},{:.5},{:.5},{:.3},{:.3},{:.4},{},{:.3},{:.3},{:.4},{},{:.6}",
             lead(k),
             g.x_m,
             g.y_m,
@@ -471,6 +488,15 @@ fn steps_csv_rows(
             st.agreement_slow,
             st.support,
             st.support_average,
+            st.runners_up[0].0.x_m,
+            st.runners_up[0].0.y_m,
+            st.runners_up[0].0.yaw_rad,
+            st.runners_up[0].1,
+            st.runners_up[1].0.x_m,
+            st.runners_up[1].0.y_m,
+            st.runners_up[1].0.yaw_rad,
+            st.runners_up[1].1,
+            st.runners_up[1].2,
         );
     }
 }
@@ -1720,6 +1746,10 @@ mod tests {
             agreement_slow: 1.1,
             support: 0.5,
             support_average: 0.4,
+            runners_up: [
+                (Pose2::new(10.0, 20.0, 0.5), 1.0, 0.05),
+                (Pose2::new(f64::NAN, f64::NAN, f64::NAN), f64::NAN, f64::NAN),
+            ],
         };
         // (2/2)² + (1/1)² + (0.1/0.1)² = 3
         let q = nees(&Pose2::new(-1.0, 1.0, 0.0), &s).unwrap();
@@ -1740,6 +1770,8 @@ mod tests {
         assert_eq!(at("true_floor"), "2");
         assert_eq!(at("status"), "ok");
         assert_eq!(at("mode1_mass"), "0.900000");
+        assert_eq!((at("mode2_x_m"), at("mode2_floor")), ("10.000", "1"));
+        assert_eq!(at("mode3_x_m"), "NaN");
         assert!((at("error_m").parse::<f64>().unwrap() - 5f64.sqrt()).abs() < 1e-3);
         assert!((at("nees").parse::<f64>().unwrap() - 3.0).abs() < 1e-3);
     }

@@ -28,12 +28,19 @@ struct Unfold {
 }
 
 impl Unfold {
-    /// The input pixel (row-major in its channel) under output position (`oy`, `ox`) of
-    /// tap (`i`, `j`), if inside the image.
-    fn source(&self, i: usize, j: usize, oy: usize, ox: usize) -> Option<usize> {
+    /// The input row under output row `oy` of tap row `i`, if inside the image.
+    fn source_row(&self, i: usize, oy: usize) -> Option<usize> {
         let y = (oy * self.stride + i).checked_sub(self.padding)?;
-        let x = (ox * self.stride + j).checked_sub(self.padding)?;
-        (y < self.h && x < self.w).then_some(y * self.w + x)
+        (y < self.h).then_some(y)
+    }
+
+    /// The output columns whose tap column `j` falls inside the image and the input
+    /// column under the first (the next ones `stride` apart); `None` if there are none.
+    fn source_cols(&self, j: usize) -> Option<(std::ops::Range<usize>, usize)> {
+        // x = ox · stride + j − padding must lie in [0, w).
+        let start = self.padding.saturating_sub(j).div_ceil(self.stride);
+        let end = ((self.w + self.padding).checked_sub(j + 1)? / self.stride + 1).min(self.wo);
+        (start < end).then(|| (start..end, start * self.stride + j - self.padding))
     }
 
     /// One channel's rows of the unfolded matrix (`kh · kw` rows of `H' · W'`).
@@ -70,10 +77,20 @@ impl CustomOp1 for Unfold {
                 for i in 0..self.kh {
                     for j in 0..self.kw {
                         let row = &mut rows[(i * self.kw + j) * n..][..n];
+                        let Some((cols, x0)) = self.source_cols(j) else {
+                            continue;
+                        };
                         for oy in 0..self.ho {
-                            for ox in 0..self.wo {
-                                if let Some(k) = self.source(i, j, oy, ox) {
-                                    row[oy * self.wo + ox] = src[k];
+                            let Some(y) = self.source_row(i, oy) else {
+                                continue;
+                            };
+                            let dst = &mut row[oy * self.wo..][cols.clone()];
+                            let src = &src[y * self.w + x0..];
+                            if self.stride == 1 {
+                                dst.copy_from_slice(&src[..dst.len()]);
+                            } else {
+                                for (d, s) in dst.iter_mut().zip(src.iter().step_by(self.stride)) {
+                                    *d = *s;
                                 }
                             }
                         }
@@ -110,11 +127,17 @@ impl CustomOp1 for Fold {
                 for i in 0..u.kh {
                     for j in 0..u.kw {
                         let row = &rows[(i * u.kw + j) * n..][..n];
+                        let Some((cols, x0)) = u.source_cols(j) else {
+                            continue;
+                        };
                         for oy in 0..u.ho {
-                            for ox in 0..u.wo {
-                                if let Some(k) = u.source(i, j, oy, ox) {
-                                    dst[k] += row[oy * u.wo + ox];
-                                }
+                            let Some(y) = u.source_row(i, oy) else {
+                                continue;
+                            };
+                            let src = &row[oy * u.wo..][cols.clone()];
+                            let dst = &mut dst[y * u.w + x0..];
+                            for (d, s) in dst.iter_mut().step_by(u.stride).zip(src) {
+                                *d += *s;
                             }
                         }
                     }

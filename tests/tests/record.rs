@@ -1,5 +1,6 @@
 //! `dmloc record` against the real graph: a lossless demo is recorded into MCAP; the file
-//! holds every channel with as many messages as the services published, an independent
+//! holds every channel with as many messages as the services published less what the
+//! recorder reports lost (none unless the machine is loaded), an independent
 //! reader (PyPI `mcap`, `DMLOC_PYTHON` else `python3`) finds every channel, schema and
 //! count; and the recording replayed through `dmloc-ingest` re-localises to the very same
 //! trajectory. The Python check fails without `mcap` unless `DMLOC_SKIP_PYTHON_TESTS=1`.
@@ -113,7 +114,16 @@ fn a_recorded_demo_has_every_channel_and_replays_to_the_same_trajectory() {
     let summary: serde_json::Value = serde_json::from_str(&summary).unwrap();
     let poses = summary["poses"].as_u64().unwrap();
     assert_eq!(poses, 30, "{summary}");
-    // As many messages as the services published, channel by channel.
+    // As many messages as the services published, channel by channel, less what the
+    // recorder says it lost (it falls behind only on a loaded machine: the graph never
+    // waits for it); a pose lost is lost on its three channels.
+    let lost = |topic: &str| -> u64 {
+        rest.lines()
+            .filter(|l| l.ends_with(&format!(" on {topic} (the recorder fell behind its queue)")))
+            .filter_map(|l| l.split_whitespace().find_map(|w| w.strip_prefix("lost=")))
+            .filter_map(|v| v.parse::<u64>().ok())
+            .sum()
+    };
     for (channel, published) in [
         (
             "/camera/image",
@@ -133,7 +143,16 @@ fn a_recorded_demo_has_every_channel_and_replays_to_the_same_trajectory() {
         ("/tf", poses),
         ("/belief", poses),
     ] {
-        assert_eq!(counts[channel], published, "{channel}: {counts}");
+        let topic = match channel {
+            "/pose_estimate" | "/tf" => "/pose",
+            c => c,
+        };
+        let recorded = counts[channel].as_u64().unwrap();
+        assert_eq!(
+            recorded + lost(topic),
+            published,
+            "{channel}: {counts}\n{rest}"
+        );
     }
     assert!(counts["/health"].as_u64().unwrap() > 0, "{counts}");
 

@@ -219,6 +219,10 @@ struct Sink {
     file: Option<McapFile>,
     live: Option<crate::live::Live>,
     counts: Counts,
+    /// Messages the recorder never saw, per topic: gaps in a publisher's `seq` (the graph
+    /// never waits for a recorder, so one that falls behind loses the oldest).
+    lost: Counts,
+    last_seq: BTreeMap<&'static str, u64>,
 }
 
 impl Sink {
@@ -227,7 +231,20 @@ impl Sink {
             file: out.map(McapFile::create).transpose()?,
             live,
             counts: CHANNELS.iter().map(|(t, _)| (t.to_string(), 0)).collect(),
+            lost: Counts::new(),
+            last_seq: BTreeMap::new(),
         })
+    }
+
+    /// Notes message `seq` on `topic`: a step of more than one is that many lost; a step
+    /// back is a restarted publisher (its numbering starts anywhere), not a loss.
+    fn saw(&mut self, topic: &'static str, seq: u64) {
+        if let Some(&last) = self.last_seq.get(topic)
+            && seq > last.saturating_add(1)
+        {
+            *self.lost.entry(topic.to_string()).or_default() += seq - last - 1;
+        }
+        self.last_seq.insert(topic, seq);
     }
 
     /// Writes `msg` on `topic`, logged at the wall time it arrived and published at its
@@ -260,7 +277,7 @@ impl Sink {
 }
 
 /// Records until a signal, `--duration-s` or `--idle-stop-s`; prints the message count
-/// per channel as one JSON object.
+/// per channel as one JSON object, and on stderr what each topic lost (`lost=N on T`).
 pub fn record(args: &RecordArgs) -> Result<()> {
     let duration = dmloc_config::duration_s("--duration-s", args.duration_s)?;
     let idle_stop = dmloc_config::duration_s("--idle-stop-s", args.idle_stop_s)?;
@@ -336,6 +353,9 @@ pub fn record(args: &RecordArgs) -> Result<()> {
     if let Some(f) = &mut mcap.file {
         f.writer.finish().context("finishing the MCAP file")?;
     }
+    for (topic, n) in &mcap.lost {
+        eprintln!("dmloc record: lost={n} on {topic} (the recorder fell behind its queue)");
+    }
     println!("{}", serde_json::to_string(&mcap.counts)?);
     Ok(())
 }
@@ -362,6 +382,7 @@ struct Subs<'a> {
 fn drain(mcap: &mut Sink, s: &Subs) -> Result<()> {
     while let Some(f) = s.frames.receive().context("receiving a frame")? {
         let h = *f.user_header();
+        mcap.saw("/camera/image", h.header.seq);
         let Ok(format) = h.validate(f.payload().len()) else {
             continue;
         };
@@ -379,6 +400,7 @@ fn drain(mcap: &mut Sink, s: &Subs) -> Result<()> {
     }
     while let Some(p) = s.planes.receive().context("receiving a plane")? {
         let h = *p.user_header();
+        mcap.saw("/likelihood", h.header.seq);
         if h.validate(p.payload().len()).is_err() {
             continue;
         }
@@ -392,6 +414,7 @@ fn drain(mcap: &mut Sink, s: &Subs) -> Result<()> {
     }
     while let Some(b) = s.belief.receive().context("receiving a belief")? {
         let h = *b.user_header();
+        mcap.saw("/belief", h.header.seq);
         if h.validate(b.payload().len()).is_err() {
             continue;
         }
@@ -400,6 +423,7 @@ fn drain(mcap: &mut Sink, s: &Subs) -> Result<()> {
     }
     while let Some(p) = s.poses.receive().context("receiving a pose")? {
         let p = *p.payload();
+        mcap.saw("/pose", p.header.seq);
         if p.check_version().is_err() {
             continue;
         }
@@ -417,6 +441,7 @@ fn drain(mcap: &mut Sink, s: &Subs) -> Result<()> {
     }
     while let Some(o) = s.odometry.receive().context("receiving odometry")? {
         let o = *o.payload();
+        mcap.saw("/odom", o.header.seq);
         if o.validate().is_err() {
             continue;
         }
@@ -425,6 +450,7 @@ fn drain(mcap: &mut Sink, s: &Subs) -> Result<()> {
     }
     while let Some(g) = s.truth.receive().context("receiving ground truth")? {
         let g = *g.payload();
+        mcap.saw("/ground_truth", g.header.seq);
         if g.check_version().is_err() {
             continue;
         }
@@ -433,6 +459,7 @@ fn drain(mcap: &mut Sink, s: &Subs) -> Result<()> {
     }
     while let Some(h) = s.health.receive().context("receiving health")? {
         let h = *h.payload();
+        mcap.saw("/health", h.header.seq);
         if h.check_version().is_err() {
             continue;
         }
@@ -448,6 +475,22 @@ fn drain(mcap: &mut Sink, s: &Subs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn seq_gaps_count_as_lost_and_a_restart_does_not() {
+        let mut sink = Sink::new(None, None).unwrap();
+        for seq in [5, 6, 9, 10] {
+            sink.saw("/likelihood", seq);
+        }
+        // A restarted publisher numbers from anywhere: a step back is no loss.
+        for seq in [0, 1, 3] {
+            sink.saw("/likelihood", seq);
+        }
+        sink.saw("/pose", 7);
+        sink.saw("/pose", 8);
+        assert_eq!(sink.lost.get("/likelihood"), Some(&3));
+        assert_eq!(sink.lost.get("/pose"), None);
+    }
 
     #[test]
     fn every_schema_requires_what_its_messages_carry() {

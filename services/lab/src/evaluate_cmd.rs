@@ -9,7 +9,7 @@ use dmloc_config::Config;
 use dmloc_eval::plot::{PALETTE, Rgb, plot_status_errors, plot_trajectories};
 use dmloc_eval::{EvalOptions, Evaluation, TumPose, evaluate, nearest, write_tum};
 use dmloc_grid::{
-    CpuBackend, Localiser, MarkovFilter, PlaneView, Pose2, PoseStatus, VolumeBackend,
+    CpuBackend, Localiser, MarkovFilter, Mode, PlaneView, Pose2, PoseStatus, VolumeBackend,
 };
 use dmloc_heatmap::data::Frames;
 use dmloc_heatmap::target::gaussian_target;
@@ -296,11 +296,9 @@ struct Step {
     /// The floor of the dominant mode, and how probable the filter holds that floor.
     floor: usize,
     floor_probability: f64,
-    /// The masses of the strongest two modes (0 where there is none).
-    mode_masses: [f64; 2],
-    /// The runner-up modes (second and third strongest): pose, floor and mass, NaN where
-    /// there is none; what a replay of mode selection needs.
-    runners_up: [(Pose2, f64, f64); 2],
+    /// The three strongest modes, strongest first (`None` where there is none): what a
+    /// replay of the status or of mode selection needs.
+    modes: [Option<Mode>; 3],
     /// How often the relocaliser had replaced the tracked belief by this step.
     relocalisations: u64,
     /// The relocaliser's lead on this step's plane (nats; NaN without one).
@@ -394,21 +392,7 @@ fn run_filter(
             status: e.status,
             floor: e.floor,
             floor_probability: e.floor_probabilities.get(e.floor).copied().unwrap_or(1.0),
-            mode_masses: [0, 1].map(|i| e.modes.get(i).map_or(0.0, |m| m.mass)),
-            runners_up: [1, 2].map(|i| {
-                e.modes.get(i).map_or(
-                    (
-                        Pose2 {
-                            x_m: f64::NAN,
-                            y_m: f64::NAN,
-                            yaw_rad: f64::NAN,
-                        },
-                        f64::NAN,
-                        f64::NAN,
-                    ),
-                    |m| (m.pose_in_map, m.floor as f64, m.mass),
-                )
-            }),
+            modes: [0, 1, 2].map(|i| e.modes.get(i).copied()),
             relocalisations: loc.filter().relocalisations(),
             relocaliser_gain_nats: loc.filter().relocaliser_gain_nats().unwrap_or(f64::NAN),
             agreement_fast: agreement.map_or(f64::NAN, |a| a.0),
@@ -467,9 +451,20 @@ fn steps_csv_rows(
     let rows = stamps.iter().zip(truth).zip(floors_gt).zip(steps).zip(err);
     for (k, ((((&s, g), &gf), st), e)) in rows.enumerate() {
         let q = nees(g, st).unwrap_or(f64::NAN);
+        // A mode's mass (0 where there is none) and its pose and floor (NaN where none).
+        let mass = |i: usize| st.modes[i].map_or(0.0, |m| m.mass);
+        let place = |i: usize| {
+            st.modes[i].map_or_else(
+                || "NaN,NaN,NaN,NaN".to_string(),
+                |m| {
+                    let p = m.pose_in_map;
+                    format!("{:.3},{:.3},{:.4},{}", p.x_m, p.y_m, p.yaw_rad, m.floor)
+                },
+            )
+        };
         let _ = writeln!(
             out,
-            "{}{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3},{},{:.4},{:.5},{:.5},{:.5},{:.5},{:.3},{:.3},{:.4},{},{:.3},{:.3},{:.4},{},{:.6}",
+            "{}{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3},{},{:.4},{:.5},{:.5},{:.5},{:.5},{},{},{:.6}",
             lead(k),
             g.x_m,
             g.y_m,
@@ -480,23 +475,17 @@ fn steps_csv_rows(
             st.status.as_str(),
             st.floor,
             st.floor_probability,
-            st.mode_masses[0],
-            st.mode_masses[1],
+            mass(0),
+            mass(1),
             st.relocalisations,
             st.relocaliser_gain_nats,
             st.agreement_fast,
             st.agreement_slow,
             st.support,
             st.support_average,
-            st.runners_up[0].0.x_m,
-            st.runners_up[0].0.y_m,
-            st.runners_up[0].0.yaw_rad,
-            st.runners_up[0].1,
-            st.runners_up[1].0.x_m,
-            st.runners_up[1].0.y_m,
-            st.runners_up[1].0.yaw_rad,
-            st.runners_up[1].1,
-            st.runners_up[1].2,
+            place(1),
+            place(2),
+            mass(2),
         );
     }
 }
@@ -1733,23 +1722,27 @@ mod tests {
             Some(4)
         );
         assert_eq!(converged_at(&[5.0, 1.0, 1.0], 2.0, 3), None);
+        let mode = |mass| {
+            Some(Mode {
+                pose_in_map: Pose2::new(10.0, 20.0, 0.5),
+                mass,
+                heading_concentration: 1.0,
+                floor: 1,
+            })
+        };
         let s = Step {
             pose: Pose2::new(1.0, 2.0, 0.1),
             covariance: [[4.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.01]],
             status: PoseStatus::Ok,
             floor: 0,
             floor_probability: 1.0,
-            mode_masses: [0.9, 0.05],
+            modes: [mode(0.9), mode(0.05), None],
             relocalisations: 0,
             relocaliser_gain_nats: f64::NAN,
             agreement_fast: 0.9,
             agreement_slow: 1.1,
             support: 0.5,
             support_average: 0.4,
-            runners_up: [
-                (Pose2::new(10.0, 20.0, 0.5), 1.0, 0.05),
-                (Pose2::new(f64::NAN, f64::NAN, f64::NAN), f64::NAN, f64::NAN),
-            ],
         };
         // (2/2)² + (1/1)² + (0.1/0.1)² = 3
         let q = nees(&Pose2::new(-1.0, 1.0, 0.0), &s).unwrap();

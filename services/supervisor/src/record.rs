@@ -219,8 +219,9 @@ struct Sink {
     file: Option<McapFile>,
     live: Option<crate::live::Live>,
     counts: Counts,
-    /// Messages the recorder never saw, per topic: gaps in a publisher's `seq` (the graph
-    /// never waits for a recorder, so one that falls behind loses the oldest).
+    /// Messages the recorder never saw, per topic: gaps in a publisher's `seq` between
+    /// well-formed samples (the graph never waits for a recorder, so one that falls behind
+    /// loses the oldest; a malformed sample's `seq` is not trusted and counts as lost).
     lost: Counts,
     last_seq: BTreeMap<&'static str, u64>,
 }
@@ -382,10 +383,10 @@ struct Subs<'a> {
 fn drain(mcap: &mut Sink, s: &Subs) -> Result<()> {
     while let Some(f) = s.frames.receive().context("receiving a frame")? {
         let h = *f.user_header();
-        mcap.saw("/camera/image", h.header.seq);
         let Ok(format) = h.validate(f.payload().len()) else {
             continue;
         };
+        mcap.saw("/camera/image", h.header.seq);
         let encoding = match format {
             dmloc_msgs::PixelFormat::Rgb8 => "rgb8",
             dmloc_msgs::PixelFormat::Gray8 => "mono8",
@@ -400,10 +401,10 @@ fn drain(mcap: &mut Sink, s: &Subs) -> Result<()> {
     }
     while let Some(p) = s.planes.receive().context("receiving a plane")? {
         let h = *p.user_header();
-        mcap.saw("/likelihood", h.header.seq);
         if h.validate(p.payload().len()).is_err() {
             continue;
         }
+        mcap.saw("/likelihood", h.header.seq);
         // One plane per floor: their sum, the likelihood of the place on any floor.
         let msg = grid_json(
             h.header.stamp_ns,
@@ -414,19 +415,19 @@ fn drain(mcap: &mut Sink, s: &Subs) -> Result<()> {
     }
     while let Some(b) = s.belief.receive().context("receiving a belief")? {
         let h = *b.user_header();
-        mcap.saw("/belief", h.header.seq);
         if h.validate(b.payload().len()).is_err() {
             continue;
         }
+        mcap.saw("/belief", h.header.seq);
         let msg = grid_json(h.header.stamp_ns, &h.geometry(), b.payload());
         mcap.write("/belief", h.header.stamp_ns, &msg)?;
     }
     while let Some(p) = s.poses.receive().context("receiving a pose")? {
         let p = *p.payload();
-        mcap.saw("/pose", p.header.seq);
         if p.check_version().is_err() {
             continue;
         }
+        mcap.saw("/pose", p.header.seq);
         let t = p.header.stamp_ns;
         mcap.write("/pose", t, &pose_in_frame(t, "map", &p.pose_in_map))?;
         mcap.write("/pose_estimate", t, &crate::client::pose_json(&p))?;
@@ -441,28 +442,28 @@ fn drain(mcap: &mut Sink, s: &Subs) -> Result<()> {
     }
     while let Some(o) = s.odometry.receive().context("receiving odometry")? {
         let o = *o.payload();
-        mcap.saw("/odom", o.header.seq);
         if o.validate().is_err() {
             continue;
         }
+        mcap.saw("/odom", o.header.seq);
         let t = o.header.stamp_ns;
         mcap.write("/odom", t, &pose_in_frame(t, "odom", &o.pose_in_odom))?;
     }
     while let Some(g) = s.truth.receive().context("receiving ground truth")? {
         let g = *g.payload();
-        mcap.saw("/ground_truth", g.header.seq);
         if g.check_version().is_err() {
             continue;
         }
+        mcap.saw("/ground_truth", g.header.seq);
         let t = g.header.stamp_ns;
         mcap.write("/ground_truth", t, &pose_in_frame(t, "map", &g.pose_in_map))?;
     }
     while let Some(h) = s.health.receive().context("receiving health")? {
         let h = *h.payload();
-        mcap.saw("/health", h.header.seq);
         if h.check_version().is_err() {
             continue;
         }
+        mcap.saw("/health", h.header.seq);
         mcap.write(
             "/health",
             h.header.stamp_ns,

@@ -118,9 +118,12 @@ fn a_recorded_demo_has_every_channel_and_replays_to_the_same_trajectory() {
     // recorder says it lost (it falls behind only on a loaded machine: the graph never
     // waits for it); a pose lost is lost on its three channels.
     let lost = |topic: &str| -> u64 {
+        // `dmloc record: lost=N on TOPIC (…)`
         rest.lines()
-            .filter(|l| l.ends_with(&format!(" on {topic} (the recorder fell behind its queue)")))
-            .filter_map(|l| l.split_whitespace().find_map(|w| w.strip_prefix("lost=")))
+            .filter_map(|l| match l.split_whitespace().collect::<Vec<_>>()[..] {
+                ["dmloc", "record:", n, "on", t, ..] if t == topic => n.strip_prefix("lost="),
+                _ => None,
+            })
             .filter_map(|v| v.parse::<u64>().ok())
             .sum()
     };

@@ -186,8 +186,13 @@ pub fn conv2d(
         .reshape((o, c * kh * kw))?
         .broadcast_matmul(&cols)?
         .reshape((b, o, ho, wo))?;
+    add_channel_bias(y, bias)
+}
+
+/// `y` `[B, O, H, W]` plus `bias` `[O]` on every pixel of its channel.
+fn add_channel_bias(y: Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
     match bias {
-        Some(bias) => y.broadcast_add(&bias.reshape((1, o, 1, 1))?),
+        Some(bias) => y.broadcast_add(&bias.reshape((1, bias.elem_count(), 1, 1))?),
         None => Ok(y),
     }
 }
@@ -215,10 +220,7 @@ pub fn conv_transpose2x2(x: &Tensor, w: &Tensor, bias: Option<&Tensor>) -> Resul
         .reshape((b, o, 2, 2, h, wd))?
         .permute((0, 1, 4, 2, 5, 3))?
         .reshape((b, o, 2 * h, 2 * wd))?;
-    match bias {
-        Some(bias) => y.broadcast_add(&bias.reshape((1, o, 1, 1))?),
-        None => Ok(y),
-    }
+    add_channel_bias(y, bias)
 }
 
 /// A candle `Conv2d` layer: in gemm while training, candle's operator otherwise.

@@ -68,6 +68,12 @@ pub struct TrainArgs {
     /// one-camera model of the same drive.
     #[arg(long)]
     camera: Option<String>,
+    /// Run each step as this many replicas over parts of the batch, one per core, their
+    /// gradients summed: candle's operators keep 2 cores only partly busy on this
+    /// network's small tensors, replicas keep both busy. Batch norm normalises over each
+    /// part, so this is part of the recipe (1: the whole batch at once).
+    #[arg(long, default_value_t = 1)]
+    replicas: usize,
 }
 
 /// Training allocates and frees tensors of megabytes every step; glibc hands each large
@@ -86,7 +92,20 @@ fn keep_freed_memory() {
     }
 }
 
+/// With replicas the cores' parallelism is theirs: candle's elementwise operators run on
+/// the calling replica's thread instead of a pool of their own, which the replicas would
+/// otherwise queue at (its lock) while its threads spin on the same cores.
+#[allow(unsafe_code)] // one environment variable, before any thread reads it
+fn elementwise_on_caller(replicas: usize) {
+    if replicas > 1 && std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        // SAFETY: called first thing in the command, before any thread of ours starts and
+        // before candle reads the variable (its pool starts at the first operator).
+        unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
+    }
+}
+
 pub fn run(args: &TrainArgs) -> Result<()> {
+    elementwise_on_caller(args.replicas);
     keep_freed_memory();
     let arch = if args.arch == "posenet" {
         Arch::Posenet
@@ -203,6 +222,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         init_from: args.init_from.clone(),
         floor_weight: args.floor_weight,
         camera: args.camera.clone(),
+        replicas: args.replicas,
         command,
     };
     let pb = ProgressBar::new(0);

@@ -67,7 +67,8 @@ impl Adam {
         self.step(&grads)
     }
 
-    fn step(&mut self, grads: &GradStore) -> Result<(), HeatmapError> {
+    /// One step on `grads` (one backward pass's, or several summed).
+    pub fn step(&mut self, grads: &GradStore) -> Result<(), HeatmapError> {
         self.step_t += 1;
         let t = i32::try_from(self.step_t).unwrap_or(i32::MAX);
         let (scale_m, scale_v) = (1.0 / (1.0 - BETA1.powi(t)), 1.0 / (1.0 - BETA2.powi(t)));

@@ -253,27 +253,12 @@ pub fn conv_transpose_layer(up: &ConvTranspose2d, x: &Tensor, train: bool) -> Re
 mod tests {
     use super::*;
     use candle_core::{DType, Device, Var};
-    use dmloc_world::rng::Rng;
+
+    use crate::testutil::max_abs_diff;
 
     /// Values uniform in [-0.5, 0.5), from the project's seeded generator.
     fn random(shape: &[usize], seed: u64) -> Tensor {
-        let mut rng = Rng::new(seed);
-        let n: usize = shape.iter().product();
-        let v: Vec<f32> = (0..n).map(|_| rng.range(-0.5, 0.5) as f32).collect();
-        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
-    }
-
-    fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-        (a - b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap()
+        crate::testutil::random(shape, seed, 1.0, 0.0)
     }
 
     /// `ours` against candle's `theirs` on random input, weight and bias of `shapes`

@@ -6,6 +6,7 @@
 #![warn(missing_docs)]
 
 pub mod adam;
+pub mod bntrain;
 pub mod calibrate;
 pub mod config;
 pub mod data;
@@ -15,6 +16,9 @@ pub mod model;
 pub mod net;
 pub mod target;
 pub mod train;
+
+#[cfg(test)]
+mod testutil;
 
 pub use config::{Arch, ModelConfig};
 pub use model::{ModelCard, PoseRegressor, SensorModel, card_path};

@@ -2,9 +2,10 @@
 //! bridge from image space to heatmap space, and a decoder of upsampling blocks whose last
 //! blocks each emit a heatmap (multi-scale supervision); and PoseNet on the same encoder.
 
+use crate::bntrain::batch_norm as batch_norm_layer;
 use crate::config::ModelConfig;
 use crate::gemmconv::{conv_layer, conv_transpose_layer};
-use candle_core::{Module, ModuleT, Result, Tensor};
+use candle_core::{Module, Result, Tensor};
 use candle_nn::{
     BatchNorm, Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig, Linear, VarBuilder,
     batch_norm, conv_transpose2d, conv2d, conv2d_no_bias, linear,
@@ -22,6 +23,38 @@ fn conv3(cin: usize, cout: usize, stride: usize, vb: VarBuilder) -> Result<Conv2
         },
         vb,
     )
+}
+
+/// How a forward pass normalises: with the running statistics (evaluation) or the batch's
+/// (training). A data-parallel training step runs several replicas of one step over parts
+/// of its batch at once; only the first updates the running statistics, so they are the
+/// same from run to run whatever the threads' timing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pass {
+    /// The running statistics; the weights are not trained.
+    Eval,
+    /// The batch's statistics, updating the running ones.
+    Train,
+    /// The batch's statistics, leaving the running ones to the first replica.
+    Replica,
+}
+
+impl Pass {
+    /// A training pass: batch statistics and the training convolutions.
+    pub fn train(self) -> bool {
+        self != Pass::Eval
+    }
+}
+
+impl From<bool> for Pass {
+    fn from(train: bool) -> Self {
+        if train { Pass::Train } else { Pass::Eval }
+    }
+}
+
+/// The batch norm of a pass, then a ReLU with `relu`.
+fn norm(bn: &BatchNorm, x: &Tensor, pass: Pass, relu: bool) -> Result<Tensor> {
+    batch_norm_layer(bn, x, pass.train(), pass == Pass::Train, relu)
 }
 
 /// conv → BatchNorm → ReLU.
@@ -56,10 +89,13 @@ impl ConvBnRelu {
         })
     }
 
-    fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        self.bn
-            .forward_t(&conv_layer(&self.conv, x, train)?, train)?
-            .relu()
+    fn forward(&self, x: &Tensor, pass: Pass) -> Result<Tensor> {
+        norm(
+            &self.bn,
+            &conv_layer(&self.conv, x, pass.train())?,
+            pass,
+            true,
+        )
     }
 }
 
@@ -93,13 +129,17 @@ impl BasicBlock {
         })
     }
 
-    fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        let y = self.a.forward(x, train)?;
-        let y = self
-            .b_bn
-            .forward_t(&conv_layer(&self.b_conv, &y, train)?, train)?;
+    fn forward(&self, x: &Tensor, pass: Pass) -> Result<Tensor> {
+        let train = pass.train();
+        let y = self.a.forward(x, pass)?;
+        let y = norm(
+            &self.b_bn,
+            &conv_layer(&self.b_conv, &y, train)?,
+            pass,
+            false,
+        )?;
         let s = match &self.shortcut {
-            Some((c, bn)) => bn.forward_t(&conv_layer(c, x, train)?, train)?,
+            Some((c, bn)) => norm(bn, &conv_layer(c, x, train)?, pass, false)?,
             None => x.clone(),
         };
         (y + s)?.relu()
@@ -139,10 +179,11 @@ impl Encoder {
     /// `[B, C, h, w]` features of a `[B, 3, H, W]` batch: `C` is the last stage's width,
     /// `[w, h]` is [`ModelConfig::encoder_output`]. With `train`, batch norm uses the
     /// batch's statistics.
-    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        let mut y = self.stem.forward(x, train)?;
+    pub fn forward(&self, x: &Tensor, pass: impl Into<Pass>) -> Result<Tensor> {
+        let pass = pass.into();
+        let mut y = self.stem.forward(x, pass)?;
         for b in &self.blocks {
-            y = b.forward(&y, train)?;
+            y = b.forward(&y, pass)?;
         }
         Ok(y)
     }
@@ -157,9 +198,10 @@ struct UpBlock {
 }
 
 impl UpBlock {
-    fn forward(&self, x: &Tensor, train: bool) -> Result<(Tensor, Option<Tensor>)> {
+    fn forward(&self, x: &Tensor, pass: Pass) -> Result<(Tensor, Option<Tensor>)> {
+        let train = pass.train();
         let y = conv_transpose_layer(&self.up, x, train)?;
-        let y = self.c2.forward(&self.c1.forward(&y, train)?, train)?;
+        let y = self.c2.forward(&self.c1.forward(&y, pass)?, pass)?;
         let h = match &self.head {
             Some(head) => Some(conv_layer(head, &y, train)?),
             None => None,
@@ -263,13 +305,14 @@ impl HeatmapNet {
     /// `x`: `[B · cameras, 3, H, W]` in [0, 1], each frame set's views consecutive in rig
     /// order. Returns the band logits of every output block, coarse to fine, each
     /// `[B, N, S, S]`.
-    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Vec<Tensor>> {
-        Ok(self.forward_all(x, train)?.heads)
+    pub fn forward(&self, x: &Tensor, pass: impl Into<Pass>) -> Result<Vec<Tensor>> {
+        Ok(self.forward_all(x, pass)?.heads)
     }
 
     /// [`Self::forward`] and the floor logits.
-    pub fn forward_all(&self, x: &Tensor, train: bool) -> Result<HeatmapOut> {
-        let f = self.encoder.forward(x, train)?;
+    pub fn forward_all(&self, x: &Tensor, pass: impl Into<Pass>) -> Result<HeatmapOut> {
+        let pass = pass.into();
+        let f = self.encoder.forward(x, pass)?;
         let n_cam = self.cfg.cameras.max(1);
         let bsz = f.dim(0)? / n_cam;
         let b = self.cfg.bridge_size;
@@ -291,7 +334,7 @@ impl HeatmapNet {
         let mut heads = Vec::new();
         let n = self.blocks.len();
         for (k, blk) in self.blocks.iter().enumerate() {
-            let (next, h) = blk.forward(&y, train)?;
+            let (next, h) = blk.forward(&y, pass)?;
             if let Some(h) = h {
                 heads.push(if k + 1 == n && self.cfg.subpixel_head {
                     pixel_shuffle2(&h, self.cfg.bands)?
@@ -339,8 +382,8 @@ impl PoseNet {
     }
 
     /// `[B, 4]`: x and y in [0, 1] of the map extent, cos θ, sin θ.
-    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        let f = self.encoder.forward(x, train)?.mean((2, 3))?;
+    pub fn forward(&self, x: &Tensor, pass: impl Into<Pass>) -> Result<Tensor> {
+        let f = self.encoder.forward(x, pass)?.mean((2, 3))?;
         self.fc2.forward(&self.fc1.forward(&f)?.relu()?)
     }
 }

@@ -6,11 +6,15 @@ use crate::adam::{Adam, state_path};
 use crate::config::ModelConfig;
 use crate::data::{Frames, augment};
 use crate::model::{CARD_FORMAT, Metrics, ModelCard, Net, TrainingInfo, build, card_path};
+use crate::net::Pass;
 use crate::target::{MapFrame, argmax_rows, batch_targets, head_loss, plane_from_logits};
+use candle_core::Var;
+use candle_core::backprop::GradStore;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarMap;
 use dmloc_world::dataset::Dataset;
 use dmloc_world::rng::Rng;
+use rayon::prelude::*;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -59,6 +63,10 @@ pub struct TrainOptions {
     /// Train on this one camera of a rig's sets (its name in `frames.csv`), as a vehicle
     /// with only that camera would see the drive; `None`: every camera.
     pub camera: Option<String>,
+    /// Replicas of each step, each over its share of the batch on its own thread, their
+    /// gradients summed (data parallelism; 1: the whole batch at once). Batch norm then
+    /// normalises over each replica's part, so the count is part of the recipe.
+    pub replicas: usize,
     /// Recorded in the card.
     pub command: String,
 }
@@ -148,31 +156,6 @@ fn input_tensor(
         (idx.len() * frames.cameras, 3, h, w),
         &Device::Cpu,
     )?)
-}
-
-/// Share of `idx` whose most probable floor is the true one (`None` without a floor head).
-pub(crate) fn floor_accuracy(
-    net: &Net,
-    frames: &Frames,
-    idx: &[usize],
-) -> Result<Option<f64>, HeatmapError> {
-    let Net::Heatmap(n) = net else {
-        return Ok(None);
-    };
-    let mut right = 0usize;
-    for chunk in idx.chunks(64) {
-        let x = input_tensor(frames, chunk, None)?;
-        let Some(logits) = n.forward_all(&x, false)?.floor_logits else {
-            return Ok(None);
-        };
-        let best = logits.argmax(1)?.to_vec1::<u32>()?;
-        right += chunk
-            .iter()
-            .zip(best)
-            .filter(|&(&i, b)| frames.floors[i] == b)
-            .count();
-    }
-    Ok((!idx.is_empty()).then(|| right as f64 / idx.len() as f64))
 }
 
 /// Copies `from`'s weights into `varmap` by name where the shapes agree; a one-camera
@@ -303,48 +286,91 @@ fn full_stem_from_plain(
     Ok(Some((spread * 0.25)?))
 }
 
-/// Position errors on `idx` (metres), from the heatmap's argmax or PoseNet's output.
-pub(crate) fn position_errors(
+/// Validation on `idx`: each frame set's position error (metres, from the heatmap's
+/// argmax or PoseNet's output) and whether the floor head's most probable floor is the
+/// true one (`None` without a floor head), in one forward pass per chunk; chunks in
+/// parallel with `parallel` (as the replicas of a step).
+pub(crate) fn validate(
     net: &Net,
     cfg: &ModelConfig,
     map: &MapFrame,
     frames: &Frames,
     idx: &[usize],
-) -> Result<Vec<f64>, HeatmapError> {
-    let mut errs = Vec::with_capacity(idx.len());
-    for chunk in idx.chunks(64) {
+    parallel: bool,
+) -> Result<(Vec<f64>, Option<f64>), HeatmapError> {
+    let chunk_result = |chunk: &[usize]| -> Result<(Vec<f64>, Option<usize>), HeatmapError> {
         let x = input_tensor(frames, chunk, None)?;
-        let est: Vec<(f64, f64)> = match net {
+        let (est, floors_right): (Vec<(f64, f64)>, Option<usize>) = match net {
             Net::Heatmap(n) => {
-                let heads = n.forward(&x, false)?;
-                let last = heads
+                let out = n.forward_all(&x, false)?;
+                let last = out
+                    .heads
                     .last()
                     .ok_or_else(|| HeatmapError::Config("no output head".into()))?;
                 let s = cfg.heatmap_size();
                 let planes = plane_from_logits(last, cfg.top_bands)?.flatten_from(1)?;
-                argmax_rows(&planes)?
+                let est = argmax_rows(&planes)?
                     .into_iter()
                     .map(|k| map.cell_centre(s, (k as usize % s) as f64, (k as usize / s) as f64))
-                    .collect()
+                    .collect();
+                let right = match &out.floor_logits {
+                    Some(logits) => {
+                        let best = logits.argmax(1)?.to_vec1::<u32>()?;
+                        Some(
+                            chunk
+                                .iter()
+                                .zip(best)
+                                .filter(|&(&i, b)| frames.floors[i] == b)
+                                .count(),
+                        )
+                    }
+                    None => None,
+                };
+                (est, right)
             }
-            Net::Posenet(n) => n
-                .forward(&x, false)?
-                .to_vec2::<f32>()?
-                .iter()
-                .map(|r| {
-                    (
-                        map.origin_m[0] + r[0] as f64 * map.extent_m[0],
-                        map.origin_m[1] + r[1] as f64 * map.extent_m[1],
-                    )
-                })
-                .collect(),
+            Net::Posenet(n) => (
+                n.forward(&x, false)?
+                    .to_vec2::<f32>()?
+                    .iter()
+                    .map(|r| {
+                        (
+                            map.origin_m[0] + r[0] as f64 * map.extent_m[0],
+                            map.origin_m[1] + r[1] as f64 * map.extent_m[1],
+                        )
+                    })
+                    .collect(),
+                None,
+            ),
         };
-        for (&i, (ex, ey)) in chunk.iter().zip(est) {
-            let p = frames.poses[i];
-            errs.push((ex - p.x_m).hypot(ey - p.y_m));
+        let errs = chunk
+            .iter()
+            .zip(est)
+            .map(|(&i, (ex, ey))| {
+                let p = frames.poses[i];
+                (ex - p.x_m).hypot(ey - p.y_m)
+            })
+            .collect();
+        Ok((errs, floors_right))
+    };
+    let chunks: Vec<&[usize]> = idx.chunks(64).collect();
+    let results: Vec<_> = if parallel {
+        chunks.par_iter().map(|c| chunk_result(c)).collect()
+    } else {
+        chunks.iter().map(|c| chunk_result(c)).collect()
+    };
+    let mut errs = Vec::with_capacity(idx.len());
+    let mut right: Option<usize> = None;
+    for r in results {
+        let (e, f) = r?;
+        errs.extend(e);
+        if let Some(f) = f {
+            right = Some(right.unwrap_or(0) + f);
         }
     }
-    Ok(errs)
+    let floor_acc = right
+        .filter(|_| !idx.is_empty())
+        .map(|r| r as f64 / idx.len() as f64);
+    Ok((errs, floor_acc))
 }
 
 fn median(v: &[f64]) -> f64 {
@@ -355,6 +381,157 @@ fn median(v: &[f64]) -> f64 {
     } else {
         s[s.len() / 2]
     }
+}
+
+/// What one step's loss needs besides its frames.
+struct StepContext<'a> {
+    net: &'a Net,
+    frames: &'a Frames,
+    map: &'a MapFrame,
+    heads: &'a [usize],
+    target_sigma_m: f64,
+    bands: usize,
+    floor_weight: f64,
+}
+
+impl<'a> StepContext<'a> {
+    fn new(
+        net: &'a Net,
+        cfg: &ModelConfig,
+        frames: &'a Frames,
+        map: &'a MapFrame,
+        heads: &'a [usize],
+        floor_weight: f64,
+    ) -> Self {
+        Self {
+            net,
+            frames,
+            map,
+            heads,
+            target_sigma_m: cfg.target_sigma_m,
+            bands: cfg.bands,
+            floor_weight,
+        }
+    }
+}
+
+/// The loss of the frame sets `chunk` (input `x`, their views consecutive), a mean over
+/// them, with batch norm as `pass` says.
+fn batch_loss(
+    ctx: &StepContext,
+    chunk: &[usize],
+    x: &Tensor,
+    pass: Pass,
+) -> Result<Tensor, HeatmapError> {
+    let (frames, map, device) = (ctx.frames, ctx.map, x.device());
+    Ok(match ctx.net {
+        Net::Heatmap(n) => {
+            let pos: Vec<(f64, f64)> = chunk
+                .iter()
+                .map(|&i| (frames.poses[i].x_m, frames.poses[i].y_m))
+                .collect();
+            let targets =
+                batch_targets(map, ctx.heads, &pos, ctx.target_sigma_m, ctx.bands, device)?;
+            let out = n.forward_all(x, pass)?;
+            let mut total = Tensor::zeros((), DType::F32, device)?;
+            for (logits, (bands, values)) in out.heads.iter().zip(&targets) {
+                total = (total + head_loss(logits, bands, values)?)?;
+            }
+            if let Some(fl) = &out.floor_logits {
+                let t: Vec<u32> = chunk.iter().map(|&i| frames.floors[i]).collect();
+                let t = Tensor::from_vec(t, chunk.len(), device)?;
+                let ce = candle_nn::loss::cross_entropy(fl, &t)?;
+                total = (total + (ce * ctx.floor_weight)?)?;
+            }
+            total
+        }
+        Net::Posenet(n) => {
+            let out = n.forward(x, pass)?;
+            let t: Vec<f32> = chunk
+                .iter()
+                .flat_map(|&i| {
+                    let p = frames.poses[i];
+                    [
+                        ((p.x_m - map.origin_m[0]) / map.extent_m[0]) as f32,
+                        ((p.y_m - map.origin_m[1]) / map.extent_m[1]) as f32,
+                        p.yaw_rad.cos() as f32,
+                        p.yaw_rad.sin() as f32,
+                    ]
+                })
+                .collect();
+            let t = Tensor::from_vec(t, (chunk.len(), 4), device)?;
+            // Position (normalised) and heading terms, PoseNet's β = 1 at this scale.
+            (out - t)?.sqr()?.mean_all()?
+        }
+    })
+}
+
+/// The gradients of one step over the batch `chunk` (input `x`): `replicas` parts of it,
+/// each forward and backward on its own thread, each loss weighted by its share of the
+/// batch so that the summed gradients are the batch mean's (every loss term is a mean
+/// over frame sets); the first replica alone updates batch norm's running statistics.
+/// Returns the batch's loss and the gradients of `vars`, summed over the replicas in
+/// their order (the same sum from run to run).
+fn step_gradients(
+    ctx: &StepContext,
+    vars: &[Var],
+    chunk: &[usize],
+    x: &Tensor,
+    replicas: usize,
+) -> Result<(f64, GradStore), HeatmapError> {
+    let views = x.dim(0)? / chunk.len().max(1);
+    let per = chunk
+        .len()
+        .div_ceil(replicas.clamp(1, chunk.len().max(1)))
+        .max(1);
+    let parts: Vec<(usize, &[usize])> = chunk
+        .chunks(per)
+        .enumerate()
+        .map(|(k, part)| (k * per, part))
+        .collect();
+    let n = chunk.len() as f64;
+    let run =
+        |k: usize, (start, part): (usize, &[usize])| -> Result<(f64, GradStore), HeatmapError> {
+            let pass = if k == 0 { Pass::Train } else { Pass::Replica };
+            let xk = x.narrow(0, start * views, part.len() * views)?;
+            let loss = (batch_loss(ctx, part, &xk, pass)? * (part.len() as f64 / n))?;
+            let grads = loss.backward()?;
+            Ok((loss.to_scalar::<f32>()? as f64, grads))
+        };
+    let results: Vec<Result<(f64, GradStore), HeatmapError>> = if parts.len() == 1 {
+        vec![run(0, parts[0])]
+    } else {
+        parts
+            .par_iter()
+            .enumerate()
+            .map(|(k, &p)| run(k, p))
+            .collect()
+    };
+    let mut loss = 0.0;
+    let mut total: Option<GradStore> = None;
+    for r in results {
+        let (l, grads) = r?;
+        loss += l;
+        total = Some(match total {
+            None => grads,
+            Some(mut sum) => {
+                for var in vars {
+                    let Some(g) = grads.get(var.as_tensor()) else {
+                        continue;
+                    };
+                    let added = match sum.get(var.as_tensor()) {
+                        Some(t) => (t + g)?,
+                        None => g.clone(),
+                    };
+                    sum.insert(var.as_tensor(), added);
+                }
+                sum
+            }
+        });
+    }
+    let grads =
+        total.ok_or_else(|| HeatmapError::Config("an empty batch has no gradients".into()))?;
+    Ok((loss, grads))
 }
 
 /// Trains and writes `opts.out` (safetensors) and its card after every epoch.
@@ -480,6 +657,7 @@ pub fn train(
     };
     let lr_at =
         |epoch: usize| opts.lr * opts.gamma.powi((epoch / opts.lr_step_epochs.max(1)) as i32);
+    let vars: Vec<Var> = trainable.iter().map(|(_, v)| v.clone()).collect();
     let mut opt = Adam::new(trainable, lr_at(start_epoch))?;
     // A resumed run goes on with the optimiser's own state when the checkpoint has it.
     if start_epoch > 0 && state_path(&opts.out).is_file() {
@@ -510,6 +688,7 @@ pub fn train(
     };
     // ±2 px at a plain stem's input: the same shift of the scene with a full-resolution one.
     let max_shift_px = if cfg.full_res_stem { 4 } else { 2 };
+    let step_ctx = StepContext::new(&net, cfg, &frames, &map, &heads, opts.floor_weight);
     for epoch in start_epoch..opts.epochs {
         opt.set_learning_rate(lr_at(epoch));
         let mut order: Vec<usize> = train_idx
@@ -524,48 +703,8 @@ pub fn train(
         let mut loss_sum = 0.0;
         for (step, chunk) in order.chunks(opts.batch.max(1)).enumerate() {
             let x = input_tensor(&frames, chunk, Some((&mut rng, max_shift_px)))?;
-            let loss = match &net {
-                Net::Heatmap(n) => {
-                    let pos: Vec<(f64, f64)> = chunk
-                        .iter()
-                        .map(|&i| (frames.poses[i].x_m, frames.poses[i].y_m))
-                        .collect();
-                    let targets =
-                        batch_targets(&map, &heads, &pos, cfg.target_sigma_m, cfg.bands, &device)?;
-                    let out = n.forward_all(&x, true)?;
-                    let mut total = Tensor::zeros((), DType::F32, &device)?;
-                    for (logits, (bands, values)) in out.heads.iter().zip(&targets) {
-                        total = (total + head_loss(logits, bands, values)?)?;
-                    }
-                    if let Some(fl) = &out.floor_logits {
-                        let t: Vec<u32> = chunk.iter().map(|&i| frames.floors[i]).collect();
-                        let t = Tensor::from_vec(t, chunk.len(), &device)?;
-                        let ce = candle_nn::loss::cross_entropy(fl, &t)?;
-                        total = (total + (ce * opts.floor_weight)?)?;
-                    }
-                    total
-                }
-                Net::Posenet(n) => {
-                    let out = n.forward(&x, true)?;
-                    let t: Vec<f32> = chunk
-                        .iter()
-                        .flat_map(|&i| {
-                            let p = frames.poses[i];
-                            [
-                                ((p.x_m - map.origin_m[0]) / map.extent_m[0]) as f32,
-                                ((p.y_m - map.origin_m[1]) / map.extent_m[1]) as f32,
-                                p.yaw_rad.cos() as f32,
-                                p.yaw_rad.sin() as f32,
-                            ]
-                        })
-                        .collect();
-                    let t = Tensor::from_vec(t, (chunk.len(), 4), &device)?;
-                    // Position (normalised) and heading terms, PoseNet's β = 1 at this scale.
-                    (out - t)?.sqr()?.mean_all()?
-                }
-            };
-            opt.backward_step(&loss)?;
-            let l = loss.to_scalar::<f32>()? as f64;
+            let (l, grads) = step_gradients(&step_ctx, &vars, chunk, &x, opts.replicas)?;
+            opt.step(&grads)?;
             loss_sum += l;
             progress(&Progress {
                 epoch,
@@ -577,8 +716,7 @@ pub fn train(
                 val_floor_accuracy: None,
             });
         }
-        let errs = position_errors(&net, cfg, &map, val_set, &val_idx)?;
-        let floor_acc = floor_accuracy(&net, val_set, &val_idx)?;
+        let (errs, floor_acc) = validate(&net, cfg, &map, val_set, &val_idx, opts.replicas > 1)?;
         let med = (!errs.is_empty()).then(|| median(&errs));
         let rmse = (!errs.is_empty())
             .then(|| (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt());
@@ -607,4 +745,126 @@ pub fn train(
         card.metrics.epochs_done = start_epoch;
     }
     Ok(card)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Arch;
+    use dmloc_geometry::Pose2;
+
+    /// `n` frame sets of `cfg`'s shape: random pixels, poses and floors.
+    fn frames(cfg: &ModelConfig, n: usize) -> Frames {
+        let [w, h] = cfg.input;
+        let mut rng = Rng::derive(7, 1);
+        let per = cfg.cameras * 3 * w * h;
+        Frames {
+            input: cfg.input,
+            cameras: cfg.cameras,
+            pixels: (0..n * per)
+                .map(|_| rng.below(256) as f32 / 255.0)
+                .collect(),
+            poses: (0..n)
+                .map(|_| Pose2::new(rng.below(80) as f64, rng.below(80) as f64, 0.1))
+                .collect(),
+            stamps_ns: (0..n as u64).collect(),
+            floors: (0..n).map(|i| (i % cfg.floors) as u32).collect(),
+        }
+    }
+
+    /// A batch of two identical halves has the same batch-norm statistics in each half as
+    /// in the whole, so two replicas' summed gradients must be the whole batch's: the
+    /// split, the loss weights and the summation, checked for every variable (within 1e-4
+    /// of its largest gradient), for the heatmap network with a floor head and PoseNet.
+    #[test]
+    fn replicas_of_identical_halves_sum_to_the_whole_batch_gradient() {
+        // A two-camera rig with a floor head, one camera without, and PoseNet (one camera).
+        for (arch, cameras, floors) in [
+            (Arch::Heatmap, 2, 2),
+            (Arch::Heatmap, 1, 1),
+            (Arch::Posenet, 1, 1),
+        ] {
+            let cfg = ModelConfig {
+                cameras,
+                floors,
+                ..ModelConfig::tiny(arch)
+            };
+            let varmap = VarMap::new();
+            let net = build(&cfg, &varmap, &Device::Cpu).unwrap();
+            init(&varmap, 3).unwrap();
+            let vars: Vec<Var> = varmap.all_vars();
+            let frames = frames(&cfg, 3);
+            let map = MapFrame {
+                origin_m: [0.0, 0.0],
+                extent_m: [80.0, 80.0],
+            };
+            let heads = cfg.head_sizes();
+            let ctx = StepContext::new(&net, &cfg, &frames, &map, &heads, 0.3);
+            let chunk = [0, 1, 2, 0, 1, 2];
+            let x = input_tensor(&frames, &chunk, None).unwrap();
+            let (loss1, whole) = step_gradients(&ctx, &vars, &chunk, &x, 1).unwrap();
+            let (loss2, split) = step_gradients(&ctx, &vars, &chunk, &x, 2).unwrap();
+            assert!(
+                (loss1 - loss2).abs() < 1e-5 * loss1.abs().max(1.0),
+                "{arch:?}: loss"
+            );
+            let mut compared = 0;
+            for v in &vars {
+                let (Some(a), Some(b)) = (whole.get(v.as_tensor()), split.get(v.as_tensor()))
+                else {
+                    assert!(
+                        whole.get(v.as_tensor()).is_none() == split.get(v.as_tensor()).is_none()
+                    );
+                    continue;
+                };
+                let a = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                let b = b.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                let big = a.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+                let off = a
+                    .iter()
+                    .zip(&b)
+                    .fold(0f32, |m, (p, q)| m.max((p - q).abs()));
+                assert!(
+                    off <= 1e-4 * big,
+                    "{arch:?} floors {floors}: off by {off} of {big}"
+                );
+                compared += 1;
+            }
+            assert!(compared > 10, "{arch:?}: {compared} gradients compared");
+        }
+    }
+
+    /// Replicas after the first leave batch norm's running statistics alone: they are
+    /// updated once per step, whatever the threads' timing.
+    #[test]
+    fn only_the_first_replica_updates_running_statistics() {
+        let cfg = ModelConfig::tiny(Arch::Heatmap);
+        let varmap = VarMap::new();
+        let net = build(&cfg, &varmap, &Device::Cpu).unwrap();
+        init(&varmap, 3).unwrap();
+        let running = || -> Vec<Vec<f32>> {
+            let data = varmap.data().lock().unwrap();
+            let mut named: Vec<_> = data
+                .iter()
+                .filter(|(k, _)| k.contains("running"))
+                .map(|(k, v)| {
+                    (
+                        k.clone(),
+                        v.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+                    )
+                })
+                .collect();
+            named.sort_by(|a, b| a.0.cmp(&b.0));
+            named.into_iter().map(|(_, v)| v).collect()
+        };
+        let Net::Heatmap(n) = &net else {
+            panic!("a heatmap network")
+        };
+        let x = input_tensor(&frames(&cfg, 2), &[0, 1], None).unwrap();
+        let before = running();
+        n.forward_all(&x, Pass::Replica).unwrap();
+        assert_eq!(running(), before);
+        n.forward_all(&x, Pass::Train).unwrap();
+        assert_ne!(running(), before);
+    }
 }

@@ -8,6 +8,7 @@
 //! The same results within f32 rounding, running statistics included (tested against
 //! candle's operators on random inputs); evaluation mode keeps candle's own operator.
 
+use crate::gemmconv::f32_slice as slice;
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Storage, Tensor, Var, bail};
 use candle_nn::{BatchNorm, ModuleT};
 use rayon::prelude::*;
@@ -31,15 +32,11 @@ struct BnTrain {
     stats: Arc<Mutex<Stats>>,
 }
 
-/// Contiguous f32 contents of a CPU storage.
-fn slice<'a>(storage: &'a CpuStorage, layout: &Layout) -> Result<&'a [f32]> {
-    let CpuStorage::F32(v) = storage else {
-        bail!("bntrain: f32 tensors only");
-    };
-    match layout.contiguous_offsets() {
-        Some((start, end)) => Ok(&v[start..end]),
-        None => bail!("bntrain: contiguous tensors only"),
-    }
+/// The statistics behind their lock (poisoned only if a pass panicked holding it).
+fn lock(stats: &Mutex<Stats>) -> Result<std::sync::MutexGuard<'_, Stats>> {
+    stats
+        .lock()
+        .map_err(|_| candle_core::Error::Msg("bntrain: statistics poisoned".into()))
 }
 
 /// `[B, C, H, W]` → (B, C, H · W).
@@ -50,19 +47,22 @@ fn dims(layout: &Layout) -> Result<(usize, usize, usize)> {
     }
 }
 
-/// Per channel, the sums of `f(index, value)` over its `B` planes, in f64.
-fn channel_sums<F>(c: usize, batch: usize, plane: usize, f: F) -> Vec<f64>
+/// Per channel, the sums of `f(channel, index)` (K terms at once) over its `B` planes, in
+/// f64.
+fn channel_sums<const K: usize, F>(c: usize, batch: usize, plane: usize, f: F) -> Vec<[f64; K]>
 where
-    F: Fn(usize, usize) -> f64 + Sync,
+    F: Fn(usize, usize) -> [f64; K] + Sync,
 {
     (0..c)
         .into_par_iter()
         .map(|ch| {
-            let mut s = 0.0f64;
+            let mut s = [0.0f64; K];
             for n in 0..batch {
                 let base = (n * c + ch) * plane;
                 for i in base..base + plane {
-                    s += f(ch, i);
+                    for (acc, v) in s.iter_mut().zip(f(ch, i)) {
+                        *acc += v;
+                    }
                 }
             }
             s
@@ -95,14 +95,14 @@ impl CustomOp3 for BnTrain {
             );
         }
         let m = (batch * plane).max(1) as f64;
-        let sum = channel_sums(c, batch, plane, |_, i| x[i] as f64);
-        let mean: Vec<f64> = sum.iter().map(|s| s / m).collect();
+        let sum = channel_sums(c, batch, plane, |_, i| [x[i] as f64]);
+        let mean: Vec<f64> = sum.iter().map(|[s]| s / m).collect();
         // Two passes: Σ(x − μ)² keeps its precision where |μ| ≫ σ.
         let sq = channel_sums(c, batch, plane, |ch, i| {
             let d = x[i] as f64 - mean[ch];
-            d * d
+            [d * d]
         });
-        let var: Vec<f64> = sq.iter().map(|s| s / m).collect();
+        let var: Vec<f64> = sq.iter().map(|[s]| s / m).collect();
         let inv_std: Vec<f32> = var
             .iter()
             .map(|v| (1.0 / (v + self.eps).sqrt()) as f32)
@@ -126,10 +126,7 @@ impl CustomOp3 for BnTrain {
                     }
                 }
             });
-        let mut stats = self
-            .stats
-            .lock()
-            .map_err(|_| candle_core::Error::Msg("bntrain: statistics poisoned".into()))?;
+        let mut stats = lock(&self.stats)?;
         *stats = Stats {
             mean,
             inv_std,
@@ -146,10 +143,7 @@ impl CustomOp3 for BnTrain {
         res: &Tensor,
         grad_res: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let stats = self
-            .stats
-            .lock()
-            .map_err(|_| candle_core::Error::Msg("bntrain: statistics poisoned".into()))?;
+        let stats = lock(&self.stats)?;
         let (mean, inv_std) = (&stats.mean, &stats.inv_std);
         let grad_res = grad_res.contiguous()?;
         let (gs, gl) = grad_res.storage_and_layout();
@@ -172,8 +166,13 @@ impl CustomOp3 for BnTrain {
         let relu = self.relu;
         let g_at = |i: usize| if relu && y[i] <= 0.0 { 0.0 } else { g[i] };
         let xhat = |ch: usize, i: usize| (xv[i] - mean[ch]) * inv_std[ch];
-        let d_beta = channel_sums(c, batch, plane, |_, i| g_at(i) as f64);
-        let d_gamma = channel_sums(c, batch, plane, |ch, i| (g_at(i) * xhat(ch, i)) as f64);
+        // One pass for both: Σg (β's gradient) and Σg·x̂ (γ's).
+        let sums = channel_sums(c, batch, plane, |ch, i| {
+            let g = g_at(i);
+            [g as f64, (g * xhat(ch, i)) as f64]
+        });
+        let d_beta: Vec<f64> = sums.iter().map(|s| s[0]).collect();
+        let d_gamma: Vec<f64> = sums.iter().map(|s| s[1]).collect();
         let m = (batch * plane).max(1) as f64;
         let mut dx = vec![0.0f32; xv.len()];
         dx.par_chunks_mut(plane.max(1))
@@ -230,9 +229,7 @@ pub fn batch_norm(
     let m = (batch * h * w) as f64;
     let momentum = bn.momentum();
     let (mean, var) = {
-        let s = stats
-            .lock()
-            .map_err(|_| candle_core::Error::Msg("bntrain: statistics poisoned".into()))?;
+        let s = lock(&stats)?;
         (s.mean.clone(), s.var.clone())
     };
     let device = x.device();

@@ -49,14 +49,14 @@ impl Unfold {
     }
 }
 
-/// f32 contents of a contiguous CPU tensor.
-fn f32_slice<'a>(storage: &'a CpuStorage, layout: &Layout) -> Result<&'a [f32]> {
+/// f32 contents of a contiguous CPU tensor (this crate's custom operators take no other).
+pub(crate) fn f32_slice<'a>(storage: &'a CpuStorage, layout: &Layout) -> Result<&'a [f32]> {
     let CpuStorage::F32(v) = storage else {
-        candle_core::bail!("gemmconv: f32 tensors only");
+        candle_core::bail!("custom operator: f32 tensors only");
     };
     match layout.contiguous_offsets() {
         Some((start, end)) => Ok(&v[start..end]),
-        None => candle_core::bail!("gemmconv: contiguous tensors only"),
+        None => candle_core::bail!("custom operator: contiguous tensors only"),
     }
 }
 

@@ -2,8 +2,8 @@
 //! `BatchNorm::forward_train` transposes the `[B, C, H, W]` input to channels first, copies
 //! it, and runs a chain of broadcast operators (mean, square, mean, subtract, divide,
 //! multiply, add, transpose back), each a pass over the tensor and an allocation, and the
-//! backward pass runs each of them again: with the ReLU, most of the elementwise time of a
-//! training step. Here the forward pass is two passes (statistics, then normalise) and the
+//! backward pass runs each of them again (measured: 1.05 × on a short training run when
+//! fused). Here the forward pass is two passes (statistics, then normalise) and the
 //! backward two (per-channel sums, then the input's gradient), straight on `[B, C, H, W]`.
 //! The same results within f32 rounding, running statistics included (tested against
 //! candle's operators on random inputs); evaluation mode keeps candle's own operator.

@@ -177,8 +177,8 @@ impl Encoder {
     }
 
     /// `[B, C, h, w]` features of a `[B, 3, H, W]` batch: `C` is the last stage's width,
-    /// `[w, h]` is [`ModelConfig::encoder_output`]. With `train`, batch norm uses the
-    /// batch's statistics.
+    /// `[w, h]` is [`ModelConfig::encoder_output`]. In a training pass ([`Pass::train`]),
+    /// batch norm uses the batch's statistics.
     pub fn forward(&self, x: &Tensor, pass: impl Into<Pass>) -> Result<Tensor> {
         let pass = pass.into();
         let mut y = self.stem.forward(x, pass)?;

@@ -311,6 +311,10 @@ struct Step {
     /// plane with a peak; `extract.ok_support`).
     support: f64,
     support_average: f64,
+    /// The plane's share of its mass near its peak and the floor it was given
+    /// (`sensor.confidence`; NaN before the first plane with mass).
+    peak_share: f64,
+    plane_floor: f64,
 }
 
 /// The frames and odometry one filter run is fed: per frame (stamp, plane index), and the
@@ -386,6 +390,7 @@ fn run_filter(
         };
         let agreement = loc.filter().agreement_averages();
         let support = loc.filter().support();
+        let plane = loc.filter().plane_peak_share();
         out.push(Step {
             pose: e.pose_in_map,
             covariance: e.covariance,
@@ -399,6 +404,8 @@ fn run_filter(
             agreement_slow: agreement.map_or(f64::NAN, |a| a.1),
             support: support.map_or(f64::NAN, |a| a.0),
             support_average: support.map_or(f64::NAN, |a| a.1),
+            peak_share: plane.map_or(f64::NAN, |p| p.0),
+            plane_floor: plane.map_or(f64::NAN, |p| f64::from(p.1)),
         });
     }
     Ok(out)
@@ -434,7 +441,7 @@ fn write_steps_csv(
 }
 
 /// The steps CSV's columns.
-const STEPS_CSV_HEADER: &str = "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees,relocalisations,relocaliser_gain_nats,agreement_fast,agreement_slow,support,support_average,mode2_x_m,mode2_y_m,mode2_yaw_rad,mode2_floor,mode3_x_m,mode3_y_m,mode3_yaw_rad,mode3_floor,mode3_mass";
+const STEPS_CSV_HEADER: &str = "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees,relocalisations,relocaliser_gain_nats,agreement_fast,agreement_slow,support,support_average,mode2_x_m,mode2_y_m,mode2_yaw_rad,mode2_floor,mode3_x_m,mode3_y_m,mode3_yaw_rad,mode3_floor,mode3_mass,peak_share,plane_floor";
 
 /// One CSV row per step onto `out`, step `k`'s after `lead(k)` (leading columns, each
 /// with its comma).
@@ -464,7 +471,7 @@ fn steps_csv_rows(
         };
         let _ = writeln!(
             out,
-            "{}{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3},{},{:.4},{:.5},{:.5},{:.5},{:.5},{},{},{:.6}",
+            "{}{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3},{},{:.4},{:.5},{:.5},{:.5},{:.5},{},{},{:.6},{:.4},{:.4}",
             lead(k),
             g.x_m,
             g.y_m,
@@ -486,6 +493,8 @@ fn steps_csv_rows(
             place(1),
             place(2),
             mass(2),
+            st.peak_share,
+            st.plane_floor,
         );
     }
 }
@@ -1743,6 +1752,8 @@ mod tests {
             agreement_slow: 1.1,
             support: 0.5,
             support_average: 0.4,
+            peak_share: 0.7,
+            plane_floor: 0.8,
         };
         // (2/2)² + (1/1)² + (0.1/0.1)² = 3
         let q = nees(&Pose2::new(-1.0, 1.0, 0.0), &s).unwrap();
@@ -1765,6 +1776,7 @@ mod tests {
         assert_eq!(at("mode1_mass"), "0.900000");
         assert_eq!((at("mode2_x_m"), at("mode2_floor")), ("10.000", "1"));
         assert_eq!(at("mode3_x_m"), "NaN");
+        assert_eq!((at("peak_share"), at("plane_floor")), ("0.7000", "0.8000"));
         assert!((at("error_m").parse::<f64>().unwrap() - 5f64.sqrt()).abs() < 1e-3);
         assert!((at("nees").parse::<f64>().unwrap() - 3.0).abs() < 1e-3);
     }

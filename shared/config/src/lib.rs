@@ -7,8 +7,8 @@
 #![warn(missing_docs)]
 
 use dmloc_grid::{
-    BackendChoice, CellRect, ExtractParams, FilterParams, Floors, GridGeometry, KernelLimits,
-    MotionNoise, Ramp, RecoveryParams,
+    BackendChoice, CellRect, ConfidenceParams, ExtractParams, FilterParams, Floors, GridGeometry,
+    KernelLimits, MotionNoise, Ramp, RecoveryParams,
 };
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -342,6 +342,9 @@ pub struct Sensor {
     /// floor's, never below this (the floor head's evidence bounded apart from the
     /// position's).
     pub floor_evidence: f32,
+    /// `[sensor.confidence]`: planes whose mass is spread over several places are floored
+    /// higher (off by default).
+    pub confidence: ConfidenceParams,
 }
 
 impl Default for Sensor {
@@ -349,6 +352,7 @@ impl Default for Sensor {
         Self {
             floor: 0.5,
             floor_evidence: 0.0,
+            confidence: ConfidenceParams::OFF,
         }
     }
 }
@@ -772,6 +776,7 @@ impl Config {
             },
             sensor_floor: self.sensor.floor,
             floor_evidence: self.sensor.floor_evidence,
+            confidence: self.sensor.confidence,
             extract: self.extract,
             recovery: self.recovery,
         }
@@ -968,6 +973,28 @@ impl Config {
         let fe = self.sensor.floor_evidence;
         if !(0.0..=1.0).contains(&fe) {
             return Err(invalid("sensor.floor_evidence", fe, "must be in [0, 1]"));
+        }
+        let c = &self.sensor.confidence;
+        if !(c.radius_m.is_finite() && c.radius_m > 0.0 && c.radius_m <= map_m) {
+            return Err(invalid(
+                "sensor.confidence.radius_m",
+                c.radius_m,
+                format!("must be > 0 and no larger than the map ({map_m} m)"),
+            ));
+        }
+        if !(0.0..=1.0).contains(&c.full_above) {
+            return Err(invalid(
+                "sensor.confidence.full_above",
+                c.full_above,
+                "must be in [0, 1] (0: off)",
+            ));
+        }
+        if c.is_on() && !(0.0 <= c.none_below && c.none_below < c.full_above) {
+            return Err(invalid(
+                "sensor.confidence.none_below",
+                c.none_below,
+                format!("must be in [0, full_above = {})", c.full_above),
+            ));
         }
         let e = &self.extract;
         for (key, v) in [
@@ -1542,6 +1569,15 @@ mod tests {
         assert!(e.contains("motion.kernel") && e.contains("odd"), "{e}");
         let e = err_of("[sensor]\nfloor = 0.0\n");
         assert!(e.contains("sensor.floor"), "{e}");
+        let e = err_of("[sensor.confidence]\nnone_below = 0.9\nfull_above = 0.8\n");
+        assert!(
+            e.contains("sensor.confidence.none_below") && e.contains("0.8"),
+            "{e}"
+        );
+        let e = err_of("[sensor.confidence]\nradius_m = -1.0\n");
+        assert!(e.contains("sensor.confidence.radius_m"), "{e}");
+        let e = err_of("[sensor.confidence]\nfull_above = 2.0\n");
+        assert!(e.contains("sensor.confidence.full_above"), "{e}");
         let e = err_of("[map]\nsize_cells = [4096, 4096]\ntheta_bins = 72\n");
         assert!(e.contains("memory_budget_mib") && e.contains("MiB"), "{e}");
         let e = err_of("[source]\nkind = \"replay\"\n");

@@ -6,7 +6,7 @@ use crate::extract::{self, ExtractParams, PoseEstimate};
 use crate::floors::{CellRect, Floors};
 use crate::geometry::{GridGeometry, Pose2, wrap_angle};
 use crate::odometry::{KernelLimits, MotionAccumulator, MotionNoise, MotionStep, OdometryDelta};
-use crate::sensor::{self, PlaneView, ResampleStats};
+use crate::sensor::{self, ConfidenceParams, PlaneView, ResampleStats};
 
 /// Where the belief volume lives and how its passes run. All values are the belief up to a
 /// positive factor; backends normalise when they see fit.
@@ -145,6 +145,9 @@ pub struct FilterParams {
     /// floor's but never below this: the floor head's evidence is bounded apart from the
     /// position's, since storeys look alike and one can be right while the other is not.
     pub floor_evidence: f32,
+    /// Planes whose mass is spread over look-alike places are floored higher
+    /// ([`ConfidenceParams`]; off: every plane at `sensor_floor`).
+    pub confidence: ConfidenceParams,
     /// Thresholds and windows of the pose extraction.
     pub extract: ExtractParams,
     /// How much uniform mass is mixed in before each sensor update.
@@ -363,6 +366,7 @@ impl FilterParams {
         self.noise.validate()?;
         self.kernel.validate(&self.geometry)?;
         self.recovery.validate()?;
+        self.confidence.validate()?;
         if !(self.sensor_floor > 0.0 && self.sensor_floor <= 1.0) {
             return Err(GridError::Floor(self.sensor_floor));
         }
@@ -402,6 +406,11 @@ pub struct CorrectReport {
     pub injected: f64,
     /// The relocaliser's belief replaced the tracked one after this update.
     pub relocalised: bool,
+    /// The planes' share of their mass near their peak ([`ConfidenceParams`]; None for
+    /// planes without mass).
+    pub peak_share: Option<f64>,
+    /// The floor the planes were floored at (`sensor_floor` unless confidence is on).
+    pub plane_floor: f32,
 }
 
 /// The running averages of recovery (absent until the first update after a reset).
@@ -447,6 +456,8 @@ pub struct MarkovFilter {
     /// The share of `base_weight` drawn from the planes: the relocaliser's
     /// [`RelocaliserParams::from_plane`]; 0 for the tracked belief.
     base_from_plane: f64,
+    /// The last planes' share near their peak and the floor it gave them.
+    last_plane: Option<(f64, f32)>,
 }
 
 /// How much of a plane's peak the belief holds: the last plane's and the running average.
@@ -516,6 +527,7 @@ impl MarkovFilter {
             support: None,
             relocalisations: 0,
             base_from_plane: 0.0,
+            last_plane: None,
         };
         f.init_uniform()?;
         Ok(f)
@@ -550,6 +562,12 @@ impl MarkovFilter {
     /// the tracked one (None without a relocaliser or before its first plane).
     pub fn relocaliser_gain_nats(&self) -> Option<f64> {
         self.last_gain_nats
+    }
+
+    /// The last planes' share of their mass near their peak and the floor that gave them
+    /// ([`ConfidenceParams`]); None before the first plane with mass.
+    pub fn plane_peak_share(&self) -> Option<(f64, f32)> {
+        self.last_plane
     }
 
     /// Recovery's running averages of the agreement ratio, `(fast, slow)` (None before
@@ -726,7 +744,11 @@ impl MarkovFilter {
     /// and floored once into `lik[0]`, then floor f's copy scaled by
     /// `max(m_f / m_top, floor_evidence)` (m: a plane's mass). A cell invalid in any plane
     /// is invalid in the sum (counted, and floored). The planes must share one raster.
-    fn resample_split(&mut self, planes: &[PlaneView<'_>]) -> Result<ResampleStats, GridError> {
+    fn resample_split(
+        &mut self,
+        planes: &[PlaneView<'_>],
+        floor: f32,
+    ) -> Result<ResampleStats, GridError> {
         // No separate check of `first`: the summed view carries its header and a payload
         // of its length, and `sensor::resample` validates that.
         let first = planes[0];
@@ -755,7 +777,7 @@ impl MarkovFilter {
                 }
             }
         }
-        let (geom, floor) = (self.params.geometry, self.params.sensor_floor);
+        let geom = self.params.geometry;
         let summed = PlaneView {
             data: &sum,
             ..first
@@ -799,10 +821,20 @@ impl MarkovFilter {
                 planes.len()
             )));
         }
-        // Each plane resampled once; floor f multiplies by plane min(f, planes − 1).
-        let (geom, floor) = (self.params.geometry, self.params.sensor_floor);
+        // Each plane resampled once; floor f multiplies by plane min(f, planes − 1). The
+        // floor is the sensor's, or higher for planes spread over several places.
+        let geom = self.params.geometry;
+        let confidence = self.params.confidence;
+        let peak_share = sensor::planes_peak_share(planes, confidence.radius_m);
+        let floor = match peak_share {
+            Some(share) => confidence.floor(share, self.params.sensor_floor),
+            None => self.params.sensor_floor,
+        };
+        if let Some(share) = peak_share {
+            self.last_plane = Some((share, floor));
+        }
         let resample = if self.params.floor_evidence > 0.0 && planes.len() > 1 {
-            self.resample_split(planes)?
+            self.resample_split(planes, floor)?
         } else {
             let stats = sensor::resample(&planes[0], &geom, floor, &mut self.lik[0])?;
             for (plane, lik) in planes.iter().zip(self.lik.iter_mut()).skip(1) {
@@ -969,6 +1001,8 @@ impl MarkovFilter {
             agreement_ratio: ratio,
             injected,
             relocalised,
+            peak_share,
+            plane_floor: floor,
         })
     }
 

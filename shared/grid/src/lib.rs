@@ -38,7 +38,7 @@ pub use localiser::{
 pub use odometry::{
     Kernel1d, KernelLimits, MotionAccumulator, MotionNoise, MotionStep, OdometryDelta,
 };
-pub use sensor::{PlaneView, ResampleStats};
+pub use sensor::{ConfidenceParams, PlaneView, ResampleStats};
 
 /// Belief values below this are stored as zero. The belief sums to one, so nothing this
 /// small matters; without it Gaussian tails decay into subnormal floats, which x86 CPUs

@@ -159,9 +159,245 @@ pub fn resample(
     Ok(stats)
 }
 
+/// How far a plane's evidence is trusted, from the plane itself: the share of its mass
+/// within `radius_m` of its peak. A sensor model that has found the place puts its mass
+/// there; one that has not spreads it over several look-alike places, and then its peak
+/// is more often a false one (on the rig's validation drive the peak was more than 5 m
+/// off on 13 % of the planes with ≥ 80 % of their mass within 5 m of it, on 91 % of those
+/// with less than 20 %). Such a plane is floored higher: the floor moves from
+/// `sensor.floor` (share ≥ `full_above`) to 1 (share ≤ `none_below`: the plane says
+/// nothing), in proportion between. Off by default: on that drive the planes that lead
+/// the belief astray were mostly concentrated ones (README).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(deny_unknown_fields, default)
+)]
+pub struct ConfidenceParams {
+    /// The peak's neighbourhood, m (on the plane's own raster).
+    pub radius_m: f64,
+    /// At or below this share near the peak the plane is floored at 1.
+    pub none_below: f64,
+    /// At or above this share the plane keeps the sensor floor; 0: off (every plane does).
+    pub full_above: f64,
+}
+
+impl Default for ConfidenceParams {
+    fn default() -> Self {
+        Self::OFF
+    }
+}
+
+impl ConfidenceParams {
+    /// Every plane at the sensor floor.
+    pub const OFF: Self = Self {
+        radius_m: 5.0,
+        none_below: 0.0,
+        full_above: 0.0,
+    };
+
+    /// Whether planes are floored by their share near the peak.
+    pub fn is_on(&self) -> bool {
+        self.full_above > 0.0
+    }
+
+    /// Checks `radius_m > 0` and `0 ≤ none_below < full_above ≤ 1` when on.
+    pub fn validate(&self) -> Result<(), GridError> {
+        let ok = self.radius_m.is_finite()
+            && self.radius_m > 0.0
+            && (!self.is_on()
+                || (0.0 <= self.none_below
+                    && self.none_below < self.full_above
+                    && self.full_above <= 1.0));
+        if ok {
+            Ok(())
+        } else {
+            Err(GridError::Plane(format!(
+                "sensor.confidence: need radius_m > 0 and 0 <= none_below < full_above <= 1 (full_above 0: off), got {self:?}"
+            )))
+        }
+    }
+
+    /// The floor for planes whose share near the peak is `share`, given the sensor floor.
+    pub fn floor(&self, share: f64, sensor_floor: f32) -> f32 {
+        if !self.is_on() {
+            return sensor_floor;
+        }
+        let w = ((share - self.none_below) / (self.full_above - self.none_below)).clamp(0.0, 1.0);
+        (1.0 - (1.0 - f64::from(sensor_floor)) * w) as f32
+    }
+}
+
+/// The share of `plane`'s mass within `radius_m` of its peak (cell centres), and that
+/// mass; invalid values count as 0. None for a plane without mass.
+pub fn peak_share(plane: &PlaneView<'_>, radius_m: f64) -> Option<(f64, f64)> {
+    let valid = |v: f32| {
+        if v.is_finite() && v > 0.0 {
+            f64::from(v)
+        } else {
+            0.0
+        }
+    };
+    let (mut mass, mut peak, mut at) = (0.0, 0.0, 0);
+    for (i, &v) in plane.data.iter().enumerate() {
+        let v = valid(v);
+        mass += v;
+        if v > peak {
+            (peak, at) = (v, i);
+        }
+    }
+    if !(mass > 0.0 && mass.is_finite()) || plane.width == 0 {
+        return None;
+    }
+    let (px, py) = ((at % plane.width) as f64, (at / plane.width) as f64);
+    let r = radius_m / plane.cell_m;
+    let (x0, x1) = ((px - r).ceil().max(0.0) as usize, (px + r).floor() as usize);
+    let (y0, y1) = ((py - r).ceil().max(0.0) as usize, (py + r).floor() as usize);
+    let mut near = 0.0;
+    for y in y0..=y1.min(plane.height - 1) {
+        for x in x0..=x1.min(plane.width - 1) {
+            if (x as f64 - px).hypot(y as f64 - py) <= r {
+                near += valid(plane.data[y * plane.width + x]);
+            }
+        }
+    }
+    Some((near / mass, mass))
+}
+
+/// [`peak_share`] over a set of planes (one per floor): each plane's share weighted by
+/// its mass, so planes that are one plane scaled per floor give that plane's share. None
+/// when no plane has mass.
+pub fn planes_peak_share(planes: &[PlaneView<'_>], radius_m: f64) -> Option<f64> {
+    let (mut weighted, mut total) = (0.0, 0.0);
+    for p in planes {
+        if let Some((share, mass)) = peak_share(p, radius_m) {
+            weighted += share * mass;
+            total += mass;
+        }
+    }
+    (total > 0.0).then(|| weighted / total)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The share near the peak by brute force: every cell's distance to the peak.
+    fn peak_share_reference(p: &PlaneView<'_>, radius_m: f64) -> Option<(f64, f64)> {
+        let v = |x: f32| {
+            if x.is_finite() && x > 0.0 {
+                f64::from(x)
+            } else {
+                0.0
+            }
+        };
+        let mass: f64 = p.data.iter().map(|&x| v(x)).sum();
+        let at = (0..p.data.len()).fold(0, |b, i| if v(p.data[i]) > v(p.data[b]) { i } else { b });
+        if mass <= 0.0 {
+            return None;
+        }
+        let (px, py) = ((at % p.width) as f64, (at / p.width) as f64);
+        let near: f64 = (0..p.data.len())
+            .filter(|&i| {
+                let (x, y) = ((i % p.width) as f64, (i / p.width) as f64);
+                (x - px).hypot(y - py) * p.cell_m <= radius_m * (1.0 + 1e-12)
+            })
+            .map(|i| v(p.data[i]))
+            .sum();
+        Some((near / mass, mass))
+    }
+
+    #[test]
+    fn peak_share_matches_the_brute_force_reference_on_random_planes() {
+        let mut s = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut next = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for case in 0..200 {
+            let (w, h) = (1 + (next() * 40.0) as usize, 1 + (next() * 40.0) as usize);
+            let cell_m = 0.25 + f64::from(next()) * 2.0;
+            let radius_m = f64::from(next()) * 12.0 + 0.1;
+            let data: Vec<f32> = (0..w * h)
+                .map(|_| match next() {
+                    r if r < 0.02 => f32::NAN,
+                    r if r < 0.04 => -1.0,
+                    r if r < 0.3 => 0.0,
+                    _ => next().powi(4),
+                })
+                .collect();
+            let p = PlaneView {
+                width: w,
+                height: h,
+                origin_x_m: 0.0,
+                origin_y_m: 0.0,
+                cell_m,
+                data: &data,
+            };
+            match (peak_share(&p, radius_m), peak_share_reference(&p, radius_m)) {
+                (Some(a), Some(b)) => {
+                    assert!(
+                        (a.0 - b.0).abs() < 1e-9 && (a.1 - b.1).abs() < 1e-9,
+                        "case {case}: {a:?} vs {b:?}"
+                    );
+                }
+                (a, b) => assert_eq!(a, b, "case {case}"),
+            }
+        }
+    }
+
+    #[test]
+    fn peak_share_of_planes_and_the_floor_it_gives() {
+        let mut data = vec![0.0f32; 20 * 10];
+        data[2 * 20 + 3] = 1.0;
+        data[2 * 20 + 4] = 0.5;
+        data[8 * 20 + 17] = 0.5; // far from the peak
+        data[0] = f32::NAN; // ignored
+        let p = PlaneView {
+            width: 20,
+            height: 10,
+            origin_x_m: 0.0,
+            origin_y_m: 0.0,
+            cell_m: 1.0,
+            data: &data,
+        };
+        let (share, mass) = peak_share(&p, 2.0).unwrap();
+        assert!((share - 0.75).abs() < 1e-12 && (mass - 2.0).abs() < 1e-12);
+        // The same plane scaled per floor: its own share; an empty plane: none.
+        let scaled: Vec<f32> = data.iter().map(|v| v * 0.25).collect();
+        let empty = vec![0.0f32; 200];
+        let q = PlaneView { data: &scaled, ..p };
+        let e = PlaneView { data: &empty, ..p };
+        assert!((planes_peak_share(&[p, q, e], 2.0).unwrap() - 0.75).abs() < 1e-12);
+        assert_eq!(planes_peak_share(&[e], 2.0), None);
+        // The floor: the sensor's at or above full_above, 1 at or below none_below.
+        let c = ConfidenceParams {
+            radius_m: 2.0,
+            none_below: 0.4,
+            full_above: 0.8,
+        };
+        assert_eq!(c.floor(0.9, 0.6), 0.6);
+        assert_eq!(c.floor(0.3, 0.6), 1.0);
+        assert!((c.floor(0.6, 0.6) - 0.8).abs() < 1e-6);
+        assert_eq!(ConfidenceParams::OFF.floor(0.1, 0.6), 0.6);
+        assert!(c.validate().is_ok() && ConfidenceParams::OFF.validate().is_ok());
+        for bad in [
+            ConfidenceParams {
+                none_below: 0.8,
+                ..c
+            },
+            ConfidenceParams {
+                full_above: 1.5,
+                ..c
+            },
+            ConfidenceParams { radius_m: 0.0, ..c },
+        ] {
+            assert!(bad.validate().is_err(), "{bad:?}");
+        }
+    }
 
     #[test]
     fn same_resolution_is_identity_above_floor() {

@@ -28,6 +28,7 @@ fn params(g: GridGeometry) -> FilterParams {
         },
         sensor_floor: 0.05,
         floor_evidence: 0.0,
+        confidence: dmloc_grid::ConfidenceParams::OFF,
         // The fit itself, unscaled: the tests compare it with the Gaussian put in.
         extract: ExtractParams {
             covariance_scale: 1.0,
@@ -483,4 +484,54 @@ fn ok_needs_the_dominant_mode_to_hold_ok_mass() {
     for i in 0..3 {
         assert!((e2.covariance[i][i] - 4.0 * e1.covariance[i][i]).abs() < 1e-12);
     }
+}
+
+/// A plane whose mass is spread over two look-alike places is floored higher with
+/// `sensor.confidence` on, so it moves the belief less; a plane with its mass at one
+/// place keeps the sensor floor and moves it as before.
+#[test]
+fn a_spread_plane_is_floored_higher_and_moves_the_belief_less() {
+    let g = geom(64, 64, 8, 0.5);
+    let one = peak_plane(&g, 5.0, 20.0);
+    let two: Vec<f32> = one
+        .iter()
+        .zip(peak_plane(&g, 20.0, 10.0))
+        .map(|(a, b)| a + b)
+        .collect();
+    let confidence = ConfidenceParams {
+        radius_m: 6.0,
+        none_below: 0.6,
+        full_above: 0.9,
+    };
+    // The mass near the peak after 3 planes, with and without confidence.
+    let run = |plane: &[f32], confidence: ConfidenceParams| {
+        let p = FilterParams {
+            confidence,
+            ..params(g)
+        };
+        let mut f = MarkovFilter::new(p, Box::new(CpuBackend::new(g).unwrap())).unwrap();
+        let mut last = None;
+        for _ in 0..3 {
+            last = Some(f.correct(&view(&g, plane)).unwrap());
+        }
+        (f.extract().unwrap().modes[0].mass, last.unwrap())
+    };
+    let (spread_off, r_off) = run(&two, ConfidenceParams::OFF);
+    let (spread_on, r_on) = run(&two, confidence);
+    let (single_off, _) = run(&one, ConfidenceParams::OFF);
+    let (single_on, r_single) = run(&one, confidence);
+    // Two equal peaks 18 m apart: about half the mass near the first (6 m holds nearly
+    // all of a peak of σ 2 m); the floor goes to 1 (share ≤ 0.6).
+    let share = r_on.peak_share.unwrap();
+    assert!((0.45..=0.5).contains(&share), "{share}");
+    assert_eq!(r_off.plane_floor, 0.05);
+    assert_eq!(r_on.plane_floor, 1.0);
+    assert!(spread_on < 0.5 * spread_off, "{spread_on} vs {spread_off}");
+    // One peak: all its mass near it, the floor and the result as without confidence.
+    assert!(r_single.peak_share.unwrap() > 0.95);
+    assert_eq!(r_single.plane_floor, 0.05);
+    assert!(
+        (single_on - single_off).abs() < 1e-9,
+        "{single_on} vs {single_off}"
+    );
 }

@@ -25,6 +25,7 @@ fn params() -> FilterParams {
         },
         sensor_floor: 0.05,
         floor_evidence: 0.0,
+        confidence: dmloc_grid::ConfidenceParams::OFF,
         extract: ExtractParams::default(),
         recovery: RecoveryParams::OFF,
     }

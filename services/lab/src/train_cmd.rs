@@ -7,6 +7,9 @@ use dmloc_heatmap::{Arch, ModelConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
+/// The floor head's loss weight unless given (recorded in the card when it differs).
+const DEFAULT_FLOOR_WEIGHT: f64 = 0.3;
+
 #[derive(Args, Debug)]
 pub struct TrainArgs {
     /// Dataset directory (e.g. data/traj1).
@@ -62,7 +65,7 @@ pub struct TrainArgs {
     #[arg(long)]
     init_from: Option<PathBuf>,
     /// Weight of the floor head's cross-entropy beside the heatmap loss.
-    #[arg(long, default_value_t = 0.3)]
+    #[arg(long, default_value_t = DEFAULT_FLOOR_WEIGHT)]
     floor_weight: f64,
     /// Train on this one camera of a rig's sets (its name in frames.csv, e.g. centre): a
     /// one-camera model of the same drive.
@@ -153,48 +156,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    let command = format!(
-        "dmloc train --data {} --out {} --arch {} --preset {} --epochs {} --batch {} --lr {} --lr-step {} --gamma {} --seed {}{}",
-        args.data.display(),
-        args.out.display(),
-        args.arch,
-        args.preset,
-        args.epochs,
-        args.batch,
-        args.lr,
-        args.lr_step,
-        args.gamma,
-        args.seed,
-        if args.max_frames > 0 {
-            format!(" --max-frames {}", args.max_frames)
-        } else {
-            String::new()
-        }
-    ) + &if let Some(p) = &args.init_from {
-        format!(
-            " --init-from {} --floor-weight {}",
-            p.display(),
-            args.floor_weight
-        )
-    } else {
-        String::new()
-    } + &if let Some(c) = &args.camera {
-        format!(" --camera {c}")
-    } else {
-        String::new()
-    } + &if args.stride > 1 {
-        format!(" --stride {}", args.stride)
-    } else {
-        String::new()
-    } + &if let Some(v) = &args.val_data {
-        format!(
-            " --val-data {} --val-stride {}",
-            v.display(),
-            args.val_stride
-        )
-    } else {
-        String::new()
-    };
+    let command = recorded_command(args);
     if args.resume && args.out.is_file() {
         let state = dmloc_heatmap::adam::state_path(&args.out);
         if !state.is_file() {
@@ -292,4 +254,83 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         card.metrics.seconds
     );
     Ok(())
+}
+
+/// The command line the card records: every option that shapes the model, so the card's
+/// command trains it again.
+fn recorded_command(args: &TrainArgs) -> String {
+    format!(
+        "dmloc train --data {} --out {} --arch {} --preset {} --epochs {} --batch {} --lr {} --lr-step {} --gamma {} --seed {}{}",
+        args.data.display(),
+        args.out.display(),
+        args.arch,
+        args.preset,
+        args.epochs,
+        args.batch,
+        args.lr,
+        args.lr_step,
+        args.gamma,
+        args.seed,
+        if args.max_frames > 0 {
+            format!(" --max-frames {}", args.max_frames)
+        } else {
+            String::new()
+        }
+    ) + &if let Some(p) = &args.init_from {
+        format!(" --init-from {}", p.display())
+    } else {
+        String::new()
+    } + &if args.init_from.is_some() || args.floor_weight != DEFAULT_FLOOR_WEIGHT {
+        format!(" --floor-weight {}", args.floor_weight)
+    } else {
+        String::new()
+    } + &if let Some(c) = &args.camera {
+        format!(" --camera {c}")
+    } else {
+        String::new()
+    } + &if args.stride > 1 {
+        format!(" --stride {}", args.stride)
+    } else {
+        String::new()
+    } + &if let Some(v) = &args.val_data {
+        format!(
+            " --val-data {} --val-stride {}",
+            v.display(),
+            args.val_stride
+        )
+    } else {
+        String::new()
+    } + &if args.replicas > 1 {
+        // Batch norm normalises over each replica's part: part of the recipe.
+        format!(" --replicas {}", args.replicas)
+    } else {
+        String::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        train: TrainArgs,
+    }
+
+    /// The card's command is the command: each recipe's own line comes back unchanged.
+    #[test]
+    fn the_recorded_command_is_the_command_that_trained() {
+        for cmd in [
+            "dmloc train --data data/traj1 --out heatmap1.safetensors --arch heatmap --preset small --epochs 10 --batch 16 --lr 0.001 --lr-step 2 --gamma 0.5 --seed 1 --val-data data/val --val-stride 10 --replicas 2",
+            "dmloc train --data data3/traj1 --out rig8.safetensors --arch heatmap --preset small --epochs 8 --batch 16 --lr 0.0005 --lr-step 2 --gamma 0.5 --seed 1 --init-from heatmap1.safetensors --floor-weight 0.3 --stride 2 --val-data data3/val --val-stride 10 --replicas 2",
+            "dmloc train --data data3/traj1 --out s.safetensors --arch heatmap --preset small --epochs 8 --batch 16 --lr 0.0005 --lr-step 2 --gamma 0.5 --seed 1 --floor-weight 0.5 --camera centre --stride 2",
+            "dmloc train --data data/traj1 --out p.safetensors --arch posenet --preset small --epochs 4 --batch 16 --lr 0.001 --lr-step 2 --gamma 0.5 --seed 1 --max-frames 100",
+        ] {
+            let words: Vec<&str> = cmd.split(' ').skip(1).collect();
+            let args = Cli::try_parse_from(words).unwrap().train;
+            assert_eq!(recorded_command(&args), cmd);
+        }
+    }
 }

@@ -456,8 +456,8 @@ pub struct MarkovFilter {
     /// The share of `base_weight` drawn from the planes: the relocaliser's
     /// [`RelocaliserParams::from_plane`]; 0 for the tracked belief.
     base_from_plane: f64,
-    /// The last planes' share near their peak and the floor it gave them.
-    last_plane: Option<(f64, f32)>,
+    /// The last planes' share of their mass near their peak (their floor follows from it).
+    last_peak_share: Option<f64>,
 }
 
 /// How much of a plane's peak the belief holds: the last plane's and the running average.
@@ -527,7 +527,7 @@ impl MarkovFilter {
             support: None,
             relocalisations: 0,
             base_from_plane: 0.0,
-            last_plane: None,
+            last_peak_share: None,
         };
         f.init_uniform()?;
         Ok(f)
@@ -567,7 +567,15 @@ impl MarkovFilter {
     /// The last planes' share of their mass near their peak and the floor that gave them
     /// ([`ConfidenceParams`]); None before the first plane with mass.
     pub fn plane_peak_share(&self) -> Option<(f64, f32)> {
-        self.last_plane
+        self.last_peak_share
+            .map(|share| (share, self.plane_floor(Some(share))))
+    }
+
+    /// The floor for planes with this share near their peak ([`ConfidenceParams::floor`];
+    /// the sensor floor for planes without mass).
+    fn plane_floor(&self, peak_share: Option<f64>) -> f32 {
+        let (confidence, floor) = (self.params.confidence, self.params.sensor_floor);
+        peak_share.map_or(floor, |share| confidence.floor(share, floor))
     }
 
     /// Recovery's running averages of the agreement ratio, `(fast, slow)` (None before
@@ -824,14 +832,10 @@ impl MarkovFilter {
         // Each plane resampled once; floor f multiplies by plane min(f, planes − 1). The
         // floor is the sensor's, or higher for planes spread over several places.
         let geom = self.params.geometry;
-        let confidence = self.params.confidence;
-        let peak_share = sensor::planes_peak_share(planes, confidence.radius_m);
-        let floor = match peak_share {
-            Some(share) => confidence.floor(share, self.params.sensor_floor),
-            None => self.params.sensor_floor,
-        };
-        if let Some(share) = peak_share {
-            self.last_plane = Some((share, floor));
+        let peak_share = sensor::planes_peak_share(planes, self.params.confidence.radius_m);
+        let floor = self.plane_floor(peak_share);
+        if peak_share.is_some() {
+            self.last_peak_share = peak_share;
         }
         let resample = if self.params.floor_evidence > 0.0 && planes.len() > 1 {
             self.resample_split(planes, floor)?

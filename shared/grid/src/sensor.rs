@@ -230,8 +230,12 @@ impl ConfidenceParams {
 }
 
 /// The share of `plane`'s mass within `radius_m` of its peak (cell centres), and that
-/// mass; invalid values count as 0. None for a plane without mass.
+/// mass; invalid values count as 0. None for a plane without mass, or one whose payload
+/// does not match its header (refused later by [`resample`], which says why).
 pub fn peak_share(plane: &PlaneView<'_>, radius_m: f64) -> Option<(f64, f64)> {
+    if plane.width == 0 || plane.data.len() != plane.width * plane.height {
+        return None;
+    }
     let valid = |v: f32| {
         if v.is_finite() && v > 0.0 {
             f64::from(v)
@@ -247,7 +251,7 @@ pub fn peak_share(plane: &PlaneView<'_>, radius_m: f64) -> Option<(f64, f64)> {
             (peak, at) = (v, i);
         }
     }
-    if !(mass > 0.0 && mass.is_finite()) || plane.width == 0 {
+    if !(mass > 0.0 && mass.is_finite()) {
         return None;
     }
     let (px, py) = ((at % plane.width) as f64, (at / plane.width) as f64);
@@ -373,6 +377,9 @@ mod tests {
         let e = PlaneView { data: &empty, ..p };
         assert!((planes_peak_share(&[p, q, e], 2.0).unwrap() - 0.75).abs() < 1e-12);
         assert_eq!(planes_peak_share(&[e], 2.0), None);
+        // A payload that does not match its header: no share (and no panic).
+        let short = PlaneView { height: 11, ..p };
+        assert_eq!(peak_share(&short, 2.0), None);
         // The floor: the sensor's at or above full_above, 1 at or below none_below.
         let c = ConfidenceParams {
             radius_m: 2.0,

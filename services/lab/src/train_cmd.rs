@@ -259,8 +259,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
 /// The command line the card records: every option that shapes the model, so the card's
 /// command trains it again.
 fn recorded_command(args: &TrainArgs) -> String {
-    format!(
-        "dmloc train --data {} --out {} --arch {} --preset {} --epochs {} --batch {} --lr {} --lr-step {} --gamma {} --seed {}{}",
+    // An option's text where it was given (or shapes the model), else nothing.
+    let opt = |on: bool, text: String| if on { text } else { String::new() };
+    let mut command = format!(
+        "dmloc train --data {} --out {} --arch {} --preset {} --epochs {} --batch {} --lr {} --lr-step {} --gamma {} --seed {}",
         args.data.display(),
         args.out.display(),
         args.arch,
@@ -271,41 +273,32 @@ fn recorded_command(args: &TrainArgs) -> String {
         args.lr_step,
         args.gamma,
         args.seed,
-        if args.max_frames > 0 {
-            format!(" --max-frames {}", args.max_frames)
-        } else {
-            String::new()
-        }
-    ) + &if let Some(p) = &args.init_from {
-        format!(" --init-from {}", p.display())
-    } else {
-        String::new()
-    } + &if args.init_from.is_some() || args.floor_weight != DEFAULT_FLOOR_WEIGHT {
-        format!(" --floor-weight {}", args.floor_weight)
-    } else {
-        String::new()
-    } + &if let Some(c) = &args.camera {
-        format!(" --camera {c}")
-    } else {
-        String::new()
-    } + &if args.stride > 1 {
-        format!(" --stride {}", args.stride)
-    } else {
-        String::new()
-    } + &if let Some(v) = &args.val_data {
-        format!(
+    );
+    command += &opt(
+        args.max_frames > 0,
+        format!(" --max-frames {}", args.max_frames),
+    );
+    if let Some(p) = &args.init_from {
+        command += &format!(" --init-from {}", p.display());
+    }
+    command += &opt(
+        args.init_from.is_some() || args.floor_weight != DEFAULT_FLOOR_WEIGHT,
+        format!(" --floor-weight {}", args.floor_weight),
+    );
+    if let Some(c) = &args.camera {
+        command += &format!(" --camera {c}");
+    }
+    command += &opt(args.stride > 1, format!(" --stride {}", args.stride));
+    if let Some(v) = &args.val_data {
+        command += &format!(
             " --val-data {} --val-stride {}",
             v.display(),
             args.val_stride
-        )
-    } else {
-        String::new()
-    } + &if args.replicas > 1 {
-        // Batch norm normalises over each replica's part: part of the recipe.
-        format!(" --replicas {}", args.replicas)
-    } else {
-        String::new()
+        );
     }
+    // Batch norm normalises over each replica's part: part of the recipe.
+    command += &opt(args.replicas > 1, format!(" --replicas {}", args.replicas));
+    command
 }
 
 #[cfg(test)]

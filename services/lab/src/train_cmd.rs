@@ -77,6 +77,11 @@ pub struct TrainArgs {
     /// part, so this is part of the recipe (1: the whole batch at once).
     #[arg(long, default_value_t = 1)]
     replicas: usize,
+    /// The last head predicts R × R sub-cells of each cell (2 ..= 4; 1: a plain head): 3
+    /// turns the small preset's 64 × 64 heatmap into 192 × 192, 0.42 m per cell. With
+    /// --init-from a plain model, its last head starts repeated R × R.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=4))]
+    subpixel: u8,
 }
 
 /// Training allocates and frees tensors of megabytes every step; glibc hands each large
@@ -148,6 +153,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
                 ds.cameras.len().max(1)
             },
             floors,
+            ..model
+        }
+    } else {
+        model
+    };
+    let model = if args.subpixel > 1 {
+        ModelConfig {
+            subpixel_head: true,
+            subpixel_factor: usize::from(args.subpixel),
             ..model
         }
     } else {
@@ -261,12 +275,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
 fn recorded_command(args: &TrainArgs) -> String {
     // An option's text where it was given (or shapes the model), else nothing.
     let opt = |on: bool, text: String| if on { text } else { String::new() };
+    let shape = match &args.model {
+        Some(p) => format!("--model {}", p.display()),
+        None => format!("--preset {}", args.preset),
+    };
     let mut command = format!(
-        "dmloc train --data {} --out {} --arch {} --preset {} --epochs {} --batch {} --lr {} --lr-step {} --gamma {} --seed {}",
+        "dmloc train --data {} --out {} --arch {} {shape} --epochs {} --batch {} --lr {} --lr-step {} --gamma {} --seed {}",
         args.data.display(),
         args.out.display(),
         args.arch,
-        args.preset,
         args.epochs,
         args.batch,
         args.lr,
@@ -298,6 +315,7 @@ fn recorded_command(args: &TrainArgs) -> String {
     }
     // Batch norm normalises over each replica's part: part of the recipe.
     command += &opt(args.replicas > 1, format!(" --replicas {}", args.replicas));
+    command += &opt(args.subpixel > 1, format!(" --subpixel {}", args.subpixel));
     command
 }
 
@@ -320,6 +338,8 @@ mod tests {
             "dmloc train --data data3/traj1 --out rig8.safetensors --arch heatmap --preset small --epochs 8 --batch 16 --lr 0.0005 --lr-step 2 --gamma 0.5 --seed 1 --init-from heatmap1.safetensors --floor-weight 0.3 --stride 2 --val-data data3/val --val-stride 10 --replicas 2",
             "dmloc train --data data3/traj1 --out s.safetensors --arch heatmap --preset small --epochs 8 --batch 16 --lr 0.0005 --lr-step 2 --gamma 0.5 --seed 1 --floor-weight 0.5 --camera centre --stride 2",
             "dmloc train --data data/traj1 --out p.safetensors --arch posenet --preset small --epochs 4 --batch 16 --lr 0.001 --lr-step 2 --gamma 0.5 --seed 1 --max-frames 100",
+            "dmloc train --data data3j/traj1 --out fine.safetensors --arch heatmap --preset small --epochs 3 --batch 16 --lr 0.00025 --lr-step 1 --gamma 0.5 --seed 1 --init-from models/heatmap_rig.safetensors --floor-weight 0.3 --stride 2 --val-data data3/valdrive --val-stride 10 --replicas 2 --subpixel 3",
+            "dmloc train --data data/traj1 --out m.safetensors --arch heatmap --model shape.json --epochs 2 --batch 16 --lr 0.001 --lr-step 2 --gamma 0.5 --seed 1",
         ] {
             let words: Vec<&str> = cmd.split(' ').skip(1).collect();
             let args = Cli::try_parse_from(words).unwrap().train;

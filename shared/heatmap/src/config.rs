@@ -49,11 +49,17 @@ pub struct ModelConfig {
     pub top_bands: usize,
     /// σ of the target Gaussian around the true position, metres.
     pub target_sigma_m: f64,
-    /// The last head predicts each band at 2 × 2 sub-cells (a 1 × 1 convolution to 4N
-    /// channels, then a pixel shuffle), so the finest heatmap has twice the last block's
-    /// resolution at a fraction of the cost of another upsampling block.
+    /// The last head predicts each band at r × r sub-cells (a 1 × 1 convolution to r²N
+    /// channels, then a pixel shuffle; r = `subpixel_factor`), so the finest heatmap has r
+    /// times the last block's resolution at a fraction of the cost of another upsampling
+    /// block.
     #[serde(default)]
     pub subpixel_head: bool,
+    /// r of the sub-pixel head (2 ..= 4): 3 turns the default's 64 × 64 into 192 × 192, 0.42 m
+    /// per cell over the 80 m car park, finer than the 0.5 m belief grid. Ignored without
+    /// `subpixel_head`.
+    #[serde(default = "two", skip_serializing_if = "is_two")]
+    pub subpixel_factor: usize,
     /// The stem reads the camera's frame at twice the resolution a plain stem would: a
     /// 6 × 6 stride-4 convolution (`input` is then the full frame) in place of the
     /// 3 × 3 stride-2 one over a 2 × box-downsampled frame. Its features are the same size,
@@ -82,6 +88,15 @@ fn one() -> usize {
     1
 }
 
+fn two() -> usize {
+    2
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if takes a reference
+fn is_two(v: &usize) -> bool {
+    *v == 2
+}
+
 #[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if takes a reference
 fn is_one(v: &usize) -> bool {
     *v == 1
@@ -90,9 +105,8 @@ fn is_one(v: &usize) -> bool {
 impl ModelConfig {
     /// The CPU default: 64 × 48 input, encoder widths 12–96, a bridge to 2 × 2, five
     /// decoder blocks to 64 × 64 with heads at 8, 16, 32 and 64 (1.25 m per cell over the
-    /// 80 m car park). A sub-pixel last head (`subpixel_head`) gives 128 × 128; it is not
-    /// the default: the rig's model fine-tuned with it (and σ 2 m targets) tracked more
-    /// robustly on the validation drive but less precisely where it was right.
+    /// 80 m car park). A sub-pixel last head (`subpixel_head`) gives 128 × 128 (r = 2) or
+    /// 192 × 192 (r = 3); it is not the default preset (a rig's model is fine-tuned to it).
     pub fn small(arch: Arch) -> Self {
         Self {
             arch,
@@ -106,6 +120,7 @@ impl ModelConfig {
             top_bands: 2,
             target_sigma_m: 3.0,
             subpixel_head: false,
+            subpixel_factor: 2,
             full_res_stem: false,
             cameras: 1,
             floors: 1,
@@ -126,6 +141,7 @@ impl ModelConfig {
             top_bands: 1,
             target_sigma_m: 4.0,
             subpixel_head: false,
+            subpixel_factor: 2,
             full_res_stem: false,
             cameras: 1,
             floors: 1,
@@ -146,6 +162,7 @@ impl ModelConfig {
             top_bands: 2,
             target_sigma_m: 1.0,
             subpixel_head: false,
+            subpixel_factor: 2,
             full_res_stem: false,
             cameras: 1,
             floors: 1,
@@ -154,7 +171,16 @@ impl ModelConfig {
 
     /// Heatmap side M of the final output.
     pub fn heatmap_size(&self) -> usize {
-        (self.bridge_size << self.decoder_widths.len()) << usize::from(self.subpixel_head)
+        (self.bridge_size << self.decoder_widths.len()) * self.subpixel()
+    }
+
+    /// The last head's sub-cells per side: `subpixel_factor` with a sub-pixel head, else 1.
+    pub fn subpixel(&self) -> usize {
+        if self.subpixel_head {
+            self.subpixel_factor
+        } else {
+            1
+        }
     }
 
     /// Sides of the supervised heatmaps, coarse to fine.
@@ -163,11 +189,7 @@ impl ModelConfig {
         (self.base_blocks..n)
             .map(|k| {
                 let s = self.bridge_size << (k + 1);
-                if k + 1 == n && self.subpixel_head {
-                    2 * s
-                } else {
-                    s
-                }
+                if k + 1 == n { s * self.subpixel() } else { s }
             })
             .collect()
     }
@@ -232,6 +254,12 @@ impl ModelConfig {
         bound("bands", self.bands, 256)?;
         bound("cameras", self.cameras, 8)?;
         bound("floors", self.floors, 12)?;
+        if self.subpixel_head && !(2..=4).contains(&self.subpixel_factor) {
+            return Err(format!(
+                "subpixel_factor = {} must be 2, 3 or 4",
+                self.subpixel_factor
+            ));
+        }
         if self.cameras == 0 || self.floors == 0 {
             return Err(format!(
                 "cameras = {} and floors = {} must be ≥ 1",

@@ -492,7 +492,7 @@ impl InferenceNet {
             .permute((1, 0, 2, 3))?
             .contiguous()?;
         let logits = if self.cfg.subpixel_head {
-            crate::net::pixel_shuffle2(&logits, self.cfg.bands)?
+            crate::net::pixel_shuffle(&logits, self.cfg.bands, self.cfg.subpixel())?
         } else {
             logits
         };

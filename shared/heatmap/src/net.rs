@@ -274,8 +274,8 @@ impl HeatmapNet {
             let head = if k >= cfg.base_blocks {
                 Some(conv2d(
                     cout,
-                    if last && cfg.subpixel_head {
-                        4 * cfg.bands
+                    if last {
+                        cfg.subpixel() * cfg.subpixel() * cfg.bands
                     } else {
                         cfg.bands
                     },
@@ -337,7 +337,7 @@ impl HeatmapNet {
             let (next, h) = blk.forward(&y, pass)?;
             if let Some(h) = h {
                 heads.push(if k + 1 == n && self.cfg.subpixel_head {
-                    pixel_shuffle2(&h, self.cfg.bands)?
+                    pixel_shuffle(&h, self.cfg.bands, self.cfg.subpixel())?
                 } else {
                     h
                 });
@@ -351,14 +351,14 @@ impl HeatmapNet {
     }
 }
 
-/// `[B, 4N, S, S]` → `[B, N, 2S, 2S]`: channel `4n + 2i + j` becomes sub-cell (i, j) of band
-/// n (row offset i, column offset j).
-pub(crate) fn pixel_shuffle2(h: &Tensor, bands: usize) -> Result<Tensor> {
+/// `[B, r²N, S, S]` → `[B, N, rS, rS]`: channel `r²n + ri + j` becomes sub-cell (i, j) of
+/// band n (row offset i, column offset j).
+pub(crate) fn pixel_shuffle(h: &Tensor, bands: usize, r: usize) -> Result<Tensor> {
     let (b, _, s, _) = h.dims4()?;
-    h.reshape((b, bands, 2, 2, s, s))?
+    h.reshape((b, bands, r, r, s, s))?
         .permute((0, 1, 4, 2, 5, 3))?
         .contiguous()?
-        .reshape((b, bands, 2 * s, 2 * s))
+        .reshape((b, bands, r * s, r * s))
 }
 
 /// PoseNet: the same encoder, global average pooling, two fully connected layers to
@@ -395,33 +395,35 @@ mod tests {
 
     #[test]
     fn pixel_shuffle_puts_each_channel_in_its_sub_cell() {
-        // 2 bands, 4 sub-channels each, on a 3 × 3 grid: value = 1000·band + 100·i + 10·j
-        // + cell, so every output cell says where it came from.
+        // 2 bands, r² sub-channels each, on a 3 × 3 grid: value = 1000·band + 100·i + 10·j
+        // + cell, so every output cell says where it came from; for r = 2 and 3.
         let (bands, s) = (2usize, 3usize);
-        let mut v = Vec::new();
-        for n in 0..bands {
-            for i in 0..2 {
-                for j in 0..2 {
-                    for cell in 0..s * s {
-                        v.push((1000 * n + 100 * i + 10 * j + cell) as f32);
+        for r in [2usize, 3] {
+            let mut v = Vec::new();
+            for n in 0..bands {
+                for i in 0..r {
+                    for j in 0..r {
+                        for cell in 0..s * s {
+                            v.push((1000 * n + 100 * i + 10 * j + cell) as f32);
+                        }
                     }
                 }
             }
-        }
-        let h = Tensor::from_vec(v, (1, 4 * bands, s, s), &Device::Cpu).unwrap();
-        let out = pixel_shuffle2(&h, bands).unwrap();
-        assert_eq!(out.dims(), &[1, bands, 2 * s, 2 * s]);
-        let out = out.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        for n in 0..bands {
-            for y in 0..2 * s {
-                for x in 0..2 * s {
-                    let (r, i, c, j) = (y / 2, y % 2, x / 2, x % 2);
-                    let want = (1000 * n + 100 * i + 10 * j + r * s + c) as f32;
-                    assert_eq!(
-                        out[(n * 2 * s + y) * 2 * s + x],
-                        want,
-                        "band {n} at ({x}, {y})"
-                    );
+            let h = Tensor::from_vec(v, (1, r * r * bands, s, s), &Device::Cpu).unwrap();
+            let out = pixel_shuffle(&h, bands, r).unwrap();
+            assert_eq!(out.dims(), &[1, bands, r * s, r * s]);
+            let out = out.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            for n in 0..bands {
+                for y in 0..r * s {
+                    for x in 0..r * s {
+                        let (row, i, c, j) = (y / r, y % r, x / r, x % r);
+                        let want = (1000 * n + 100 * i + 10 * j + row * s + c) as f32;
+                        assert_eq!(
+                            out[(n * r * s + y) * r * s + x],
+                            want,
+                            "r {r}, band {n} at ({x}, {y})"
+                        );
+                    }
                 }
             }
         }

@@ -227,8 +227,8 @@ type ShapeConversion = fn(
 const SHAPE_CONVERSIONS: [ShapeConversion; 2] = [subpixel_from_plain, full_stem_from_plain];
 
 /// A plain last head's weights (`[N, C, 1, 1]`, bias `[N]`) for a sub-pixel one
-/// (`[4N, …]`): every band's four sub-cells start as copies of it, so the finer plane
-/// starts as the coarse one repeated 2 × 2 and fine-tuning starts from the model's
+/// (`[r²N, …]`): every band's r² sub-cells start as copies of it, so the finer plane
+/// starts as the coarse one repeated r × r and fine-tuning starts from the model's
 /// function, not from a fresh head. `None` where it is not that case.
 fn subpixel_from_plain(
     cfg: &ModelConfig,
@@ -244,13 +244,14 @@ fn subpixel_from_plain(
         && name.contains(&last_head)
         && !src.is_empty()
         && src.len() == dst.len()
-        && dst[0] == 4 * src[0]
+        && dst[0] == cfg.subpixel() * cfg.subpixel() * src[0]
         && src[1..] == dst[1..];
     if !fits {
         return Ok(None);
     }
-    // Channel 4n + k is band n's sub-cell k (see the net's pixel shuffle).
-    let stacked = Tensor::stack(&[t, t, t, t], 1)?;
+    // Channel r²n + k is band n's sub-cell k (see the net's pixel shuffle).
+    let copies = vec![t; cfg.subpixel() * cfg.subpixel()];
+    let stacked = Tensor::stack(&copies, 1)?;
     Ok(Some(stacked.reshape(dims)?))
 }
 

@@ -51,6 +51,21 @@ fn output_shapes_at_every_scale() {
     let heads = net.forward(&images(2, 1), false).unwrap();
     assert_eq!(heads[0].dims(), &[2, 4, 8, 8]);
     assert_eq!(heads[1].dims(), &[2, 4, 32, 32]);
+    let sub3 = ModelConfig {
+        subpixel_factor: 3,
+        ..sub.clone()
+    };
+    assert_eq!(sub3.heatmap_size(), 48);
+    assert_eq!(sub3.head_sizes(), vec![8, 48]);
+    assert!(
+        ModelConfig {
+            subpixel_factor: 5,
+            ..sub.clone()
+        }
+        .validate()
+        .unwrap_err()
+        .contains("subpixel_factor")
+    );
     let pn = PoseNet::new(
         &tiny(Arch::Posenet),
         VarBuilder::from_varmap(&VarMap::new(), DType::F32, &Device::Cpu),
@@ -342,50 +357,60 @@ fn a_rig_started_from_one_camera_reproduces_it_and_splits_the_plane_by_floor() {
 }
 
 /// A sub-pixel network started from a plain one gives its coarse heads unchanged and its
-/// finest head as the plain one's repeated 2 × 2: fine-tuning starts from the model.
+/// finest head as the plain one's repeated r × r (r = 2 and 3): fine-tuning starts from
+/// the model.
 #[test]
-fn a_subpixel_head_started_from_a_plain_one_repeats_it_two_by_two() {
+fn a_subpixel_head_started_from_a_plain_one_repeats_it_r_by_r() {
     let dir = tempfile::tempdir().unwrap();
     let plain_path = dir.path().join("plain.safetensors");
     let cfg = tiny(Arch::Heatmap);
     let plain = saved_net(&cfg, &plain_path);
-
-    let sub_cfg = ModelConfig {
-        subpixel_head: true,
-        ..cfg.clone()
-    };
-    let sub_vm = VarMap::new();
-    let sub = HeatmapNet::new(
-        &sub_cfg,
-        VarBuilder::from_varmap(&sub_vm, DType::F32, &Device::Cpu),
-    )
-    .unwrap();
-    let copied = dmloc_heatmap::train::init_from_model(&sub_vm, &sub_cfg, &plain_path, 0).unwrap();
-    let total = sub_vm.all_vars().len();
-    assert_eq!(copied, total, "every variable started from the plain model");
-
     let x = images(2, 5);
     let want = plain.forward(&x, false).unwrap();
-    let got = sub.forward(&x, false).unwrap();
-    let n = want.len();
-    for (w, g) in want[..n - 1].iter().zip(&got[..n - 1]) {
-        assert!(max_abs_diff(w, g) < 1e-5, "a coarse head changed");
-    }
-    let (b, bands, s, _) = want[n - 1].dims4().unwrap();
-    assert_eq!(got[n - 1].dims(), &[b, bands, 2 * s, 2 * s]);
-    let w = want[n - 1].flatten_all().unwrap().to_vec1::<f32>().unwrap();
-    let g = got[n - 1].flatten_all().unwrap().to_vec1::<f32>().unwrap();
-    let mut worst = 0f32;
-    for i in 0..b * bands {
-        for r in 0..2 * s {
-            for c in 0..2 * s {
-                let fine = g[(i * 2 * s + r) * 2 * s + c];
-                let coarse = w[(i * s + r / 2) * s + c / 2];
-                worst = worst.max((fine - coarse).abs());
+    for r in [2usize, 3] {
+        let sub_cfg = ModelConfig {
+            subpixel_head: true,
+            subpixel_factor: r,
+            ..cfg.clone()
+        };
+        let sub_vm = VarMap::new();
+        let sub = HeatmapNet::new(
+            &sub_cfg,
+            VarBuilder::from_varmap(&sub_vm, DType::F32, &Device::Cpu),
+        )
+        .unwrap();
+        let copied =
+            dmloc_heatmap::train::init_from_model(&sub_vm, &sub_cfg, &plain_path, 0).unwrap();
+        let total = sub_vm.all_vars().len();
+        assert_eq!(
+            copied, total,
+            "r {r}: every variable started from the plain model"
+        );
+
+        let got = sub.forward(&x, false).unwrap();
+        let n = want.len();
+        for (w, g) in want[..n - 1].iter().zip(&got[..n - 1]) {
+            assert!(max_abs_diff(w, g) < 1e-5, "r {r}: a coarse head changed");
+        }
+        let (b, bands, s, _) = want[n - 1].dims4().unwrap();
+        assert_eq!(got[n - 1].dims(), &[b, bands, r * s, r * s]);
+        let w = want[n - 1].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let g = got[n - 1].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let mut worst = 0f32;
+        for i in 0..b * bands {
+            for row in 0..r * s {
+                for c in 0..r * s {
+                    let fine = g[(i * r * s + row) * r * s + c];
+                    let coarse = w[(i * s + row / r) * s + c / r];
+                    worst = worst.max((fine - coarse).abs());
+                }
             }
         }
+        assert!(
+            worst < 1e-5,
+            "r {r}: sub-cells differ from their cell by {worst}"
+        );
     }
-    assert!(worst < 1e-5, "sub-cells differ from their cell by {worst}");
 }
 
 /// A full-resolution stem started from a plain one, fed frames twice as fine, gives the
@@ -484,6 +509,17 @@ fn inference_forward_matches_the_network() {
             "sub-pixel head",
             ModelConfig {
                 subpixel_head: true,
+                ..t.clone()
+            },
+            1,
+        ),
+        (
+            "sub-pixel head, r = 3, rig",
+            ModelConfig {
+                subpixel_head: true,
+                subpixel_factor: 3,
+                cameras: 3,
+                floors: 3,
                 ..t.clone()
             },
             1,

@@ -106,7 +106,8 @@ impl ModelConfig {
     /// The CPU default: 64 × 48 input, encoder widths 12–96, a bridge to 2 × 2, five
     /// decoder blocks to 64 × 64 with heads at 8, 16, 32 and 64 (1.25 m per cell over the
     /// 80 m car park). A sub-pixel last head (`subpixel_head`) gives 128 × 128 (r = 2) or
-    /// 192 × 192 (r = 3); it is not the default preset (a rig's model is fine-tuned to it).
+    /// 192 × 192 (r = 3); neither is the default: fine-tuned into the rig's model, the finer
+    /// plane was no more precise on the validation drive and surer of its false peaks.
     pub fn small(arch: Arch) -> Self {
         Self {
             arch,

@@ -239,18 +239,19 @@ fn subpixel_from_plain(
 ) -> Result<Option<Tensor>, HeatmapError> {
     let last_head = format!("up{}.head.", cfg.decoder_widths.len().saturating_sub(1));
     let (src, dst) = (t.dims(), dims);
+    let sub_cells = cfg.subpixel() * cfg.subpixel();
     let fits = cfg.subpixel_head
         && !from.subpixel_head
         && name.contains(&last_head)
         && !src.is_empty()
         && src.len() == dst.len()
-        && dst[0] == cfg.subpixel() * cfg.subpixel() * src[0]
+        && dst[0] == sub_cells * src[0]
         && src[1..] == dst[1..];
     if !fits {
         return Ok(None);
     }
     // Channel r²n + k is band n's sub-cell k (see the net's pixel shuffle).
-    let copies = vec![t; cfg.subpixel() * cfg.subpixel()];
+    let copies = vec![t; sub_cells];
     let stacked = Tensor::stack(&copies, 1)?;
     Ok(Some(stacked.reshape(dims)?))
 }

@@ -136,6 +136,19 @@ fn saved_net(cfg: &ModelConfig, path: &std::path::Path) -> HeatmapNet {
     net
 }
 
+/// A network of shape `cfg` started by `--init-from` from the model at `path` (its camera
+/// `camera` for a rig's forward one): the network, its variables, how many were copied.
+fn started_from(
+    cfg: &ModelConfig,
+    path: &std::path::Path,
+    camera: usize,
+) -> (HeatmapNet, VarMap, usize) {
+    let vm = VarMap::new();
+    let net = HeatmapNet::new(cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+    let copied = dmloc_heatmap::train::init_from_model(&vm, cfg, path, camera).unwrap();
+    (net, vm, copied)
+}
+
 /// The largest absolute difference of two tensors of one shape.
 fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
     (a - b)
@@ -299,15 +312,8 @@ fn a_rig_started_from_one_camera_reproduces_it_and_splits_the_plane_by_floor() {
         ..cfg.clone()
     };
     rig_cfg.validate().unwrap();
-    let rig_vm = VarMap::new();
-    let rig = HeatmapNet::new(
-        &rig_cfg,
-        VarBuilder::from_varmap(&rig_vm, DType::F32, &Device::Cpu),
-    )
-    .unwrap();
     let centre = 1;
-    let copied =
-        dmloc_heatmap::train::init_from_model(&rig_vm, &rig_cfg, &one_path, centre).unwrap();
+    let (rig, rig_vm, copied) = started_from(&rig_cfg, &one_path, centre);
     assert!(copied > 10, "{copied} variables copied");
 
     // Two frame sets: the forward views are `x`, the side views noise.
@@ -373,14 +379,7 @@ fn a_subpixel_head_started_from_a_plain_one_repeats_it_r_by_r() {
             subpixel_factor: r,
             ..cfg.clone()
         };
-        let sub_vm = VarMap::new();
-        let sub = HeatmapNet::new(
-            &sub_cfg,
-            VarBuilder::from_varmap(&sub_vm, DType::F32, &Device::Cpu),
-        )
-        .unwrap();
-        let copied =
-            dmloc_heatmap::train::init_from_model(&sub_vm, &sub_cfg, &plain_path, 0).unwrap();
+        let (sub, sub_vm, copied) = started_from(&sub_cfg, &plain_path, 0);
         let total = sub_vm.all_vars().len();
         assert_eq!(
             copied, total,
@@ -429,14 +428,7 @@ fn a_full_resolution_stem_started_from_a_plain_one_computes_the_same() {
         ..cfg.clone()
     };
     assert_eq!(full_cfg.encoder_output(), cfg.encoder_output());
-    let full_vm = VarMap::new();
-    let full = HeatmapNet::new(
-        &full_cfg,
-        VarBuilder::from_varmap(&full_vm, DType::F32, &Device::Cpu),
-    )
-    .unwrap();
-    let copied =
-        dmloc_heatmap::train::init_from_model(&full_vm, &full_cfg, &plain_path, 0).unwrap();
+    let (full, full_vm, copied) = started_from(&full_cfg, &plain_path, 0);
     assert_eq!(copied, full_vm.all_vars().len(), "every variable started");
 
     let [w, h] = full_cfg.input;

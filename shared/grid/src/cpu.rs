@@ -16,7 +16,6 @@ use rayon::prelude::*;
 pub struct CpuBackend {
     geom: GridGeometry,
     vol: Vec<f32>,
-    tmp: Vec<f32>,
     marg: Vec<f32>,
     scale: f32,
     /// Σ stored × scale when known (1 after a transfer); unknown after a load, a
@@ -26,7 +25,8 @@ pub struct CpuBackend {
 }
 
 impl CpuBackend {
-    /// Allocates the volume (and one scratch volume) once; nothing is reallocated per cycle.
+    /// Allocates the volume once (motion runs in place: no second volume); nothing is
+    /// reallocated per cycle.
     pub fn new(geom: GridGeometry) -> Result<Self, GridError> {
         geom.validate()?;
         let n = geom.len();
@@ -34,7 +34,6 @@ impl CpuBackend {
         Ok(Self {
             geom,
             vol: vec![v; n],
-            tmp: vec![0.0; n],
             marg: vec![0.0; geom.plane_len()],
             scale: 1.0,
             held: Some(1.0),
@@ -74,7 +73,7 @@ impl VolumeBackend for CpuBackend {
     }
 
     fn motion(&mut self, step: &MotionStep) -> Result<(), GridError> {
-        motion::apply_separable(&self.geom, step, &mut self.vol, &mut self.tmp, self.scale);
+        motion::apply_separable_in_place(&self.geom, step, &mut self.vol, self.scale);
         self.scale = 1.0;
         self.held = None;
         Ok(())

@@ -46,21 +46,20 @@ fn shift_blur_row<M: Madd>(
 }
 
 simd_fn! {
-/// x then y shift + blur of one θ plane, `plane` and `out` of `nx · ny` cells.
-fn shift_blur_plane(
-    geom: &GridGeometry,
-    src: &[f32],
-    scratch: &mut [f32],
-    out: &mut [f32],
-    c: usize,
-    step: &MotionStep,
-    scale: f32,
-) {
+/// The x pass of one θ plane: each row of `src` shifted and blurred into `scratch`.
+fn shift_blur_x(geom: &GridGeometry, src: &[f32], scratch: &mut [f32], c: usize, step: &MotionStep, scale: f32) {
     let nx = geom.nx;
     let (sx, kx) = (step.shift_x[c], &step.kernel_x[c]);
     for (d, s) in scratch.chunks_exact_mut(nx).zip(src.chunks_exact(nx)) {
         shift_blur_row::<M>(d, s, sx, kx, scale);
     }
+}
+}
+
+simd_fn! {
+/// The y pass of one θ plane: the rows of `scratch` shifted and blurred into `out`.
+fn shift_blur_y(geom: &GridGeometry, scratch: &[f32], out: &mut [f32], c: usize, step: &MotionStep) {
+    let nx = geom.nx;
     let (sy, ky) = (step.shift_y[c], &step.kernel_y[c]);
     out.fill(0.0);
     let ny = geom.ny as isize;
@@ -103,36 +102,100 @@ pub fn apply_separable(
         .enumerate()
         .for_each_init(
             || vec![0.0f32; p],
-            |scratch, (c, (out, src))| shift_blur_plane(geom, src, scratch, out, c, step, scale),
+            |scratch, (c, (out, src))| {
+                shift_blur_x(geom, src, scratch, c, step, scale);
+                shift_blur_y(geom, scratch, out, c, step);
+            },
         );
-    theta_pass(geom, step, tmp, vol);
+    theta_pass(geom, step, Some(tmp), vol);
+}
+
+/// [`apply_separable`] without a second volume: each θ plane's x pass goes to a per-thread
+/// plane and its y pass back into the plane, and the θ pass copies each xy block's Θ rows
+/// before writing them. The same operations in the same order, so the same values to the
+/// bit (tested); one volume instead of two in memory, which is what lets several floors'
+/// volumes share the cache.
+pub fn apply_separable_in_place(
+    geom: &GridGeometry,
+    step: &MotionStep,
+    vol: &mut [f32],
+    scale: f32,
+) {
+    let p = geom.plane_len();
+    assert_eq!(vol.len(), geom.len());
+    assert_eq!(step.ntheta(), geom.ntheta);
+    vol.par_chunks_mut(p).enumerate().for_each_init(
+        || vec![0.0f32; p],
+        |scratch, (c, plane)| {
+            shift_blur_x(geom, plane, scratch, c, step, scale);
+            shift_blur_y(geom, scratch, plane, c, step);
+        },
+    );
+    theta_pass(geom, step, None, vol);
 }
 
 /// Raw pointer to the output volume, shared by the workers of the θ pass.
 #[derive(Clone, Copy)]
 struct SharedOut(*mut f32);
-// SAFETY: every worker writes only the cells of its own xy block (see `theta_pass`), so no
-// two threads touch the same cell, and the borrow of the slice outlives the scope.
+// SAFETY: every worker reads and writes only the cells of its own xy block (see
+// `theta_pass`), so no two threads touch the same cell, and the borrow of the slice
+// outlives the scope.
 unsafe impl Send for SharedOut {}
 // SAFETY: as for Send: shared between the workers, each writes only its own cells.
 unsafe impl Sync for SharedOut {}
 
-/// Shift + circular blur across channels, `tmp` → `vol`, block by block over xy: the block's
-/// Θ source rows stay in cache while every output channel reads its k_θ of them, instead of
-/// streaming k_θ whole planes per output plane from memory.
-fn theta_pass(geom: &GridGeometry, step: &MotionStep, tmp: &[f32], vol: &mut [f32]) {
+/// Shift + circular blur across channels, `tmp` → `vol` (or `vol` → `vol` without `tmp`),
+/// block by block over xy: the block's Θ source rows stay in cache while every output
+/// channel reads its k_θ of them, instead of streaming k_θ whole planes per output plane
+/// from memory. In place, each block's Θ rows are copied first (Θ × 1024 values per
+/// worker), since every output channel reads several source channels of the same cells.
+fn theta_pass(geom: &GridGeometry, step: &MotionStep, tmp: Option<&[f32]>, vol: &mut [f32]) {
     const BLOCK: usize = 1024;
     let p = geom.plane_len();
     let out = SharedOut(vol.as_mut_ptr());
     let blocks = p.div_ceil(BLOCK);
-    (0..blocks)
-        .into_par_iter()
-        .for_each(|b| theta_block(geom, step, tmp, out, b, BLOCK));
+    match tmp {
+        Some(tmp) => (0..blocks).into_par_iter().for_each(|b| {
+            let rows = Rows {
+                src: tmp,
+                stride: p,
+                first: b * BLOCK,
+            };
+            theta_block(geom, step, rows, out, b, BLOCK)
+        }),
+        None => (0..blocks).into_par_iter().for_each_init(
+            || vec![0.0f32; geom.ntheta * BLOCK],
+            |rows, b| {
+                let (j0, len) = (b * BLOCK, BLOCK.min(p - b * BLOCK));
+                for c in 0..geom.ntheta {
+                    // SAFETY: cells [c·p + j0, c·p + j0 + len) belong to block b alone (no
+                    // other worker reads or writes them) and lie inside the volume.
+                    let src = unsafe { std::slice::from_raw_parts(out.0.add(c * p + j0), len) };
+                    rows[c * len..(c + 1) * len].copy_from_slice(src);
+                }
+                let rows = Rows {
+                    src: &rows[..geom.ntheta * len],
+                    stride: len,
+                    first: 0,
+                };
+                theta_block(geom, step, rows, out, b, BLOCK)
+            },
+        ),
+    }
+}
+
+/// Where one xy block's source rows lie: channel c's at `src[c · stride + first ..]`, the
+/// block's length each.
+#[derive(Clone, Copy)]
+struct Rows<'a> {
+    src: &'a [f32],
+    stride: usize,
+    first: usize,
 }
 
 simd_fn! {
 /// One xy block of the θ pass, all output channels.
-fn theta_block(geom: &GridGeometry, step: &MotionStep, tmp: &[f32], out: SharedOut, b: usize, block: usize) {
+fn theta_block(geom: &GridGeometry, step: &MotionStep, rows: Rows<'_>, out: SharedOut, b: usize, block: usize) {
     let p = geom.plane_len();
     let n = geom.ntheta as isize;
     let kt = &step.kernel_theta;
@@ -146,8 +209,9 @@ fn theta_block(geom: &GridGeometry, step: &MotionStep, tmp: &[f32], out: SharedO
         dst.fill(0.0);
         for (i, &w) in kt.taps.iter().enumerate() {
             let c_src = (c_out as isize - step.shift_theta as isize - (i as isize - r)).rem_euclid(n) as usize;
-            let src = &tmp[c_src * p + j0..c_src * p + j0 + len];
-            for (d, &s) in dst.iter_mut().zip(src) {
+            let at = c_src * rows.stride + rows.first;
+            let row = &rows.src[at..at + len];
+            for (d, &s) in dst.iter_mut().zip(row) {
                 *d = M::madd(w, s, *d);
             }
         }

@@ -2,13 +2,14 @@
 //! kernel, and a whole filter on the fast path equals one built on the references, its
 //! extraction checked against one written out plainly (`reference_extract`).
 //!
-//! Tolerances: motion, max |separable − dense| ≤ 2e-5 · max(dense) (f32 sums of ≤ 3 × 41
+//! Tolerances: the in-place separable motion equals the two-volume one to the bit; motion,
+//! max |separable − dense| ≤ 2e-5 · max(dense) (f32 sums of ≤ 3 × 41
 //! terms against f64); the whole cycle, volumes within 1e-4 of the largest value, poses
 //! within 1e-3 m, headings within 1e-4 / R rad where the heading is defined (mean
 //! resultant length R > 0.05), mode masses within 1e-4.
 
 use dmloc_grid::extract::{extract_from, marginal_and_entropy_terms};
-use dmloc_grid::motion::{apply_dense, apply_separable};
+use dmloc_grid::motion::{apply_dense, apply_separable, apply_separable_in_place};
 use dmloc_grid::*;
 use proptest::prelude::*;
 
@@ -63,6 +64,33 @@ proptest! {
         let peak = dense.iter().cloned().fold(0.0f32, f32::max);
         let worst = dense.iter().zip(&fast).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
         prop_assert!(worst <= 2e-5 * peak.max(1e-12), "max diff {worst}, peak {peak}, step {step:?}");
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+
+    /// The backend's in-place motion against the two-volume form, on planes of several θ
+    /// blocks (1024 cells each, the last one partial) and up to 72 channels: the same
+    /// values, bit for bit (and so within the dense reference's tolerance above).
+    #[test]
+    fn in_place_separable_equals_two_volume(
+        nx in 30usize..70, ny in 30usize..60, nt in 4usize..73, d in delta(), n in noise(),
+        seed in any::<u64>(), ky in 1usize..8, kx in 1usize..8, scale in 0.5f32..2.0,
+    ) {
+        let g = GridGeometry::new(-3.0, 1.0, 0.5, nx, ny, nt).unwrap();
+        let limits = KernelLimits { theta: if nt % 2 == 0 { nt - 1 } else { nt }.min(7), y: odd(ky), x: odd(kx) };
+        let mut acc = MotionAccumulator::new(g.ntheta);
+        let _ = acc.step(&g, &n, &limits, &d);
+        let step = acc.step(&g, &n, &limits, &d);
+        let src = random_volume(&g, seed);
+        let mut two = src.clone();
+        let mut tmp = vec![0.0; g.len()];
+        apply_separable(&g, &step, &mut two, &mut tmp, scale);
+        let mut one = src;
+        apply_separable_in_place(&g, &step, &mut one, scale);
+        let differ = two.iter().zip(&one).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+        prop_assert_eq!(differ, 0, "{} of {} cells differ, step {:?}", differ, g.len(), step);
     }
 }
 

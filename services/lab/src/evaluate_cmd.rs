@@ -441,7 +441,7 @@ fn write_steps_csv(
 }
 
 /// The steps CSV's columns.
-const STEPS_CSV_HEADER: &str = "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees,relocalisations,relocaliser_gain_nats,agreement_fast,agreement_slow,support,support_average,mode2_x_m,mode2_y_m,mode2_yaw_rad,mode2_floor,mode3_x_m,mode3_y_m,mode3_yaw_rad,mode3_floor,mode3_mass,peak_share,plane_floor";
+const STEPS_CSV_HEADER: &str = "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees,relocalisations,relocaliser_gain_nats,agreement_fast,agreement_slow,support,support_average,mode2_x_m,mode2_y_m,mode2_yaw_rad,mode2_floor,mode3_x_m,mode3_y_m,mode3_yaw_rad,mode3_floor,mode3_mass,peak_share,plane_floor,cov_xx_m2,cov_xy_m2,cov_yy_m2,cov_yaw_rad2";
 
 /// One CSV row per step onto `out`, step `k`'s after `lead(k)` (leading columns, each
 /// with its comma).
@@ -471,7 +471,7 @@ fn steps_csv_rows(
         };
         let _ = writeln!(
             out,
-            "{}{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3},{},{:.4},{:.5},{:.5},{:.5},{:.5},{},{},{:.6},{:.4},{:.4}",
+            "{}{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3},{},{:.4},{:.5},{:.5},{:.5},{:.5},{},{},{:.6},{:.4},{:.4},{:.5},{:.5},{:.5},{:.6}",
             lead(k),
             g.x_m,
             g.y_m,
@@ -495,6 +495,10 @@ fn steps_csv_rows(
             mass(2),
             st.peak_share,
             st.plane_floor,
+            st.covariance[0][0],
+            st.covariance[0][1],
+            st.covariance[1][1],
+            st.covariance[2][2],
         );
     }
 }
@@ -1777,6 +1781,10 @@ mod tests {
         assert_eq!((at("mode2_x_m"), at("mode2_floor")), ("10.000", "1"));
         assert_eq!(at("mode3_x_m"), "NaN");
         assert_eq!((at("peak_share"), at("plane_floor")), ("0.7000", "0.8000"));
+        assert_eq!(
+            (at("cov_xx_m2"), at("cov_yaw_rad2")),
+            ("4.00000", "0.010000")
+        );
         assert!((at("error_m").parse::<f64>().unwrap() - 5f64.sqrt()).abs() < 1e-3);
         assert!((at("nees").parse::<f64>().unwrap() - 3.0).abs() < 1e-3);
     }

@@ -1475,11 +1475,12 @@ mod tests {
         assert_eq!(d.sensor.floor, 0.5);
         assert_eq!(c.sensor.floor_evidence, 0.9);
         assert_eq!(d.sensor.floor_evidence, 0.0);
-        // Its covariance scale and ok_mass likewise (calibrated on the same drive), and
-        // the other extraction keys still the default's.
-        assert_eq!(c.extract.covariance_scale, 1.1);
+        // Its heading channels, covariance scale and ok_mass likewise (chosen on the same
+        // drive), and the other extraction keys still the default's.
+        assert_eq!((c.map.theta_bins, d.map.theta_bins), (72, 36));
+        assert_eq!(c.extract.covariance_scale, 1.3);
         assert_eq!(d.extract.covariance_scale, 1.7);
-        assert_eq!(c.extract.ok_mass, 0.75);
+        assert_eq!(c.extract.ok_mass, 0.6);
         assert_eq!(d.extract.ok_mass, 0.8);
         assert_eq!(c.extract.lost_mass, d.extract.lost_mass);
         // A rig the simulated vehicle does not have is refused, naming the key.

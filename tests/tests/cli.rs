@@ -172,6 +172,7 @@ fn bench_rows(out: &str) -> serde_json::Value {
     for r in v["rows"].as_array().unwrap() {
         assert!(r["median_ms"].as_f64().unwrap() > 0.0);
     }
+    assert!(v["pose_read_at_correct"].is_boolean(), "{v}");
     v
 }
 

@@ -62,6 +62,8 @@ struct Report {
     volume_mib: f64,
     motion: String,
     rows: Vec<Row>,
+    /// Whether `correct` also reads the pose (so `extract` returns the pose it read).
+    pose_read_at_correct: bool,
     dense_vs_separable: DenseComparison,
     memory: Memory,
     /// `--floors`: the full cycle per number of floors.
@@ -210,6 +212,9 @@ pub fn grid(args: &GridArgs) -> Result<()> {
             check(sync());
         }),
     );
+    // A backend that reads the pose floor by floor does it in the sensor update, while
+    // the volume is in cache; the pose asked for after it is then the one already read.
+    let pose_read_at_correct = filter.reads_pose_on_correct();
     row(
         "correct",
         time(args.iters, || check(filter.correct(&plane).map(|_| ()))),
@@ -242,6 +247,7 @@ pub fn grid(args: &GridArgs) -> Result<()> {
         volume_mib: geom.volume_bytes() as f64 / (1 << 20) as f64,
         motion,
         rows,
+        pose_read_at_correct,
         dense_vs_separable: dense,
         memory: Memory {
             copy_gb_per_s: bw,
@@ -430,6 +436,11 @@ fn print_table(r: &Report) {
         println!(
             "{:<34} {:>10.3} {:>10.3}",
             row.name, row.median_ms, row.p90_ms
+        );
+    }
+    if r.pose_read_at_correct {
+        println!(
+            "(correct reads the pose too, each floor while it is in cache; extract returns it)"
         );
     }
     let d = &r.dense_vs_separable;

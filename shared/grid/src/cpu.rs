@@ -18,9 +18,9 @@ pub struct CpuBackend {
     vol: Vec<f32>,
     marg: Vec<f32>,
     scale: f32,
-    /// Σ stored × scale when known (1 after a transfer); unknown after a load, a
-    /// correction (the f32 scale rounds) or motion (mass leaves at the borders) until a
-    /// transfer sums it.
+    /// Σ stored × scale when known (1 after a transfer; what motion summed as it wrote);
+    /// unknown after a load or a correction (the f32 scale rounds) until a transfer sums
+    /// it.
     held: Option<f64>,
 }
 
@@ -50,6 +50,12 @@ impl VolumeBackend for CpuBackend {
         &self.geom
     }
 
+    // Three floors' volumes at 72 channels (22 MB) overflow a 16 MB cache; one floor's
+    // motion, correction and pose back to back reuse what the previous pass left there.
+    fn floor_by_floor(&self) -> bool {
+        true
+    }
+
     fn load(&mut self, values: &[f32]) -> Result<(), GridError> {
         if values.len() != self.vol.len() {
             return Err(GridError::BeliefSize {
@@ -73,9 +79,10 @@ impl VolumeBackend for CpuBackend {
     }
 
     fn motion(&mut self, step: &MotionStep) -> Result<(), GridError> {
-        motion::apply_separable_in_place(&self.geom, step, &mut self.vol, self.scale);
+        let sum = motion::apply_separable_in_place(&self.geom, step, &mut self.vol, self.scale);
         self.scale = 1.0;
-        self.held = None;
+        // Summed as the motion wrote it, so a ramp's transfer needs no pass of its own.
+        self.held = Some(sum);
         Ok(())
     }
 

@@ -41,6 +41,15 @@ pub trait VolumeBackend: Send {
     /// The normalised xy marginal, `X × Y`.
     fn xy_marginal(&mut self) -> Result<Vec<f32>, GridError>;
 
+    /// Whether the filter should take a floor's motion, sensor update and pose one after
+    /// the other, so the floor's volume is still in cache for the next pass, rather than
+    /// each pass over every floor in turn. The same operations on the same values either
+    /// way; the default (every pass over every floor) suits a backend that queues its
+    /// passes.
+    fn floor_by_floor(&self) -> bool {
+        false
+    }
+
     /// The belief's total as held, relative to its last normalisation: below 1 once
     /// motion has carried mass off the map. The ramps' transfer renormalises the floors
     /// it touches and must not forgive that loss there only. The default says 1 (a
@@ -458,6 +467,29 @@ pub struct MarkovFilter {
     base_from_plane: f64,
     /// The last planes' share of their mass near their peak (their floor follows from it).
     last_peak_share: Option<f64>,
+    /// Whether a floor-by-floor sensor update ([`VolumeBackend::floor_by_floor`]) also
+    /// reads each floor's pose while its volume is in cache (off for the relocaliser,
+    /// whose pose is rarely asked for).
+    extract_on_correct: bool,
+    /// Each floor's pose as that update read it; valid while it holds one per floor
+    /// (cleared whenever a volume changes after it).
+    floor_estimates: Vec<PoseEstimate>,
+}
+
+/// The sensor update's mixture, the same for every floor: what each floor's prior and
+/// [`Mix`] are made of.
+struct Mixture {
+    /// Share of the belief replaced (uniform + from the planes).
+    injected: f64,
+    /// Share spread uniformly over every floor.
+    uniform: f64,
+    /// Share drawn from the planes' excess over their floor.
+    from_plane: f64,
+    /// Each floor's plane's excess, and their total.
+    excess: Vec<f64>,
+    excess_total: f64,
+    /// The planes' floor.
+    plane_floor: f32,
 }
 
 /// How much of a plane's peak the belief holds: the last plane's and the running average.
@@ -500,6 +532,7 @@ impl MarkovFilter {
             let second = backends.split_off(floors.count);
             let mut second = Self::with_floors(params.relocaliser(), second, floors.clone())?;
             second.base_from_plane = params.recovery.relocaliser.from_plane;
+            second.extract_on_correct = false;
             Some(Box::new(second))
         } else {
             None
@@ -528,9 +561,18 @@ impl MarkovFilter {
             relocalisations: 0,
             base_from_plane: 0.0,
             last_peak_share: None,
+            extract_on_correct: true,
+            floor_estimates: Vec::new(),
         };
         f.init_uniform()?;
         Ok(f)
+    }
+
+    /// Whether a sensor update also reads the pose (floor by floor, while each volume is
+    /// in cache), so that [`Self::extract`] right after it costs nothing: benchmarks say
+    /// which pass the work is in.
+    pub fn reads_pose_on_correct(&self) -> bool {
+        self.extract_on_correct && self.backends.iter().all(|b| b.floor_by_floor())
     }
 
     /// The storeys and their ramps.
@@ -656,6 +698,7 @@ impl MarkovFilter {
         self.acc.reset();
         self.pending = Pose2::default();
         self.has_pending = false;
+        self.floor_estimates.clear();
     }
 
     /// Adds one odometry increment; nothing touches the volume yet.
@@ -680,38 +723,94 @@ impl MarkovFilter {
     /// Applies the accumulated odometry to the volume now. Returns the step applied (None
     /// when there was nothing to apply).
     pub fn apply_motion(&mut self) -> Result<Option<MotionStep>, GridError> {
-        if !self.has_pending {
+        let Some(step) = self.take_step() else {
             return Ok(None);
+        };
+        if !step.is_identity() {
+            self.floor_estimates.clear();
+            for b in &mut self.backends {
+                b.motion(&step)?;
+            }
+            for k in 0..self.floors.ramps.len() {
+                self.cross_ramp(k)?;
+            }
+        }
+        Ok(Some(step))
+    }
+
+    /// The accumulated odometry as one motion step, now taken (None when there is none).
+    fn take_step(&mut self) -> Option<MotionStep> {
+        if !self.has_pending {
+            return None;
         }
         let delta = OdometryDelta::from_relative(&self.pending);
         self.pending = Pose2::default();
         self.has_pending = false;
         let p = &self.params;
-        let step = self.acc.step(&p.geometry, &p.noise, &p.kernel, &delta);
-        if !step.is_identity() {
-            for b in &mut self.backends {
-                b.motion(&step)?;
-            }
-            self.cross_ramps()?;
-        }
-        Ok(Some(step))
+        Some(self.acc.step(&p.geometry, &p.noise, &p.kernel, &delta))
     }
 
-    /// Moves the mass that motion carried across a ramp's midpoint to the floor that
-    /// position belongs to (mass-conserving; floor probabilities follow).
-    fn cross_ramps(&mut self) -> Result<(), GridError> {
-        for k in 0..self.floors.ramps.len() {
-            let ramp = self.floors.ramps[k];
-            let (lo, hi) = (ramp.lower, ramp.lower + 1);
-            let (upper_half, lower_half) = ramp.halves();
-            // Out of the wrong floor: the lower floor's upper half, the upper floor's
-            // lower half, in absolute (floor-weighted) mass.
-            let up = self.take(lo, &upper_half)?;
-            let down = self.take(hi, &lower_half)?;
-            self.add(hi, &upper_half, &up)?;
-            self.add(lo, &lower_half, &down)?;
-        }
+    /// Moves the mass that motion carried across ramp `k`'s midpoint to the floor that
+    /// position belongs to (mass-conserving; floor probabilities follow). Both its floors
+    /// must have moved; the ramps are crossed in list order.
+    fn cross_ramp(&mut self, k: usize) -> Result<(), GridError> {
+        let ramp = self.floors.ramps[k];
+        let (lo, hi) = (ramp.lower, ramp.lower + 1);
+        let (upper_half, lower_half) = ramp.halves();
+        // Out of the wrong floor: the lower floor's upper half, the upper floor's lower
+        // half, in absolute (floor-weighted) mass.
+        let up = self.take(lo, &upper_half)?;
+        let down = self.take(hi, &lower_half)?;
+        self.add(hi, &upper_half, &up)?;
+        self.add(lo, &lower_half, &down)?;
         Ok(())
+    }
+
+    /// Whether every ramp at floor `f` has been crossed (the first `crossed` of them in
+    /// list order), or there was no motion to cross them with.
+    fn ramps_crossed(&self, f: usize, crossed: usize, moved: bool) -> bool {
+        !moved
+            || self.floors.ramps[crossed..]
+                .iter()
+                .all(|r| r.lower != f && r.lower + 1 != f)
+    }
+
+    /// Floor `f`'s sensor update with plane `plane` under `m`: the global mixture
+    /// (1 − w)·b + w_u·U + w_p·P (U uniform over every floor, P the planes' excess
+    /// normalised over every floor, w = w_u + w_p) is per floor a prior weight
+    /// (1 − w)·w_f + w_u/F + w_p·Q_f/Q and shares of U and P over that weight. Returns the
+    /// floor's absolute mass after it (0 for a floor with no prior).
+    fn correct_floor(&mut self, f: usize, m: &Mixture, plane: usize) -> Result<f64, GridError> {
+        let floors = self.backends.len() as f64;
+        let geom = self.params.geometry;
+        let (cells, theta) = (geom.len() as f64, geom.ntheta as f64);
+        let plane_part = if m.from_plane > 0.0 {
+            m.from_plane * m.excess[f] / m.excess_total
+        } else {
+            0.0
+        };
+        let prior = (1.0 - m.injected) * self.weights[f] + m.uniform / floors + plane_part;
+        if prior <= 0.0 {
+            return Ok(0.0);
+        }
+        let share_u = (m.uniform / floors / prior).min(1.0);
+        let share_p = (plane_part / prior).min(1.0 - share_u);
+        let mix = Mix {
+            keep: (1.0 - share_u - share_p) as f32,
+            uniform: (share_u / cells) as f32,
+            from_plane: if share_p > 0.0 {
+                (share_p / (theta * m.excess[f])) as f32
+            } else {
+                0.0
+            },
+            plane_floor: m.plane_floor,
+        };
+        let mass = self.backends[f].correct_mixed(&self.lik[plane], &mix)?;
+        Ok(if mass.is_finite() && mass > 0.0 {
+            prior * mass
+        } else {
+            0.0
+        })
     }
 
     /// Floor `f`'s belief in `rect`, as absolute mass, taken out of the floor.
@@ -847,7 +946,7 @@ impl MarkovFilter {
             stats
         };
         let plane_of = |f: usize| f.min(planes.len() - 1);
-        self.apply_motion()?;
+        self.floor_estimates.clear();
         // The relocaliser's prediction, scored with the tracked belief's floored planes
         // (so both are measured alike), before it takes this plane in.
         let second_score = match self.relocaliser.as_mut() {
@@ -869,6 +968,8 @@ impl MarkovFilter {
             }
             None => None,
         };
+        // The pending motion, applied below (floor by floor where the backend prefers it).
+        let step = self.take_step().filter(|s| !s.is_identity());
         let r = self.params.recovery;
         let adaptive = match self.agreement {
             Some(a) if a.slow > 0.0 => r.max_weight * (1.0 - a.fast / a.slow).max(0.0),
@@ -908,39 +1009,52 @@ impl MarkovFilter {
         };
         let injected = (r.base_weight + adaptive + unsupported).min(1.0);
         let uniform = injected - from_plane;
-        // The global mixture (1 − w)·b + w_u·U + w_p·P (U uniform over every floor, P the
-        // planes' excess normalised over every floor, w = w_u + w_p) is per floor a prior
-        // weight (1 − w)·w_f + w_u/F + w_p·Q_f/Q and shares of U and P over that weight.
-        let (cells, theta) = (geom.len() as f64, geom.ntheta as f64);
+        let mixture = Mixture {
+            injected,
+            uniform,
+            from_plane,
+            excess,
+            excess_total,
+            plane_floor: floor,
+        };
         let mut masses = vec![0.0; floors];
-        for f in 0..floors {
-            let plane_part = if from_plane > 0.0 {
-                from_plane * excess[f] / excess_total
-            } else {
-                0.0
-            };
-            let prior = (1.0 - injected) * self.weights[f] + uniform / floors as f64 + plane_part;
-            if prior <= 0.0 {
-                continue;
+        if self.backends.iter().all(|b| b.floor_by_floor()) {
+            // Each floor moved, its ramps crossed once both their floors have moved (in
+            // list order), then corrected and its pose read while its volume is in cache.
+            let extract_each = self.extract_on_correct;
+            let mut estimates = Vec::with_capacity(floors);
+            let (nramps, mut crossed, mut done) = (self.floors.ramps.len(), 0, 0);
+            for f in 0..floors {
+                if let Some(step) = &step {
+                    self.backends[f].motion(step)?;
+                    while crossed < nramps && self.floors.ramps[crossed].lower < f {
+                        self.cross_ramp(crossed)?;
+                        crossed += 1;
+                    }
+                }
+                while done <= f && self.ramps_crossed(done, crossed, step.is_some()) {
+                    masses[done] = self.correct_floor(done, &mixture, plane_of(done))?;
+                    if extract_each {
+                        estimates.push(self.backends[done].extract(&self.params.extract)?);
+                    }
+                    done += 1;
+                }
             }
-            let share_u = (uniform / floors as f64 / prior).min(1.0);
-            let share_p = (plane_part / prior).min(1.0 - share_u);
-            let mix = Mix {
-                keep: (1.0 - share_u - share_p) as f32,
-                uniform: (share_u / cells) as f32,
-                from_plane: if share_p > 0.0 {
-                    (share_p / (theta * excess[f])) as f32
-                } else {
-                    0.0
-                },
-                plane_floor: floor,
-            };
-            let m = self.backends[f].correct_mixed(&self.lik[plane_of(f)], &mix)?;
-            masses[f] = if m.is_finite() && m > 0.0 {
-                prior * m
-            } else {
-                0.0
-            };
+            if extract_each {
+                self.floor_estimates = estimates;
+            }
+        } else {
+            if let Some(step) = &step {
+                for b in &mut self.backends {
+                    b.motion(step)?;
+                }
+                for k in 0..self.floors.ramps.len() {
+                    self.cross_ramp(k)?;
+                }
+            }
+            for (f, m) in masses.iter_mut().enumerate() {
+                *m = self.correct_floor(f, &mixture, plane_of(f))?;
+            }
         }
         let agreement: f64 = masses.iter().sum();
         let reset = !(agreement.is_finite() && agreement > 0.0);
@@ -1046,6 +1160,7 @@ impl MarkovFilter {
         let Some(second) = self.relocaliser.as_mut() else {
             return Ok(false);
         };
+        self.floor_estimates.clear();
         for (b, s) in self.backends.iter_mut().zip(second.backends.iter_mut()) {
             b.load(&s.read()?)?;
         }
@@ -1063,7 +1178,14 @@ impl MarkovFilter {
     pub fn extract(&mut self) -> Result<PoseEstimate, GridError> {
         self.apply_motion()?;
         let params = self.params.extract;
-        let mut estimate = if self.backends.len() == 1 {
+        let mut estimate = if self.floor_estimates.len() == self.backends.len() {
+            // As the sensor update read them, on volumes untouched since.
+            if self.backends.len() == 1 {
+                self.floor_estimates[0].clone()
+            } else {
+                combine_floors(&params, &self.weights, self.floor_estimates.clone())
+            }
+        } else if self.backends.len() == 1 {
             self.backends[0].extract(&params)?
         } else {
             let mut per_floor = Vec::with_capacity(self.backends.len());

@@ -114,13 +114,15 @@ pub fn apply_separable(
 /// plane and its y pass back into the plane, and the θ pass copies each xy block's Θ rows
 /// before writing them. The same operations in the same order, so the same values to the
 /// bit (tested); one volume instead of two in memory, which is what lets several floors'
-/// volumes share the cache.
+/// volumes share the cache. Returns the moved volume's sum (f64 over f32 lanes), taken as
+/// the θ pass writes each cell: the ramps' transfer needs each floor's total after motion,
+/// and summing it here spares a pass over the volume per floor.
 pub fn apply_separable_in_place(
     geom: &GridGeometry,
     step: &MotionStep,
     vol: &mut [f32],
     scale: f32,
-) {
+) -> f64 {
     let p = geom.plane_len();
     assert_eq!(vol.len(), geom.len());
     assert_eq!(step.ntheta(), geom.ntheta);
@@ -131,7 +133,7 @@ pub fn apply_separable_in_place(
             shift_blur_y(geom, scratch, plane, c, step);
         },
     );
-    theta_pass(geom, step, None, vol);
+    theta_pass(geom, step, None, vol)
 }
 
 /// Raw pointer to the output volume, shared by the workers of the θ pass.
@@ -149,38 +151,45 @@ unsafe impl Sync for SharedOut {}
 /// channel reads its k_θ of them, instead of streaming k_θ whole planes per output plane
 /// from memory. In place, each block's Θ rows are copied first (Θ × 1024 values per
 /// worker), since every output channel reads several source channels of the same cells.
-fn theta_pass(geom: &GridGeometry, step: &MotionStep, tmp: Option<&[f32]>, vol: &mut [f32]) {
+/// Returns the sum of what it wrote.
+fn theta_pass(geom: &GridGeometry, step: &MotionStep, tmp: Option<&[f32]>, vol: &mut [f32]) -> f64 {
     const BLOCK: usize = 1024;
     let p = geom.plane_len();
     let out = SharedOut(vol.as_mut_ptr());
     let blocks = p.div_ceil(BLOCK);
     match tmp {
-        Some(tmp) => (0..blocks).into_par_iter().for_each(|b| {
-            let rows = Rows {
-                src: tmp,
-                stride: p,
-                first: b * BLOCK,
-            };
-            theta_block(geom, step, rows, out, b, BLOCK)
-        }),
-        None => (0..blocks).into_par_iter().for_each_init(
-            || vec![0.0f32; geom.ntheta * BLOCK],
-            |rows, b| {
-                let (j0, len) = (b * BLOCK, BLOCK.min(p - b * BLOCK));
-                for c in 0..geom.ntheta {
-                    // SAFETY: cells [c·p + j0, c·p + j0 + len) belong to block b alone (no
-                    // other worker reads or writes them) and lie inside the volume.
-                    let src = unsafe { std::slice::from_raw_parts(out.0.add(c * p + j0), len) };
-                    rows[c * len..(c + 1) * len].copy_from_slice(src);
-                }
+        Some(tmp) => (0..blocks)
+            .into_par_iter()
+            .map(|b| {
                 let rows = Rows {
-                    src: &rows[..geom.ntheta * len],
-                    stride: len,
-                    first: 0,
+                    src: tmp,
+                    stride: p,
+                    first: b * BLOCK,
                 };
                 theta_block(geom, step, rows, out, b, BLOCK)
-            },
-        ),
+            })
+            .sum(),
+        None => (0..blocks)
+            .into_par_iter()
+            .map_init(
+                || vec![0.0f32; geom.ntheta * BLOCK],
+                |rows, b| {
+                    let (j0, len) = (b * BLOCK, BLOCK.min(p - b * BLOCK));
+                    for c in 0..geom.ntheta {
+                        // SAFETY: cells [c·p + j0, c·p + j0 + len) belong to block b alone (no
+                        // other worker reads or writes them) and lie inside the volume.
+                        let src = unsafe { std::slice::from_raw_parts(out.0.add(c * p + j0), len) };
+                        rows[c * len..(c + 1) * len].copy_from_slice(src);
+                    }
+                    let rows = Rows {
+                        src: &rows[..geom.ntheta * len],
+                        stride: len,
+                        first: 0,
+                    };
+                    theta_block(geom, step, rows, out, b, BLOCK)
+                },
+            )
+            .sum(),
     }
 }
 
@@ -194,14 +203,15 @@ struct Rows<'a> {
 }
 
 simd_fn! {
-/// One xy block of the θ pass, all output channels.
-fn theta_block(geom: &GridGeometry, step: &MotionStep, rows: Rows<'_>, out: SharedOut, b: usize, block: usize) {
+/// One xy block of the θ pass, all output channels; returns the block's sum.
+fn theta_block(geom: &GridGeometry, step: &MotionStep, rows: Rows<'_>, out: SharedOut, b: usize, block: usize) -> f64 {
     let p = geom.plane_len();
     let n = geom.ntheta as isize;
     let kt = &step.kernel_theta;
     let r = kt.radius() as isize;
     let j0 = b * block;
     let len = block.min(p - j0);
+    let mut total = 0.0f64;
     for c_out in 0..geom.ntheta {
         // SAFETY: cells [c_out·p + j0, c_out·p + j0 + len) belong to block b alone, and
         // lie inside the output volume (j0 + len ≤ p, c_out < Θ).
@@ -215,10 +225,22 @@ fn theta_block(geom: &GridGeometry, step: &MotionStep, rows: Rows<'_>, out: Shar
                 *d = M::madd(w, s, *d);
             }
         }
-        for d in dst.iter_mut() {
-            *d = if *d < FLUSH_BELOW { 0.0 } else { *d };
+        // Eight lanes so the sum vectorises with the flush (see `extract`).
+        let mut lanes = [0.0f32; 8];
+        let mut dc = dst.chunks_exact_mut(8);
+        for d8 in &mut dc {
+            for k in 0..8 {
+                d8[k] = if d8[k] < FLUSH_BELOW { 0.0 } else { d8[k] };
+                lanes[k] += d8[k];
+            }
         }
+        for d in dc.into_remainder() {
+            *d = if *d < FLUSH_BELOW { 0.0 } else { *d };
+            lanes[0] += *d;
+        }
+        total += lanes.iter().map(|&l| f64::from(l)).sum::<f64>();
     }
+    total
 }
 }
 

@@ -275,6 +275,34 @@ fn recovery_mixes_uniform_mass_over_every_floor() {
     );
 }
 
+/// The passes every wrapper below takes from the CPU backend it wraps (`self.0`) as they
+/// are; each wrapper changes one thing.
+macro_rules! cpu_passes {
+    () => {
+        fn geometry(&self) -> &GridGeometry {
+            self.0.geometry()
+        }
+        fn load(&mut self, values: &[f32]) -> Result<(), GridError> {
+            self.0.load(values)
+        }
+        fn motion(&mut self, step: &MotionStep) -> Result<(), GridError> {
+            self.0.motion(step)
+        }
+        fn correct_mixed(&mut self, l: &[f32], mix: &Mix) -> Result<f64, GridError> {
+            self.0.correct_mixed(l, mix)
+        }
+        fn extract(&mut self, p: &ExtractParams) -> Result<PoseEstimate, GridError> {
+            self.0.extract(p)
+        }
+        fn read(&mut self) -> Result<Vec<f32>, GridError> {
+            self.0.read()
+        }
+        fn xy_marginal(&mut self) -> Result<Vec<f32>, GridError> {
+            self.0.xy_marginal()
+        }
+    };
+}
+
 /// The CPU backend with the trait's reference `take_region` / `add_region` (through
 /// read / load) instead of its own in-place ones.
 struct Reference(CpuBackend);
@@ -283,27 +311,7 @@ impl VolumeBackend for Reference {
     fn name(&self) -> &'static str {
         "reference"
     }
-    fn geometry(&self) -> &GridGeometry {
-        self.0.geometry()
-    }
-    fn load(&mut self, values: &[f32]) -> Result<(), GridError> {
-        self.0.load(values)
-    }
-    fn motion(&mut self, step: &MotionStep) -> Result<(), GridError> {
-        self.0.motion(step)
-    }
-    fn correct_mixed(&mut self, l: &[f32], mix: &Mix) -> Result<f64, GridError> {
-        self.0.correct_mixed(l, mix)
-    }
-    fn extract(&mut self, p: &ExtractParams) -> Result<PoseEstimate, GridError> {
-        self.0.extract(p)
-    }
-    fn read(&mut self) -> Result<Vec<f32>, GridError> {
-        self.0.read()
-    }
-    fn xy_marginal(&mut self) -> Result<Vec<f32>, GridError> {
-        self.0.xy_marginal()
-    }
+    cpu_passes!();
 }
 
 /// The in-place transfer against the reference on random beliefs, rectangles and
@@ -470,4 +478,143 @@ fn floor_evidence_needs_planes_on_one_raster() {
         ..params()
     };
     assert!(MarkovFilter::new(bad, backends(1).pop().unwrap()).is_err());
+}
+
+/// The CPU backend, every method its own, but asking for the pass-by-pass schedule
+/// (every floor moved, every ramp crossed, then every floor corrected, poses read when
+/// asked for) instead of its floor-by-floor one.
+struct PassByPass(CpuBackend);
+
+impl VolumeBackend for PassByPass {
+    fn name(&self) -> &'static str {
+        "pass-by-pass"
+    }
+    cpu_passes!();
+    fn held_mass(&mut self) -> Result<f64, GridError> {
+        self.0.held_mass()
+    }
+    fn take_region(&mut self, rect: &CellRect) -> Result<Vec<f32>, GridError> {
+        self.0.take_region(rect)
+    }
+    fn add_region(&mut self, rect: &CellRect, values: &[f32], keep: f32) -> Result<(), GridError> {
+        self.0.add_region(rect, values, keep)
+    }
+}
+
+/// The CPU backend's floor-by-floor schedule (each floor moved, its ramps crossed,
+/// corrected and its pose read in turn) against the pass-by-pass one, on three floors
+/// with ramps listed in and out of order, recovery drawing mass from the planes and a
+/// relocaliser that hands over: every report, pose and belief value the same to the bit,
+/// whether the pose is read after a sensor update, after more odometry, or not at all.
+#[test]
+fn the_floor_by_floor_schedule_changes_nothing() {
+    let g = geom();
+    let ramp = |lower, ix0, ix1, uphill| Ramp {
+        lower,
+        region: CellRect {
+            ix0,
+            ix1,
+            iy0: 0,
+            iy1: 30,
+        },
+        uphill,
+    };
+    let sorted = vec![
+        ramp(0, 20, 40, Uphill::PlusX),
+        ramp(1, 40, 58, Uphill::MinusX),
+    ];
+    let unsorted: Vec<Ramp> = sorted.iter().rev().copied().collect();
+    let p = FilterParams {
+        recovery: RecoveryParams {
+            base_weight: 1e-3,
+            max_weight: 0.05,
+            from_plane: 0.5,
+            unsupported_below: 0.3,
+            unsupported_weight: 0.1,
+            relocaliser: RelocaliserParams {
+                sensor_floor: 0.02,
+                base_weight: 0.02,
+                switch_nats: 1.0,
+                from_plane: 0.5,
+                ..RelocaliserParams::OFF
+            },
+            ..RecoveryParams::default()
+        },
+        // A tracked belief slow to follow a jump, which the relocaliser then corrects.
+        sensor_floor: 0.5,
+        ..params()
+    };
+    let volumes = p.volumes_for(3);
+    for ramps in [sorted, unsorted] {
+        let floors = Floors { count: 3, ramps };
+        let fast_backends = backends(volumes);
+        let slow_backends: Vec<Box<dyn VolumeBackend>> = (0..volumes)
+            .map(|_| Box::new(PassByPass(CpuBackend::new(g).unwrap())) as Box<dyn VolumeBackend>)
+            .collect();
+        let mut fast = MarkovFilter::with_floors(p, fast_backends, floors.clone()).unwrap();
+        let mut slow = MarkovFilter::with_floors(p, slow_backends, floors).unwrap();
+        for f in [&mut fast, &mut slow] {
+            f.init_gaussian_on_floor(0, Pose2::new(8.0, 7.5, 0.0), cov())
+                .unwrap();
+        }
+        let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+        let mut relocalised = 0;
+        let mut true_x = 8.0f32;
+        for step in 0..60 {
+            // Planes that peak where the vehicle is, on the floor it has climbed to; a
+            // jump back 10 m at step 25 (a kidnapping) builds the relocaliser's lead
+            // until it hands over.
+            if step == 25 {
+                true_x -= 10.0;
+            }
+            let planes: Vec<Vec<f32>> = (0..3)
+                .map(|floor| {
+                    (0..g.plane_len())
+                        .map(|j| {
+                            let x = (j % g.nx) as f32 * 0.5 + 0.25;
+                            let y = (j / g.nx) as f32 * 0.5 + 0.25;
+                            let near = (-((x - true_x).powi(2) + (y - 7.5).powi(2)) / 2.0).exp();
+                            let gain = if floor == step / 20 { 1.0 } else { 0.3 };
+                            gain * near + 0.1 * rng.next_f32()
+                        })
+                        .collect()
+                })
+                .collect();
+            let views: Vec<PlaneView<'_>> = planes
+                .iter()
+                .map(|v| PlaneView::covering(&g, g.nx, g.ny, v))
+                .collect();
+            let delta = forward(0.3);
+            true_x += if step % 3 == 1 { 0.7 } else { 0.3 };
+            let mut reports = Vec::new();
+            for f in [&mut fast, &mut slow] {
+                f.predict(&delta).unwrap();
+                let report = f.correct_floors(&views).unwrap();
+                reports.push(report);
+                // (Not after a hand-over, whose pose is read at once below.)
+                if step % 3 == 1 && !report.relocalised {
+                    // More odometry after the update: the pose read must include it.
+                    f.predict(&forward(0.4)).unwrap();
+                }
+            }
+            assert_eq!(reports[0], reports[1], "step {step}: the updates differ");
+            relocalised += usize::from(reports[0].relocalised);
+            if step % 3 != 2 || reports[0].relocalised {
+                assert_eq!(
+                    fast.extract().unwrap(),
+                    slow.extract().unwrap(),
+                    "step {step}: the poses differ"
+                );
+            }
+            let (a, b) = (fast.belief().unwrap(), slow.belief().unwrap());
+            let differ = a
+                .iter()
+                .zip(&b)
+                .filter(|(x, y)| x.to_bits() != y.to_bits())
+                .count();
+            assert_eq!(differ, 0, "step {step}: {differ} belief values differ");
+            assert_eq!(fast.floor_probabilities(), slow.floor_probabilities());
+        }
+        assert!(relocalised > 0, "the relocaliser never handed over");
+    }
 }

@@ -88,9 +88,12 @@ proptest! {
         let mut tmp = vec![0.0; g.len()];
         apply_separable(&g, &step, &mut two, &mut tmp, scale);
         let mut one = src;
-        apply_separable_in_place(&g, &step, &mut one, scale);
+        let sum = apply_separable_in_place(&g, &step, &mut one, scale);
         let differ = two.iter().zip(&one).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
         prop_assert_eq!(differ, 0, "{} of {} cells differ, step {:?}", differ, g.len(), step);
+        // The sum it returns is the moved volume's, to f32 lane rounding (1e-6 relative).
+        let exact: f64 = one.iter().map(|&v| f64::from(v)).sum();
+        prop_assert!((sum - exact).abs() <= 1e-6 * exact, "sum {sum}, volume's {exact}");
     }
 }
 

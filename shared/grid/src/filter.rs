@@ -572,7 +572,12 @@ impl MarkovFilter {
     /// in cache), so that [`Self::extract`] right after it costs nothing: benchmarks say
     /// which pass the work is in.
     pub fn reads_pose_on_correct(&self) -> bool {
-        self.extract_on_correct && self.backends.iter().all(|b| b.floor_by_floor())
+        self.extract_on_correct && self.floor_by_floor()
+    }
+
+    /// Whether the sensor update runs floor by floor ([`VolumeBackend::floor_by_floor`]).
+    fn floor_by_floor(&self) -> bool {
+        self.backends.iter().all(|b| b.floor_by_floor())
     }
 
     /// The storeys and their ramps.
@@ -728,14 +733,20 @@ impl MarkovFilter {
         };
         if !step.is_identity() {
             self.floor_estimates.clear();
-            for b in &mut self.backends {
-                b.motion(&step)?;
-            }
-            for k in 0..self.floors.ramps.len() {
-                self.cross_ramp(k)?;
-            }
+            self.move_every_floor(&step)?;
         }
         Ok(Some(step))
+    }
+
+    /// Every floor moved by `step`, then every ramp crossed.
+    fn move_every_floor(&mut self, step: &MotionStep) -> Result<(), GridError> {
+        for b in &mut self.backends {
+            b.motion(step)?;
+        }
+        for k in 0..self.floors.ramps.len() {
+            self.cross_ramp(k)?;
+        }
+        Ok(())
     }
 
     /// The accumulated odometry as one motion step, now taken (None when there is none).
@@ -766,13 +777,12 @@ impl MarkovFilter {
         Ok(())
     }
 
-    /// Whether every ramp at floor `f` has been crossed (the first `crossed` of them in
-    /// list order), or there was no motion to cross them with.
-    fn ramps_crossed(&self, f: usize, crossed: usize, moved: bool) -> bool {
-        !moved
-            || self.floors.ramps[crossed..]
-                .iter()
-                .all(|r| r.lower != f && r.lower + 1 != f)
+    /// Whether no ramp at floor `f` is left to cross (the first `crossed` of them, in list
+    /// order, are done).
+    fn ramps_crossed(&self, f: usize, crossed: usize) -> bool {
+        self.floors.ramps[crossed..]
+            .iter()
+            .all(|r| r.lower != f && r.lower + 1 != f)
     }
 
     /// Floor `f`'s sensor update with plane `plane` under `m`: the global mixture
@@ -1018,12 +1028,14 @@ impl MarkovFilter {
             plane_floor: floor,
         };
         let mut masses = vec![0.0; floors];
-        if self.backends.iter().all(|b| b.floor_by_floor()) {
+        if self.floor_by_floor() {
             // Each floor moved, its ramps crossed once both their floors have moved (in
             // list order), then corrected and its pose read while its volume is in cache.
+            // Without motion no ramp is crossed, so none is waited for.
             let extract_each = self.extract_on_correct;
             let mut estimates = Vec::with_capacity(floors);
-            let (nramps, mut crossed, mut done) = (self.floors.ramps.len(), 0, 0);
+            let nramps = self.floors.ramps.len();
+            let (mut crossed, mut done) = (if step.is_some() { 0 } else { nramps }, 0);
             for f in 0..floors {
                 if let Some(step) = &step {
                     self.backends[f].motion(step)?;
@@ -1032,7 +1044,7 @@ impl MarkovFilter {
                         crossed += 1;
                     }
                 }
-                while done <= f && self.ramps_crossed(done, crossed, step.is_some()) {
+                while done <= f && self.ramps_crossed(done, crossed) {
                     masses[done] = self.correct_floor(done, &mixture, plane_of(done))?;
                     if extract_each {
                         estimates.push(self.backends[done].extract(&self.params.extract)?);
@@ -1045,12 +1057,7 @@ impl MarkovFilter {
             }
         } else {
             if let Some(step) = &step {
-                for b in &mut self.backends {
-                    b.motion(step)?;
-                }
-                for k in 0..self.floors.ramps.len() {
-                    self.cross_ramp(k)?;
-                }
+                self.move_every_floor(step)?;
             }
             for (f, m) in masses.iter_mut().enumerate() {
                 *m = self.correct_floor(f, &mixture, plane_of(f))?;

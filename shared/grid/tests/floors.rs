@@ -505,7 +505,8 @@ impl VolumeBackend for PassByPass {
 /// corrected and its pose read in turn) against the pass-by-pass one, on three floors
 /// with ramps listed in and out of order, recovery drawing mass from the planes and a
 /// relocaliser that hands over: every report, pose and belief value the same to the bit,
-/// whether the pose is read after a sensor update, after more odometry, or not at all.
+/// whether the pose is read after a sensor update, after more odometry, or not at all,
+/// and for updates with no motion before them.
 #[test]
 fn the_floor_by_floor_schedule_changes_nothing() {
     let g = geom();
@@ -585,10 +586,14 @@ fn the_floor_by_floor_schedule_changes_nothing() {
                 .map(|v| PlaneView::covering(&g, g.nx, g.ny, v))
                 .collect();
             let delta = forward(0.3);
-            true_x += if step % 3 == 1 { 0.7 } else { 0.3 };
+            // Now and then a plane with no odometry since the last: no motion, no ramp.
+            let still = step % 7 == 3;
+            true_x += if still { 0.0 } else { 0.3 } + if step % 3 == 1 { 0.4 } else { 0.0 };
             let mut reports = Vec::new();
             for f in [&mut fast, &mut slow] {
-                f.predict(&delta).unwrap();
+                if !still {
+                    f.predict(&delta).unwrap();
+                }
                 let report = f.correct_floors(&views).unwrap();
                 reports.push(report);
                 // (Not after a hand-over, whose pose is read at once below.)

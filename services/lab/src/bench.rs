@@ -297,13 +297,17 @@ fn bench_ramps(geom: &GridGeometry, floors: usize) -> Vec<Ramp> {
 }
 
 /// The full cycle (predict, correct with a plane per floor, extract) on 1 and on
-/// `max_floors` floors (every count in between up to 4).
+/// `max_floors` floors (every count in between up to 4). The counts take turns in blocks
+/// of iterations (each block after two untimed cycles, so its volumes are warm as in a
+/// run of its own): a machine whose speed drifts during the run slows every count alike,
+/// and the ratio to one floor keeps less of the drift than counts timed one after another.
 fn floor_rows(
     backend: BackendChoice,
     params: &FilterParams,
     max_floors: usize,
     iters: usize,
 ) -> Result<Vec<FloorRow>> {
+    const BLOCKS: usize = 10;
     if max_floors < 2 {
         return Ok(Vec::new());
     }
@@ -324,7 +328,14 @@ fn floor_rows(
     let counts: Vec<usize> = (1..=max_floors)
         .filter(|&f| f <= 4 || f == max_floors)
         .collect();
-    let mut rows: Vec<FloorRow> = Vec::new();
+    struct Setup {
+        floors: usize,
+        ramps: usize,
+        filter: MarkovFilter,
+        gpu: Option<GpuContext>,
+        ms: Vec<f64>,
+    }
+    let mut setups = Vec::with_capacity(counts.len());
     for n in counts {
         // As the daemon opens them: every floor's volume on one GPU context.
         let (volumes, gpu) = open_volumes(backend, params, params.volumes_for(n))?;
@@ -332,27 +343,42 @@ fn floor_rows(
         let nramps = ramps.len();
         let mut filter = MarkovFilter::with_floors(*params, volumes, Floors { count: n, ramps })?;
         filter.init_gaussian(centre, [[4.0, 0.0, 0.0], [0.0, 4.0, 0.0], [0.0, 0.0, 0.5]])?;
-        let planes = vec![plane; n];
-        let mut err = None;
-        let (median, _) = time(iters, || {
-            let r = filter
-                .predict(&delta)
-                .and_then(|()| filter.correct_floors(&planes).map(|_| ()))
-                .and_then(|()| filter.extract().map(|_| ()));
-            if let Err(e) = r {
-                err.get_or_insert(e);
-            }
-            if let Some(Err(e)) = gpu.as_ref().map(GpuContext::wait) {
-                err.get_or_insert(e);
-            }
-        });
-        if let Some(e) = err {
-            return Err(e.into());
-        }
-        let one = rows.first().map_or(median, |r| r.cycle_median_ms);
-        rows.push(FloorRow {
+        setups.push(Setup {
             floors: n,
             ramps: nramps,
+            filter,
+            gpu,
+            ms: Vec::with_capacity(iters),
+        });
+    }
+    let per_block = iters.max(1).div_ceil(BLOCKS);
+    for _ in 0..BLOCKS {
+        for s in &mut setups {
+            let planes = vec![plane; s.floors];
+            let mut cycle = || -> Result<(), dmloc_grid::GridError> {
+                s.filter.predict(&delta)?;
+                s.filter.correct_floors(&planes)?;
+                s.filter.extract()?;
+                s.gpu.as_ref().map_or(Ok(()), GpuContext::wait)
+            };
+            for _ in 0..2 {
+                cycle()?;
+            }
+            for _ in 0..per_block {
+                let t = Instant::now();
+                cycle()?;
+                s.ms.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+    }
+    let mut rows: Vec<FloorRow> = Vec::new();
+    for s in &mut setups {
+        s.ms.sort_by(f64::total_cmp);
+        let median = s.ms[s.ms.len() / 2];
+        let one = rows.first().map_or(median, |r| r.cycle_median_ms);
+        rows.push(FloorRow {
+            floors: s.floors,
+            ramps: s.ramps,
             cycle_median_ms: median,
             ratio: median / one,
         });

@@ -110,19 +110,25 @@ struct Memory {
     cycle_in_passes: f64,
 }
 
-fn time<F: FnMut()>(iters: usize, mut f: F) -> (f64, f64) {
+/// Median and p90 of `iters` timed calls of `f` (after two untimed ones).
+fn time<F: FnMut()>(iters: usize, f: F) -> (f64, f64) {
+    let mut ms = samples(iters, f);
+    ms.sort_by(f64::total_cmp);
+    (ms[ms.len() / 2], ms[(ms.len() * 9 / 10).min(ms.len() - 1)])
+}
+
+/// `iters` (at least 1) timed calls of `f` in ms, after two untimed ones (warm caches).
+fn samples<F: FnMut()>(iters: usize, mut f: F) -> Vec<f64> {
     for _ in 0..2 {
         f();
     }
-    let mut ms: Vec<f64> = (0..iters.max(1))
+    (0..iters.max(1))
         .map(|_| {
             let t = Instant::now();
             f();
             t.elapsed().as_secs_f64() * 1e3
         })
-        .collect();
-    ms.sort_by(f64::total_cmp);
-    (ms[ms.len() / 2], ms[(ms.len() * 9 / 10).min(ms.len() - 1)])
+        .collect()
 }
 
 /// A plane with a few bumps, as the sensor model produces, at 64 × 64 over the map.
@@ -352,23 +358,25 @@ fn floor_rows(
         });
     }
     let per_block = iters.max(1).div_ceil(BLOCKS);
+    let mut err = None;
     for _ in 0..BLOCKS {
         for s in &mut setups {
             let planes = vec![plane; s.floors];
-            let mut cycle = || -> Result<(), dmloc_grid::GridError> {
-                s.filter.predict(&delta)?;
-                s.filter.correct_floors(&planes)?;
-                s.filter.extract()?;
-                s.gpu.as_ref().map_or(Ok(()), GpuContext::wait)
-            };
-            for _ in 0..2 {
-                cycle()?;
-            }
-            for _ in 0..per_block {
-                let t = Instant::now();
-                cycle()?;
-                s.ms.push(t.elapsed().as_secs_f64() * 1e3);
-            }
+            let block = samples(per_block, || {
+                let r = s
+                    .filter
+                    .predict(&delta)
+                    .and_then(|()| s.filter.correct_floors(&planes).map(|_| ()))
+                    .and_then(|()| s.filter.extract().map(|_| ()))
+                    .and_then(|()| s.gpu.as_ref().map_or(Ok(()), GpuContext::wait));
+                if let Err(e) = r {
+                    err.get_or_insert(e);
+                }
+            });
+            s.ms.extend(block);
+        }
+        if let Some(e) = err {
+            return Err(e.into());
         }
     }
     let mut rows: Vec<FloorRow> = Vec::new();

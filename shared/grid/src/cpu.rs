@@ -50,8 +50,9 @@ impl VolumeBackend for CpuBackend {
         &self.geom
     }
 
-    // Three floors' volumes at 72 channels (22 MB) overflow a 16 MB cache; one floor's
-    // motion, correction and pose back to back reuse what the previous pass left there.
+    // Several floors' volumes (7 MiB each at 72 × 160 × 160) soon overflow the last-level
+    // cache; one floor's motion, correction and pose back to back reuse what the previous
+    // pass left there.
     fn floor_by_floor(&self) -> bool {
         true
     }

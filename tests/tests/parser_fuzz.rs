@@ -55,6 +55,8 @@ const CONFIG_KEYS: &[(&str, &str)] = &[
     ("extract", "fit_radius_m"),
     ("extract", "top_k"),
     ("extract", "ok_mass"),
+    ("extract", "covariance_scale"),
+    ("extract", "heading_covariance_scale"),
     ("extract", "ok_floor_probability"),
     ("extract", "ok_support"),
     ("extract", "support_alpha"),

@@ -9,7 +9,8 @@ use dmloc_config::Config;
 use dmloc_eval::plot::{PALETTE, Rgb, plot_status_errors, plot_trajectories};
 use dmloc_eval::{EvalOptions, Evaluation, TumPose, evaluate, nearest, write_tum};
 use dmloc_grid::{
-    CpuBackend, Localiser, MarkovFilter, Mode, PlaneView, Pose2, PoseStatus, VolumeBackend,
+    CpuBackend, ExtractParams, Localiser, MarkovFilter, Mode, PlaneView, Pose2, PoseStatus,
+    VolumeBackend,
 };
 use dmloc_heatmap::data::Frames;
 use dmloc_heatmap::target::gaussian_target;
@@ -315,6 +316,9 @@ struct Step {
     /// (`sensor.confidence`; NaN before the first plane with mass).
     peak_share: f64,
     plane_floor: f64,
+    /// Whether the filter doubted its belief (an `ok` pose reported `ambiguous` whatever
+    /// its modes: `MarkovFilter::doubts_its_belief`).
+    doubt: bool,
 }
 
 /// The frames and odometry one filter run is fed: per frame (stamp, plane index), and the
@@ -396,7 +400,7 @@ fn run_filter(
             covariance: e.covariance,
             status: e.status,
             floor: e.floor,
-            floor_probability: e.floor_probabilities.get(e.floor).copied().unwrap_or(1.0),
+            floor_probability: e.floor_probabilities.get(e.floor).copied().unwrap_or(0.0),
             modes: [0, 1, 2].map(|i| e.modes.get(i).copied()),
             relocalisations: loc.filter().relocalisations(),
             relocaliser_gain_nats: loc.filter().relocaliser_gain_nats().unwrap_or(f64::NAN),
@@ -406,6 +410,7 @@ fn run_filter(
             support_average: support.map_or(f64::NAN, |a| a.1),
             peak_share: plane.map_or(f64::NAN, |p| p.0),
             plane_floor: plane.map_or(f64::NAN, |p| f64::from(p.1)),
+            doubt: loc.filter().doubts_its_belief(),
         });
     }
     Ok(out)
@@ -441,7 +446,7 @@ fn write_steps_csv(
 }
 
 /// The steps CSV's columns.
-const STEPS_CSV_HEADER: &str = "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees,relocalisations,relocaliser_gain_nats,agreement_fast,agreement_slow,support,support_average,mode2_x_m,mode2_y_m,mode2_yaw_rad,mode2_floor,mode3_x_m,mode3_y_m,mode3_yaw_rad,mode3_floor,mode3_mass,peak_share,plane_floor,cov_xx_m2,cov_xy_m2,cov_yy_m2,cov_yaw_rad2";
+const STEPS_CSV_HEADER: &str = "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees,relocalisations,relocaliser_gain_nats,agreement_fast,agreement_slow,support,support_average,mode2_x_m,mode2_y_m,mode2_yaw_rad,mode2_floor,mode3_x_m,mode3_y_m,mode3_yaw_rad,mode3_floor,mode3_mass,peak_share,plane_floor,cov_xx_m2,cov_xy_m2,cov_yy_m2,cov_yaw_rad2,cov_x_yaw_m_rad,cov_y_yaw_m_rad,doubt";
 
 /// One CSV row per step onto `out`, step `k`'s after `lead(k)` (leading columns, each
 /// with its comma).
@@ -471,7 +476,7 @@ fn steps_csv_rows(
         };
         let _ = writeln!(
             out,
-            "{}{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3},{},{:.4},{:.5},{:.5},{:.5},{:.5},{},{},{:.6},{:.4},{:.4},{:.5},{:.5},{:.5},{:.6}",
+            "{}{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3},{},{:.4},{:.5},{:.5},{:.5},{:.5},{},{},{:.6},{:.4},{:.4},{:.5},{:.5},{:.5},{:.6},{:.6},{:.6},{}",
             lead(k),
             g.x_m,
             g.y_m,
@@ -499,6 +504,9 @@ fn steps_csv_rows(
             st.covariance[0][1],
             st.covariance[1][1],
             st.covariance[2][2],
+            st.covariance[0][2],
+            st.covariance[1][2],
+            u8::from(st.doubt),
         );
     }
 }
@@ -554,11 +562,21 @@ struct Honesty {
     nees_mean: f64,
     nees_median: f64,
     nees_below_7_81: f64,
+    /// Its position part (x, y: χ²₂, mean 2) and heading part (χ²₁, mean 1), means over
+    /// the same poses: they say which of the two is too wide or too narrow.
+    nees_position_mean: f64,
+    nees_heading_mean: f64,
+    /// The scales that would bring those means to 2 and 1 on this drive (the config's
+    /// times the mean over its χ² mean: each part's NEES is inversely proportional to its
+    /// scale), to calibrate `extract.covariance_scale` and
+    /// `extract.heading_covariance_scale` on a held-out drive.
+    calibrated_covariance_scale: f64,
+    calibrated_heading_covariance_scale: f64,
     /// How often the relocaliser replaced the tracked belief over the drive.
     relocalisations: u64,
 }
 
-fn honesty(gt: &[Pose2], steps: &[Step]) -> Honesty {
+fn honesty(gt: &[Pose2], steps: &[Step], extract: &ExtractParams) -> Honesty {
     let n = steps.len().max(1) as f64;
     let count = |st: PoseStatus| steps.iter().filter(|s| s.status == st).count();
     let ok: Vec<(&Pose2, &Step)> = gt
@@ -573,6 +591,23 @@ fn honesty(gt: &[Pose2], steps: &[Step]) -> Honesty {
     let mut q: Vec<f64> = ok.iter().filter_map(|(g, s)| nees(g, s)).collect();
     let below = q.iter().filter(|&&v| v < 7.81).count() as f64 / q.len().max(1) as f64;
     let mean = q.iter().sum::<f64>() / q.len().max(1) as f64;
+    // Over the poses whose whole NEES exists, as the mean above.
+    let parts: Vec<(Option<f64>, Option<f64>)> = ok
+        .iter()
+        .filter(|(g, s)| nees(g, s).is_some())
+        .map(|(g, s)| dmloc_geometry::nees_position_heading(&s.pose, g, &s.covariance))
+        .collect();
+    let mean_of = |v: Vec<f64>| {
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        }
+    };
+    let position_mean = mean_of(parts.iter().filter_map(|p| p.0).collect());
+    let heading_mean = mean_of(parts.iter().filter_map(|p| p.1).collect());
+    let s_xy = extract.covariance_scale;
+    let s_yaw = extract.heading_covariance_scale.unwrap_or(s_xy);
     Honesty {
         frames: steps.len(),
         share_ok: share_ok(steps),
@@ -583,7 +618,113 @@ fn honesty(gt: &[Pose2], steps: &[Step]) -> Honesty {
         nees_mean: if q.is_empty() { f64::NAN } else { mean },
         nees_median: median_of(&mut q),
         nees_below_7_81: if ok.is_empty() { f64::NAN } else { below },
+        nees_position_mean: position_mean,
+        nees_heading_mean: heading_mean,
+        calibrated_covariance_scale: s_xy * position_mean / 2.0,
+        calibrated_heading_covariance_scale: s_yaw * heading_mean,
         relocalisations: steps.last().map_or(0, |s| s.relocalisations),
+    }
+}
+
+/// The `ok_mass` searched by the status rule, highest first.
+const STATUS_RULE_OK_MASS: [f64; 9] = [0.8, 0.75, 0.7, 0.65, 0.6, 0.55, 0.5, 0.45, 0.4];
+/// The rule's bars: at most this share of `ok` poses more than 3 m off…
+const STATUS_RULE_WRONG: f64 = 0.0025;
+/// …and at least this share of them on the right floor.
+const STATUS_RULE_FLOOR: f64 = 0.995;
+
+/// The status a run would have reported at other `ok_mass` thresholds, replayed on the
+/// modes, floor probabilities and doubt it reported (without the relocaliser the filter
+/// does not depend on its status, so the replay equals a run; the relocaliser's hand-over
+/// asks for its own `ok`), and the threshold the project's status rule picks
+/// on this drive: the lowest of them (whether or not a higher one failed) that says `ok`
+/// at all and whose `ok` poses are at most 0.25 % more than 3 m off with their floor right
+/// on at least 99.5 %. Run on a held-out drive, it calibrates `extract.ok_mass` for a
+/// sensor; what else a choice must not cost (the README's rules also bound the `ok` poses
+/// after a kidnapping) is the reader's to check in the same report.
+#[derive(Serialize, Clone)]
+struct StatusRule {
+    /// False with the relocaliser on and handing over: then a run at another `ok_mass`
+    /// may differ.
+    replay_exact: bool,
+    rows: Vec<StatusRuleRow>,
+    /// None: no threshold passes.
+    recommended_ok_mass: Option<f64>,
+}
+
+#[derive(Serialize, Clone, Debug, PartialEq)]
+struct StatusRuleRow {
+    ok_mass: f64,
+    share_ok: f64,
+    ok_wrong_share: f64,
+    /// Of the `ok` poses, the share on the right floor (1 on one storey).
+    floor_right_share: f64,
+}
+
+fn status_rule(
+    gt: &[Pose2],
+    floors_gt: &[usize],
+    steps: &[Step],
+    extract: &ExtractParams,
+    replay_exact: bool,
+) -> StatusRule {
+    let rows: Vec<StatusRuleRow> = STATUS_RULE_OK_MASS
+        .iter()
+        .filter(|&&m| m >= extract.lost_mass)
+        .map(|&ok_mass| {
+            let params = ExtractParams {
+                ok_mass,
+                ..*extract
+            };
+            let ok: Vec<usize> = (0..steps.len().min(gt.len()))
+                .filter(|&k| {
+                    let s = &steps[k];
+                    let modes: Vec<Mode> = s.modes.iter().flatten().copied().collect();
+                    dmloc_grid::extract::reported_status(
+                        &params,
+                        &modes,
+                        s.floor_probability,
+                        s.doubt,
+                    ) == PoseStatus::Ok
+                })
+                .collect();
+            let n = ok.len().max(1) as f64;
+            let wrong = ok
+                .iter()
+                .filter(|&&k| {
+                    let (g, p) = (&gt[k], &steps[k].pose);
+                    (p.x_m - g.x_m).hypot(p.y_m - g.y_m) > 3.0
+                })
+                .count();
+            let floor_right = ok
+                .iter()
+                .filter(|&&k| floors_gt.get(k).is_none_or(|&f| f == steps[k].floor))
+                .count();
+            StatusRuleRow {
+                ok_mass,
+                share_ok: ok.len() as f64 / steps.len().max(1) as f64,
+                ok_wrong_share: wrong as f64 / n,
+                floor_right_share: if ok.is_empty() {
+                    f64::NAN
+                } else {
+                    floor_right as f64 / n
+                },
+            }
+        })
+        .collect();
+    let recommended_ok_mass = rows
+        .iter()
+        .filter(|r| {
+            r.share_ok > 0.0
+                && r.ok_wrong_share <= STATUS_RULE_WRONG
+                && r.floor_right_share >= STATUS_RULE_FLOOR
+        })
+        .map(|r| r.ok_mass)
+        .min_by(f64::total_cmp);
+    StatusRule {
+        replay_exact,
+        rows,
+        recommended_ok_mass,
     }
 }
 
@@ -765,6 +906,8 @@ struct TrajReport {
     /// Unknown start: first frame from which the error stays < 2 m for 10 frames.
     unknown_start_converged_frame: Option<usize>,
     kidnap: Kidnap,
+    /// H+O from the known start at other `ok_mass` thresholds, and the status rule's pick.
+    status_rule: StatusRule,
     plot: String,
     error_plot: String,
     kidnap_plot: Option<String>,
@@ -1032,7 +1175,7 @@ fn print_report(r: &TrajReport) {
         ("H+O, unknown start", &r.honesty_unknown_start),
     ] {
         println!(
-            "{name}: status ok {:.1} % / ambiguous {:.1} % / lost {:.1} %; ok but > 3 m off {:.2} % ({} poses); NEES of ok poses mean {:.2}, median {:.2}, {:.1} % below 7.81; relocalised {} times",
+            "{name}: status ok {:.1} % / ambiguous {:.1} % / lost {:.1} %; ok but > 3 m off {:.2} % ({} poses); NEES of ok poses mean {:.2}, median {:.2}, {:.1} % below 7.81 (position part mean {:.2}, heading {:.2}: the scales for 2 and 1 here {:.3} and {:.3}); relocalised {} times",
             100.0 * h.share_ok,
             100.0 * h.share_ambiguous,
             100.0 * h.share_lost,
@@ -1041,9 +1184,37 @@ fn print_report(r: &TrajReport) {
             h.nees_mean,
             h.nees_median,
             100.0 * h.nees_below_7_81,
+            h.nees_position_mean,
+            h.nees_heading_mean,
+            h.calibrated_covariance_scale,
+            h.calibrated_heading_covariance_scale,
             h.relocalisations
         );
     }
+    let rule = &r.status_rule;
+    let rows: Vec<String> = rule
+        .rows
+        .iter()
+        .map(|x| {
+            format!(
+                "{:.2}: {:.1} % ok, {:.2} % > 3 m",
+                x.ok_mass,
+                100.0 * x.share_ok,
+                100.0 * x.ok_wrong_share
+            )
+        })
+        .collect();
+    println!(
+        "status rule (the lowest ok_mass with <= 0.25 % of ok poses > 3 m off, floor right on >= 99.5 %): {}{}; {}",
+        rule.recommended_ok_mass
+            .map_or("none passes".to_string(), |m| format!("{m:.2}")),
+        if rule.replay_exact {
+            ""
+        } else {
+            " (replayed with the relocaliser on: approximate)"
+        },
+        rows.join(", ")
+    );
     println!(
         "unknown start: error < 2 m (for 10 frames) from frame {}",
         r.unknown_start_converged_frame
@@ -1477,8 +1648,16 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         reports.push(TrajReport {
             trajectory: label,
             rows,
-            honesty: honesty(truth, &ho_steps),
-            honesty_unknown_start: honesty(truth, &global_steps),
+            honesty: honesty(truth, &ho_steps, &cfg_t.extract),
+            honesty_unknown_start: honesty(truth, &global_steps, &cfg_t.extract),
+            status_rule: status_rule(
+                truth,
+                &floors_gt,
+                &ho_steps,
+                &cfg_t.extract,
+                cfg_t.recovery.relocaliser.sensor_floor == 0.0
+                    || !cfg_t.recovery.relocaliser.hand_over,
+            ),
             unknown_start_converged_frame: converged_at(&global_err, 2.0, 10),
             kidnap: kid,
             plot: plot.display().to_string(),
@@ -1658,6 +1837,86 @@ mod tests {
         assert_eq!(r.per_floor.iter().map(|row| row.frames).sum::<usize>(), 170);
         assert!(r.per_floor[0].median_m < 1.0, "{}", r.per_floor[0].median_m);
         assert_eq!(r.collapsed.frames, 170);
+        // The status rule's replay of other thresholds on one run's modes, floors and
+        // doubt equals runs at those thresholds (the relocaliser is off): on three floors
+        // with the floor head unsure (the floor's condition), on one level from an unknown
+        // start (the dominant mode's mass grows frame by frame), and on one level with the
+        // planes' support asked for (the filter's doubt).
+        let level = vec![0; truth.len()];
+        let mut doubting = flat.clone();
+        doubting.extract.ok_support = 0.5;
+        let cases = [
+            (&cfg, &told, &floors_gt),
+            (&flat, &planes, &level),
+            (&doubting, &planes, &level),
+        ];
+        let (mut rules, mut firsts) = (Vec::new(), Vec::new());
+        for (case, (c0, sensor, floors)) in cases.into_iter().enumerate() {
+            let first = run_filter(c0, sensor, geom, &feed, None).unwrap();
+            let rule = status_rule(&truth, floors, &first, &c0.extract, true);
+            assert_eq!(rule.rows.len(), STATUS_RULE_OK_MASS.len());
+            // Three of the thresholds run (0.8, 0.6, 0.4), to keep the test short.
+            for row in rule.rows.iter().step_by(4) {
+                let mut c = c0.clone();
+                c.extract.ok_mass = row.ok_mass;
+                let run = run_filter(&c, sensor, geom, &feed, None).unwrap();
+                let share = run.iter().filter(|s| s.status == PoseStatus::Ok).count() as f64
+                    / run.len() as f64;
+                assert_eq!(share, row.share_ok, "case {case}, ok_mass {}", row.ok_mass);
+                // Step by step: the first run's modes, floor and doubt, given this
+                // threshold, say what this run reported.
+                for (k, (a, b)) in first.iter().zip(&run).enumerate() {
+                    let modes: Vec<Mode> = a.modes.iter().flatten().copied().collect();
+                    let replayed = dmloc_grid::extract::reported_status(
+                        &c.extract,
+                        &modes,
+                        a.floor_probability,
+                        a.doubt,
+                    );
+                    assert_eq!(
+                        replayed, b.status,
+                        "case {case}, ok_mass {}, step {k}",
+                        row.ok_mass
+                    );
+                }
+                let replayed = status_rule(&truth, floors, &run, &c.extract, true);
+                assert_eq!(
+                    replayed.rows, rule.rows,
+                    "case {case}, ok_mass {}",
+                    row.ok_mass
+                );
+            }
+            rules.push(rule);
+            firsts.push(first);
+        }
+        // Case 0 is demoted by its floor (sure positions on an unsure floor), case 2 by
+        // its doubt: each condition of the replay is exercised.
+        let demoted_by = |steps: &[Step], c: &Config| {
+            steps
+                .iter()
+                .filter(|s| {
+                    let modes: Vec<Mode> = s.modes.iter().flatten().copied().collect();
+                    dmloc_grid::extract::status_of(&c.extract, &modes) == PoseStatus::Ok
+                        && s.status != PoseStatus::Ok
+                })
+                .count()
+        };
+        assert!(demoted_by(&firsts[0], &cfg) > 0);
+        assert!(firsts[0].iter().all(|s| !s.doubt));
+        assert!(demoted_by(&firsts[2], &doubting) > 0 && firsts[2].iter().any(|s| s.doubt));
+        // One level: the thresholds matter (a lower one says `ok` at least as often), and
+        // with every found pose within 3 m the rule picks the lowest; asking for support
+        // says `ok` less often.
+        let shares: Vec<f64> = rules[1].rows.iter().map(|r| r.share_ok).collect();
+        assert!(shares.windows(2).all(|w| w[0] <= w[1]), "{shares:?}");
+        assert!(shares[0] < shares[shares.len() - 1], "{shares:?}");
+        let rule = &rules[1];
+        assert_eq!(rule.recommended_ok_mass, Some(0.4), "{:?}", rule.rows);
+        assert!(
+            rules[2].rows[0].share_ok < rules[1].rows[0].share_ok,
+            "{:?}",
+            rules[2].rows
+        );
     }
 
     #[test]
@@ -1758,10 +2017,29 @@ mod tests {
             support_average: 0.4,
             peak_share: 0.7,
             plane_floor: 0.8,
+            doubt: false,
         };
         // (2/2)² + (1/1)² + (0.1/0.1)² = 3
         let q = nees(&Pose2::new(-1.0, 1.0, 0.0), &s).unwrap();
         assert!((q - 3.0).abs() < 1e-9, "{q}");
+        // Its position part is 2 (χ²₂'s mean) and its heading part 1 (χ²₁'s): the scales
+        // that calibrate them are the config's. Twice the heading error: heading part 4,
+        // so the heading scale that calibrates it is four times the config's.
+        let truth = [Pose2::new(-1.0, 1.0, 0.0), Pose2::new(-1.0, 1.0, -0.1)];
+        let extract = ExtractParams {
+            covariance_scale: 1.5,
+            heading_covariance_scale: Some(0.5),
+            ..ExtractParams::default()
+        };
+        let h = honesty(&truth[..1], std::slice::from_ref(&s), &extract);
+        assert!((h.nees_position_mean - 2.0).abs() < 1e-9);
+        assert!((h.nees_heading_mean - 1.0).abs() < 1e-9);
+        assert!((h.calibrated_covariance_scale - 1.5).abs() < 1e-9);
+        assert!((h.calibrated_heading_covariance_scale - 0.5).abs() < 1e-9);
+        let h = honesty(&truth[1..], std::slice::from_ref(&s), &extract);
+        assert!((h.nees_heading_mean - 4.0).abs() < 1e-9);
+        assert!((h.calibrated_heading_covariance_scale - 2.0).abs() < 1e-9);
+        assert!((h.calibrated_covariance_scale - 1.5).abs() < 1e-9);
         // The per-frame CSV carries the same error and NEES.
         let dir = std::env::temp_dir().join(format!("dmloc-steps-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
@@ -1773,6 +2051,7 @@ mod tests {
         assert_eq!(lines.len(), 2);
         let cols: Vec<&str> = lines[0].split(',').collect();
         let row: Vec<&str> = lines[1].split(',').collect();
+        assert_eq!(cols.len(), row.len(), "one value per column");
         let at = |name: &str| row[cols.iter().position(|c| *c == name).unwrap()];
         assert_eq!(at("stamp_ns"), "7");
         assert_eq!(at("true_floor"), "2");
@@ -1784,6 +2063,10 @@ mod tests {
         assert_eq!(
             (at("cov_xx_m2"), at("cov_yaw_rad2")),
             ("4.00000", "0.010000")
+        );
+        assert_eq!(
+            (at("cov_x_yaw_m_rad"), at("cov_y_yaw_m_rad")),
+            ("0.000000", "0.000000")
         );
         assert!((at("error_m").parse::<f64>().unwrap() - 5f64.sqrt()).abs() < 1e-3);
         assert!((at("nees").parse::<f64>().unwrap() - 3.0).abs() < 1e-3);

@@ -1054,6 +1054,15 @@ impl Config {
                 "must be in [0.01, 10000]",
             ));
         }
+        if let Some(h) = e.heading_covariance_scale
+            && !(h.is_finite() && (0.01..=1e4).contains(&h))
+        {
+            return Err(invalid(
+                "extract.heading_covariance_scale",
+                h,
+                "must be in [0.01, 10000]",
+            ));
+        }
         let r = &self.recovery;
         for (key, v) in [
             ("recovery.base_weight", r.base_weight),
@@ -1478,9 +1487,11 @@ mod tests {
         // Its heading channels, covariance scale and ok_mass likewise (chosen on the same
         // drive), and the other extraction keys still the default's.
         assert_eq!((c.map.theta_bins, d.map.theta_bins), (72, 36));
-        assert_eq!(c.extract.covariance_scale, 1.3);
+        assert_eq!(c.extract.covariance_scale, 1.42);
+        assert_eq!(c.extract.heading_covariance_scale, Some(0.4));
         assert_eq!(d.extract.covariance_scale, 1.7);
-        assert_eq!(c.extract.ok_mass, 0.6);
+        assert_eq!(d.extract.heading_covariance_scale, None);
+        assert_eq!(c.extract.ok_mass, 0.55);
         assert_eq!(d.extract.ok_mass, 0.8);
         assert_eq!(c.extract.lost_mass, d.extract.lost_mass);
         // A rig the simulated vehicle does not have is refused, naming the key.

@@ -110,6 +110,25 @@ pub fn nees(estimate: &Pose2, truth: &Pose2, covariance: &[[f64; 3]; 3]) -> Opti
     Some(q)
 }
 
+/// The two parts of [`nees`] that calibrate apart: the position's, over (x, y) under the
+/// covariance's position block (χ²₂ when consistent: mean 2), and the heading's, its
+/// squared error over its variance (χ²₁: mean 1). Either is `None` when its block is not
+/// positive definite.
+pub fn nees_position_heading(
+    estimate: &Pose2,
+    truth: &Pose2,
+    covariance: &[[f64; 3]; 3],
+) -> (Option<f64>, Option<f64>) {
+    let (dx, dy) = (estimate.x_m - truth.x_m, estimate.y_m - truth.y_m);
+    let dt = wrap_angle(estimate.yaw_rad - truth.yaw_rad);
+    let m = covariance;
+    let det = m[0][0] * m[1][1] - m[0][1] * m[1][0];
+    let position = (det.is_finite() && det > 0.0 && m[0][0] > 0.0)
+        .then(|| (m[1][1] * dx * dx - (m[0][1] + m[1][0]) * dx * dy + m[0][0] * dy * dy) / det);
+    let heading = (m[2][2].is_finite() && m[2][2] > 0.0).then(|| dt * dt / m[2][2]);
+    (position, heading)
+}
+
 /// Below this translation the heading of travel is undefined; δrot1 is taken as 0.
 const STANDSTILL_M: f64 = 1e-9;
 
@@ -356,6 +375,23 @@ mod tests {
             nees(&Pose2::default(), &Pose2::default(), &[[0.0; 3]; 3]),
             None
         );
+    }
+
+    /// The parts are the marginal NEES of their blocks: with no cross terms they sum to
+    /// the whole; a correlated position block against its explicit inverse.
+    #[test]
+    fn nees_parts_are_the_blocks_marginals() {
+        let cov = [[4.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.25]];
+        let (est, truth) = (Pose2::new(2.0, 1.0, 0.5), Pose2::default());
+        let (p, h) = nees_position_heading(&est, &truth, &cov);
+        assert!((p.unwrap() - 2.0).abs() < 1e-12 && (h.unwrap() - 1.0).abs() < 1e-12);
+        assert!((p.unwrap() + h.unwrap() - nees(&est, &truth, &cov).unwrap()).abs() < 1e-12);
+        let cov = [[2.0, 1.0, 0.3], [1.0, 2.0, 0.1], [0.3, 0.1, 1.0]];
+        let (p, h) = nees_position_heading(&Pose2::new(1.0, 0.0, 0.5), &truth, &cov);
+        assert!((p.unwrap() - 2.0 / 3.0).abs() < 1e-12);
+        assert!((h.unwrap() - 0.25).abs() < 1e-12);
+        let (p, h) = nees_position_heading(&est, &truth, &[[0.0; 3]; 3]);
+        assert_eq!((p, h), (None, None));
     }
 
     #[test]

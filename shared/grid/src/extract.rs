@@ -51,6 +51,12 @@ pub struct ExtractParams {
     /// the same view, so the filter multiplies in evidence that is not independent and
     /// its belief is narrower than its errors; calibrated on held-out data.
     pub covariance_scale: f64,
+    /// The heading's variance is multiplied by this instead (its covariances with x and y
+    /// by the geometric mean of the two scales, so the matrix stays a covariance); `None`:
+    /// `covariance_scale`. The belief's heading spread is the motion model's turning noise
+    /// over whole channels, wider against its heading errors than its position spread is
+    /// against its position errors, so one scale cannot calibrate both.
+    pub heading_covariance_scale: Option<f64>,
     /// On several floors, `ok` also needs the dominant mode's floor to hold at least this
     /// probability: a pose on the wrong storey is not a right pose, however sure its
     /// position. No effect on one floor.
@@ -76,6 +82,7 @@ impl Default for ExtractParams {
             // Tuned on the validation drive (README; config/default.toml).
             ok_mass: 0.8,
             covariance_scale: 1.7,
+            heading_covariance_scale: None,
             // Tuned on the rig's held-out drive (README; config/default.toml).
             ok_floor_probability: 0.9,
             ok_support: 0.0,
@@ -419,9 +426,7 @@ pub fn estimate_from_moments(
         .map_or((Pose2::default(), [[0.0; 3]; 3]), |(m, c)| {
             (m.pose_in_map, *c)
         });
-    for v in covariance.iter_mut().flatten() {
-        *v *= params.covariance_scale;
-    }
+    scale_covariance(&mut covariance, params);
     let modes: Vec<Mode> = found.into_iter().map(|(m, _)| m).collect();
     let status = status_of(params, &modes);
     PoseEstimate {
@@ -432,6 +437,30 @@ pub fn estimate_from_moments(
         modes,
         floor: 0,
         floor_probabilities: vec![1.0],
+    }
+}
+
+/// Multiplies the fitted covariance by the calibrated scales: x and y by
+/// `covariance_scale`, the heading by `heading_covariance_scale`, each cross term by the
+/// square root of its two scales' product (`D·C·D` with `D` diagonal, positive definite
+/// whenever the fit is). With one scale every entry is multiplied by it, to the bit.
+pub fn scale_covariance(covariance: &mut [[f64; 3]; 3], params: &ExtractParams) {
+    let s_xy = params.covariance_scale;
+    let s_yaw = params.heading_covariance_scale.unwrap_or(s_xy);
+    let s_cross = if s_yaw == s_xy {
+        s_xy
+    } else {
+        (s_xy * s_yaw).sqrt()
+    };
+    let factor = [
+        [s_xy, s_xy, s_cross],
+        [s_xy, s_xy, s_cross],
+        [s_cross, s_cross, s_yaw],
+    ];
+    for (row, f) in covariance.iter_mut().zip(factor) {
+        for (v, f) in row.iter_mut().zip(f) {
+            *v *= f;
+        }
     }
 }
 
@@ -447,6 +476,25 @@ pub fn status_of(params: &ExtractParams, modes: &[Mode]) -> PoseStatus {
         PoseStatus::Ambiguous
     } else {
         PoseStatus::Ok
+    }
+}
+
+/// The status a client is told: [`status_of`] the modes, with `ok` demoted to
+/// `ambiguous` where the pose's floor holds less than `ok_floor_probability` or where the
+/// filter doubts its belief (`doubt`: the relocaliser leads, or the planes stopped
+/// supporting it). The filter reports this; a replay of other thresholds on the modes it
+/// reported reproduces it.
+pub fn reported_status(
+    params: &ExtractParams,
+    modes: &[Mode],
+    floor_probability: f64,
+    doubt: bool,
+) -> PoseStatus {
+    match status_of(params, modes) {
+        PoseStatus::Ok if doubt || floor_probability < params.ok_floor_probability => {
+            PoseStatus::Ambiguous
+        }
+        s => s,
     }
 }
 
@@ -555,6 +603,43 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// One scale multiplies every entry; two scale the position block, the heading's
+    /// variance and their cross terms apart, and the result is still positive definite.
+    #[test]
+    fn covariance_scales_by_block() {
+        let fitted = [[0.9, 0.3, 0.05], [0.3, 0.5, -0.04], [0.05, -0.04, 0.02]];
+        let det = |m: &[[f64; 3]; 3]| {
+            m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+                - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+                + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+        };
+        let one = ExtractParams {
+            covariance_scale: 1.3,
+            heading_covariance_scale: None,
+            ..ExtractParams::default()
+        };
+        let mut c = fitted;
+        scale_covariance(&mut c, &one);
+        for i in 0..3 {
+            for j in 0..3 {
+                assert_eq!(c[i][j], 1.3 * fitted[i][j], "[{i}][{j}]");
+            }
+        }
+        let two = ExtractParams {
+            heading_covariance_scale: Some(0.4),
+            ..one
+        };
+        let mut c = fitted;
+        scale_covariance(&mut c, &two);
+        assert!((c[0][0] - 1.3 * 0.9).abs() < 1e-15 && (c[0][1] - 1.3 * 0.3).abs() < 1e-15);
+        assert!((c[2][2] - 0.4 * 0.02).abs() < 1e-15);
+        assert!((c[0][2] - (1.3f64 * 0.4).sqrt() * 0.05).abs() < 1e-15);
+        assert!((c[2][1] - (1.3f64 * 0.4).sqrt() * -0.04).abs() < 1e-15);
+        // det(D·C·D) = det(C)·det(D)²: the determinant scales by s_xy² · s_yaw.
+        assert!(det(&fitted) > 0.0);
+        assert!((det(&c) - det(&fitted) * 1.3 * 1.3 * 0.4).abs() < 1e-12);
     }
 
     #[test]

@@ -369,7 +369,8 @@ impl FilterParams {
 
     /// Checks the parts a filter cannot run with wrong: geometry, noise, kernel sizes,
     /// recovery, `sensor_floor` in `(0, 1]`, `floor_evidence` in `[0, 1]`, and the
-    /// extraction radii, `top_k`, `lost_mass` and `ambiguous_ratio`.
+    /// extraction radii, `top_k`, the status thresholds in `[0, 1]` and the covariance
+    /// scales finite and > 0.
     pub fn validate(&self) -> Result<(), GridError> {
         self.geometry.validate()?;
         self.noise.validate()?;
@@ -391,9 +392,25 @@ impl FilterParams {
                 "fit_radius_m and mode_separation_m must be > 0 and top_k ≥ 1".into(),
             ));
         }
-        if !(0.0..=1.0).contains(&e.lost_mass) || !(0.0..=1.0).contains(&e.ambiguous_ratio) {
+        let thresholds = [
+            e.lost_mass,
+            e.ambiguous_ratio,
+            e.ok_mass,
+            e.ok_floor_probability,
+        ];
+        if !thresholds.iter().all(|v| (0.0..=1.0).contains(v)) {
             return Err(GridError::Extract(
-                "lost_mass and ambiguous_ratio must be in [0, 1]".into(),
+                "lost_mass, ambiguous_ratio, ok_mass and ok_floor_probability must be in [0, 1]"
+                    .into(),
+            ));
+        }
+        let scales = [
+            e.covariance_scale,
+            e.heading_covariance_scale.unwrap_or(1.0),
+        ];
+        if !scales.iter().all(|s| s.is_finite() && *s > 0.0) {
+            return Err(GridError::Extract(
+                "covariance_scale and heading_covariance_scale must be finite and > 0".into(),
             ));
         }
         Ok(())
@@ -1201,11 +1218,25 @@ impl MarkovFilter {
             }
             combine_floors(&params, &self.weights, per_floor)
         };
-        let unsupported = self.support.is_some_and(|s| s.average < params.ok_support);
-        if (self.doubted() || unsupported) && estimate.status == extract::PoseStatus::Ok {
-            estimate.status = extract::PoseStatus::Ambiguous;
-        }
+        let floor_probability = estimate
+            .floor_probabilities
+            .get(estimate.floor)
+            .copied()
+            .unwrap_or(0.0);
+        estimate.status = extract::reported_status(
+            &params,
+            &estimate.modes,
+            floor_probability,
+            self.doubts_its_belief(),
+        );
         Ok(estimate)
+    }
+
+    /// Whether an `ok` pose is reported `ambiguous` whatever its modes: the relocaliser
+    /// leads ([`Self::doubted`]) or the planes' running support is below `ok_support`.
+    pub fn doubts_its_belief(&self) -> bool {
+        let ok_support = self.params.extract.ok_support;
+        self.doubted() || self.support.is_some_and(|s| s.average < ok_support)
     }
 
     /// Whether the relocaliser's belief has lately explained the planes `doubt_nats`
@@ -1303,8 +1334,8 @@ pub fn gaussian_volume(
 /// probabilities. Modes at the same place on several floors (within
 /// `mode_separation_m`) are one position with the floors' summed mass, on the floor
 /// that holds most of it: the status says how sure the position is, `floor_probability`
-/// how sure its floor. The status is the position's, and `ambiguous` where its floor is
-/// less sure than `ok_floor_probability`.
+/// how sure its floor. The status is the position's; [`MarkovFilter::extract`] makes it
+/// `ambiguous` where the floor is less sure than `ok_floor_probability`.
 fn combine_floors(
     params: &ExtractParams,
     weights: &[f64],
@@ -1359,14 +1390,8 @@ fn combine_floors(
         |m| m.floor,
     );
     let dominant = &per_floor[floor];
-    let status = match extract::status_of(params, &modes) {
-        extract::PoseStatus::Ok
-            if weights.get(floor).copied().unwrap_or(0.0) < params.ok_floor_probability =>
-        {
-            extract::PoseStatus::Ambiguous
-        }
-        s => s,
-    };
+    // The floor's own condition is applied with the filter's doubt (`reported_status`).
+    let status = extract::status_of(params, &modes);
     PoseEstimate {
         pose_in_map: dominant.pose_in_map,
         covariance: dominant.covariance,

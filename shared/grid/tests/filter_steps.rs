@@ -484,6 +484,27 @@ fn ok_needs_the_dominant_mode_to_hold_ok_mass() {
     for i in 0..3 {
         assert!((e2.covariance[i][i] - 4.0 * e1.covariance[i][i]).abs() < 1e-12);
     }
+    // A heading scale of its own scales the heading's variance alone, its covariances with
+    // x and y by the geometric mean, and leaves the position block as it was.
+    let e3 = backend
+        .extract(&ExtractParams {
+            covariance_scale: 4.0,
+            heading_covariance_scale: Some(0.25),
+            ..lenient
+        })
+        .unwrap();
+    let d = [2.0, 2.0, 0.5];
+    for i in 0..3 {
+        for j in 0..3 {
+            let want = d[i] * d[j] * e1.covariance[i][j];
+            assert!(
+                (e3.covariance[i][j] - want).abs() <= 1e-12 * (1.0 + want.abs()),
+                "[{i}][{j}]: {} against {want}",
+                e3.covariance[i][j]
+            );
+        }
+    }
+    assert_eq!(e3.pose_in_map, e1.pose_in_map);
 }
 
 /// A plane whose mass is spread over two look-alike places is floored higher with

@@ -52,6 +52,7 @@ const CONFIG_KEYS: &[(&str, &str)] = &[
     ("motion", "kernel"),
     ("sensor", "floor"),
     ("sensor", "floor_evidence"),
+    ("sensor", "exponent"),
     ("extract", "fit_radius_m"),
     ("extract", "top_k"),
     ("extract", "ok_mass"),

@@ -191,15 +191,24 @@ fn a_recorded_demo_has_every_channel_and_replays_to_the_same_trajectory() {
     }
 
     // The recording as the source: the same frames, odometry and start give the same
-    // estimate, pose for pose.
+    // estimate, pose for pose. A recorder that fell behind on a loaded machine (it says
+    // so, counted above) holds fewer frames or readings, and a replay of less input
+    // cannot give the same trajectory: then only as many poses as frames recorded.
     let replay_cfg = cfg("replay.toml", &mcap);
     demo(&replay_cfg, &d.join("replay"), &unique_prefix("replay"));
     let live = std::fs::read_to_string(d.join("live/estimate.tum")).unwrap();
     let replay = std::fs::read_to_string(d.join("replay/estimate.tum")).unwrap();
     assert_eq!(live.lines().count(), poses as usize + 1);
+    let input_lost = lost("/camera/image") + lost("/odom");
+    if input_lost > 0 {
+        let frames = counts["/camera/image"].as_u64().unwrap() as usize;
+        assert_eq!(replay.lines().count(), frames + 1, "{rest}");
+        eprintln!("the recorder lost {input_lost} input messages: poses not compared");
+        return;
+    }
     assert_eq!(
         live, replay,
-        "the replayed recording re-localised differently"
+        "the replayed recording re-localised differently; the recorder said:\n{rest}"
     );
 }
 

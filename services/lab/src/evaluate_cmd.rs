@@ -627,7 +627,9 @@ fn honesty(gt: &[Pose2], steps: &[Step], extract: &ExtractParams) -> Honesty {
 }
 
 /// The `ok_mass` searched by the status rule, highest first.
-const STATUS_RULE_OK_MASS: [f64; 9] = [0.8, 0.75, 0.7, 0.65, 0.6, 0.55, 0.5, 0.45, 0.4];
+const STATUS_RULE_OK_MASS: [f64; 12] = [
+    0.95, 0.9, 0.85, 0.8, 0.75, 0.7, 0.65, 0.6, 0.55, 0.5, 0.45, 0.4,
+];
 /// The rule's bars: at most this share of `ok` poses more than 3 m off…
 const STATUS_RULE_WRONG: f64 = 0.0025;
 /// …and at least this share of them on the right floor.
@@ -1855,7 +1857,7 @@ mod tests {
             let first = run_filter(c0, sensor, geom, &feed, None).unwrap();
             let rule = status_rule(&truth, floors, &first, &c0.extract, true);
             assert_eq!(rule.rows.len(), STATUS_RULE_OK_MASS.len());
-            // Three of the thresholds run (0.8, 0.6, 0.4), to keep the test short.
+            // Three of the thresholds run (0.95, 0.75, 0.55), to keep the test short.
             for row in rule.rows.iter().step_by(4) {
                 let mut c = c0.clone();
                 c.extract.ok_mass = row.ok_mass;

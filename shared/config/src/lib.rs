@@ -342,6 +342,8 @@ pub struct Sensor {
     /// floor's, never below this (the floor head's evidence bounded apart from the
     /// position's).
     pub floor_evidence: f32,
+    /// The plane raised to this power before the floor, in (0, 1]; 1: as it is.
+    pub exponent: f32,
     /// `[sensor.confidence]`: planes whose mass is spread over several places are floored
     /// higher (off by default).
     pub confidence: ConfidenceParams,
@@ -352,6 +354,7 @@ impl Default for Sensor {
         Self {
             floor: 0.5,
             floor_evidence: 0.0,
+            exponent: 1.0,
             confidence: ConfidenceParams::OFF,
         }
     }
@@ -776,6 +779,7 @@ impl Config {
             },
             sensor_floor: self.sensor.floor,
             floor_evidence: self.sensor.floor_evidence,
+            sensor_exponent: self.sensor.exponent,
             confidence: self.sensor.confidence,
             extract: self.extract,
             recovery: self.recovery,
@@ -973,6 +977,10 @@ impl Config {
         let fe = self.sensor.floor_evidence;
         if !(0.0..=1.0).contains(&fe) {
             return Err(invalid("sensor.floor_evidence", fe, "must be in [0, 1]"));
+        }
+        let x = self.sensor.exponent;
+        if !(x > 0.0 && x <= 1.0) {
+            return Err(invalid("sensor.exponent", x, "must be in (0, 1]"));
         }
         let c = &self.sensor.confidence;
         if !(c.radius_m.is_finite() && c.radius_m > 0.0 && c.radius_m <= map_m) {
@@ -1481,6 +1489,7 @@ mod tests {
         // The rig's own sensor floor (tuned on its validation drive), one camera's beside it.
         let d = Config::embedded_default().unwrap();
         assert_eq!(c.sensor.floor, 0.75);
+        assert_eq!((c.sensor.exponent, d.sensor.exponent), (1.0, 1.0));
         assert_eq!(d.sensor.floor, 0.5);
         assert_eq!(c.sensor.floor_evidence, 0.9);
         assert_eq!(d.sensor.floor_evidence, 0.0);

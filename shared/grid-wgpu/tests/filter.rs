@@ -59,6 +59,7 @@ fn fifty_random_cycles_give_the_same_poses() {
         },
         sensor_floor: 0.2,
         floor_evidence: 0.0,
+        sensor_exponent: 1.0,
         confidence: dmloc_grid::ConfidenceParams::OFF,
         extract: ExtractParams::default(),
         recovery: RecoveryParams {

@@ -28,6 +28,7 @@ fn params_on_small_grid(sensor_floor: f32, recovery: RecoveryParams) -> FilterPa
         },
         sensor_floor,
         floor_evidence: 0.0,
+        sensor_exponent: 1.0,
         confidence: dmloc_grid::ConfidenceParams::OFF,
         extract: ExtractParams::default(),
         recovery,

@@ -540,15 +540,7 @@ mod tests {
     #[test]
     fn moment_fit_matches_direct_fit() {
         let g = GridGeometry::new(0.0, 0.0, 0.5, 23, 17, 8).unwrap();
-        let mut s = 12345u64;
-        let vol: Vec<f32> = (0..g.len())
-            .map(|_| {
-                s = s
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                (s >> 40) as f32 / (1u64 << 24) as f32
-            })
-            .collect();
+        let vol = crate::test_uniforms(12345, g.len());
         let (cx, cy, r) = (3usize, 12usize, 4.3);
         let disc = Disc::new(r);
         let mut m = vec![DiscMoments::default(); g.ntheta];

@@ -147,6 +147,12 @@ pub struct FilterParams {
     /// Lower bound of the likelihood: keeps one heatmap failure from zeroing the true pose,
     /// and lets a kidnapped vehicle recover.
     pub sensor_floor: f32,
+    /// The plane is raised to this power before the floor (in `(0, 1]`; 1: as it is).
+    /// Below 1 a plane speaks over more of its cells, graded, where the floor alone keeps
+    /// only its peak's top (a plane floored at 0.75 of its peak says nothing of a cell at
+    /// half the peak): a peak a little off still pulls toward itself, and a second place
+    /// the plane holds likely is not cut away. The floor still bounds one plane's evidence.
+    pub sensor_exponent: f32,
     /// With one plane per floor: 0 floors each plane as it comes (a floor the floor head
     /// doubts keeps only the plane's cells that still rise above `sensor_floor`); above 0
     /// the planes' sum (where the vehicle is, whatever the floor) is floored once and
@@ -379,6 +385,12 @@ impl FilterParams {
         self.confidence.validate()?;
         if !(self.sensor_floor > 0.0 && self.sensor_floor <= 1.0) {
             return Err(GridError::Floor(self.sensor_floor));
+        }
+        if !(self.sensor_exponent > 0.0 && self.sensor_exponent <= 1.0) {
+            return Err(GridError::Plane(format!(
+                "sensor exponent must be in (0, 1], got {}",
+                self.sensor_exponent
+            )));
         }
         if !(0.0..=1.0).contains(&self.floor_evidence) {
             return Err(GridError::Floors(format!(
@@ -916,7 +928,13 @@ impl MarkovFilter {
             data: &sum,
             ..first
         };
-        let stats = sensor::resample(&summed, &geom, floor, &mut self.lik[0])?;
+        let stats = sensor::resample(
+            &summed,
+            &geom,
+            self.params.sensor_exponent,
+            floor,
+            &mut self.lik[0],
+        )?;
         let top = mass.iter().copied().fold(0.0, f64::max);
         let weight = |m: f64| {
             if top > 0.0 {
@@ -966,9 +984,10 @@ impl MarkovFilter {
         let resample = if self.params.floor_evidence > 0.0 && planes.len() > 1 {
             self.resample_split(planes, floor)?
         } else {
-            let stats = sensor::resample(&planes[0], &geom, floor, &mut self.lik[0])?;
+            let exponent = self.params.sensor_exponent;
+            let stats = sensor::resample(&planes[0], &geom, exponent, floor, &mut self.lik[0])?;
             for (plane, lik) in planes.iter().zip(self.lik.iter_mut()).skip(1) {
-                sensor::resample(plane, &geom, floor, lik)?;
+                sensor::resample(plane, &geom, exponent, floor, lik)?;
             }
             stats
         };

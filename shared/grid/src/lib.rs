@@ -96,7 +96,7 @@ pub enum GridError {
     #[error("motion kernel: {0}")]
     Kernel(String),
     /// A likelihood plane that is empty, whose payload does not match its header, or whose
-    /// cell size or origin is not usable.
+    /// cell size or origin is not usable; or a sensor exponent outside `(0, 1]`.
     #[error("likelihood plane: {0}")]
     Plane(String),
     /// Storeys that cannot be: no floor, a ramp to a floor that does not exist, outside
@@ -122,8 +122,8 @@ pub enum GridError {
         /// Cells in the grid (`Θ · Y · X`).
         want: usize,
     },
-    /// [`ExtractParams`] out of range: a radius ≤ 0, `top_k` of 0, or `lost_mass` or
-    /// `ambiguous_ratio` outside `[0, 1]`.
+    /// [`ExtractParams`] out of range: a radius ≤ 0, `top_k` of 0, a status threshold
+    /// outside `[0, 1]` or a covariance scale not finite and > 0.
     #[error("extraction: {0}")]
     Extract(String),
     /// [`RecoveryParams`] out of range.
@@ -137,4 +137,19 @@ pub enum GridError {
         /// What went wrong, in the backend's words.
         message: String,
     },
+}
+
+/// `n` values in [0, 1) from a 64-bit LCG seeded with `seed`: the unit tests' random
+/// volumes and planes, reproducible without a dependency.
+#[cfg(test)]
+pub(crate) fn test_uniforms(seed: u64, n: usize) -> Vec<f32> {
+    let mut s = seed;
+    (0..n)
+        .map(|_| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        })
+        .collect()
 }

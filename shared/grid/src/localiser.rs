@@ -364,6 +364,7 @@ mod tests {
             },
             sensor_floor: 0.2,
             floor_evidence: 0.0,
+            sensor_exponent: 1.0,
             confidence: crate::ConfidenceParams::OFF,
             extract: ExtractParams::default(),
             recovery: crate::RecoveryParams::OFF,

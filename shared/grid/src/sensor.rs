@@ -76,15 +76,24 @@ pub struct ResampleStats {
     pub cells_outside: usize,
 }
 
-/// Resamples `plane` bilinearly at every grid cell centre, then floors it:
-/// `out[iy·X + ix] = max(P(centre), floor)`. Cells whose centre lies outside the plane get
-/// `floor`. Invalid plane values count as `floor` so one bad pixel cannot zero the belief.
+/// Resamples `plane` bilinearly at every grid cell centre, tempers and floors it:
+/// `out[iy·X + ix] = max(P(centre)^exponent, floor)`. Cells whose centre lies outside the
+/// plane get `floor`. Invalid plane values count as the floor so one bad pixel cannot zero
+/// the belief. An exponent of 1 leaves the plane as it is (to the bit); below 1 it
+/// flattens the plane's shape without moving its peak, so a floor keeps the same bound
+/// on one plane's evidence while more of the plane's cells rise above it.
 pub fn resample(
     plane: &PlaneView<'_>,
     geom: &GridGeometry,
+    exponent: f32,
     floor: f32,
     out: &mut [f32],
 ) -> Result<ResampleStats, GridError> {
+    if !(exponent > 0.0 && exponent <= 1.0) {
+        return Err(GridError::Plane(format!(
+            "sensor exponent must be in (0, 1], got {exponent}"
+        )));
+    }
     plane.validate()?;
     assert_eq!(out.len(), geom.plane_len());
     let mut stats = ResampleStats {
@@ -95,7 +104,20 @@ pub fn resample(
             .count(),
         cells_outside: 0,
     };
-    let clean = |v: f32| if v.is_finite() && v >= 0.0 { v } else { floor };
+    let tempered = exponent != 1.0;
+    // An invalid value stands for the value that tempers to the floor.
+    let invalid = if tempered {
+        floor.powf(1.0 / exponent)
+    } else {
+        floor
+    };
+    let clean = |v: f32| {
+        if v.is_finite() && v >= 0.0 {
+            v
+        } else {
+            invalid
+        }
+    };
     /// Where one grid column (or row) samples the plane: two neighbours and a weight.
     #[derive(Clone, Copy)]
     struct Tap {
@@ -153,7 +175,8 @@ pub fn resample(
             }
             let top = clean(r0[t.i0]) * (1.0 - t.f) + clean(r0[t.i1]) * t.f;
             let bottom = clean(r1[t.i0]) * (1.0 - t.f) + clean(r1[t.i1]) * t.f;
-            *o = (top * (1.0 - fy) + bottom * fy).max(floor);
+            let v = top * (1.0 - fy) + bottom * fy;
+            *o = if tempered { v.powf(exponent) } else { v }.max(floor);
         }
     }
     Ok(stats)
@@ -412,7 +435,7 @@ mod tests {
         let data: Vec<f32> = (0..24).map(|i| i as f32 / 24.0).collect();
         let plane = PlaneView::covering(&g, 6, 4, &data);
         let mut out = vec![0.0; 24];
-        let s = resample(&plane, &g, 0.1, &mut out).unwrap();
+        let s = resample(&plane, &g, 1.0, 0.1, &mut out).unwrap();
         assert_eq!(s, ResampleStats::default());
         for (o, d) in out.iter().zip(&data) {
             assert!((o - d.max(0.1)).abs() < 1e-6);
@@ -426,7 +449,7 @@ mod tests {
         let data = [0.0, 1.0, 0.0, 1.0];
         let plane = PlaneView::covering(&g, 2, 2, &data);
         let mut out = vec![0.0; 16];
-        resample(&plane, &g, 0.0, &mut out).unwrap();
+        resample(&plane, &g, 1.0, 0.0, &mut out).unwrap();
         // Plane centres at x = 1 and 3 m; grid centres at 0.5, 1.5, 2.5, 3.5 m.
         let row: Vec<f32> = out[..4].to_vec();
         assert_eq!(row, vec![0.0, 0.25, 0.75, 1.0]);
@@ -445,10 +468,47 @@ mod tests {
             data: &data,
         };
         let mut out = vec![0.0; 4];
-        let s = resample(&plane, &g, 0.2, &mut out).unwrap();
+        let s = resample(&plane, &g, 1.0, 0.2, &mut out).unwrap();
         assert_eq!(s.invalid_values, 1);
         assert_eq!(s.cells_outside, 2);
         assert_eq!(out, vec![0.2, 0.5, 0.2, 0.2]);
+    }
+
+    /// A tempered plane is the plain one raised to the exponent, then floored (to 1e-6 on
+    /// random planes over a grid finer than the plane); an invalid value still gives the
+    /// floor; an exponent outside (0, 1] is refused.
+    #[test]
+    fn a_tempered_plane_is_the_plain_one_to_the_power() {
+        let g = GridGeometry::new(0.0, 0.0, 0.5, 24, 16, 8).unwrap();
+        let mut data = crate::test_uniforms(7, 8 * 6);
+        data[5] = f32::NAN;
+        let plane = PlaneView::covering(&g, 8, 6, &data);
+        let (mut plain, mut tempered) = (vec![0.0; g.plane_len()], vec![0.0; g.plane_len()]);
+        let floor = 0.6f32;
+        for exponent in [0.5f32, 0.2, 0.1] {
+            resample(&plane, &g, 1.0, floor.powf(1.0 / exponent), &mut plain).unwrap();
+            let st = resample(&plane, &g, exponent, floor, &mut tempered).unwrap();
+            assert_eq!(st.invalid_values, 1);
+            let mut above = 0;
+            for (p, t) in plain.iter().zip(&tempered) {
+                let want = p.powf(exponent).max(floor);
+                assert!((t - want).abs() < 1e-6, "τ {exponent}: {t} against {want}");
+                above += usize::from(*t > floor);
+            }
+            assert!(above > 0);
+        }
+        // The invalid pixel's neighbourhood: as if it held the value that tempers to the
+        // floor, so the floor is all it gives where it alone is read.
+        let only_bad = [f32::NAN];
+        let one = PlaneView::covering(&g, 1, 1, &only_bad);
+        resample(&one, &g, 0.1, floor, &mut tempered).unwrap();
+        assert!(tempered.iter().all(|&v| (v - floor).abs() < 1e-6));
+        for bad in [0.0f32, -0.5, 1.5, f32::NAN] {
+            assert!(
+                resample(&plane, &g, bad, floor, &mut tempered).is_err(),
+                "{bad}"
+            );
+        }
     }
 
     #[test]
@@ -457,7 +517,7 @@ mod tests {
         let data = [0.0; 3];
         let plane = PlaneView::covering(&g, 2, 2, &data);
         let mut out = vec![0.0; 16];
-        let e = resample(&plane, &g, 0.0, &mut out).unwrap_err();
+        let e = resample(&plane, &g, 1.0, 0.0, &mut out).unwrap_err();
         assert!(e.to_string().contains("payload has 3"), "{e}");
     }
 }

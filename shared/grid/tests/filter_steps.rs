@@ -28,6 +28,7 @@ fn params(g: GridGeometry) -> FilterParams {
         },
         sensor_floor: 0.05,
         floor_evidence: 0.0,
+        sensor_exponent: 1.0,
         confidence: dmloc_grid::ConfidenceParams::OFF,
         // The fit itself, unscaled: the tests compare it with the Gaussian put in.
         extract: ExtractParams {
@@ -555,4 +556,53 @@ fn a_spread_plane_is_floored_higher_and_moves_the_belief_less() {
         (single_on - single_off).abs() < 1e-9,
         "{single_on} vs {single_off}"
     );
+}
+
+/// The sensor exponent reaches the update: a uniform belief under a plane peaked at one
+/// place, floored at 0.75, moves only where the plane rises above 0.75 of its peak; raised
+/// to 0.1 first, the update follows `max(l^0.1, 0.75)` cell by cell (to 1e-5 relative
+/// after normalising), so cells at a quarter of the peak gain too.
+#[test]
+fn the_sensor_exponent_tempers_the_plane_before_its_floor() {
+    let g = geom(64, 64, 8, 0.5);
+    let data = peak_plane(&g, 10.0, 12.0);
+    let mut lik = vec![0.0f32; g.plane_len()];
+    for exponent in [1.0f32, 0.1] {
+        let p = FilterParams {
+            sensor_floor: 0.75,
+            sensor_exponent: exponent,
+            ..params(g)
+        };
+        let mut f = MarkovFilter::new(p, Box::new(CpuBackend::new(g).unwrap())).unwrap();
+        f.init_uniform().unwrap();
+        f.correct(&view(&g, &data)).unwrap();
+        let belief = f.belief().unwrap();
+        // The reference: the plain plane resampled, raised, floored, normalised.
+        sensor::resample(&view(&g, &data), &g, 1.0, 0.0, &mut lik).unwrap();
+        let want: Vec<f64> = lik
+            .iter()
+            .map(|&l| f64::from(l.powf(exponent).max(0.75)))
+            .collect();
+        let total: f64 = want.iter().sum();
+        let sum: f64 = belief.iter().map(|&v| f64::from(v)).sum();
+        // Every channel alike: compare each channel's plane with the reference.
+        let channel = belief.chunks_exact(g.plane_len()).next().unwrap();
+        let sum = sum / g.ntheta as f64;
+        let mut quarter = 0;
+        for (k, (&b, w)) in channel.iter().zip(&want).enumerate() {
+            let (b, w) = (f64::from(b) / sum, w / total);
+            assert!(
+                (b - w).abs() <= 1e-5 * w,
+                "τ {exponent}, cell {k}: {b} against {w}"
+            );
+            if (0.2..0.3).contains(&lik[k]) {
+                quarter += 1;
+                // At a quarter of the peak: the floor alone says nothing, the tempered
+                // plane lifts it above the floor's cells.
+                let floor_share = 0.75 / total;
+                assert_eq!(w > floor_share * 1.01, exponent < 1.0, "cell {k}");
+            }
+        }
+        assert!(quarter > 0);
+    }
 }

@@ -25,6 +25,7 @@ fn params() -> FilterParams {
         },
         sensor_floor: 0.05,
         floor_evidence: 0.0,
+        sensor_exponent: 1.0,
         confidence: dmloc_grid::ConfidenceParams::OFF,
         extract: ExtractParams::default(),
         recovery: RecoveryParams::OFF,
@@ -455,6 +456,7 @@ fn floor_evidence_needs_planes_on_one_raster() {
     let g = geom();
     let p = FilterParams {
         floor_evidence: 0.5,
+        sensor_exponent: 1.0,
         ..params()
     };
     let floors = Floors {
@@ -475,6 +477,7 @@ fn floor_evidence_needs_planes_on_one_raster() {
     // And a value outside [0, 1] is refused when the filter is built.
     let bad = FilterParams {
         floor_evidence: 1.5,
+        sensor_exponent: 1.0,
         ..params()
     };
     assert!(MarkovFilter::new(bad, backends(1).pop().unwrap()).is_err());

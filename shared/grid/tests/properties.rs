@@ -238,6 +238,7 @@ proptest! {
             kernel: KernelLimits { theta: 3, y: 7, x: 7 },
             sensor_floor: 0.05,
             floor_evidence: 0.0,
+            sensor_exponent: 1.0,
             confidence: dmloc_grid::ConfidenceParams::OFF,
             extract: ExtractParams { fit_radius_m: 2.0, mode_separation_m: 3.0, ..ExtractParams::default() },
             // Strong enough that the uniform mix shows in every cell, and half of the

@@ -47,6 +47,7 @@ pub fn tracking_params(recovery: RecoveryParams) -> FilterParams {
         },
         sensor_floor: 0.5,
         floor_evidence: 0.0,
+        sensor_exponent: 1.0,
         confidence: dmloc_grid::ConfidenceParams::OFF,
         extract: ExtractParams::default(),
         recovery,

@@ -576,6 +576,9 @@ struct Honesty {
     relocalisations: u64,
 }
 
+/// A NEES's position and heading parts (`dmloc_geometry::nees_position_heading`).
+type NeesParts = (Option<f64>, Option<f64>);
+
 fn honesty(gt: &[Pose2], steps: &[Step], extract: &ExtractParams) -> Honesty {
     let n = steps.len().max(1) as f64;
     let count = |st: PoseStatus| steps.iter().filter(|s| s.status == st).count();
@@ -588,15 +591,16 @@ fn honesty(gt: &[Pose2], steps: &[Step], extract: &ExtractParams) -> Honesty {
         .iter()
         .filter(|(g, s)| (s.pose.x_m - g.x_m).hypot(s.pose.y_m - g.y_m) > 3.0)
         .count();
-    let mut q: Vec<f64> = ok.iter().filter_map(|(g, s)| nees(g, s)).collect();
+    // Each NEES with its two parts, over the poses whose whole NEES exists.
+    let (mut q, parts): (Vec<f64>, Vec<NeesParts>) = ok
+        .iter()
+        .filter_map(|(g, s)| {
+            let parts = dmloc_geometry::nees_position_heading(&s.pose, g, &s.covariance);
+            nees(g, s).map(|q| (q, parts))
+        })
+        .unzip();
     let below = q.iter().filter(|&&v| v < 7.81).count() as f64 / q.len().max(1) as f64;
     let mean = q.iter().sum::<f64>() / q.len().max(1) as f64;
-    // Over the poses whose whole NEES exists, as the mean above.
-    let parts: Vec<(Option<f64>, Option<f64>)> = ok
-        .iter()
-        .filter(|(g, s)| nees(g, s).is_some())
-        .map(|(g, s)| dmloc_geometry::nees_position_heading(&s.pose, g, &s.covariance))
-        .collect();
     let mean_of = |v: Vec<f64>| {
         if v.is_empty() {
             f64::NAN
@@ -670,6 +674,18 @@ fn status_rule(
     extract: &ExtractParams,
     replay_exact: bool,
 ) -> StatusRule {
+    // Per step, once: its modes, whether it is more than 3 m off, whether its floor is right.
+    let n_steps = steps.len().min(gt.len());
+    let per_step: Vec<(Vec<Mode>, bool, bool)> = steps[..n_steps]
+        .iter()
+        .zip(gt)
+        .enumerate()
+        .map(|(k, (s, g))| {
+            let wrong = (s.pose.x_m - g.x_m).hypot(s.pose.y_m - g.y_m) > 3.0;
+            let floor_right = floors_gt.get(k).is_none_or(|&f| f == s.floor);
+            (step_modes(s), wrong, floor_right)
+        })
+        .collect();
     let rows: Vec<StatusRuleRow> = STATUS_RULE_OK_MASS
         .iter()
         .filter(|&&m| m >= extract.lost_mass)
@@ -678,35 +694,26 @@ fn status_rule(
                 ok_mass,
                 ..*extract
             };
-            let ok: Vec<usize> = (0..steps.len().min(gt.len()))
-                .filter(|&k| {
-                    let s = &steps[k];
-                    let modes: Vec<Mode> = s.modes.iter().flatten().copied().collect();
-                    dmloc_grid::extract::reported_status(
-                        &params,
-                        &modes,
-                        s.floor_probability,
-                        s.doubt,
-                    ) == PoseStatus::Ok
-                })
-                .collect();
-            let n = ok.len().max(1) as f64;
-            let wrong = ok
-                .iter()
-                .filter(|&&k| {
-                    let (g, p) = (&gt[k], &steps[k].pose);
-                    (p.x_m - g.x_m).hypot(p.y_m - g.y_m) > 3.0
-                })
-                .count();
-            let floor_right = ok
-                .iter()
-                .filter(|&&k| floors_gt.get(k).is_none_or(|&f| f == steps[k].floor))
-                .count();
+            let (mut ok, mut wrong, mut floor_right) = (0usize, 0usize, 0usize);
+            for (s, (modes, w, f)) in steps.iter().zip(&per_step) {
+                let status = dmloc_grid::extract::reported_status(
+                    &params,
+                    modes,
+                    s.floor_probability,
+                    s.doubt,
+                );
+                if status == PoseStatus::Ok {
+                    ok += 1;
+                    wrong += usize::from(*w);
+                    floor_right += usize::from(*f);
+                }
+            }
+            let n = ok.max(1) as f64;
             StatusRuleRow {
                 ok_mass,
-                share_ok: ok.len() as f64 / steps.len().max(1) as f64,
+                share_ok: ok as f64 / steps.len().max(1) as f64,
                 ok_wrong_share: wrong as f64 / n,
-                floor_right_share: if ok.is_empty() {
+                floor_right_share: if ok == 0 {
                     f64::NAN
                 } else {
                     floor_right as f64 / n
@@ -728,6 +735,12 @@ fn status_rule(
         rows,
         recommended_ok_mass,
     }
+}
+
+/// A step's modes as the extraction gave them, strongest first (its top three: all the
+/// status reads).
+fn step_modes(s: &Step) -> Vec<Mode> {
+    s.modes.iter().flatten().copied().collect()
 }
 
 /// Kidnapping trials of one trajectory.
@@ -1868,10 +1881,9 @@ mod tests {
                 // Step by step: the first run's modes, floor and doubt, given this
                 // threshold, say what this run reported.
                 for (k, (a, b)) in first.iter().zip(&run).enumerate() {
-                    let modes: Vec<Mode> = a.modes.iter().flatten().copied().collect();
                     let replayed = dmloc_grid::extract::reported_status(
                         &c.extract,
-                        &modes,
+                        &step_modes(a),
                         a.floor_probability,
                         a.doubt,
                     );
@@ -1897,8 +1909,7 @@ mod tests {
             steps
                 .iter()
                 .filter(|s| {
-                    let modes: Vec<Mode> = s.modes.iter().flatten().copied().collect();
-                    dmloc_grid::extract::status_of(&c.extract, &modes) == PoseStatus::Ok
+                    dmloc_grid::extract::status_of(&c.extract, &step_modes(s)) == PoseStatus::Ok
                         && s.status != PoseStatus::Ok
                 })
                 .count()

@@ -32,7 +32,7 @@ pub fn estimate(e: &dmloc_grid::PoseEstimate, known: bool) -> PoseEstimate {
         entropy_nats: e.entropy_nats,
         floor: e.floor as u32,
         floor_count: e.floor_probabilities.len().max(1) as u32,
-        floor_probability: e.floor_probabilities.get(e.floor).copied().unwrap_or(1.0),
+        floor_probability: e.floor_probability(),
         ..PoseEstimate::default()
     };
     let modes: Vec<Mode> = e

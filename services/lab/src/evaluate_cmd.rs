@@ -400,7 +400,7 @@ fn run_filter(
             covariance: e.covariance,
             status: e.status,
             floor: e.floor,
-            floor_probability: e.floor_probabilities.get(e.floor).copied().unwrap_or(0.0),
+            floor_probability: e.floor_probability(),
             modes: [0, 1, 2].map(|i| e.modes.get(i).copied()),
             relocalisations: loc.filter().relocalisations(),
             relocaliser_gain_nats: loc.filter().relocaliser_gain_nats().unwrap_or(f64::NAN),

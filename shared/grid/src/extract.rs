@@ -124,6 +124,17 @@ pub struct PoseEstimate {
     pub floor_probabilities: Vec<f64>,
 }
 
+impl PoseEstimate {
+    /// The probability of the pose's own floor (`floor_probabilities[floor]`; every
+    /// estimate has that entry, 0 if one did not).
+    pub fn floor_probability(&self) -> f64 {
+        self.floor_probabilities
+            .get(self.floor)
+            .copied()
+            .unwrap_or(0.0)
+    }
+}
+
 /// ln(x) for x > 0 to about 1e-7 relative, branch-free so the entropy pass vectorises.
 /// Zero gives a finite value, so `0 · ln_fast(0) = 0`.
 #[inline]

@@ -1237,15 +1237,10 @@ impl MarkovFilter {
             }
             combine_floors(&params, &self.weights, per_floor)
         };
-        let floor_probability = estimate
-            .floor_probabilities
-            .get(estimate.floor)
-            .copied()
-            .unwrap_or(0.0);
         estimate.status = extract::reported_status(
             &params,
             &estimate.modes,
-            floor_probability,
+            estimate.floor_probability(),
             self.doubts_its_belief(),
         );
         Ok(estimate)

@@ -319,6 +319,10 @@ struct Step {
     /// Whether the filter doubted its belief (an `ok` pose reported `ambiguous` whatever
     /// its modes: `MarkovFilter::doubts_its_belief`).
     doubt: bool,
+    /// The planes' evidence for the belief on this plane and its running average (nats
+    /// over a uniform belief; NaN while not scored: `extract.evidence_floor`).
+    evidence_nats: f64,
+    evidence_average_nats: f64,
 }
 
 /// The frames and odometry one filter run is fed: per frame (stamp, plane index), and the
@@ -394,6 +398,7 @@ fn run_filter(
         };
         let agreement = loc.filter().agreement_averages();
         let support = loc.filter().support();
+        let evidence = loc.filter().evidence_nats();
         let plane = loc.filter().plane_peak_share();
         out.push(Step {
             pose: e.pose_in_map,
@@ -411,6 +416,8 @@ fn run_filter(
             peak_share: plane.map_or(f64::NAN, |p| p.0),
             plane_floor: plane.map_or(f64::NAN, |p| f64::from(p.1)),
             doubt: loc.filter().doubts_its_belief(),
+            evidence_nats: evidence.map_or(f64::NAN, |a| a.0),
+            evidence_average_nats: evidence.map_or(f64::NAN, |a| a.1),
         });
     }
     Ok(out)
@@ -446,7 +453,7 @@ fn write_steps_csv(
 }
 
 /// The steps CSV's columns.
-const STEPS_CSV_HEADER: &str = "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees,relocalisations,relocaliser_gain_nats,agreement_fast,agreement_slow,support,support_average,mode2_x_m,mode2_y_m,mode2_yaw_rad,mode2_floor,mode3_x_m,mode3_y_m,mode3_yaw_rad,mode3_floor,mode3_mass,peak_share,plane_floor,cov_xx_m2,cov_xy_m2,cov_yy_m2,cov_yaw_rad2,cov_x_yaw_m_rad,cov_y_yaw_m_rad,doubt";
+const STEPS_CSV_HEADER: &str = "stamp_ns,true_x_m,true_y_m,true_yaw_rad,true_floor,x_m,y_m,yaw_rad,status,floor,floor_probability,mode1_mass,mode2_mass,error_m,nees,relocalisations,relocaliser_gain_nats,agreement_fast,agreement_slow,support,support_average,mode2_x_m,mode2_y_m,mode2_yaw_rad,mode2_floor,mode3_x_m,mode3_y_m,mode3_yaw_rad,mode3_floor,mode3_mass,peak_share,plane_floor,cov_xx_m2,cov_xy_m2,cov_yy_m2,cov_yaw_rad2,cov_x_yaw_m_rad,cov_y_yaw_m_rad,doubt,evidence_nats,evidence_average_nats";
 
 /// One CSV row per step onto `out`, step `k`'s after `lead(k)` (leading columns, each
 /// with its comma).
@@ -476,7 +483,7 @@ fn steps_csv_rows(
         };
         let _ = writeln!(
             out,
-            "{}{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3},{},{:.4},{:.5},{:.5},{:.5},{:.5},{},{},{:.6},{:.4},{:.4},{:.5},{:.5},{:.5},{:.6},{:.6},{:.6},{}",
+            "{}{s},{:.3},{:.3},{:.4},{gf},{:.3},{:.3},{:.4},{},{},{:.6},{:.6},{:.6},{e:.3},{q:.3},{},{:.4},{:.5},{:.5},{:.5},{:.5},{},{},{:.6},{:.4},{:.4},{:.5},{:.5},{:.5},{:.6},{:.6},{:.6},{},{:.4},{:.4}",
             lead(k),
             g.x_m,
             g.y_m,
@@ -507,6 +514,8 @@ fn steps_csv_rows(
             st.covariance[0][2],
             st.covariance[1][2],
             u8::from(st.doubt),
+            st.evidence_nats,
+            st.evidence_average_nats,
         );
     }
 }
@@ -2031,6 +2040,8 @@ mod tests {
             peak_share: 0.7,
             plane_floor: 0.8,
             doubt: false,
+            evidence_nats: f64::NAN,
+            evidence_average_nats: f64::NAN,
         };
         // (2/2)² + (1/1)² + (0.1/0.1)² = 3
         let q = nees(&Pose2::new(-1.0, 1.0, 0.0), &s).unwrap();

@@ -1048,6 +1048,38 @@ impl Config {
                 "must be in (0, 1]",
             ));
         }
+        if !(0.0..=1.0).contains(&e.evidence_floor) {
+            return Err(invalid(
+                "extract.evidence_floor",
+                e.evidence_floor,
+                "must be in [0, 1] (0: not scored)",
+            ));
+        }
+        if !(e.evidence_alpha > 0.0 && e.evidence_alpha <= 1.0) {
+            return Err(invalid(
+                "extract.evidence_alpha",
+                e.evidence_alpha,
+                "must be in (0, 1]",
+            ));
+        }
+        if let Some(n) = e.ok_evidence_nats
+            && !(n.is_finite() && (-100.0..=100.0).contains(&n))
+        {
+            return Err(invalid(
+                "extract.ok_evidence_nats",
+                n,
+                "must be in [-100, 100] nats",
+            ));
+        }
+        if let Some(n) = e.ok_evidence_nats
+            && e.evidence_floor == 0.0
+        {
+            return Err(invalid(
+                "extract.ok_evidence_nats",
+                n,
+                "needs extract.evidence_floor > 0 (the evidence is not scored without it)",
+            ));
+        }
         if e.ok_mass < e.lost_mass {
             return Err(invalid(
                 "extract.ok_mass",
@@ -1137,6 +1169,13 @@ impl Config {
                 "recovery.relocaliser.from_plane",
                 s.from_plane,
                 "must be in [0, 1]",
+            ));
+        }
+        if !(0.0..=1.0).contains(&s.score_floor) {
+            return Err(invalid(
+                "recovery.relocaliser.score_floor",
+                s.score_floor,
+                "must be in [0, 1] (0: the tracked belief's floor)",
             ));
         }
         Ok(())

@@ -212,15 +212,16 @@ fn the_device_transfer_matches_the_cpu_backend() {
 /// The relocaliser's second belief on the GPU against the CPU backend: two floors, the
 /// vehicle tracked on floor 0 is carried off and seen on floor 1 elsewhere; both
 /// backends hand over at the same plane and agree on the pose (within 1 mm), its floor
-/// and status on every plane; with its uniform share, and with half of it drawn from the
-/// planes.
+/// and status on every plane; with its uniform share, with half of it drawn from the
+/// planes, and with the lead scored below the tracked belief's floor (`score_floor`).
 #[test]
 fn the_relocaliser_hands_over_alike_on_both_backends() {
-    hands_over_alike(0.0);
-    hands_over_alike(0.5);
+    hands_over_alike(0.0, 0.0);
+    hands_over_alike(0.5, 0.0);
+    hands_over_alike(0.0, 0.01);
 }
 
-fn hands_over_alike(from_plane: f64) {
+fn hands_over_alike(from_plane: f64, score_floor: f64) {
     use dmloc_grid::RelocaliserParams;
     let Some(ctx) = gpu() else { return };
     let params = params_on_small_grid(
@@ -229,6 +230,7 @@ fn hands_over_alike(from_plane: f64) {
             relocaliser: RelocaliserParams {
                 sensor_floor: 0.1,
                 from_plane,
+                score_floor,
                 ..RelocaliserParams::OFF
             },
             ..RecoveryParams::default()
@@ -291,7 +293,7 @@ fn hands_over_alike(from_plane: f64) {
         );
         assert_eq!(
             rg.relocalised, rc.relocalised,
-            "from_plane {from_plane}, cycle {cycle}"
+            "from_plane {from_plane}, score_floor {score_floor}, cycle {cycle}"
         );
         let (eg, ec) = (fg.extract().unwrap(), fc.extract().unwrap());
         // The pose, floor and status only: the weaker modes lie on a flat belief, where

@@ -69,6 +69,18 @@ pub struct ExtractParams {
     pub ok_support: f64,
     /// Weight of each new plane in that running average (in `(0, 1]`).
     pub support_alpha: f64,
+    /// The floor at which the planes' evidence for the belief is scored, in `[0, 1]`
+    /// (0: not scored): per plane, how much better than a uniform belief the predicted
+    /// belief explained the plane floored this low, `ln Σ b · l − ln mean l` (nats). The
+    /// update's high floor hides a plane that shows the vehicle elsewhere; scored this
+    /// low, such a plane counts against the belief by several nats.
+    pub evidence_floor: f64,
+    /// Weight of each new plane in the evidence's running average (in `(0, 1]`).
+    pub evidence_alpha: f64,
+    /// `ok` also needs that running evidence at least this (nats; `None`: not asked, the
+    /// evidence only reported): a belief the planes have lately spoken against is not
+    /// reported sure of itself, however concentrated.
+    pub ok_evidence_nats: Option<f64>,
 }
 
 impl Default for ExtractParams {
@@ -87,6 +99,9 @@ impl Default for ExtractParams {
             ok_floor_probability: 0.9,
             ok_support: 0.0,
             support_alpha: 0.05,
+            evidence_floor: 0.0,
+            evidence_alpha: 0.2,
+            ok_evidence_nats: None,
         }
     }
 }

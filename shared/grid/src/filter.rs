@@ -211,10 +211,11 @@ pub struct RecoveryParams {
 /// steady uniform share let it find the vehicle within a few frames from anywhere, which
 /// the tracked belief (whose high floor keeps false peaks from dragging it away) cannot.
 /// Both beliefs predict every plane; the log of each one's predictive likelihood (both
-/// scored with the tracked belief's floor) feeds a CUSUM test of "the second explains the
-/// planes better"; past `switch_nats`, if the second is sure (`ok`) of a pose away from
-/// the tracked one (another mode or another floor), the tracked belief becomes a copy of
-/// it. While the tracked belief is right both agree and nothing changes.
+/// scored alike: with the tracked belief's floor, or `score_floor`) feeds a CUSUM test
+/// of "the second explains the planes better"; past `switch_nats`, if the second is sure
+/// (`ok`) of a pose away from the tracked one (another mode or another floor), the
+/// tracked belief becomes a copy of it. While the tracked belief is right both agree and
+/// nothing changes.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(
     feature = "serde",
@@ -246,6 +247,13 @@ pub struct RelocaliserParams {
     /// vehicle is within a few planes, not only where its uniform share lets it. Its
     /// score stays a prediction: a plane's share enters before the next plane is scored.
     pub from_plane: f64,
+    /// The floor the two predictions are scored with, in `[0, 1]`; 0: the tracked
+    /// belief's own floored planes. The update's high floor bounds what one plane can say
+    /// (a kidnapped belief and the second one differ by at most ln 4/3 per plane at 0.75);
+    /// scored against the plane floored only this low (and the floor head's weights
+    /// floored alike), a plane that puts the vehicle elsewhere than the tracked belief
+    /// says so by several nats, which the CUSUM then weighs.
+    pub score_floor: f64,
 }
 
 impl Default for RelocaliserParams {
@@ -264,6 +272,7 @@ impl RelocaliserParams {
         doubt_nats: 0.0,
         drift_nats: 0.0,
         from_plane: 0.0,
+        score_floor: 0.0,
     };
 
     /// Whether a second belief runs.
@@ -272,11 +281,12 @@ impl RelocaliserParams {
     }
 
     /// Checks `sensor_floor` in `[0, 1]`, `base_weight` in `[0, 0.5]`, a finite
-    /// `switch_nats` > 0, finite `doubt_nats`, `drift_nats` ≥ 0 and `from_plane` in
-    /// `[0, 1]`.
+    /// `switch_nats` > 0, finite `doubt_nats`, `drift_nats` ≥ 0, `from_plane` and
+    /// `score_floor` in `[0, 1]`.
     pub fn validate(&self) -> Result<(), GridError> {
         let ok = (0.0..=1.0).contains(&self.sensor_floor)
             && (0.0..=1.0).contains(&self.from_plane)
+            && (0.0..=1.0).contains(&self.score_floor)
             && (0.0..=0.5).contains(&self.base_weight)
             && self.switch_nats.is_finite()
             && self.switch_nats > 0.0
@@ -288,7 +298,7 @@ impl RelocaliserParams {
             Ok(())
         } else {
             Err(GridError::Recovery(format!(
-                "relocaliser: need sensor_floor in [0, 1], base_weight in [0, 0.5], switch_nats > 0, doubt_nats ≥ 0, drift_nats ≥ 0 and from_plane in [0, 1], got {self:?}"
+                "relocaliser: need sensor_floor in [0, 1], base_weight in [0, 0.5], switch_nats > 0, doubt_nats ≥ 0, drift_nats ≥ 0, from_plane and score_floor in [0, 1], got {self:?}"
             )))
         }
     }
@@ -369,6 +379,11 @@ impl FilterParams {
                 relocaliser: RelocaliserParams::OFF,
                 ..self.recovery
             },
+            // Its pose is only proposed, never reported: no evidence of its own.
+            extract: ExtractParams {
+                evidence_floor: 0.0,
+                ..self.extract
+            },
             ..*self
         }
     }
@@ -415,6 +430,16 @@ impl FilterParams {
                 "lost_mass, ambiguous_ratio, ok_mass and ok_floor_probability must be in [0, 1]"
                     .into(),
             ));
+        }
+        let evidence_ok = (0.0..=1.0).contains(&e.evidence_floor)
+            && e.evidence_alpha > 0.0
+            && e.evidence_alpha <= 1.0
+            && e.ok_evidence_nats.is_none_or(f64::is_finite);
+        if !evidence_ok {
+            return Err(GridError::Extract(format!(
+                "evidence_floor must be in [0, 1], evidence_alpha in (0, 1] and ok_evidence_nats finite, got {}, {}, {:?}",
+                e.evidence_floor, e.evidence_alpha, e.ok_evidence_nats
+            )));
         }
         let scales = [
             e.covariance_scale,
@@ -491,6 +516,9 @@ pub struct MarkovFilter {
     /// The last plane's support of the belief and its running average
     /// ([`ExtractParams::ok_support`]); None before the first plane with a peak.
     support: Option<Support>,
+    /// The planes' evidence for the belief, the last plane's and its running average
+    /// ([`ExtractParams::evidence_floor`]); None while not scored or before a plane.
+    evidence: Option<Support>,
     /// The share of `base_weight` drawn from the planes: the relocaliser's
     /// [`RelocaliserParams::from_plane`]; 0 for the tracked belief.
     base_from_plane: f64,
@@ -521,11 +549,20 @@ struct Mixture {
     plane_floor: f32,
 }
 
-/// How much of a plane's peak the belief holds: the last plane's and the running average.
+/// A per-plane measure of the belief (the planes' support, their evidence): the last
+/// plane's and the running average.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Support {
     last: f64,
     average: f64,
+}
+
+impl Support {
+    /// `before` with `last` taken in at weight `alpha` (the first plane sets the average).
+    fn after(before: Option<Self>, last: f64, alpha: f64) -> Self {
+        let average = before.map_or(last, |s| s.average + alpha * (last - s.average));
+        Self { last, average }
+    }
 }
 
 impl MarkovFilter {
@@ -587,6 +624,7 @@ impl MarkovFilter {
             cusum_nats: 0.0,
             last_gain_nats: None,
             support: None,
+            evidence: None,
             relocalisations: 0,
             base_from_plane: 0.0,
             last_peak_share: None,
@@ -728,6 +766,7 @@ impl MarkovFilter {
     fn clear_motion(&mut self) {
         self.agreement = None;
         self.support = None;
+        self.evidence = None;
         self.cusum_nats = 0.0;
         self.acc.reset();
         self.pending = Pose2::default();
@@ -886,73 +925,39 @@ impl MarkovFilter {
         Ok(())
     }
 
-    /// `floor_evidence`'s likelihoods: the planes' sum (the floor-blind plane) resampled
-    /// and floored once into `lik[0]`, then floor f's copy scaled by
-    /// `max(m_f / m_top, floor_evidence)` (m: a plane's mass). A cell invalid in any plane
-    /// is invalid in the sum (counted, and floored). The planes must share one raster.
-    fn resample_split(
-        &mut self,
+    /// The planes resampled and floored at `floor` for scoring (the floor head's weights,
+    /// with `floor_evidence` on, floored alike).
+    fn floored_planes(
+        &self,
         planes: &[PlaneView<'_>],
         floor: f32,
+    ) -> Result<Vec<Vec<f32>>, GridError> {
+        let mut out = vec![vec![0.0; self.params.geometry.plane_len()]; planes.len()];
+        let evidence = if self.params.floor_evidence > 0.0 {
+            floor
+        } else {
+            0.0
+        };
+        self.resample_planes(planes, floor, evidence, &mut out)?;
+        Ok(out)
+    }
+
+    /// The planes resampled and floored at `floor` into `out` (one per plane), or with
+    /// `floor_evidence` > 0 and several planes as [`resample_split`] does.
+    fn resample_planes(
+        &self,
+        planes: &[PlaneView<'_>],
+        floor: f32,
+        floor_evidence: f32,
+        out: &mut [Vec<f32>],
     ) -> Result<ResampleStats, GridError> {
-        // No separate check of `first`: the summed view carries its header and a payload
-        // of its length, and `sensor::resample` validates that.
-        let first = planes[0];
-        let same_raster = |p: &PlaneView<'_>| {
-            p.width == first.width
-                && p.height == first.height
-                && p.cell_m == first.cell_m
-                && p.origin_x_m == first.origin_x_m
-                && p.origin_y_m == first.origin_y_m
-                && p.data.len() == first.data.len()
-        };
-        if let Some(f) = planes.iter().position(|p| !same_raster(p)) {
-            return Err(GridError::Floors(format!(
-                "floor_evidence sums the planes, but floor {f}'s plane lies on another raster than floor 0's"
-            )));
+        let (geom, exponent) = (&self.params.geometry, self.params.sensor_exponent);
+        if floor_evidence > 0.0 && planes.len() > 1 {
+            return resample_split(planes, geom, exponent, floor, floor_evidence, out);
         }
-        let mut sum = vec![0.0f32; first.data.len()];
-        let mut mass = vec![0.0f64; planes.len()];
-        for (plane, m) in planes.iter().zip(&mut mass) {
-            for (s, &v) in sum.iter_mut().zip(plane.data) {
-                if v.is_finite() && v >= 0.0 {
-                    *s += v;
-                    *m += f64::from(v);
-                } else {
-                    *s = f32::NAN;
-                }
-            }
-        }
-        let geom = self.params.geometry;
-        let summed = PlaneView {
-            data: &sum,
-            ..first
-        };
-        let stats = sensor::resample(
-            &summed,
-            &geom,
-            self.params.sensor_exponent,
-            floor,
-            &mut self.lik[0],
-        )?;
-        let top = mass.iter().copied().fold(0.0, f64::max);
-        let weight = |m: f64| {
-            if top > 0.0 {
-                ((m / top) as f32).max(self.params.floor_evidence)
-            } else {
-                1.0
-            }
-        };
-        let (base, rest) = self.lik.split_at_mut(1);
-        for (lik, &m) in rest.iter_mut().zip(&mass[1..]) {
-            let w = weight(m);
-            for (o, &b) in lik.iter_mut().zip(&base[0]) {
-                *o = b * w;
-            }
-        }
-        let w0 = weight(mass[0]);
-        if w0 < 1.0 {
-            base[0].iter_mut().for_each(|l| *l *= w0);
+        let stats = sensor::resample(&planes[0], geom, exponent, floor, &mut out[0])?;
+        for (plane, lik) in planes.iter().zip(out.iter_mut()).skip(1) {
+            sensor::resample(plane, geom, exponent, floor, lik)?;
         }
         Ok(stats)
     }
@@ -981,34 +986,66 @@ impl MarkovFilter {
         if peak_share.is_some() {
             self.last_peak_share = peak_share;
         }
-        let resample = if self.params.floor_evidence > 0.0 && planes.len() > 1 {
-            self.resample_split(planes, floor)?
-        } else {
-            let exponent = self.params.sensor_exponent;
-            let stats = sensor::resample(&planes[0], &geom, exponent, floor, &mut self.lik[0])?;
-            for (plane, lik) in planes.iter().zip(self.lik.iter_mut()).skip(1) {
-                sensor::resample(plane, &geom, exponent, floor, lik)?;
-            }
-            stats
-        };
+        let mut lik = std::mem::take(&mut self.lik);
+        let resample = self.resample_planes(planes, floor, self.params.floor_evidence, &mut lik);
+        self.lik = lik;
+        let resample = resample?;
         let plane_of = |f: usize| f.min(planes.len() - 1);
         self.floor_estimates.clear();
-        // The relocaliser's prediction, scored with the tracked belief's floored planes
-        // (so both are measured alike), before it takes this plane in.
+        // Both predictions are scored alike: with the tracked belief's floored planes, or
+        // with `score_floor`'s, against which the tracked prediction is scored too; the
+        // evidence, with `evidence_floor`'s.
+        let score_floor = if self.relocaliser.is_some() {
+            self.params.recovery.relocaliser.score_floor as f32
+        } else {
+            0.0
+        };
+        let evidence_floor = self.params.extract.evidence_floor as f32;
+        let marginals = if score_floor > 0.0 || evidence_floor > 0.0 {
+            Some(self.floor_marginals()?)
+        } else {
+            None
+        };
+        let score_lik = if score_floor > 0.0 {
+            Some(self.floored_planes(planes, score_floor)?)
+        } else {
+            None
+        };
+        let scored =
+            |lik: &[Vec<f32>], m: &[f32]| predictive(m, lik, planes.len(), geom.plane_len());
+        let first_score = match (&score_lik, &marginals) {
+            (Some(lik), Some(m)) => Some(scored(lik, m)),
+            _ => None,
+        };
+        let evidence_nats = match &marginals {
+            Some(m) if evidence_floor > 0.0 => {
+                let own;
+                let lik = match &score_lik {
+                    Some(l) if score_floor == evidence_floor => l,
+                    _ => {
+                        own = self.floored_planes(planes, evidence_floor)?;
+                        &own
+                    }
+                };
+                // A uniform belief's prediction: every floor alike, each plane's mean.
+                let uniform = (0..floors)
+                    .map(|f| {
+                        let l = &lik[f.min(planes.len() - 1)];
+                        l.iter().map(|&v| f64::from(v)).sum::<f64>() / l.len().max(1) as f64
+                    })
+                    .sum::<f64>()
+                    / floors as f64;
+                let e = scored(lik, m).ln() - uniform.ln();
+                e.is_finite().then_some(e)
+            }
+            _ => None,
+        };
+        // The relocaliser's prediction, before it takes this plane in.
         let second_score = match self.relocaliser.as_mut() {
             Some(second) => {
-                let n = geom.plane_len();
                 let marginals = second.floor_marginals()?;
-                let score: f64 = marginals
-                    .chunks(n)
-                    .enumerate()
-                    .map(|(f, m)| {
-                        m.iter()
-                            .zip(&self.lik[plane_of(f)])
-                            .map(|(&m, &l)| f64::from(m) * f64::from(l))
-                            .sum::<f64>()
-                    })
-                    .sum();
+                let lik = score_lik.as_deref().unwrap_or(&self.lik);
+                let score = predictive(&marginals, lik, planes.len(), geom.plane_len());
                 second.correct_floors(planes)?;
                 Some(score)
             }
@@ -1119,26 +1156,21 @@ impl MarkovFilter {
         let height = f64::from(peak) - f64::from(floor);
         if height > 1e-6 && agreement.is_finite() {
             let last = ((agreement - f64::from(floor)) / height).clamp(0.0, 1.0);
-            let a = self.params.extract.support_alpha;
-            self.support = Some(match self.support {
-                None => Support {
-                    last,
-                    average: last,
-                },
-                Some(s) => Support {
-                    last,
-                    average: s.average + a * (last - s.average),
-                },
-            });
+            self.support = Some(Support::after(
+                self.support,
+                last,
+                self.params.extract.support_alpha,
+            ));
+        }
+        if let Some(last) = evidence_nats {
+            let a = self.params.extract.evidence_alpha;
+            self.evidence = Some(Support::after(self.evidence, last, a));
         }
         let mut relocalised = false;
         if reset {
             self.resets += 1;
             self.init_uniform()?;
         } else {
-            if let Some(score) = second_score {
-                relocalised = self.test_relocaliser(score, agreement)?;
-            }
             for (w, m) in self.weights.iter_mut().zip(&masses) {
                 *w = m / agreement;
             }
@@ -1153,6 +1185,10 @@ impl MarkovFilter {
                         fast: a.fast + r.alpha_fast * (ratio - a.fast),
                     },
                 });
+            }
+            // Last: a hand-over replaces the floors' weights and averages just set.
+            if let Some(score) = second_score {
+                relocalised = self.test_relocaliser(score, first_score.unwrap_or(agreement))?;
             }
         }
         Ok(CorrectReport {
@@ -1211,6 +1247,7 @@ impl MarkovFilter {
         self.cusum_nats = 0.0;
         self.agreement = None;
         self.support = None;
+        self.evidence = None;
         self.relocalisations += 1;
         Ok(true)
     }
@@ -1247,10 +1284,23 @@ impl MarkovFilter {
     }
 
     /// Whether an `ok` pose is reported `ambiguous` whatever its modes: the relocaliser
-    /// leads ([`Self::doubted`]) or the planes' running support is below `ok_support`.
+    /// leads ([`Self::doubted`]), the planes' running support is below `ok_support`, or
+    /// their running evidence below `ok_evidence_nats`.
     pub fn doubts_its_belief(&self) -> bool {
-        let ok_support = self.params.extract.ok_support;
-        self.doubted() || self.support.is_some_and(|s| s.average < ok_support)
+        let e = &self.params.extract;
+        let unsupported = self.support.is_some_and(|s| s.average < e.ok_support);
+        let spoken_against = match (e.ok_evidence_nats, self.evidence) {
+            (Some(at_least), Some(s)) => s.average < at_least,
+            _ => false,
+        };
+        self.doubted() || unsupported || spoken_against
+    }
+
+    /// The planes' evidence for the belief ([`ExtractParams::evidence_floor`]): the last
+    /// plane's and its running average, in nats over a uniform belief; None while not
+    /// scored.
+    pub fn evidence_nats(&self) -> Option<(f64, f64)> {
+        self.evidence.map(|s| (s.last, s.average))
     }
 
     /// Whether the relocaliser's belief has lately explained the planes `doubt_nats`
@@ -1444,6 +1494,88 @@ fn invert_spd3(m: &[[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
         }
     }
     Some(inv)
+}
+
+/// A belief's predictive likelihood of `planes` resampled planes: its floors' xy
+/// marginals (`plane_len` cells each) against floor f's, `lik[min(f, planes − 1)]`.
+fn predictive(marginals: &[f32], lik: &[Vec<f32>], planes: usize, plane_len: usize) -> f64 {
+    marginals
+        .chunks(plane_len)
+        .enumerate()
+        .map(|(f, m)| {
+            m.iter()
+                .zip(&lik[f.min(planes - 1)])
+                .map(|(&m, &l)| f64::from(m) * f64::from(l))
+                .sum::<f64>()
+        })
+        .sum()
+}
+
+/// `floor_evidence`'s likelihoods: the planes' sum (the floor-blind plane) resampled
+/// and floored once into `lik[0]`, then floor f's copy scaled by
+/// `max(m_f / m_top, floor_evidence)` (m: a plane's mass). A cell invalid in any plane
+/// is invalid in the sum (counted, and floored). The planes must share one raster.
+fn resample_split(
+    planes: &[PlaneView<'_>],
+    geom: &GridGeometry,
+    exponent: f32,
+    floor: f32,
+    floor_evidence: f32,
+    lik: &mut [Vec<f32>],
+) -> Result<ResampleStats, GridError> {
+    // No separate check of `first`: the summed view carries its header and a payload
+    // of its length, and `sensor::resample` validates that.
+    let first = planes[0];
+    let same_raster = |p: &PlaneView<'_>| {
+        p.width == first.width
+            && p.height == first.height
+            && p.cell_m == first.cell_m
+            && p.origin_x_m == first.origin_x_m
+            && p.origin_y_m == first.origin_y_m
+            && p.data.len() == first.data.len()
+    };
+    if let Some(f) = planes.iter().position(|p| !same_raster(p)) {
+        return Err(GridError::Floors(format!(
+            "floor_evidence sums the planes, but floor {f}'s plane lies on another raster than floor 0's"
+        )));
+    }
+    let mut sum = vec![0.0f32; first.data.len()];
+    let mut mass = vec![0.0f64; planes.len()];
+    for (plane, m) in planes.iter().zip(&mut mass) {
+        for (s, &v) in sum.iter_mut().zip(plane.data) {
+            if v.is_finite() && v >= 0.0 {
+                *s += v;
+                *m += f64::from(v);
+            } else {
+                *s = f32::NAN;
+            }
+        }
+    }
+    let summed = PlaneView {
+        data: &sum,
+        ..first
+    };
+    let stats = sensor::resample(&summed, geom, exponent, floor, &mut lik[0])?;
+    let top = mass.iter().copied().fold(0.0, f64::max);
+    let weight = |m: f64| {
+        if top > 0.0 {
+            ((m / top) as f32).max(floor_evidence)
+        } else {
+            1.0
+        }
+    };
+    let (base, rest) = lik.split_at_mut(1);
+    for (lik, &m) in rest.iter_mut().zip(&mass[1..]) {
+        let w = weight(m);
+        for (o, &b) in lik.iter_mut().zip(&base[0]) {
+            *o = b * w;
+        }
+    }
+    let w0 = weight(mass[0]);
+    if w0 < 1.0 {
+        base[0].iter_mut().for_each(|l| *l *= w0);
+    }
+    Ok(stats)
 }
 
 #[cfg(test)]

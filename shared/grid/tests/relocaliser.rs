@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{kidnap_geometry, kidnap_run, tracking_params};
+use common::{Rng, kidnap_geometry, kidnap_run, plane_at, tracking_params};
 use dmloc_grid::*;
 
 fn geom() -> GridGeometry {
@@ -33,24 +33,6 @@ fn volumes(p: &FilterParams, floors: usize) -> Vec<Box<dyn VolumeBackend>> {
     (0..p.volumes_for(floors))
         .map(|_| Box::new(CpuBackend::new(p.geometry).unwrap()) as Box<dyn VolumeBackend>)
         .collect()
-}
-
-/// A calibrated plane's shape: near 0 everywhere but 1 in a 2 m square around each of
-/// `peaks`.
-fn plane_at(g: &GridGeometry, peaks: &[(f64, f64)]) -> Vec<f32> {
-    let mut p = vec![0.02f32; g.plane_len()];
-    for iy in 0..g.ny {
-        for ix in 0..g.nx {
-            let (cx, cy) = ((ix as f64 + 0.5) * g.cell_m, (iy as f64 + 0.5) * g.cell_m);
-            if peaks
-                .iter()
-                .any(|&(x, y)| (cx - x).abs() < 1.0 && (cy - y).abs() < 1.0)
-            {
-                p[iy * g.nx + ix] = 1.0;
-            }
-        }
-    }
-    p
 }
 
 const COV: [[f64; 3]; 3] = [[0.2, 0.0, 0.0], [0.0, 0.2, 0.0], [0.0, 0.0, 0.05]];
@@ -186,11 +168,8 @@ fn a_right_belief_beside_a_flickering_false_peak_is_never_replaced() {
     never_replaced_beside_a_flicker(params(0.1));
 }
 
-/// Planes until the pose's floor is 1 for good (of 60), where the vehicle tracked on
-/// floor 0 turns out to be one floor up: the same place, seen on floor 1's plane only.
-fn frames_to_floor(second_floor: f64) -> usize {
-    let g = geom();
-    let p = params(second_floor);
+/// A filter with `p` on two floors (no ramps), tracking (8, 10) on floor 0.
+fn on_floor_zero_of_two(p: FilterParams) -> MarkovFilter {
     let floors = Floors {
         count: 2,
         ramps: Vec::new(),
@@ -198,6 +177,15 @@ fn frames_to_floor(second_floor: f64) -> usize {
     let mut f = MarkovFilter::with_floors(p, volumes(&p, 2), floors).unwrap();
     f.init_gaussian_on_floor(0, Pose2::new(8.0, 10.0, 0.0), COV)
         .unwrap();
+    f
+}
+
+/// Planes until the pose's floor is 1 for good (of 60), where the vehicle tracked on
+/// floor 0 turns out to be one floor up: the same place, seen on floor 1's plane only.
+fn frames_to_floor(second_floor: f64) -> usize {
+    let g = geom();
+    let p = params(second_floor);
+    let mut f = on_floor_zero_of_two(p);
     let flat = vec![0.02f32; g.plane_len()];
     let here = plane_at(&g, &[(8.0, 10.0)]);
     let mut last_wrong = 0;
@@ -269,12 +257,19 @@ fn drawn_from_the_planes_it_finds_a_kidnapped_vehicle_under_weak_evidence() {
     // hand-over; 4 nats at ≤ ln 4/3 per plane need 14 planes once the second belief
     // holds the new place).
     let (uniform, _) = frames_to_recover_weak(0.0);
-    let (drawn, handed) = frames_to_recover_weak(1.0);
-    eprintln!("uniform {uniform} frames, drawn from the planes {drawn} ({handed} hand-overs)");
-    assert_eq!(handed, 1, "one hand-over");
+    let drawn = frames_to_recover_weak(1.0);
+    one_hand_over_sooner("drawn from the planes", drawn, uniform, 25, 10);
+}
+
+/// `faster` (frames, hand-overs) is one hand-over, recovering within `within` frames and at
+/// least `by` frames before `slower`.
+fn one_hand_over_sooner(what: &str, faster: (usize, u64), slower: usize, within: usize, by: usize) {
+    let (frames, handed) = faster;
+    eprintln!("{what}: {frames} frames ({handed} hand-overs), otherwise {slower}");
+    assert_eq!(handed, 1, "{what}: one hand-over");
     assert!(
-        drawn <= 25 && drawn + 10 <= uniform,
-        "drawn from the planes {drawn} frames, uniform {uniform}"
+        frames <= within && frames + by <= slower,
+        "{what}: {frames} frames, otherwise {slower}"
     );
 }
 
@@ -289,4 +284,124 @@ fn a_share_from_the_planes_outside_zero_to_one_is_refused() {
     p.recovery.relocaliser.from_plane = 1.5;
     let err = p.validate().unwrap_err();
     assert!(err.to_string().contains("from_plane"), "{err}");
+}
+
+/// The lead the CUSUM adds up is each belief's predictive likelihood of the plane floored
+/// at `score_floor` (0: at the tracked belief's own floor), computed here by hand from
+/// both beliefs' marginals before the plane: the tracked one's Gaussian, the second's
+/// uniform start.
+fn lead_against_reference(score_floor: f64, floor_used: f32) {
+    let g = geom();
+    let mut p = params(0.1);
+    p.recovery.relocaliser.score_floor = score_floor;
+    let mut f = MarkovFilter::with_floors(p, volumes(&p, 1), Floors::single()).unwrap();
+    f.init_gaussian(Pose2::new(8.0, 10.0, 0.0), COV).unwrap();
+    let tracked = f.floor_marginals().unwrap();
+    // A random plane in [0.001, 1], its peak 1.
+    let mut rng = Rng(0x2545_f491_4f6c_dd1d);
+    let mut plane: Vec<f32> = (0..g.plane_len())
+        .map(|_| 0.001 + 0.999 * rng.next_f32())
+        .collect();
+    plane[7] = 1.0;
+    f.correct(&PlaneView::covering(&g, g.nx, g.ny, &plane))
+        .unwrap();
+    let l = |v: f32| f64::from(v.max(floor_used));
+    let total: f64 = tracked.iter().map(|&m| f64::from(m)).sum();
+    let first: f64 = tracked
+        .iter()
+        .zip(&plane)
+        .map(|(&m, &v)| f64::from(m) * l(v))
+        .sum::<f64>()
+        / total;
+    let second: f64 = plane.iter().map(|&v| l(v)).sum::<f64>() / plane.len() as f64;
+    let want = second.ln() - first.ln();
+    let got = f.relocaliser_gain_nats().unwrap();
+    assert!(
+        (got - want).abs() < 1e-4,
+        "score_floor {score_floor}: lead {got} nats, by hand {want}"
+    );
+}
+
+#[test]
+fn the_lead_is_scored_at_the_score_floor() {
+    // The tracked belief's floor is the embedded config's 0.5.
+    lead_against_reference(0.0, 0.5);
+    lead_against_reference(0.01, 0.01);
+    lead_against_reference(0.2, 0.2);
+}
+
+/// The rig's weak evidence (both beliefs floored at 0.75, the second's uniform share
+/// 0.05) but the second belief at a floor of 0.3 and the lead scored at `score_floor`.
+fn weak_scored(score_floor: f64) -> FilterParams {
+    let mut p = weak_params(0.0);
+    p.recovery.relocaliser.sensor_floor = 0.3;
+    p.recovery.relocaliser.score_floor = score_floor;
+    p
+}
+
+#[test]
+fn scored_below_the_floor_it_finds_a_kidnapped_vehicle_under_weak_evidence() {
+    // When written: 22 frames with the lead scored at the tracked floor, 8 at 0.01.
+    let (floored, _) = recover(weak_scored(0.0));
+    one_hand_over_sooner(
+        "the lead scored at 0.01",
+        recover(weak_scored(0.01)),
+        floored,
+        12,
+        8,
+    );
+}
+
+#[test]
+fn scored_below_the_floor_it_still_never_replaces_a_right_belief_beside_a_flicker() {
+    never_replaced_beside_a_flicker(weak_scored(0.01));
+    let mut p = params(0.1);
+    p.recovery.relocaliser.score_floor = 0.01;
+    never_replaced_beside_a_flicker(p);
+}
+
+#[test]
+fn a_score_floor_outside_zero_to_one_is_refused() {
+    let mut p = params(0.1);
+    p.recovery.relocaliser.score_floor = -0.1;
+    let err = p.validate().unwrap_err();
+    assert!(err.to_string().contains("score_floor"), "{err}");
+}
+
+/// On two floors, tracked on floor 0 and carried to another place on floor 1: the plane
+/// of the hand-over already reads the second belief's pose and floor (the floors'
+/// weights are the second belief's, not the replaced one's), with and without the lead
+/// scored below the floor.
+#[test]
+fn a_hand_over_takes_the_second_beliefs_floors_at_once() {
+    for score_floor in [0.0, 0.01] {
+        let g = geom();
+        let mut p = params(0.1);
+        p.recovery.relocaliser.score_floor = score_floor;
+        let mut f = on_floor_zero_of_two(p);
+        let flat = vec![0.02f32; g.plane_len()];
+        let (here, there) = (plane_at(&g, &[(8.0, 10.0)]), plane_at(&g, &[(30.0, 10.0)]));
+        let mut handed_at = None;
+        for k in 0..60 {
+            let planes: [&[f32]; 2] = if k < 10 {
+                [&here, &flat]
+            } else {
+                [&flat, &there]
+            };
+            let views: Vec<PlaneView> = planes
+                .iter()
+                .map(|p| PlaneView::covering(&g, g.nx, g.ny, p))
+                .collect();
+            let r = f.correct_floors(&views).unwrap();
+            if r.relocalised {
+                let e = f.extract().unwrap();
+                assert_eq!(e.floor, 1, "score_floor {score_floor}, plane {k}: {e:?}");
+                let d = (e.pose_in_map.x_m - 30.0).hypot(e.pose_in_map.y_m - 10.0);
+                assert!(d < 1.5, "score_floor {score_floor}, plane {k}: {d} m off");
+                handed_at.get_or_insert(k);
+            }
+        }
+        assert_eq!(f.relocalisations(), 1, "score_floor {score_floor}");
+        assert!(handed_at.is_some());
+    }
 }

@@ -117,3 +117,15 @@ pub fn square_plane(
     }
     p
 }
+
+/// A calibrated plane's shape: 0.02 everywhere but 1 in a 2 m square around each of
+/// `peaks`.
+pub fn plane_at(g: &GridGeometry, peaks: &[(f64, f64)]) -> Vec<f32> {
+    let mut p = vec![0.02f32; g.plane_len()];
+    for &(x, y) in peaks {
+        for (o, v) in p.iter_mut().zip(square_plane(g, x, y, 1.0, 0.0)) {
+            *o = o.max(v);
+        }
+    }
+    p
+}

@@ -183,7 +183,7 @@ proptest! {
             }
             Err(why) => prop_assert!(
                 why.contains("expected 15") || why.contains("element") || why.contains("seq")
-                    || why.contains("stamp_ns") || why.contains("status"),
+                    || why.contains("stamp_ns") || why.contains("status") || why.contains("floor"),
                 "{why}"
             ),
         }

@@ -73,7 +73,8 @@ pub struct ExtractParams {
     /// (0: not scored): per plane, how much better than a uniform belief the predicted
     /// belief explained the plane floored this low, `ln Σ b · l − ln mean l` (nats). The
     /// update's high floor hides a plane that shows the vehicle elsewhere; scored this
-    /// low, such a plane counts against the belief by several nats.
+    /// low, such a plane counts against the belief by several nats. With
+    /// `sensor.floor_evidence` the floor head's weights are floored at this value too.
     pub evidence_floor: f64,
     /// Weight of each new plane in the evidence's running average (in `(0, 1]`).
     pub evidence_alpha: f64,

@@ -211,7 +211,7 @@ pub struct RecoveryParams {
 /// steady uniform share let it find the vehicle within a few frames from anywhere, which
 /// the tracked belief (whose high floor keeps false peaks from dragging it away) cannot.
 /// Both beliefs predict every plane; the log of each one's predictive likelihood (both
-/// scored alike: with the tracked belief's floor, or `score_floor`) feeds a CUSUM test
+/// with the tracked belief's floored planes, or with `score_floor`'s) feeds a CUSUM test
 /// of "the second explains the planes better"; past `switch_nats`, if the second is sure
 /// (`ok`) of a pose away from the tracked one (another mode or another floor), the
 /// tracked belief becomes a copy of it. While the tracked belief is right both agree and
@@ -250,9 +250,11 @@ pub struct RelocaliserParams {
     /// The floor the two predictions are scored with, in `[0, 1]`; 0: the tracked
     /// belief's own floored planes. The update's high floor bounds what one plane can say
     /// (a kidnapped belief and the second one differ by at most ln 4/3 per plane at 0.75);
-    /// scored against the plane floored only this low (and the floor head's weights
-    /// floored alike), a plane that puts the vehicle elsewhere than the tracked belief
-    /// says so by several nats, which the CUSUM then weighs.
+    /// scored against the plane floored only this low, a plane that puts the vehicle
+    /// elsewhere than the tracked belief says so by several nats, which the CUSUM then
+    /// weighs. With `floor_evidence` the floor head's weights are floored at this value
+    /// too (its own bound lifted); a plane floor raised by `sensor.confidence` is not
+    /// applied to the score.
     pub score_floor: f64,
 }
 
@@ -434,10 +436,11 @@ impl FilterParams {
         let evidence_ok = (0.0..=1.0).contains(&e.evidence_floor)
             && e.evidence_alpha > 0.0
             && e.evidence_alpha <= 1.0
-            && e.ok_evidence_nats.is_none_or(f64::is_finite);
+            && e.ok_evidence_nats.is_none_or(f64::is_finite)
+            && (e.ok_evidence_nats.is_none() || e.evidence_floor > 0.0);
         if !evidence_ok {
             return Err(GridError::Extract(format!(
-                "evidence_floor must be in [0, 1], evidence_alpha in (0, 1] and ok_evidence_nats finite, got {}, {}, {:?}",
+                "evidence_floor must be in [0, 1], evidence_alpha in (0, 1] and ok_evidence_nats finite and only with evidence_floor > 0, got {}, {}, {:?}",
                 e.evidence_floor, e.evidence_alpha, e.ok_evidence_nats
             )));
         }
@@ -992,9 +995,9 @@ impl MarkovFilter {
         let resample = resample?;
         let plane_of = |f: usize| f.min(planes.len() - 1);
         self.floor_estimates.clear();
-        // Both predictions are scored alike: with the tracked belief's floored planes, or
-        // with `score_floor`'s, against which the tracked prediction is scored too; the
-        // evidence, with `evidence_floor`'s.
+        // The relocaliser's prediction is scored with the tracked belief's floored planes
+        // (against the update's normaliser), or with `score_floor`'s (against the tracked
+        // belief's prediction scored alike); the evidence, with `evidence_floor`'s.
         let score_floor = if self.relocaliser.is_some() {
             self.params.recovery.relocaliser.score_floor as f32
         } else {
@@ -1027,14 +1030,7 @@ impl MarkovFilter {
                         &own
                     }
                 };
-                // A uniform belief's prediction: every floor alike, each plane's mean.
-                let uniform = (0..floors)
-                    .map(|f| {
-                        let l = &lik[f.min(planes.len() - 1)];
-                        l.iter().map(|&v| f64::from(v)).sum::<f64>() / l.len().max(1) as f64
-                    })
-                    .sum::<f64>()
-                    / floors as f64;
+                let uniform = uniform_prediction(lik, planes.len(), floors);
                 let e = scored(lik, m).ln() - uniform.ln();
                 e.is_finite().then_some(e)
             }
@@ -1044,8 +1040,7 @@ impl MarkovFilter {
         let second_score = match self.relocaliser.as_mut() {
             Some(second) => {
                 let marginals = second.floor_marginals()?;
-                let lik = score_lik.as_deref().unwrap_or(&self.lik);
-                let score = predictive(&marginals, lik, planes.len(), geom.plane_len());
+                let score = scored(score_lik.as_deref().unwrap_or(&self.lik), &marginals);
                 second.correct_floors(planes)?;
                 Some(score)
             }
@@ -1138,11 +1133,7 @@ impl MarkovFilter {
         }
         let agreement: f64 = masses.iter().sum();
         let reset = !(agreement.is_finite() && agreement > 0.0);
-        let mean = |l: &[f32]| l.iter().map(|&v| v as f64).sum::<f64>() / l.len().max(1) as f64;
-        let uniform_agreement = (0..floors)
-            .map(|f| mean(&self.lik[plane_of(f)]))
-            .sum::<f64>()
-            / floors as f64;
+        let uniform_agreement = uniform_prediction(&self.lik, planes.len(), floors);
         let ratio = if uniform_agreement > 0.0 {
             agreement / uniform_agreement
         } else {
@@ -1204,12 +1195,17 @@ impl MarkovFilter {
     }
 
     /// One CUSUM step of "the relocaliser predicts the planes better" (its predictive
-    /// likelihood `second_score` against the tracked belief's `agreement`); past the
-    /// threshold, the tracked belief becomes the relocaliser's if that one is sure of a
-    /// pose the tracked belief does not hold (another mode or floor). Returns whether it
-    /// did.
-    fn test_relocaliser(&mut self, second_score: f64, agreement: f64) -> Result<bool, GridError> {
-        let gain = second_score.ln() - agreement.ln();
+    /// likelihood `second_score` against the tracked belief's `tracked_score`: the
+    /// update's normaliser, recovery's mixed-in share included, or with `score_floor`
+    /// its prediction scored alike); past the threshold, the tracked belief becomes the
+    /// relocaliser's if that one is sure of a pose the tracked belief does not hold
+    /// (another mode or floor). Returns whether it did.
+    fn test_relocaliser(
+        &mut self,
+        second_score: f64,
+        tracked_score: f64,
+    ) -> Result<bool, GridError> {
+        let gain = second_score.ln() - tracked_score.ln();
         self.last_gain_nats = gain.is_finite().then_some(gain);
         if !gain.is_finite() {
             return Ok(false);
@@ -1509,6 +1505,16 @@ fn predictive(marginals: &[f32], lik: &[Vec<f32>], planes: usize, plane_len: usi
                 .sum::<f64>()
         })
         .sum()
+}
+
+/// A uniform belief's predictive likelihood of `planes` resampled planes over `floors`
+/// floors: every floor alike, each floor's plane's mean.
+fn uniform_prediction(lik: &[Vec<f32>], planes: usize, floors: usize) -> f64 {
+    let mean = |l: &[f32]| l.iter().map(|&v| v as f64).sum::<f64>() / l.len().max(1) as f64;
+    (0..floors)
+        .map(|f| mean(&lik[f.min(planes - 1)]))
+        .sum::<f64>()
+        / floors as f64
 }
 
 /// `floor_evidence`'s likelihoods: the planes' sum (the floor-blind plane) resampled

@@ -116,6 +116,7 @@ fn a_right_belief_beside_a_flickering_false_peak_keeps_its_ok() {
     let both = plane_at(&g, &[(8.0, 10.0), (30.0, 10.0)]);
     let wrong = plane_at(&g, &[(30.0, 10.0)]);
     let (mut plain, mut asked) = (filter(params(None)), filter(params(Some(1.0))));
+    let mut ok = 0;
     // Right first: a belief whose very first plane speaks against it is withheld `ok`
     // (the average starts at that plane), as it should be.
     for k in 1..=150 {
@@ -129,6 +130,91 @@ fn a_right_belief_beside_a_flickering_false_peak_keeps_its_ok() {
         asked.correct(&view).unwrap();
         let (a, b) = (plain.extract().unwrap(), asked.extract().unwrap());
         assert_eq!(a.status, b.status, "plane {k}: the evidence withheld ok");
+        ok += usize::from(a.status == PoseStatus::Ok);
+    }
+    assert!(
+        ok >= 120,
+        "{ok} of 150 planes ok: the comparison says little"
+    );
+}
+
+/// The rig's way: two floors, one plane per floor summed and weighted by the floor head
+/// (`sensor.floor_evidence` 0.9 in the update; the score floors those weights at the
+/// evidence floor), after odometry. The prediction is a twin filter's, moved alike.
+#[test]
+fn on_two_floors_after_odometry_the_evidence_is_the_formulas() {
+    let g = kidnap_geometry();
+    let mut p = params(None);
+    p.floor_evidence = 0.9;
+    let make = || {
+        let floors = Floors {
+            count: 2,
+            ramps: Vec::new(),
+        };
+        let volumes: Vec<Box<dyn VolumeBackend>> = (0..2)
+            .map(|_| Box::new(CpuBackend::new(p.geometry).unwrap()) as Box<dyn VolumeBackend>)
+            .collect();
+        let mut f = MarkovFilter::with_floors(p, volumes, floors).unwrap();
+        f.init_gaussian(Pose2::new(8.0, 10.0, 0.0), COV).unwrap();
+        f
+    };
+    let (mut f, mut twin) = (make(), make());
+    let d = OdometryDelta {
+        rot1_rad: 0.1,
+        trans_m: 0.4,
+        rot2_rad: -0.05,
+    };
+    let s = p.extract.evidence_floor;
+    let mut rng = Rng(0x5851_f42d_4c95_7f2d);
+    for k in 0..3 {
+        f.predict(&d).unwrap();
+        twin.predict(&d).unwrap();
+        // Floor 0's plane the stronger: the floor head's weight of floor 1 below 1.
+        let planes: Vec<Vec<f32>> = [1.0f32, 0.3]
+            .iter()
+            .map(|&scale| {
+                (0..g.plane_len())
+                    .map(|_| scale * (0.001 + 0.999 * rng.next_f32()))
+                    .collect()
+            })
+            .collect();
+        let before = twin.floor_marginals().unwrap();
+        let views: Vec<PlaneView> = planes
+            .iter()
+            .map(|q| PlaneView::covering(&g, g.nx, g.ny, q))
+            .collect();
+        f.correct_floors(&views).unwrap();
+        twin.correct_floors(&views).unwrap();
+        // By hand: the planes' sum floored at s, times each floor's max(m_f / m_top, s).
+        let mass: Vec<f64> = planes
+            .iter()
+            .map(|q| q.iter().map(|&v| f64::from(v)).sum())
+            .collect();
+        let top = mass.iter().copied().fold(0.0, f64::max);
+        let lik = |f: usize, c: usize| {
+            let sum = f64::from(planes[0][c]) + f64::from(planes[1][c]);
+            sum.max(s) * (mass[f] / top).max(s)
+        };
+        let n = g.plane_len();
+        let total: f64 = before.iter().map(|&m| f64::from(m)).sum();
+        let predicted = (0..2)
+            .map(|f| {
+                (0..n)
+                    .map(|c| f64::from(before[f * n + c]) * lik(f, c))
+                    .sum::<f64>()
+            })
+            .sum::<f64>()
+            / total;
+        let uniform = (0..2)
+            .map(|f| (0..n).map(|c| lik(f, c)).sum::<f64>() / n as f64)
+            .sum::<f64>()
+            / 2.0;
+        let want = predicted.ln() - uniform.ln();
+        let (last, _) = f.evidence_nats().unwrap();
+        assert!(
+            (last - want).abs() < 1e-4,
+            "plane {k}: {last} nats, by hand {want}"
+        );
     }
 }
 

@@ -941,20 +941,21 @@ impl MarkovFilter {
         } else {
             0.0
         };
-        self.resample_planes(planes, floor, evidence, &mut out)?;
+        Self::resample_planes(&self.params, planes, floor, evidence, &mut out)?;
         Ok(out)
     }
 
     /// The planes resampled and floored at `floor` into `out` (one per plane), or with
-    /// `floor_evidence` > 0 and several planes as [`resample_split`] does.
+    /// `floor_evidence` > 0 and several planes as [`resample_split`] does. Takes the
+    /// params, not the filter, so the update can write into its own `lik`.
     fn resample_planes(
-        &self,
+        params: &FilterParams,
         planes: &[PlaneView<'_>],
         floor: f32,
         floor_evidence: f32,
         out: &mut [Vec<f32>],
     ) -> Result<ResampleStats, GridError> {
-        let (geom, exponent) = (&self.params.geometry, self.params.sensor_exponent);
+        let (geom, exponent) = (&params.geometry, params.sensor_exponent);
         if floor_evidence > 0.0 && planes.len() > 1 {
             return resample_split(planes, geom, exponent, floor, floor_evidence, out);
         }
@@ -989,10 +990,8 @@ impl MarkovFilter {
         if peak_share.is_some() {
             self.last_peak_share = peak_share;
         }
-        let mut lik = std::mem::take(&mut self.lik);
-        let resample = self.resample_planes(planes, floor, self.params.floor_evidence, &mut lik);
-        self.lik = lik;
-        let resample = resample?;
+        let evidence = self.params.floor_evidence;
+        let resample = Self::resample_planes(&self.params, planes, floor, evidence, &mut self.lik)?;
         let plane_of = |f: usize| f.min(planes.len() - 1);
         self.floor_estimates.clear();
         // The relocaliser's prediction is scored with the tracked belief's floored planes

@@ -30,12 +30,15 @@ pub struct EvaluateArgs {
     #[arg(long, default_value = "2,3", value_delimiter = ',')]
     traj: Vec<String>,
     /// The one-camera heatmap model (on a rig's sets: the one-camera rows, on its forward
-    /// camera).
-    #[arg(long, default_value = "models/heatmap.safetensors")]
-    heatmap: PathBuf,
-    /// The rig's heatmap model, for sets of several cameras.
-    #[arg(long, default_value = "models/heatmap_rig.safetensors")]
-    rig_heatmap: PathBuf,
+    /// camera). Default: a one-camera `--config`'s `[model] path`, else
+    /// `models/heatmap.safetensors`.
+    #[arg(long)]
+    heatmap: Option<PathBuf>,
+    /// The rig's heatmap model, for sets of several cameras. Default: the rig config's
+    /// `[model] path` (a `--config` of several cameras, or the embedded `config/rig.toml`:
+    /// `models/heatmap_rig.safetensors`), else `models/heatmap_rig.safetensors`.
+    #[arg(long)]
+    rig_heatmap: Option<PathBuf>,
     #[arg(long, default_value = "models/posenet.safetensors")]
     posenet: PathBuf,
     #[command(flatten)]
@@ -1317,11 +1320,33 @@ fn floor_share(steps: &[Step], floors_gt: &[usize], only_ok: bool) -> f64 {
     picked.iter().filter(|c| **c).count() as f64 / picked.len() as f64
 }
 
+/// The one-camera and the rig's heatmap models: the flags, else the config's own
+/// `[model] path` where the config is of that kind (so `--config` naming a model of its
+/// own evaluates that model, as `dmloc run` with it would), else the committed models.
+fn model_paths(args: &EvaluateArgs, cfg: &Config, rig_cfg: &Config) -> (PathBuf, PathBuf) {
+    let one = args.heatmap.clone().unwrap_or_else(|| {
+        if cfg.source.cameras <= 1 {
+            cfg.model.path.clone()
+        } else {
+            PathBuf::from("models/heatmap.safetensors")
+        }
+    });
+    let rig = args.rig_heatmap.clone().unwrap_or_else(|| {
+        if rig_cfg.source.cameras > 1 {
+            rig_cfg.model.path.clone()
+        } else {
+            PathBuf::from("models/heatmap_rig.safetensors")
+        }
+    });
+    (one, rig)
+}
+
 pub fn run(args: &EvaluateArgs) -> Result<()> {
     let (cfg, _) = args.config.load()?;
     // Without --config a rig's sets take the embedded rig's filter (config/rig.toml, as
     // `dmloc demo` and `dmloc run` do), one camera's the embedded default's.
     let (rig_cfg, _) = args.config.load_or_rig()?;
+    let (one_path, rig_path) = model_paths(args, &cfg, &rig_cfg);
     let map = dmloc_inference::map_frame(&cfg);
     // The heatmap models as the inference process loads them: --heatmap (one camera) and,
     // for a rig's sets, --rig-heatmap.
@@ -1335,12 +1360,12 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
     };
     // Loaded for each set's storeys (a one-camera model may have a floor head too).
     let load_one = |floors: usize| -> Result<SensorModel> {
-        let m = load(&args.heatmap, 1, floors)
-            .with_context(|| format!("--heatmap {}", args.heatmap.display()))?;
+        let m = load(&one_path, 1, floors)
+            .with_context(|| format!("--heatmap {}", one_path.display()))?;
         if m.cameras() != 1 {
             bail!(
                 "--heatmap {}: a model of {} cameras; the rig's goes in --rig-heatmap",
-                args.heatmap.display(),
+                one_path.display(),
                 m.cameras()
             );
         }
@@ -1367,10 +1392,10 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         }
         let one_model = match &one_cache {
             Some((_, m)) => m,
-            None => bail!("--heatmap {}: not loaded", args.heatmap.display()),
+            None => bail!("--heatmap {}: not loaded", one_path.display()),
         };
         if rig && rig_model.is_none() {
-            let r = load(&args.rig_heatmap, ds.cameras.len(), set_floors)
+            let r = load(&rig_path, ds.cameras.len(), set_floors)
                 .with_context(|| format!("{label} is a rig's set: --rig-heatmap"))?;
             rig_model = Some(r);
         }
@@ -1380,13 +1405,13 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             bail!(
                 "{}: {set_floors} storeys, {} tells {} floors apart",
                 dir.display(),
-                args.rig_heatmap.display(),
+                rig_path.display(),
                 r.floors()
             );
         }
         let (heatmap, weights) = match rig_model.as_ref().filter(|_| rig) {
-            Some(r) => (r, args.rig_heatmap.as_path()),
-            None => (one_model, args.heatmap.as_path()),
+            Some(r) => (r, rig_path.as_path()),
+            None => (one_model, one_path.as_path()),
         };
         if heatmap.cameras() != ds.cameras.len() {
             bail!(
@@ -1503,7 +1528,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         )?;
         let cameras = if rig && !args.rig_only {
             eprintln!("{label}: the forward camera alone (one-camera model), H+O");
-            let one = sensor_planes(args, &label, &one_frames, one_model, &args.heatmap)?;
+            let one = sensor_planes(args, &label, &one_frames, one_model, &one_path)?;
             let m1 = one_model.heatmap_size();
             let geom1 = (m1, map.origin_m, map.extent_m[0] / m1 as f64);
             let one_steps = run_filter(&cfg_t, &one, geom1, &feed, Some(start))?;
@@ -1712,6 +1737,74 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `--config` with a model of its own evaluates that model on the sets of its kind;
+    /// the flags win; with neither, the committed models (the embedded rig's by its path).
+    #[test]
+    fn the_models_are_the_flags_else_the_configs_own() {
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            args: EvaluateArgs,
+        }
+        let parse = |argv: &[&str]| {
+            <Cli as clap::Parser>::try_parse_from(
+                std::iter::once("evaluate").chain(argv.iter().copied()),
+            )
+            .unwrap()
+            .args
+        };
+        let one_cfg = Config::from_toml_str_in(
+            "[model]\npath = \"mine.safetensors\"\n",
+            "one.toml",
+            Path::new("cfg"),
+        )
+        .unwrap();
+        let rig_text = include_str!("../../../config/rig.toml")
+            .replace("../models/heatmap_rig.safetensors", "rig_mine.safetensors");
+        let rig_cfg = Config::from_toml_str_in(&rig_text, "rig.toml", Path::new("cfg")).unwrap();
+        let embedded = (
+            Config::embedded_default().unwrap(),
+            Config::embedded_rig().unwrap(),
+        );
+        let none = parse(&[]);
+        assert_eq!(
+            model_paths(&none, &embedded.0, &embedded.1),
+            (
+                PathBuf::from("models/heatmap.safetensors"),
+                PathBuf::from("config/../models/heatmap_rig.safetensors")
+            )
+        );
+        // A one-camera config: its model for the one-camera rows, the committed rig's.
+        assert_eq!(
+            model_paths(&none, &one_cfg, &one_cfg),
+            (
+                PathBuf::from("cfg/mine.safetensors"),
+                PathBuf::from("models/heatmap_rig.safetensors")
+            )
+        );
+        // A rig's config: its model for the rig, the committed one-camera model beside it.
+        assert_eq!(
+            model_paths(&none, &rig_cfg, &rig_cfg),
+            (
+                PathBuf::from("models/heatmap.safetensors"),
+                PathBuf::from("cfg/rig_mine.safetensors")
+            )
+        );
+        let flags = parse(&[
+            "--heatmap",
+            "a.safetensors",
+            "--rig-heatmap",
+            "b.safetensors",
+        ]);
+        assert_eq!(
+            model_paths(&flags, &rig_cfg, &rig_cfg),
+            (
+                PathBuf::from("a.safetensors"),
+                PathBuf::from("b.safetensors")
+            )
+        );
+    }
 
     /// A drive around a circle with exact odometry and a perfect sensor (a plane peaked at
     /// the true position), 128 × 128 over the 80 m map.

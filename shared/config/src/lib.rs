@@ -1535,11 +1535,11 @@ mod tests {
         // Its heading channels, covariance scale and ok_mass likewise (chosen on the same
         // drive), and the other extraction keys still the default's.
         assert_eq!((c.map.theta_bins, d.map.theta_bins), (72, 36));
-        assert_eq!(c.extract.covariance_scale, 1.42);
-        assert_eq!(c.extract.heading_covariance_scale, Some(0.4));
+        assert_eq!(c.extract.covariance_scale, 1.07);
+        assert_eq!(c.extract.heading_covariance_scale, Some(0.39));
         assert_eq!(d.extract.covariance_scale, 1.7);
         assert_eq!(d.extract.heading_covariance_scale, None);
-        assert_eq!(c.extract.ok_mass, 0.55);
+        assert_eq!(c.extract.ok_mass, 0.40);
         assert_eq!(d.extract.ok_mass, 0.8);
         assert_eq!(c.extract.lost_mass, d.extract.lost_mass);
         // A rig the simulated vehicle does not have is refused, naming the key.

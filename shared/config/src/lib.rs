@@ -319,6 +319,10 @@ pub struct Motion {
     pub alpha: [f64; 4],
     /// Largest kernel `[θ, y, x]`, odd sizes (the paper: 15 × 21 × 21).
     pub kernel: [usize; 3],
+    /// The exact discrete motion (a turn below one channel steers the drive after it and
+    /// turns the reported yaw; sub-cell remainders move with their channel's mass). Off:
+    /// the paper's T_t, each channel along its own heading. Off by default (README).
+    pub exact_turns: bool,
 }
 
 impl Default for Motion {
@@ -327,6 +331,7 @@ impl Default for Motion {
         Self {
             alpha: [0.05, 0.002, 0.05, 0.005],
             kernel: [7, 15, 15],
+            exact_turns: false,
         }
     }
 }
@@ -783,6 +788,7 @@ impl Config {
             confidence: self.sensor.confidence,
             extract: self.extract,
             recovery: self.recovery,
+            exact_turns: self.motion.exact_turns,
         }
     }
 
@@ -1505,6 +1511,21 @@ mod tests {
             Path::new("/run/dmloc/models/heatmap.safetensors")
         );
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// The exact discrete motion is off unless asked for, and reaches the filter when it is.
+    #[test]
+    fn exact_turns_is_off_by_default_and_reaches_the_filter() {
+        assert!(
+            !Config::embedded_default()
+                .unwrap()
+                .filter_params()
+                .exact_turns
+        );
+        assert!(!Config::embedded_rig().unwrap().filter_params().exact_turns);
+        let c = Config::from_toml_str("[motion]\nexact_turns = true\n", "test.toml").unwrap();
+        assert!(c.filter_params().exact_turns);
+        assert!(err_of("[motion]\nexact_turns = 1\n").contains("exact_turns"));
     }
 
     #[test]

@@ -50,6 +50,7 @@ fn fifty_random_cycles_give_the_same_poses() {
     let mut rng = Rng::new(7);
     let geometry = GridGeometry::new(-4.0, 1.0, 0.5, 36, 30, 12).unwrap();
     let params = FilterParams {
+        exact_turns: false,
         geometry,
         noise: MotionNoise::default(),
         kernel: KernelLimits {

@@ -19,6 +19,7 @@ use dmloc_grid_wgpu::WgpuBackend;
 /// 5 × 9 × 9) with the given sensor floor and recovery.
 fn params_on_small_grid(sensor_floor: f32, recovery: RecoveryParams) -> FilterParams {
     FilterParams {
+        exact_turns: false,
         geometry: GridGeometry::new(0.0, 0.0, 0.5, 40, 24, 12).unwrap(),
         noise: MotionNoise::default(),
         kernel: KernelLimits {

@@ -167,6 +167,12 @@ pub struct FilterParams {
     pub extract: ExtractParams,
     /// How much uniform mass is mixed in before each sensor update.
     pub recovery: RecoveryParams,
+    /// The exact discrete motion: the rotation held back below one channel steers every
+    /// channel's translation and turns the reported yaw, and the channels' sub-cell
+    /// remainders shift with their mass ([`MotionAccumulator::exact`]). Off: each channel
+    /// drives along its own heading and keeps its remainders, as the paper's T_t. Off by
+    /// default: more precise on the validation drive, less honest there (README).
+    pub exact_turns: bool,
 }
 
 /// Recovery from a wrong belief (a kidnapping, a bad stretch): before each sensor update a
@@ -613,7 +619,7 @@ impl MarkovFilter {
         }
         let n = floors.count;
         let mut f = Self {
-            acc: MotionAccumulator::new(params.geometry.ntheta),
+            acc: MotionAccumulator::new(params.geometry.ntheta).exact(params.exact_turns),
             lik: vec![vec![0.0; params.geometry.plane_len()]; n],
             params,
             backends,
@@ -705,6 +711,13 @@ impl MarkovFilter {
     /// ([`ExtractParams::ok_support`]; None before the first plane with a peak).
     pub fn support(&self) -> Option<(f64, f64)> {
         self.support.map(|s| (s.last, s.average))
+    }
+
+    /// The rotation the motion holds back (below half a channel), in radians: every
+    /// channel's mass points this much past its channel's heading, and the reported yaws
+    /// include it.
+    pub fn heading_held_rad(&self) -> f64 {
+        self.acc.heading_offset_rad(&self.params.geometry)
     }
 
     /// How often the relocaliser's belief replaced the tracked one.
@@ -1239,6 +1252,8 @@ impl MarkovFilter {
             b.load(&s.read()?)?;
         }
         self.weights.clone_from(&second.weights);
+        // Its remainders are those of the mass now copied.
+        self.acc.clone_from(&second.acc);
         self.cusum_nats = 0.0;
         self.agreement = None;
         self.support = None;
@@ -1269,6 +1284,16 @@ impl MarkovFilter {
             }
             combine_floors(&params, &self.weights, per_floor)
         };
+        // The channels' headings plus the rotation the accumulator holds back.
+        let held_rad = self.heading_held_rad();
+        if held_rad != 0.0 {
+            let turn = |p: &mut Pose2| p.yaw_rad = wrap_angle(p.yaw_rad + held_rad);
+            turn(&mut estimate.pose_in_map);
+            estimate
+                .modes
+                .iter_mut()
+                .for_each(|m| turn(&mut m.pose_in_map));
+        }
         estimate.status = extract::reported_status(
             &params,
             &estimate.modes,

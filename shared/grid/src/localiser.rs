@@ -350,6 +350,7 @@ mod tests {
             ntheta: 12,
         };
         let params = FilterParams {
+            exact_turns: false,
             geometry,
             noise: MotionNoise {
                 alpha1: 0.05,

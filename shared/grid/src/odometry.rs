@@ -190,6 +190,7 @@ pub struct MotionAccumulator {
     rem_x: Vec<f64>,
     rem_y: Vec<f64>,
     rem_theta: f64,
+    exact: bool,
 }
 
 impl MotionAccumulator {
@@ -199,7 +200,19 @@ impl MotionAccumulator {
             rem_x: vec![0.0; ntheta],
             rem_y: vec![0.0; ntheta],
             rem_theta: 0.0,
+            exact: false,
         }
+    }
+
+    /// With `exact`, the rotation held back (below half a channel) is part of every
+    /// channel's heading: it steers the translation and [`Self::heading_offset_rad`] reports
+    /// it; and when channels shift, their sub-cell remainders go with their mass. Without,
+    /// channel c drives along θ_c and keeps its own remainders whatever mass it holds: after
+    /// a turn the belief drives up to half a channel off the vehicle's heading, and up to a
+    /// cell off along each axis, for the whole straight.
+    pub fn exact(mut self, exact: bool) -> Self {
+        self.exact = exact;
+        self
     }
 
     /// Drops the carried-over remainders (when the belief is re-initialised).
@@ -214,10 +227,22 @@ impl MotionAccumulator {
         (&self.rem_x, &self.rem_y, self.rem_theta)
     }
 
+    /// With [`Self::exact`], the rotation held back (less than half a channel), in radians:
+    /// the mass in channel c has heading θ_c plus this, so it is added to every reported
+    /// yaw. Otherwise 0.
+    pub fn heading_offset_rad(&self, geom: &GridGeometry) -> f64 {
+        if self.exact {
+            self.rem_theta * geom.theta_step_rad()
+        } else {
+            0.0
+        }
+    }
+
     /// Adds `delta` and returns the whole-cell step to apply now, with its diffusion.
     ///
     /// Per channel c with heading θ_c, the vehicle rotates by δrot1 and translates by
-    /// δtrans along φ = θ_c + δrot1 (the paper's `R_c S_t`). The noise of the
+    /// δtrans along φ = θ_c + ρ + δrot1 (the paper's `R_c S_t`; ρ the rotation held back
+    /// with [`Self::exact`], else 0). The noise of the
     /// decomposition becomes an along-track variance var(δtrans) and a cross-track one
     /// δtrans²·var(δrot1), rotated by φ; the kernel is axis-aligned (the paper's product
     /// of 1-D Gaussians), so it keeps the diagonal of that covariance.
@@ -234,9 +259,13 @@ impl MotionAccumulator {
         let var_along = var_trans;
         let var_cross = delta.trans_m * delta.trans_m * var_rot1;
         let inv_cell2 = 1.0 / (geom.cell_m * geom.cell_m);
+        let r_theta = geom.theta_step_rad();
+        // Exact: channel c's mass points at θ_c plus the rotation held back so far, and
+        // drives that way.
+        let held_rad = self.heading_offset_rad(geom);
         let mut step = MotionStep::identity(n);
         for c in 0..n {
-            let phi = geom.theta_rad(c) + delta.rot1_rad;
+            let phi = geom.theta_rad(c) + held_rad + delta.rot1_rad;
             let (s, co) = phi.sin_cos();
             let tx = self.rem_x[c] + delta.trans_m * co / geom.cell_m;
             let ty = self.rem_y[c] + delta.trans_m * s / geom.cell_m;
@@ -251,11 +280,17 @@ impl MotionAccumulator {
             step.kernel_x[c] = Kernel1d::gaussian(vx.sqrt(), limits.x / 2);
             step.kernel_y[c] = Kernel1d::gaussian(vy.sqrt(), limits.y / 2);
         }
-        let r_theta = geom.theta_step_rad();
         let t = self.rem_theta + (delta.rot1_rad + delta.rot2_rad) / r_theta;
         let w = t.round();
         self.rem_theta = t - w;
         step.shift_theta = w as i32;
+        // Exact: the sub-cell remainders belong to the mass, which moves from channel c to
+        // c + shift_theta, and go with it.
+        if self.exact {
+            let k = (step.shift_theta as i64).rem_euclid(n as i64) as usize;
+            self.rem_x.rotate_right(k);
+            self.rem_y.rotate_right(k);
+        }
         step.kernel_theta =
             Kernel1d::gaussian((var_rot1 + var_rot2).sqrt() / r_theta, limits.theta / 2);
         step
@@ -318,6 +353,74 @@ mod tests {
         // 50 × 0.2 cells = 10 cells in channel 0 (heading +x), none lost.
         assert_eq!(total, 10);
         assert!(acc.remainders().0[0].abs() < 1e-9);
+    }
+
+    /// Motion without noise, and a move straight ahead or a turn on the spot.
+    fn noiseless() -> (MotionNoise, KernelLimits) {
+        let zero = MotionNoise {
+            alpha1: 0.0,
+            alpha2: 0.0,
+            alpha3: 0.0,
+            alpha4: 0.0,
+        };
+        (zero, KernelLimits::default())
+    }
+
+    fn ahead(trans_m: f64) -> OdometryDelta {
+        OdometryDelta {
+            rot1_rad: 0.0,
+            trans_m,
+            rot2_rad: 0.0,
+        }
+    }
+
+    fn turn(deg: f64) -> OdometryDelta {
+        OdometryDelta {
+            rot1_rad: 0.0,
+            trans_m: 0.0,
+            rot2_rad: deg.to_radians(),
+        }
+    }
+
+    /// A turn of less than half a channel is held back, not lost: with `exact` the mass
+    /// keeps its channel but drives along the turned heading, and the yaw reported with it
+    /// is turned; without, it drives along the channel's heading.
+    #[test]
+    fn a_turn_held_back_steers_the_translation() {
+        let g = geom(); // r_θ = 45°, 0.5 m cells
+        let (noise, limits) = noiseless();
+        // 10 m along 20° from channel 0 (+x): 18.79 cells along x, 6.84 along y; along the
+        // channel's heading 20 and 0.
+        for (exact, want) in [(true, (19, 7)), (false, (20, 0))] {
+            let mut acc = MotionAccumulator::new(g.ntheta).exact(exact);
+            assert_eq!(acc.step(&g, &noise, &limits, &turn(20.0)).shift_theta, 0);
+            let held = if exact { 20f64.to_radians() } else { 0.0 };
+            assert!((acc.heading_offset_rad(&g) - held).abs() < 1e-12);
+            let (mut x, mut y) = (0, 0);
+            for _ in 0..40 {
+                let s = acc.step(&g, &noise, &limits, &ahead(0.25));
+                x += s.shift_x[0];
+                y += s.shift_y[0];
+            }
+            assert_eq!((x, y), want, "exact {exact}");
+        }
+    }
+
+    /// With `exact` the sub-cell remainders move with the mass they belong to when
+    /// channels shift.
+    #[test]
+    fn remainders_travel_with_their_channel() {
+        let g = geom();
+        let (noise, limits) = noiseless();
+        let mut acc = MotionAccumulator::new(g.ntheta).exact(true);
+        acc.step(&g, &noise, &limits, &ahead(0.15));
+        let (x0, y0) = (acc.remainders().0.to_vec(), acc.remainders().1.to_vec());
+        assert_eq!(acc.step(&g, &noise, &limits, &turn(90.0)).shift_theta, 2);
+        for c in 0..g.ntheta {
+            let to = (c + 2) % g.ntheta;
+            let moved = (acc.remainders().0[to], acc.remainders().1[to]);
+            assert_eq!(moved, (x0[c], y0[c]), "channel {c}");
+        }
     }
 
     #[test]

@@ -19,6 +19,7 @@ fn no_noise() -> MotionNoise {
 
 fn params(g: GridGeometry) -> FilterParams {
     FilterParams {
+        exact_turns: false,
         geometry: g,
         noise: MotionNoise::default(),
         kernel: KernelLimits {
@@ -205,6 +206,62 @@ fn a_blobs_pose_is_its_centre() {
             e.pose_in_map.yaw_rad
         );
         assert_eq!(e.status, PoseStatus::Ok);
+    }
+}
+
+/// A turn smaller than half a channel moves no mass between channels. With
+/// `exact_turns` the pose turns with it and the drive after it follows the turned heading;
+/// without, both stay the channel's (the paper's T_t).
+#[test]
+fn a_turn_below_one_channel_turns_the_pose_and_the_drive() {
+    let g = geom(80, 60, 36, 0.25); // 10° channels
+    let turn_rad = 4f64.to_radians();
+    for exact_turns in [true, false] {
+        let p = FilterParams {
+            noise: no_noise(),
+            exact_turns,
+            ..params(g)
+        };
+        let mut f = MarkovFilter::new(p, Box::new(CpuBackend::new(g).unwrap())).unwrap();
+        // σ_yaw 1.8°: the mass is in channel 0, its neighbours hold < 1e-6 of it.
+        let cov = [[0.05, 0.0, 0.0], [0.0, 0.05, 0.0], [0.0, 0.0, 0.001]];
+        f.init_gaussian(Pose2::new(0.0, 8.0, 0.0), cov).unwrap();
+        f.predict(&OdometryDelta {
+            rot1_rad: 0.0,
+            trans_m: 0.0,
+            rot2_rad: turn_rad,
+        })
+        .unwrap();
+        let heading = if exact_turns { turn_rad } else { 0.0 };
+        let e = f.extract().unwrap();
+        assert!(
+            (e.pose_in_map.yaw_rad - heading).abs() < 1e-6,
+            "exact {exact_turns}: yaw {}",
+            e.pose_in_map.yaw_rad
+        );
+        for _ in 0..40 {
+            f.predict(&OdometryDelta {
+                rot1_rad: 0.0,
+                trans_m: 0.25,
+                rot2_rad: 0.0,
+            })
+            .unwrap();
+            f.apply_motion().unwrap();
+        }
+        // 10 m along 4°: (9.976, 8.698); along the channel's 0°: (10, 8).
+        let e = f.extract().unwrap();
+        let (x, y) = (10.0 * heading.cos(), 8.0 + 10.0 * heading.sin());
+        assert!(
+            (e.pose_in_map.x_m - x).abs() < 0.5 * g.cell_m
+                && (e.pose_in_map.y_m - y).abs() < 0.5 * g.cell_m,
+            "exact {exact_turns}: pose {:?}, want ({x}, {y})",
+            e.pose_in_map
+        );
+        assert!(
+            (e.pose_in_map.yaw_rad - heading).abs() < 1e-4,
+            "exact {exact_turns}: yaw {}",
+            e.pose_in_map.yaw_rad
+        );
     }
 }
 

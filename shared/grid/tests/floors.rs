@@ -16,6 +16,7 @@ fn geom() -> GridGeometry {
 
 fn params() -> FilterParams {
     FilterParams {
+        exact_turns: false,
         geometry: geom(),
         noise: NOISE,
         kernel: KernelLimits {

@@ -230,7 +230,7 @@ proptest! {
     fn whole_cycle_matches_reference(
         g in geometry(), n in noise(), seed in any::<u64>(),
         deltas in proptest::collection::vec(delta(), 1..6),
-        x0 in 0.2f64..0.8, y0 in 0.2f64..0.8, yaw0 in -3.0f64..3.0,
+        x0 in 0.2f64..0.8, y0 in 0.2f64..0.8, yaw0 in -3.0f64..3.0, exact_turns in any::<bool>(),
     ) {
         let params = FilterParams {
             geometry: g,
@@ -244,6 +244,8 @@ proptest! {
             // Strong enough that the uniform mix shows in every cell, and half of the
             // adaptive part drawn from the plane.
             recovery: RecoveryParams { base_weight: 0.05, max_weight: 0.2, from_plane: 0.5, ..RecoveryParams::default() },
+            // Both forms of the discrete motion; the reference gets the same steps.
+            exact_turns,
         };
         let mut fast = MarkovFilter::new(params, Box::new(CpuBackend::new(g).unwrap())).unwrap();
         let mut reference = MarkovFilter::new(params, Box::new(ReferenceBackend { geom: g, vol: vec![] })).unwrap();
@@ -301,8 +303,10 @@ proptest! {
             }
         }
         prop_assert!((ea.entropy_nats - eb.entropy_nats).abs() < 1e-3);
-        // And the fast path's extraction against the plain one on the reference volume.
+        // And the fast path's extraction against the plain one on the reference volume
+        // (whose channels' headings leave out the rotation the motion holds back).
         let (modes, entropy) = reference_extract(&g, &params.extract, &b);
+        let held = fast.heading_held_rad();
         prop_assert_eq!(ea.modes.len(), modes.len());
         for (ma, &(mass, x, y, yaw, r)) in ea.modes.iter().zip(&modes) {
             prop_assert!((ma.mass - mass).abs() < 1e-4, "{:?} vs {:?}", ma, (mass, x, y, yaw, r));
@@ -310,7 +314,7 @@ proptest! {
             prop_assert!((ma.pose_in_map.y_m - y).abs() < 1e-3, "{:?} vs y {}", ma, y);
             prop_assert!((ma.heading_concentration - r).abs() < 1e-4);
             if r > 0.05 {
-                prop_assert!(wrap_angle(ma.pose_in_map.yaw_rad - yaw).abs() < 1e-4 / r);
+                prop_assert!(wrap_angle(ma.pose_in_map.yaw_rad - held - yaw).abs() < 1e-4 / r);
             }
         }
         prop_assert!((ea.entropy_nats - entropy).abs() < 1e-3, "entropy {} vs {}", ea.entropy_nats, entropy);

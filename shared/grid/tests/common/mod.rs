@@ -38,6 +38,7 @@ pub fn kidnap_geometry() -> GridGeometry {
 /// given recovery.
 pub fn tracking_params(recovery: RecoveryParams) -> FilterParams {
     FilterParams {
+        exact_turns: false,
         geometry: kidnap_geometry(),
         noise: NOISE,
         kernel: KernelLimits {

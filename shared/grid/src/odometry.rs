@@ -208,8 +208,9 @@ impl MotionAccumulator {
     /// channel's heading: it steers the translation and [`Self::heading_offset_rad`] reports
     /// it; and when channels shift, their sub-cell remainders go with their mass. Without,
     /// channel c drives along θ_c and keeps its own remainders whatever mass it holds: after
-    /// a turn the belief drives up to half a channel off the vehicle's heading, and up to a
-    /// cell off along each axis, for the whole straight.
+    /// a turn each channel's mass drives up to half a channel off the heading it was turned
+    /// to, and sits up to a cell off along each axis, until the planes move the belief to
+    /// the channel and cells that drive right.
     pub fn exact(mut self, exact: bool) -> Self {
         self.exact = exact;
         self

@@ -171,7 +171,8 @@ pub struct FilterParams {
     /// channel's translation and turns the reported yaw, and the channels' sub-cell
     /// remainders shift with their mass ([`MotionAccumulator::exact`]). Off: each channel
     /// drives along its own heading and keeps its remainders, as the paper's T_t. Off by
-    /// default: more precise on the validation drive, less honest there (README).
+    /// default: on the rig's validation drive more precise and less honest, on the
+    /// one-storey car park's less precise (README).
     pub exact_turns: bool,
 }
 
@@ -713,9 +714,9 @@ impl MarkovFilter {
         self.support.map(|s| (s.last, s.average))
     }
 
-    /// The rotation the motion holds back (below half a channel), in radians: every
-    /// channel's mass points this much past its channel's heading, and the reported yaws
-    /// include it.
+    /// With `exact_turns`, the rotation the motion holds back (below half a channel), in
+    /// radians: every channel's mass points this much past its channel's heading, and the
+    /// reported yaws include it. Otherwise 0.
     pub fn heading_held_rad(&self) -> f64 {
         self.acc.heading_offset_rad(&self.params.geometry)
     }

@@ -307,6 +307,33 @@ mod tests {
         GridGeometry::new(0.0, 0.0, 0.5, 32, 32, 8).unwrap()
     }
 
+    /// Motion without noise, and a move straight ahead or a turn on the spot.
+    fn noiseless() -> (MotionNoise, KernelLimits) {
+        let zero = MotionNoise {
+            alpha1: 0.0,
+            alpha2: 0.0,
+            alpha3: 0.0,
+            alpha4: 0.0,
+        };
+        (zero, KernelLimits::default())
+    }
+
+    fn ahead(trans_m: f64) -> OdometryDelta {
+        OdometryDelta {
+            rot1_rad: 0.0,
+            trans_m,
+            rot2_rad: 0.0,
+        }
+    }
+
+    fn turn(deg: f64) -> OdometryDelta {
+        OdometryDelta {
+            rot1_rad: 0.0,
+            trans_m: 0.0,
+            rot2_rad: deg.to_radians(),
+        }
+    }
+
     #[test]
     fn nan_odometry_is_an_error() {
         let r = OdometryDelta::between(&Pose2::new(f64::NAN, 0.0, 0.0), &Pose2::default());
@@ -335,52 +362,16 @@ mod tests {
     #[test]
     fn sub_cell_motion_accumulates() {
         let g = geom();
-        let noise = MotionNoise {
-            alpha1: 0.0,
-            alpha2: 0.0,
-            alpha3: 0.0,
-            alpha4: 0.0,
-        };
+        let (noise, limits) = noiseless();
         let mut acc = MotionAccumulator::new(g.ntheta);
-        let d = OdometryDelta {
-            rot1_rad: 0.0,
-            trans_m: 0.1,
-            rot2_rad: 0.0,
-        }; // 0.2 cells
+        let d = ahead(0.1); // 0.2 cells
         let mut total = 0;
         for _ in 0..50 {
-            total += acc.step(&g, &noise, &KernelLimits::default(), &d).shift_x[0];
+            total += acc.step(&g, &noise, &limits, &d).shift_x[0];
         }
         // 50 × 0.2 cells = 10 cells in channel 0 (heading +x), none lost.
         assert_eq!(total, 10);
         assert!(acc.remainders().0[0].abs() < 1e-9);
-    }
-
-    /// Motion without noise, and a move straight ahead or a turn on the spot.
-    fn noiseless() -> (MotionNoise, KernelLimits) {
-        let zero = MotionNoise {
-            alpha1: 0.0,
-            alpha2: 0.0,
-            alpha3: 0.0,
-            alpha4: 0.0,
-        };
-        (zero, KernelLimits::default())
-    }
-
-    fn ahead(trans_m: f64) -> OdometryDelta {
-        OdometryDelta {
-            rot1_rad: 0.0,
-            trans_m,
-            rot2_rad: 0.0,
-        }
-    }
-
-    fn turn(deg: f64) -> OdometryDelta {
-        OdometryDelta {
-            rot1_rad: 0.0,
-            trans_m: 0.0,
-            rot2_rad: deg.to_radians(),
-        }
     }
 
     /// A turn of less than half a channel is held back, not lost: with `exact` the mass
@@ -427,19 +418,10 @@ mod tests {
     #[test]
     fn channels_move_along_their_heading() {
         let g = geom();
-        let noise = MotionNoise {
-            alpha1: 0.0,
-            alpha2: 0.0,
-            alpha3: 0.0,
-            alpha4: 0.0,
-        };
+        let (noise, limits) = noiseless();
         let mut acc = MotionAccumulator::new(g.ntheta);
-        let d = OdometryDelta {
-            rot1_rad: 0.0,
-            trans_m: 2.0,
-            rot2_rad: 0.0,
-        }; // 4 cells
-        let s = acc.step(&g, &noise, &KernelLimits::default(), &d);
+        let d = ahead(2.0); // 4 cells
+        let s = acc.step(&g, &noise, &limits, &d);
         assert_eq!((s.shift_x[0], s.shift_y[0]), (4, 0));
         assert_eq!((s.shift_x[2], s.shift_y[2]), (0, 4));
         assert_eq!((s.shift_x[4], s.shift_y[4]), (-4, 0));
@@ -452,23 +434,11 @@ mod tests {
     #[test]
     fn rotation_shifts_channels_with_remainder() {
         let g = geom(); // r_θ = 45°
-        let noise = MotionNoise {
-            alpha1: 0.0,
-            alpha2: 0.0,
-            alpha3: 0.0,
-            alpha4: 0.0,
-        };
+        let (noise, limits) = noiseless();
         let mut acc = MotionAccumulator::new(g.ntheta);
-        let d = OdometryDelta {
-            rot1_rad: 0.0,
-            trans_m: 0.0,
-            rot2_rad: 30f64.to_radians(),
-        };
+        let d = turn(30.0);
         let shifts: Vec<i32> = (0..3)
-            .map(|_| {
-                acc.step(&g, &noise, &KernelLimits::default(), &d)
-                    .shift_theta
-            })
+            .map(|_| acc.step(&g, &noise, &limits, &d).shift_theta)
             .collect();
         // 30°, 60°, 90° accumulated → 0.67, 1.33, 2 channels → applied 1, 0, 1.
         assert_eq!(shifts, vec![1, 0, 1]);
@@ -485,12 +455,7 @@ mod tests {
             alpha4: 0.0,
         };
         let mut acc = MotionAccumulator::new(g.ntheta);
-        let d = OdometryDelta {
-            rot1_rad: 0.0,
-            trans_m: 2.0,
-            rot2_rad: 0.0,
-        };
-        let s = acc.step(&g, &noise, &KernelLimits::default(), &d);
+        let s = acc.step(&g, &noise, &KernelLimits::default(), &ahead(2.0));
         // Along-track variance only: channel 0 blurs in x, channel 2 in y.
         let expect = 0.5 * 4.0 / (0.5 * 0.5);
         assert!((s.kernel_x[0].variance() - expect).abs() < 0.02 * expect);

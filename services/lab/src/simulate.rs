@@ -34,6 +34,11 @@ pub struct SimArgs {
     /// and ± this many degrees turned (`valview` always uses `DayPool::VIEW_JITTER`).
     #[arg(long, num_args = 2, value_names = ["LATERAL_M", "YAW_DEG"], allow_hyphen_values = true)]
     view_jitter: Option<Vec<f64>>,
+    /// Trajectory 1 (and `val`, `valview`, its path on held-out days) with a lap round each
+    /// floor's outer aisles, so every cross aisle is driven end to end (several storeys;
+    /// one storey: no change). Off by default: the committed models were trained without.
+    #[arg(long)]
+    laps: bool,
     /// Storeys of the car park (1 ..= 12), joined by the ramp; the drives cross floors
     /// (trajectory 1 covers every floor both ways). Absent: the world's own (1).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=12))]
@@ -166,6 +171,9 @@ pub fn run(args: &SimArgs) -> Result<()> {
         }
         if let Some(floors) = args.floors {
             spec.world.floors = floors;
+        }
+        if args.laps && spec.route == Route::Training {
+            spec.route = Route::TrainingLaps;
         }
         if args.rig == RigArg::Three {
             spec.rig = dmloc_world::RigCamera::three_front(&spec.camera);

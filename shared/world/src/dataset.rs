@@ -32,6 +32,9 @@ use std::path::{Path, PathBuf};
 pub enum Route {
     /// Trajectory 1: every aisle both ways, twice.
     Training,
+    /// Trajectory 1 with a lap round each floor's outer aisles, so every cross aisle is
+    /// driven end to end (several storeys; one storey: as `Training`).
+    TrainingLaps,
     /// Trajectory 2: a new order, parking and reversing.
     TestA,
     /// Trajectory 3: a three-point turn and yet another order.
@@ -424,6 +427,7 @@ impl DatasetSpec {
         let period = self.odometry_period_ns();
         Ok(match &self.route {
             Route::Training => routes::training(scene, period),
+            Route::TrainingLaps => routes::training_with_laps(scene, period),
             Route::TestA => routes::test_a(scene, period),
             Route::TestB => routes::test_b(scene, period),
             Route::Validation => routes::validation(scene, period),

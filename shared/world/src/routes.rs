@@ -74,7 +74,7 @@ fn serpentine(d: &mut RouteDriver<'_>, up: bool, first_east: bool) {
 pub fn training(scene: &Scene, period_ns: u64) -> Vec<Sample> {
     let lay: &Layout = scene.layout();
     if lay.floors() >= 2 {
-        return training_storeys(scene, period_ns);
+        return training_storeys(scene, period_ns, false);
     }
     let n = lay.aisles_x.len();
     // With an odd number of aisles the up pass ends eastbound on the top aisle; a three-point
@@ -96,6 +96,17 @@ pub fn training(scene: &Scene, period_ns: u64) -> Vec<Sample> {
     d.three_point_turn();
     serpentine(&mut d, false, !top_east);
     sample(&d.turtle.points, period_ns)
+}
+
+/// Trajectory 1 with a lap round each floor's outer aisles: in a building of several
+/// storeys every cross aisle is then driven end to end, both ways on some floor (without,
+/// half of each is never driven); one storey: [`training`] as it is.
+pub fn training_with_laps(scene: &Scene, period_ns: u64) -> Vec<Sample> {
+    if scene.layout().floors() >= 2 {
+        training_storeys(scene, period_ns, true)
+    } else {
+        training(scene, period_ns)
+    }
 }
 
 /// Trajectory 2: a new order at other speeds — the outer loop, then the middle aisles,
@@ -163,6 +174,27 @@ fn face(d: &mut RouteDriver<'_>, east: bool) {
     }
 }
 
+/// Round the floor's outer aisles from the top aisle and back to it, both cross aisles
+/// end to end: clockwise (east along the top aisle, down the east cross aisle, west along
+/// aisle 0, up the west one) or counter-clockwise. A serpentine's two passes over a floor
+/// turn from aisle to aisle at the same ends, so without a lap half of each cross aisle is
+/// never driven, and a drive along it sees views no training frame had. Ends on the top
+/// aisle's east end (counter-clockwise westbound, clockwise eastbound).
+fn perimeter_lap(d: &mut RouteDriver<'_>, clockwise: bool) {
+    let top = d.layout.aisles_x.len() - 1;
+    let (near, far) = if clockwise { (R, L) } else { (L, R) };
+    face(d, clockwise);
+    d.leg((top, near), Some((0, near)));
+    d.leg((0, near), Some((0, far)));
+    d.leg((0, far), Some((top, far)));
+    d.leg((top, far), Some((top, near)));
+    if clockwise {
+        // Back to the top aisle's east end, where a serpentine up ends and the ramp's
+        // approach expects the vehicle.
+        d.leg((top, R), None);
+    }
+}
+
 /// Every aisle of the current floor both ways, arriving westbound on the top aisle:
 /// top to bottom, a three-point turn, bottom to top; ends on the top aisle.
 fn cover_floor(d: &mut RouteDriver<'_>) {
@@ -175,12 +207,17 @@ fn cover_floor(d: &mut RouteDriver<'_>) {
 /// the ramp floor by floor, each floor covered both ways (every other one near the aisle
 /// centre with a weave), down the ramps to the ground floor and its aisles the other way,
 /// with a parking stop. Every floor is seen in both directions, every ramp driven up and
-/// down.
-fn training_storeys(scene: &Scene, period_ns: u64) -> Vec<Sample> {
+/// down. With `laps`, a lap round the outer aisles after the ground floor's first pass
+/// (clockwise), after each floor above (counter-clockwise on odd floors, clockwise on even
+/// ones) and before the ground floor's last pass (counter-clockwise).
+fn training_storeys(scene: &Scene, period_ns: u64, laps: bool) -> Vec<Sample> {
     let lay = scene.layout();
     let floors = lay.floors();
     let mut d = RouteDriver::new(lay, (0, L), (0, R), 2.6, 1.3);
     serpentine(&mut d, true, true);
+    if laps {
+        perimeter_lap(&mut d, true);
+    }
     for f in 1..floors {
         d.ramp_up();
         face(&mut d, false);
@@ -190,9 +227,15 @@ fn training_storeys(scene: &Scene, period_ns: u64) -> Vec<Sample> {
         cover_floor(&mut d);
         // (The next ramp's U-turn starts from whichever lane the floor ended in.)
         (d.lane_m, d.turtle.weave, d.turtle.v_cruise) = (1.3, (0.0, 1.0), 2.6);
+        if laps {
+            perimeter_lap(&mut d, f % 2 == 0);
+        }
     }
     for _ in 1..floors {
         d.ramp_down();
+    }
+    if laps {
+        perimeter_lap(&mut d, false);
     }
     face(&mut d, false);
     serpentine(&mut d, false, false);

@@ -63,8 +63,16 @@ fn scissor_ramps_join_each_floor_to_the_next_without_a_step() {
 #[test]
 fn trajectory_1_covers_every_floor_both_ways_and_drives_every_ramp_up_and_down() {
     let (lay, scene) = building(3);
+    for gt in [
+        routes::training(&scene, PERIOD_NS),
+        routes::training_with_laps(&scene, PERIOD_NS),
+    ] {
+        covers_every_floor_both_ways(&lay, &gt);
+    }
+}
+
+fn covers_every_floor_both_ways(lay: &Layout, gt: &[Sample]) {
     let s = lay.params.storey_m;
-    let gt = routes::training(&scene, PERIOD_NS);
     for w in gt.windows(2) {
         // 50 Hz at ≤ 3 m/s on an 8 % ramp: the height never jumps.
         assert!(
@@ -75,7 +83,7 @@ fn trajectory_1_covers_every_floor_both_ways_and_drives_every_ramp_up_and_down()
         );
     }
     let r = lay.ramp;
-    for p in &gt {
+    for p in gt {
         let level = p.z_m / s;
         // (Samples interpolate between path points 5 cm apart: a margin at the ramp's ends.)
         let near_ramp = p.x_m > r.min[0] - 0.1
@@ -113,7 +121,54 @@ fn trajectory_1_covers_every_floor_both_ways_and_drives_every_ramp_up_and_down()
         let down = gt.windows(2).any(|w| w[0].z_m >= mid && w[1].z_m < mid);
         assert!(up && down, "ramp {j}: up {up} down {down}");
     }
-    assert_eq!(floor_sequence(&lay, &gt), vec![0, 1, 2, 1, 0]);
+    assert_eq!(floor_sequence(lay, gt), vec![0, 1, 2, 1, 0]);
+}
+
+#[test]
+fn trajectory_1_with_laps_drives_both_cross_aisles_end_to_end_on_every_floor() {
+    let (lay, scene) = building(3);
+    let aisles = &lay.aisles_x;
+    // Without laps the serpentine's two passes over a floor turn at the same ends.
+    let plain = routes::training(&scene, PERIOD_NS);
+    let between_0_and_1 = |gt: &[Sample]| {
+        gt.iter().any(|p| {
+            lay.floor_of_z(p.z_m) == 0
+                && (p.x_m - aisles[0].a[0]).abs() < 3.0
+                && (p.y_m - 0.5 * (aisles[0].a[1] + aisles[1].a[1])).abs() < 1.0
+        })
+    };
+    assert!(!between_0_and_1(&plain));
+    let gt = routes::training_with_laps(&scene, PERIOD_NS);
+    assert!(between_0_and_1(&gt));
+    // Every stretch of each cross aisle between two neighbouring aisles, at its middle:
+    // driven on every floor, and both ways on some floor.
+    for west in [true, false] {
+        for k in 0..aisles.len() - 1 {
+            let x = if west { aisles[k].a[0] } else { aisles[k].b[0] };
+            let y = 0.5 * (aisles[k].a[1] + aisles[k + 1].a[1]);
+            let driven = |floor: u32, north: bool| {
+                gt.iter().any(|p| {
+                    lay.floor_of_z(p.z_m) == floor
+                        && (p.x_m - x).abs() < 3.0
+                        && (p.y_m - y).abs() < 1.0
+                        && p.yaw_rad.sin() * if north { 1.0 } else { -1.0 } > 0.9
+                })
+            };
+            let side = if west { "west" } else { "east" };
+            for floor in 0..3 {
+                assert!(
+                    driven(floor, true) || driven(floor, false),
+                    "floor {floor}: the {side} cross aisle between aisles {k} and {} is never driven",
+                    k + 1
+                );
+            }
+            assert!(
+                (0..3).any(|f| driven(f, true)) && (0..3).any(|f| driven(f, false)),
+                "the {side} cross aisle between aisles {k} and {}: not both ways",
+                k + 1
+            );
+        }
+    }
 }
 
 #[test]
@@ -124,7 +179,8 @@ fn the_test_drives_visit_the_floors_in_new_orders() {
     assert_eq!(floor_sequence(&lay, &a), vec![1, 0, 1, 2]);
     assert_eq!(floor_sequence(&lay, &b), vec![2, 1, 0, 1]);
     let training = routes::training(&scene, PERIOD_NS);
-    for gt in [&a, &b, &training] {
+    let laps = routes::training_with_laps(&scene, PERIOD_NS);
+    for gt in [&a, &b, &training, &laps] {
         for p in gt.iter() {
             let floor = lay.floor_of_z(p.z_m);
             assert!(

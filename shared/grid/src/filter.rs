@@ -388,9 +388,11 @@ impl FilterParams {
                 relocaliser: RelocaliserParams::OFF,
                 ..self.recovery
             },
-            // Its pose is only proposed, never reported: no evidence of its own.
+            // Its pose is only proposed, never reported: no evidence of its own, and so no
+            // threshold on it either.
             extract: ExtractParams {
                 evidence_floor: 0.0,
+                ok_evidence_nats: None,
                 ..self.extract
             },
             ..*self
@@ -515,6 +517,10 @@ pub struct MarkovFilter {
     has_pending: bool,
     /// The resampled planes: one per floor, or only the first when one plane serves all.
     lik: Vec<Vec<f32>>,
+    /// The planes floored for the relocaliser's score and for the evidence (empty while
+    /// neither is on): kept between updates so scoring does not allocate per plane.
+    score_lik: Vec<Vec<f32>>,
+    evidence_lik: Vec<Vec<f32>>,
     resets: u64,
     agreement: Option<Agreement>,
     /// The second, global belief ([`RelocaliserParams`]), with the CUSUM of its log
@@ -622,6 +628,8 @@ impl MarkovFilter {
         let mut f = Self {
             acc: MotionAccumulator::new(params.geometry.ntheta).exact(params.exact_turns),
             lik: vec![vec![0.0; params.geometry.plane_len()]; n],
+            score_lik: Vec::new(),
+            evidence_lik: Vec::new(),
             params,
             backends,
             floors,
@@ -943,20 +951,26 @@ impl MarkovFilter {
     }
 
     /// The planes resampled and floored at `floor` for scoring (the floor head's weights,
-    /// with `floor_evidence` on, floored alike).
-    fn floored_planes(
-        &self,
+    /// with `floor_evidence` on, floored alike), into `out`, sized here once: the update
+    /// keeps these buffers instead of allocating them per plane.
+    fn floored_planes_into(
+        params: &FilterParams,
         planes: &[PlaneView<'_>],
         floor: f32,
-    ) -> Result<Vec<Vec<f32>>, GridError> {
-        let mut out = vec![vec![0.0; self.params.geometry.plane_len()]; planes.len()];
-        let evidence = if self.params.floor_evidence > 0.0 {
+        out: &mut Vec<Vec<f32>>,
+    ) -> Result<(), GridError> {
+        let n = params.geometry.plane_len();
+        out.resize_with(planes.len(), Vec::new);
+        for lik in out.iter_mut() {
+            lik.resize(n, 0.0);
+        }
+        let evidence = if params.floor_evidence > 0.0 {
             floor
         } else {
             0.0
         };
-        Self::resample_planes(&self.params, planes, floor, evidence, &mut out)?;
-        Ok(out)
+        Self::resample_planes(params, planes, floor, evidence, out)?;
+        Ok(())
     }
 
     /// The planes resampled and floored at `floor` into `out` (one per plane), or with
@@ -1022,25 +1036,34 @@ impl MarkovFilter {
         } else {
             None
         };
+        let (mut score_buf, mut evidence_buf) = (
+            std::mem::take(&mut self.score_lik),
+            std::mem::take(&mut self.evidence_lik),
+        );
         let score_lik = if score_floor > 0.0 {
-            Some(self.floored_planes(planes, score_floor)?)
+            Self::floored_planes_into(&self.params, planes, score_floor, &mut score_buf)?;
+            Some(&score_buf[..])
         } else {
             None
         };
         let scored =
             |lik: &[Vec<f32>], m: &[f32]| predictive(m, lik, planes.len(), geom.plane_len());
-        let first_score = match (&score_lik, &marginals) {
+        let first_score = match (score_lik, &marginals) {
             (Some(lik), Some(m)) => Some(scored(lik, m)),
             _ => None,
         };
         let evidence_nats = match &marginals {
             Some(m) if evidence_floor > 0.0 => {
-                let own;
-                let lik = match &score_lik {
+                let lik = match score_lik {
                     Some(l) if score_floor == evidence_floor => l,
                     _ => {
-                        own = self.floored_planes(planes, evidence_floor)?;
-                        &own
+                        Self::floored_planes_into(
+                            &self.params,
+                            planes,
+                            evidence_floor,
+                            &mut evidence_buf,
+                        )?;
+                        &evidence_buf[..]
                     }
                 };
                 let uniform = uniform_prediction(lik, planes.len(), floors);
@@ -1053,12 +1076,13 @@ impl MarkovFilter {
         let second_score = match self.relocaliser.as_mut() {
             Some(second) => {
                 let marginals = second.floor_marginals()?;
-                let score = scored(score_lik.as_deref().unwrap_or(&self.lik), &marginals);
+                let score = scored(score_lik.unwrap_or(&self.lik[..]), &marginals);
                 second.correct_floors(planes)?;
                 Some(score)
             }
             None => None,
         };
+        (self.score_lik, self.evidence_lik) = (score_buf, evidence_buf);
         // The pending motion, applied below (floor by floor where the backend prefers it).
         let step = self.take_step().filter(|s| !s.is_identity());
         let r = self.params.recovery;

@@ -100,6 +100,16 @@ fn ok_before_and_wrong_after(doubt_nats: f64) -> (usize, usize, u64) {
 }
 
 #[test]
+fn it_runs_beside_the_evidence_asked_of_ok_poses() {
+    // The evidence only grades the status; the beliefs, and so the recovery, are the same.
+    let plain = params(0.3);
+    let mut gated = plain;
+    gated.extract.evidence_floor = 0.01;
+    gated.extract.ok_evidence_nats = Some(0.0);
+    assert_eq!(recover(gated), recover(plain));
+}
+
+#[test]
 fn doubt_withholds_ok_from_a_kidnapped_belief_but_not_from_a_right_one() {
     let (ok_plain, wrong_plain, _) = ok_before_and_wrong_after(0.0);
     // 13 without, 6 with 1 nat when written (the second belief needs a few planes to

@@ -1036,13 +1036,9 @@ impl MarkovFilter {
         } else {
             None
         };
-        let (mut score_buf, mut evidence_buf) = (
-            std::mem::take(&mut self.score_lik),
-            std::mem::take(&mut self.evidence_lik),
-        );
         let score_lik = if score_floor > 0.0 {
-            Self::floored_planes_into(&self.params, planes, score_floor, &mut score_buf)?;
-            Some(&score_buf[..])
+            Self::floored_planes_into(&self.params, planes, score_floor, &mut self.score_lik)?;
+            Some(&self.score_lik[..])
         } else {
             None
         };
@@ -1061,9 +1057,9 @@ impl MarkovFilter {
                             &self.params,
                             planes,
                             evidence_floor,
-                            &mut evidence_buf,
+                            &mut self.evidence_lik,
                         )?;
-                        &evidence_buf[..]
+                        &self.evidence_lik[..]
                     }
                 };
                 let uniform = uniform_prediction(lik, planes.len(), floors);
@@ -1082,7 +1078,6 @@ impl MarkovFilter {
             }
             None => None,
         };
-        (self.score_lik, self.evidence_lik) = (score_buf, evidence_buf);
         // The pending motion, applied below (floor by floor where the backend prefers it).
         let step = self.take_step().filter(|s| !s.is_identity());
         let r = self.params.recovery;

@@ -128,42 +128,39 @@ fn covers_every_floor_both_ways(lay: &Layout, gt: &[Sample]) {
 fn trajectory_1_with_laps_drives_both_cross_aisles_end_to_end_on_every_floor() {
     let (lay, scene) = building(3);
     let aisles = &lay.aisles_x;
-    // Without laps the serpentine's two passes over a floor turn at the same ends.
-    let plain = routes::training(&scene, PERIOD_NS);
-    let between_0_and_1 = |gt: &[Sample]| {
+    // Whether `gt` passes (x, y) on `floor` northbound (`Some(true)`), southbound or either.
+    let driven = |gt: &[Sample], floor: u32, (x, y): (f64, f64), north: Option<bool>| {
         gt.iter().any(|p| {
-            lay.floor_of_z(p.z_m) == 0
-                && (p.x_m - aisles[0].a[0]).abs() < 3.0
-                && (p.y_m - 0.5 * (aisles[0].a[1] + aisles[1].a[1])).abs() < 1.0
+            lay.floor_of_z(p.z_m) == floor
+                && (p.x_m - x).abs() < 3.0
+                && (p.y_m - y).abs() < 1.0
+                && north.is_none_or(|n| p.yaw_rad.sin() * if n { 1.0 } else { -1.0 } > 0.9)
         })
     };
-    assert!(!between_0_and_1(&plain));
+    // The middle of each cross aisle's stretch between aisles k and k + 1.
+    let stretch = |west: bool, k: usize| {
+        let x = if west { aisles[k].a[0] } else { aisles[k].b[0] };
+        (x, 0.5 * (aisles[k].a[1] + aisles[k + 1].a[1]))
+    };
+    // Without laps the serpentine's two passes over a floor turn at the same ends.
+    let plain = routes::training(&scene, PERIOD_NS);
+    assert!(!driven(&plain, 0, stretch(true, 0), None));
+    // With them every stretch is driven on every floor, and both ways on some floor.
     let gt = routes::training_with_laps(&scene, PERIOD_NS);
-    assert!(between_0_and_1(&gt));
-    // Every stretch of each cross aisle between two neighbouring aisles, at its middle:
-    // driven on every floor, and both ways on some floor.
     for west in [true, false] {
+        let side = if west { "west" } else { "east" };
         for k in 0..aisles.len() - 1 {
-            let x = if west { aisles[k].a[0] } else { aisles[k].b[0] };
-            let y = 0.5 * (aisles[k].a[1] + aisles[k + 1].a[1]);
-            let driven = |floor: u32, north: bool| {
-                gt.iter().any(|p| {
-                    lay.floor_of_z(p.z_m) == floor
-                        && (p.x_m - x).abs() < 3.0
-                        && (p.y_m - y).abs() < 1.0
-                        && p.yaw_rad.sin() * if north { 1.0 } else { -1.0 } > 0.9
-                })
-            };
-            let side = if west { "west" } else { "east" };
+            let at = stretch(west, k);
             for floor in 0..3 {
                 assert!(
-                    driven(floor, true) || driven(floor, false),
+                    driven(&gt, floor, at, None),
                     "floor {floor}: the {side} cross aisle between aisles {k} and {} is never driven",
                     k + 1
                 );
             }
             assert!(
-                (0..3).any(|f| driven(f, true)) && (0..3).any(|f| driven(f, false)),
+                (0..3).any(|f| driven(&gt, f, at, Some(true)))
+                    && (0..3).any(|f| driven(&gt, f, at, Some(false))),
                 "the {side} cross aisle between aisles {k} and {}: not both ways",
                 k + 1
             );

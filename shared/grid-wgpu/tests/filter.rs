@@ -50,7 +50,6 @@ fn fifty_random_cycles_give_the_same_poses() {
     let mut rng = Rng::new(7);
     let geometry = GridGeometry::new(-4.0, 1.0, 0.5, 36, 30, 12).unwrap();
     let params = FilterParams {
-        exact_turns: false,
         geometry,
         noise: MotionNoise::default(),
         kernel: KernelLimits {
@@ -67,6 +66,7 @@ fn fifty_random_cycles_give_the_same_poses() {
             base_weight: 0.01,
             ..RecoveryParams::default()
         },
+        exact_turns: false,
     };
     let gpu_backend = WgpuBackend::new(&ctx, geometry, params.kernel).unwrap();
     let mut fg = MarkovFilter::new(params, Box::new(gpu_backend)).unwrap();

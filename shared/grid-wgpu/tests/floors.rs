@@ -19,7 +19,6 @@ use dmloc_grid_wgpu::WgpuBackend;
 /// 5 × 9 × 9) with the given sensor floor and recovery.
 fn params_on_small_grid(sensor_floor: f32, recovery: RecoveryParams) -> FilterParams {
     FilterParams {
-        exact_turns: false,
         geometry: GridGeometry::new(0.0, 0.0, 0.5, 40, 24, 12).unwrap(),
         noise: MotionNoise::default(),
         kernel: KernelLimits {
@@ -33,6 +32,7 @@ fn params_on_small_grid(sensor_floor: f32, recovery: RecoveryParams) -> FilterPa
         confidence: dmloc_grid::ConfidenceParams::OFF,
         extract: ExtractParams::default(),
         recovery,
+        exact_turns: false,
     }
 }
 

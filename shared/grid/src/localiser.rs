@@ -350,7 +350,6 @@ mod tests {
             ntheta: 12,
         };
         let params = FilterParams {
-            exact_turns: false,
             geometry,
             noise: MotionNoise {
                 alpha1: 0.05,
@@ -369,6 +368,7 @@ mod tests {
             confidence: crate::ConfidenceParams::OFF,
             extract: ExtractParams::default(),
             recovery: crate::RecoveryParams::OFF,
+            exact_turns: false,
         };
         MarkovFilter::new(params, Box::new(CpuBackend::new(geometry).unwrap())).unwrap()
     }

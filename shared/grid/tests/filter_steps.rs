@@ -19,7 +19,6 @@ fn no_noise() -> MotionNoise {
 
 fn params(g: GridGeometry) -> FilterParams {
     FilterParams {
-        exact_turns: false,
         geometry: g,
         noise: MotionNoise::default(),
         kernel: KernelLimits {
@@ -37,6 +36,7 @@ fn params(g: GridGeometry) -> FilterParams {
             ..ExtractParams::default()
         },
         recovery: RecoveryParams::OFF,
+        exact_turns: false,
     }
 }
 

@@ -16,7 +16,6 @@ fn geom() -> GridGeometry {
 
 fn params() -> FilterParams {
     FilterParams {
-        exact_turns: false,
         geometry: geom(),
         noise: NOISE,
         kernel: KernelLimits {
@@ -30,6 +29,7 @@ fn params() -> FilterParams {
         confidence: dmloc_grid::ConfidenceParams::OFF,
         extract: ExtractParams::default(),
         recovery: RecoveryParams::OFF,
+        exact_turns: false,
     }
 }
 

@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{Rng, kidnap_geometry, kidnap_run, plane_at, tracking_params};
+use common::{KidnapRun, Rng, kidnap_geometry, kidnap_run, plane_at, tracking_params};
 use dmloc_grid::*;
 
 fn geom() -> GridGeometry {
@@ -53,9 +53,9 @@ fn frames_to_recover_drifting(
     recover(p)
 }
 
-/// Frames to recover and hand-overs of a filter with `p` tracking (8, 10) when the vehicle
-/// is carried to (30, 10).
-fn recover(p: FilterParams) -> (usize, u64) {
+/// A filter with `p` tracking (8, 10) when the vehicle is carried to (30, 10): the run and
+/// how often the relocaliser took over.
+fn carried(p: FilterParams) -> (KidnapRun, u64) {
     let g = geom();
     let mut f = MarkovFilter::with_floors(p, volumes(&p, 1), Floors::single()).unwrap();
     f.init_gaussian(Pose2::new(8.0, 10.0, 0.0), COV).unwrap();
@@ -64,7 +64,13 @@ fn recover(p: FilterParams) -> (usize, u64) {
         &plane_at(&g, &[(8.0, 10.0)]),
         &plane_at(&g, &[(30.0, 10.0)]),
     );
-    (run.frames_to_recover, f.relocalisations())
+    (run, f.relocalisations())
+}
+
+/// Frames to recover and hand-overs of [`carried`].
+fn recover(p: FilterParams) -> (usize, u64) {
+    let (run, handed) = carried(p);
+    (run.frames_to_recover, handed)
 }
 
 #[test]
@@ -85,18 +91,11 @@ fn the_relocaliser_recovers_a_kidnapping_sooner() {
 /// `ok` poses while tracking (30 planes) and `ok` poses more than 1.5 m off after a 22 m
 /// jump (60 planes), with the relocaliser only casting doubt at `doubt_nats` (0: never).
 fn ok_before_and_wrong_after(doubt_nats: f64) -> (usize, usize, u64) {
-    let g = geom();
     let mut p = params(0.1);
     p.recovery.relocaliser.hand_over = false;
     p.recovery.relocaliser.doubt_nats = doubt_nats;
-    let mut f = MarkovFilter::with_floors(p, volumes(&p, 1), Floors::single()).unwrap();
-    f.init_gaussian(Pose2::new(8.0, 10.0, 0.0), COV).unwrap();
-    let run = kidnap_run(
-        &mut f,
-        &plane_at(&g, &[(8.0, 10.0)]),
-        &plane_at(&g, &[(30.0, 10.0)]),
-    );
-    (run.ok_before, run.ok_wrong_after, f.relocalisations())
+    let (run, handed) = carried(p);
+    (run.ok_before, run.ok_wrong_after, handed)
 }
 
 #[test]

@@ -38,7 +38,6 @@ pub fn kidnap_geometry() -> GridGeometry {
 /// given recovery.
 pub fn tracking_params(recovery: RecoveryParams) -> FilterParams {
     FilterParams {
-        exact_turns: false,
         geometry: kidnap_geometry(),
         noise: NOISE,
         kernel: KernelLimits {
@@ -52,6 +51,7 @@ pub fn tracking_params(recovery: RecoveryParams) -> FilterParams {
         confidence: dmloc_grid::ConfidenceParams::OFF,
         extract: ExtractParams::default(),
         recovery,
+        exact_turns: false,
     }
 }
 
